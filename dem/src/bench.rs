@@ -1,0 +1,101 @@
+//! The contact-phase benchmark: a dense settled packing stepped without a plate, as the LAMMPS
+//! reference does (`../shared/lammps-reference/in.run`).
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::control::Control;
+use crate::error::DemError;
+use crate::neighbours::Domain;
+use crate::packing::{self, Packing};
+use crate::scene::PackingParams;
+use crate::system::{PlateState, System};
+
+/// Result line of `dem bench`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BenchResult {
+    /// Free grains stepped [-].
+    pub grains: usize,
+    /// Timed steps [-].
+    pub steps: u64,
+    /// Rayon threads [-].
+    pub threads: usize,
+    /// Wall time of the timed steps [s].
+    pub wall_s: f64,
+    /// Free grains x steps / wall time [1/s].
+    pub grain_steps_per_s: f64,
+    /// Contacts per free grain at the start [-].
+    pub contacts_per_grain: f64,
+    /// Verlet list builds during the timed steps [-].
+    pub list_builds: u64,
+    /// Time step [t_g].
+    pub dt: f64,
+}
+
+/// Packing parameters giving about `grains` free grains in a box of aspect like the LAMMPS
+/// reference (80 d wide for 2,800 grains): E = 1e4, e_r = 0.5, mu = 0.5.
+pub fn bench_params(grains: usize, seed: u64) -> PackingParams {
+    // Height ~ 0.45 width for the reference boxes; area = grains * 0.809 / 0.82.
+    let area = grains as f64 * (std::f64::consts::FRAC_PI_4 * 1.03) / 0.82;
+    let width = (area / 0.45).sqrt();
+    let plate_width = width / 8.0;
+    let height = area / width;
+    // Surface height = clearance B + H + 1.5; put the (unused) plate halfway.
+    let depth_ratio = (0.5 * (height - 1.0)) / plate_width;
+    PackingParams {
+        plate_width,
+        depth_ratio,
+        width_ratio: 8.0,
+        clearance_ratio: depth_ratio,
+        youngs_modulus: 1e4,
+        restitution: 0.5,
+        friction: 0.5,
+        polydispersity: 0.3,
+        seed,
+    }
+}
+
+/// Settles a bench packing of about `grains` grains.
+pub fn bench_packing(grains: usize) -> Result<Packing, DemError> {
+    packing::prepare(&bench_params(grains, 4711), &Control::none())
+}
+
+/// Steps the settled packing `steps` times at dt = t_c / 20 and times it.
+pub fn run(packing: &Packing, steps: u64, threads: usize) -> Result<BenchResult, DemError> {
+    let domain = Domain {
+        width: packing.width,
+        height: None,
+    };
+    let law = packing.params.contact_law();
+    let dt = 0.05 * (1.0 / packing.params.youngs_modulus).sqrt();
+    let mut sys = System::with_history(
+        packing.grains.clone(),
+        domain,
+        law,
+        dt,
+        1.0,
+        &packing.history,
+    );
+    let contacts = sys.sums.contacts as f64 / sys.grains.n_free as f64;
+    let rest = PlateState {
+        displacement: 0.0,
+        velocity: 0.0,
+    };
+    let builds = sys.pairs.builds;
+    let start = Instant::now();
+    for _ in 0..steps {
+        sys.advance(rest)?;
+    }
+    let wall = start.elapsed().as_secs_f64();
+    Ok(BenchResult {
+        grains: sys.grains.n_free,
+        steps,
+        threads,
+        wall_s: wall,
+        grain_steps_per_s: sys.grains.n_free as f64 * steps as f64 / wall,
+        contacts_per_grain: contacts,
+        list_builds: sys.pairs.builds - builds,
+        dt,
+    })
+}

@@ -1,0 +1,225 @@
+//! `dem`: run one uplift test, prepare a packing, or benchmark the contact phase.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{anyhow, Context, Result};
+use clap::{Parser, Subcommand};
+use dem::{packing, uplift, Control, Limits, Packing, Scene};
+
+/// 2D discrete-element engine for the dynamic plate uplift test (reduced units: m, d, g).
+#[derive(Parser)]
+#[command(name = "dem", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one uplift test: prepare the scene's packing (or load it), pull the plate, print the
+    /// result as JSON (without the time series; `--out` gets the full result).
+    Run {
+        /// Scene file (JSON, fields of the contract; `{}` is the paper's default scene).
+        scene: PathBuf,
+        /// Write the full result, time series included, to this file.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Use this packing (from `dem prepare`) instead of preparing one.
+        #[arg(long)]
+        packing: Option<PathBuf>,
+        /// Rayon threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress lines on standard error.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Prepare the settled packing of a scene and write it to a file.
+    Prepare {
+        /// Scene file (JSON).
+        scene: PathBuf,
+        /// Packing file to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// Rayon threads (default: all cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// No progress lines on standard error.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Benchmark the contact phase on a dense settled packing; prints one JSON line.
+    Bench {
+        /// Approximate number of free grains.
+        #[arg(long, default_value_t = 2800)]
+        grains: usize,
+        /// Timed steps.
+        #[arg(long, default_value_t = 20000)]
+        steps: u64,
+        /// Rayon threads.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            if matches!(
+                e.kind(),
+                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
+            ) {
+                print!("{e}");
+                return ExitCode::SUCCESS;
+            }
+            let text = e.to_string();
+            let line = text
+                .lines()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("bad arguments");
+            eprintln!(
+                "dem: {} (see dem --help)",
+                line.trim_start_matches("error: ")
+            );
+            return ExitCode::from(2);
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dem: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let mut b = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        if t == 0 {
+            return Err(anyhow!("--threads must be at least 1"));
+        }
+        b = b.num_threads(t);
+    }
+    b.build().context("cannot start the thread pool")
+}
+
+fn read_scene(path: &Path) -> Result<Scene> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let scene: Scene = serde_json::from_str(&text)
+        .with_context(|| format!("{}: invalid scene", path.display()))?;
+    scene
+        .validate(&Limits::default())
+        .with_context(|| format!("{}: invalid scene", path.display()))?;
+    Ok(scene)
+}
+
+/// A progress printer for standard error: one line per 10 %.
+fn progress(label: &'static str, quiet: bool) -> impl Fn(f64) + Sync {
+    let last = std::sync::atomic::AtomicU32::new(0);
+    move |f: f64| {
+        let decile = (f * 10.0).floor() as u32;
+        if !quiet && decile > last.swap(decile, std::sync::atomic::Ordering::Relaxed) {
+            eprintln!("{label}: {:>3.0} %", f * 100.0);
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Run {
+            scene,
+            out,
+            packing: packing_file,
+            threads,
+            quiet,
+        } => {
+            let scene = read_scene(&scene)?;
+            let pool = pool(threads)?;
+            pool.install(|| -> Result<()> {
+                let packing = match packing_file {
+                    Some(p) => {
+                        let bytes = std::fs::read(&p)
+                            .with_context(|| format!("cannot read {}", p.display()))?;
+                        Packing::from_bytes(&bytes).with_context(|| format!("{}", p.display()))?
+                    }
+                    None => {
+                        let report = progress("packing", quiet);
+                        let ctl = Control {
+                            progress: Some(&report),
+                            cancel: None,
+                        };
+                        packing::prepare(&scene.packing_params(), &ctl)?
+                    }
+                };
+                let report = progress("uplift", quiet);
+                let ctl = Control {
+                    progress: Some(&report),
+                    cancel: None,
+                };
+                let result = uplift::run(&scene, &packing, &ctl)?;
+                if let Some(path) = out {
+                    let text = serde_json::to_string_pretty(&result)?;
+                    std::fs::write(&path, text)
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                }
+                let mut summary = serde_json::to_value(&result)?;
+                if let Some(obj) = summary.as_object_mut() {
+                    obj.remove("series");
+                    obj.insert("packing".into(), serde_json::to_value(packing.stats)?);
+                }
+                let mut stdout = std::io::stdout().lock();
+                writeln!(stdout, "{}", serde_json::to_string_pretty(&summary)?)?;
+                Ok(())
+            })
+        }
+        Command::Prepare {
+            scene,
+            out,
+            threads,
+            quiet,
+        } => {
+            let scene = read_scene(&scene)?;
+            let pool = pool(threads)?;
+            let packing = pool.install(|| {
+                let report = progress("packing", quiet);
+                let ctl = Control {
+                    progress: Some(&report),
+                    cancel: None,
+                };
+                packing::prepare(&scene.packing_params(), &ctl)
+            })?;
+            std::fs::write(&out, packing.to_bytes())
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            println!(
+                "{}",
+                serde_json::json!({
+                    "out": out,
+                    "grains": packing.grains.len(),
+                    "stats": packing.stats,
+                })
+            );
+            Ok(())
+        }
+        Command::Bench {
+            grains,
+            steps,
+            threads,
+        } => {
+            if grains < 100 {
+                return Err(anyhow!("--grains must be at least 100"));
+            }
+            let pool = pool(Some(threads))?;
+            let result = pool.install(|| -> Result<_> {
+                let packing = dem::bench::bench_packing(grains)?;
+                Ok(dem::bench::run(&packing, steps, threads)?)
+            })?;
+            println!("{}", serde_json::to_string(&result)?);
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,340 @@
+//! Neighbour search: a cell list that builds a Verlet pair list with a skin, and the contact
+//! history (tangential stretch) carried by that list across rebuilds.
+//!
+//! A pair (i, j), i < j, enters the list when the gap between the two disks is below the skin.
+//! The list is rebuilt when some grain has moved more than half the skin since the last build,
+//! so no contact can form between two rebuilds without its pair being listed. Building is
+//! linear in N: grains are counting-sorted into square cells no smaller than the largest
+//! cut-off, and each grain scans its 3 x 3 block of cells.
+
+use glam::DVec2;
+
+use crate::grains::Grains;
+use crate::par;
+
+/// The simulation box: periodic in x with width L, optionally periodic in y (test boxes).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Domain {
+    /// Period in x, L [d].
+    pub width: f64,
+    /// Period in y [d], or `None` for an open top (the uplift scene: floor below, gravity).
+    pub height: Option<f64>,
+}
+
+impl Domain {
+    /// Minimum-image separation b - a [d].
+    #[inline(always)]
+    pub fn separation(&self, a: DVec2, b: DVec2) -> DVec2 {
+        let mut d = b - a;
+        d.x -= self.width * (d.x / self.width).round();
+        if let Some(h) = self.height {
+            d.y -= h * (d.y / h).round();
+        }
+        d
+    }
+
+    /// Wraps a position back into the periodic box.
+    #[inline(always)]
+    pub fn wrap(&self, p: DVec2) -> DVec2 {
+        let mut q = p;
+        q.x = q.x.rem_euclid(self.width);
+        if let Some(h) = self.height {
+            q.y = q.y.rem_euclid(h);
+        }
+        q
+    }
+}
+
+/// One listed pair and its contact history.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pair {
+    /// First grain (the smaller index; always a free grain).
+    pub i: u32,
+    /// Second grain.
+    pub j: u32,
+    /// Normal damping gamma_n = 2 zeta sqrt(k_n m*) of this pair [m sqrt(g/d)].
+    pub gamma_n: f64,
+    /// Stored tangential stretch xi [d]; zero when the grains are not in contact.
+    pub stretch: f64,
+}
+
+/// The Verlet list, the per-grain incidence of its pairs, and the positions at the last build.
+#[derive(Clone, Debug, Default)]
+pub struct PairList {
+    /// Listed pairs sorted by (i, j).
+    pub pairs: Vec<Pair>,
+    /// For free grain g, `incident[offsets[g]..offsets[g+1]]` are its pair indices, ascending.
+    pub offsets: Vec<u32>,
+    /// Pair indices, grouped per free grain.
+    pub incident: Vec<u32>,
+    /// Skin: extra gap within which a pair is listed [d].
+    pub skin: f64,
+    /// Positions at the last build [d].
+    built_at: Vec<DVec2>,
+    /// Number of builds so far [-].
+    pub builds: u64,
+}
+
+/// Grain count below which pairs are found by brute force (also the reference in tests).
+const BRUTE_FORCE_BELOW: usize = 48;
+
+impl PairList {
+    /// An empty list with the given skin [d].
+    pub fn new(skin: f64) -> Self {
+        PairList {
+            skin,
+            ..Default::default()
+        }
+    }
+
+    /// Whether some grain moved more than half the skin since the last build.
+    pub fn needs_rebuild(&self, grains: &Grains, domain: &Domain) -> bool {
+        if self.built_at.len() != grains.len() {
+            return true;
+        }
+        let limit = 0.25 * self.skin * self.skin;
+        grains
+            .pos
+            .iter()
+            .zip(&self.built_at)
+            .any(|(&p, &q)| domain.separation(q, p).length_squared() > limit)
+    }
+
+    /// Rebuilds the list, carrying the stretch of pairs present before and after.
+    ///
+    /// `gamma` gives gamma_n for a pair (i, j). Deterministic: the result depends only on the
+    /// positions, never on the thread count.
+    pub fn rebuild(
+        &mut self,
+        grains: &Grains,
+        domain: &Domain,
+        gamma: impl Fn(usize, usize) -> f64,
+    ) {
+        let candidates = if grains.len() < BRUTE_FORCE_BELOW {
+            brute_force_pairs(grains, domain, self.skin)
+        } else {
+            match CellGrid::new(grains, domain, self.skin) {
+                Some(grid) => grid.pairs(grains, domain, self.skin),
+                None => brute_force_pairs(grains, domain, self.skin),
+            }
+        };
+        let old = std::mem::take(&mut self.pairs);
+        let mut new = Vec::with_capacity(candidates.len());
+        let mut k = 0;
+        for (i, j) in candidates {
+            while k < old.len() && (old[k].i, old[k].j) < (i, j) {
+                k += 1;
+            }
+            let stretch = if k < old.len() && (old[k].i, old[k].j) == (i, j) {
+                old[k].stretch
+            } else {
+                0.0
+            };
+            new.push(Pair {
+                i,
+                j,
+                gamma_n: gamma(i as usize, j as usize),
+                stretch,
+            });
+        }
+        self.pairs = new;
+        self.index(grains.n_free);
+        self.built_at.clone_from(&grains.pos);
+        self.builds += 1;
+    }
+
+    /// Replaces the list with explicit pairs (for restoring a saved packing), then indexes it.
+    pub fn restore(&mut self, grains: &Grains, pairs: Vec<Pair>) {
+        self.pairs = pairs;
+        self.index(grains.n_free);
+        self.built_at.clone_from(&grains.pos);
+    }
+
+    /// Builds the per-free-grain incidence lists (CSR), in pair order.
+    fn index(&mut self, n_free: usize) {
+        let mut counts = vec![0u32; n_free + 1];
+        for p in &self.pairs {
+            counts[p.i as usize] += 1;
+            if (p.j as usize) < n_free {
+                counts[p.j as usize] += 1;
+            }
+        }
+        let mut offsets = Vec::with_capacity(n_free + 1);
+        let mut acc = 0u32;
+        for c in counts.iter().take(n_free) {
+            offsets.push(acc);
+            acc += c;
+        }
+        offsets.push(acc);
+        let mut fill = offsets.clone();
+        let mut incident = vec![0u32; acc as usize];
+        for (k, p) in self.pairs.iter().enumerate() {
+            let i = p.i as usize;
+            incident[fill[i] as usize] = k as u32;
+            fill[i] += 1;
+            let j = p.j as usize;
+            if j < n_free {
+                incident[fill[j] as usize] = k as u32;
+                fill[j] += 1;
+            }
+        }
+        self.offsets = offsets;
+        self.incident = incident;
+    }
+}
+
+/// Whether a pair of grains is ever listed: prescribed grains do not interact with each other.
+#[inline]
+fn interacts(grains: &Grains, i: usize, j: usize) -> bool {
+    !(grains.kind[i].is_prescribed() && grains.kind[j].is_prescribed())
+}
+
+/// All pairs (i < j) whose gap is below `skin`, by checking every pair: O(N^2).
+pub fn brute_force_pairs(grains: &Grains, domain: &Domain, skin: f64) -> Vec<(u32, u32)> {
+    let n = grains.len();
+    let mut out = Vec::new();
+    for i in 0..n {
+        for j in i + 1..n {
+            if !interacts(grains, i, j) {
+                continue;
+            }
+            let reach = grains.radius[i] + grains.radius[j] + skin;
+            if domain
+                .separation(grains.pos[i], grains.pos[j])
+                .length_squared()
+                < reach * reach
+            {
+                out.push((i as u32, j as u32));
+            }
+        }
+    }
+    out
+}
+
+/// Grains binned into square cells of side at least the largest cut-off.
+pub struct CellGrid {
+    nx: usize,
+    ny: usize,
+    side_x: f64,
+    side_y: f64,
+    y0: f64,
+    periodic_y: bool,
+    /// `grains_in[start[c]..start[c+1]]` are the grains of cell c, ascending.
+    start: Vec<u32>,
+    grains_in: Vec<u32>,
+    cell_of: Vec<u32>,
+}
+
+impl CellGrid {
+    /// Bins the grains; `None` when the box is too small for a 3 x 3 stencil without repeats.
+    pub fn new(grains: &Grains, domain: &Domain, skin: f64) -> Option<Self> {
+        let cutoff = 2.0 * grains.max_radius() + skin;
+        let nx = (domain.width / cutoff).floor() as usize;
+        if nx < 3 {
+            return None;
+        }
+        let (y0, span, periodic_y) = match domain.height {
+            Some(h) => (0.0, h, true),
+            None => {
+                let (lo, hi) = grains
+                    .pos
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+                        (lo.min(p.y), hi.max(p.y))
+                    });
+                (lo, (hi - lo).max(cutoff), false)
+            }
+        };
+        let ny = if periodic_y {
+            let n = (span / cutoff).floor() as usize;
+            if n < 3 {
+                return None;
+            }
+            n
+        } else {
+            (span / cutoff).floor() as usize + 1
+        };
+        let side_x = domain.width / nx as f64;
+        let side_y = if periodic_y { span / ny as f64 } else { cutoff };
+        let mut cell_of = Vec::with_capacity(grains.len());
+        let mut counts = vec![0u32; nx * ny + 1];
+        for p in &grains.pos {
+            let cx = ((p.x / side_x) as usize).min(nx - 1);
+            let cy = (((p.y - y0) / side_y).max(0.0) as usize).min(ny - 1);
+            let c = cy * nx + cx;
+            counts[c] += 1;
+            cell_of.push(c as u32);
+        }
+        let mut start = Vec::with_capacity(nx * ny + 1);
+        let mut acc = 0u32;
+        for c in counts.iter().take(nx * ny) {
+            start.push(acc);
+            acc += c;
+        }
+        start.push(acc);
+        let mut fill = start.clone();
+        let mut grains_in = vec![0u32; grains.len()];
+        for (g, &c) in cell_of.iter().enumerate() {
+            grains_in[fill[c as usize] as usize] = g as u32;
+            fill[c as usize] += 1;
+        }
+        Some(CellGrid {
+            nx,
+            ny,
+            side_x,
+            side_y,
+            y0,
+            periodic_y,
+            start,
+            grains_in,
+            cell_of,
+        })
+    }
+
+    /// Neighbouring cells of cell c (3 x 3 block, wrapped where periodic).
+    fn block(&self, c: usize) -> impl Iterator<Item = usize> + '_ {
+        let cx = (c % self.nx) as isize;
+        let cy = (c / self.nx) as isize;
+        let (nx, ny) = (self.nx as isize, self.ny as isize);
+        (-1..=1).flat_map(move |dy| {
+            (-1..=1).filter_map(move |dx| {
+                let x = (cx + dx).rem_euclid(nx);
+                let mut y = cy + dy;
+                if self.periodic_y {
+                    y = y.rem_euclid(ny);
+                } else if y < 0 || y >= ny {
+                    return None;
+                }
+                Some((y * nx + x) as usize)
+            })
+        })
+    }
+
+    /// All pairs (i < j) whose gap is below `skin`, sorted by (i, j).
+    pub fn pairs(&self, grains: &Grains, domain: &Domain, skin: f64) -> Vec<(u32, u32)> {
+        let _ = (self.side_x, self.side_y, self.y0);
+        let per_grain = |i: usize| -> Vec<(u32, u32)> {
+            let mut js: Vec<u32> = Vec::new();
+            for c in self.block(self.cell_of[i] as usize) {
+                let cell = &self.grains_in[self.start[c] as usize..self.start[c + 1] as usize];
+                for &j in cell {
+                    let j = j as usize;
+                    if j <= i || !interacts(grains, i, j) {
+                        continue;
+                    }
+                    let reach = grains.radius[i] + grains.radius[j] + skin;
+                    if domain
+                        .separation(grains.pos[i], grains.pos[j])
+                        .length_squared()
+                        < reach * reach
+                    {
+                        js.push(j as u32);
+                    }
+                }
+            }
+            js.sort_unstable();
+            js.into_iter().map(|j| (i as u32, j)).collect()
+        };
+        par::flat_map_range(grains.len(), 256, per_grain)
+    }
+}

@@ -1,0 +1,424 @@
+//! Preparing the settled packing, as the paper does: grains placed at random without contact
+//! in a loose configuration, settled under gravity with a background drag -xi v (terminal
+//! velocity v_max = m g / xi) until the kinetic energy is virtually zero, then the drag is
+//! switched off and the packing relaxes briefly.
+//!
+//! The packing is a pure function of its [`PackingParams`]: the same parameters give the same
+//! bytes ([`Packing::to_bytes`]), on any number of threads.
+
+use glam::DVec2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::control::Control;
+use crate::error::{DemError, PackingFormatError};
+use crate::grains::{Grains, Kind};
+use crate::neighbours::Domain;
+use crate::scene::PackingParams;
+use crate::system::{PlateState, System};
+
+/// Time step of the preparation as a fraction of t_c (the paper's 1/20) [-].
+pub const PREPARATION_DT_FRACTION: f64 = 0.05;
+
+/// How the packing is settled. Defaults are the documented protocol; they enter the packing's
+/// identity through [`PREPARATION_PROTOCOL`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Protocol {
+    /// Terminal velocity of the background drag, v_max = m g / xi [sqrt(g d)].
+    pub terminal_velocity: f64,
+    /// Kinetic energy per free grain below which the packing counts as settled [m g d].
+    pub ke_threshold: f64,
+    /// Longest settling allowed before giving up [t_g].
+    pub max_time: f64,
+    /// Relaxation without drag after settling [t_g].
+    pub relax_time: f64,
+}
+
+/// Name and version of the settling protocol, part of a packing's identity.
+pub const PREPARATION_PROTOCOL: &str = "drag-settle-v1";
+
+impl Default for Protocol {
+    fn default() -> Self {
+        Protocol {
+            terminal_velocity: 1.0,
+            ke_threshold: 1e-7,
+            max_time: 600.0,
+            relax_time: 1.0,
+        }
+    }
+}
+
+/// Statistics measured on the settled packing.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PackingStats {
+    /// Area fraction of grains in the bulk (2 d above the floor to 2 d below the surface) [-].
+    pub packing_fraction: f64,
+    /// Bulk density rho: grain mass per unit area in the same band [m/d^2, i.e. m/d^3 per unit
+    /// depth d].
+    pub bulk_density: f64,
+    /// Height of the free surface above the floor's centre line: mean over columns one d wide
+    /// of the top of the highest grain [d].
+    pub surface_height: f64,
+    /// Simulated settling time, relaxation included [t_g].
+    pub settle_time: f64,
+    /// Time steps of the preparation [-].
+    pub settle_steps: u64,
+    /// Kinetic energy per free grain at the end [m g d].
+    pub ke_per_grain: f64,
+}
+
+/// A settled packing: free grains and the fixed floor, with the contact history.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Packing {
+    /// What it was prepared for.
+    pub params: PackingParams,
+    /// Domain width L [d].
+    pub width: f64,
+    /// Free grains then floor grains.
+    pub grains: Grains,
+    /// Tangential stretch of the contacts: (i, j, xi [d]).
+    pub history: Vec<(u32, u32, f64)>,
+    /// Measured statistics.
+    pub stats: PackingStats,
+}
+
+/// Places the floor and the loose grains, settles them and measures the result.
+pub fn prepare(params: &PackingParams, ctl: &Control) -> Result<Packing, DemError> {
+    prepare_with(params, &Protocol::default(), ctl)
+}
+
+/// [`prepare`] with an explicit protocol.
+pub fn prepare_with(
+    params: &PackingParams,
+    protocol: &Protocol,
+    ctl: &Control,
+) -> Result<Packing, DemError> {
+    let width = params.domain_width();
+    let grains = loose_configuration(params);
+    let domain = Domain {
+        width,
+        height: None,
+    };
+    let law = params.contact_law();
+    let dt = PREPARATION_DT_FRACTION * (1.0 / params.youngs_modulus).sqrt();
+    let mut sys = System::new(grains, domain, law, dt, 1.0);
+    sys.drag_rate = Some(1.0 / protocol.terminal_velocity);
+    let at_rest = PlateState {
+        displacement: 0.0,
+        velocity: 0.0,
+    };
+    let n_free = sys.grains.n_free as f64;
+    let check = ((0.5 / dt) as u64).max(1); // every 0.5 t_g
+    let fall_height = sys.grains.pos.iter().map(|p| p.y).fold(0.0, f64::max);
+    let min_time = fall_height / protocol.terminal_velocity;
+    loop {
+        sys.advance(at_rest)?;
+        if sys.step.is_multiple_of(check) {
+            if ctl.cancelled() {
+                return Err(DemError::Cancelled {
+                    step: sys.step,
+                    time: sys.time,
+                });
+            }
+            let ke = sys.grains.kinetic_energy() / n_free;
+            // Progress: kinetic energy falls exponentially; report its log-distance.
+            let frac = (sys.time / min_time).min(1.0) * 0.5
+                + 0.5
+                    * ((1.0 / ke.max(1e-300)).ln() / (1.0 / protocol.ke_threshold).ln())
+                        .clamp(0.0, 1.0);
+            ctl.report(0.95 * frac);
+            if sys.time > min_time && ke < protocol.ke_threshold {
+                break;
+            }
+            if sys.time > protocol.max_time {
+                return Err(DemError::NotSettled {
+                    ke_per_grain: ke,
+                    time: sys.time,
+                    threshold: protocol.ke_threshold,
+                });
+            }
+        }
+    }
+    sys.drag_rate = None;
+    let relax_steps = (protocol.relax_time / dt).ceil() as u64;
+    for _ in 0..relax_steps {
+        sys.advance(at_rest)?;
+    }
+    ctl.report(1.0);
+    let stats = measure(&sys, sys.step);
+    Ok(Packing {
+        params: params.clone(),
+        width,
+        history: sys.history(),
+        grains: sys.grains,
+        stats,
+    })
+}
+
+/// Floor grains (diameter d, touching, centres on y = 0) and free grains on a loose jittered
+/// lattice, none touching: lattice spacing 5% above the largest diameter, each grain displaced
+/// at random within its lattice cell, with a small random velocity.
+fn loose_configuration(params: &PackingParams) -> Grains {
+    let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
+    let width = params.domain_width();
+    let p = params.polydispersity;
+    let n_free = params.free_grain_count();
+    let r_max = 0.5 * (1.0 + p);
+    let pitch = 2.0 * r_max * 1.05 + 0.02;
+    let per_row = (width / pitch).floor().max(1.0) as usize;
+    let pitch_x = width / per_row as f64;
+    let mut free = Vec::with_capacity(n_free);
+    for k in 0..n_free {
+        let (row, col) = (k / per_row, k % per_row);
+        let r = 0.5 * (1.0 + p * (2.0 * rng.gen::<f64>() - 1.0));
+        let room_x = (0.5 * pitch_x - r - 0.005).max(0.0);
+        let room_y = (0.5 * pitch - r - 0.005).max(0.0);
+        let x = (col as f64 + 0.5) * pitch_x + room_x * (2.0 * rng.gen::<f64>() - 1.0);
+        let y = 0.5 + 0.05 + (row as f64 + 0.5) * pitch + room_y * (2.0 * rng.gen::<f64>() - 1.0);
+        free.push((DVec2::new(x, y), r));
+    }
+    let n_floor = width.ceil() as usize;
+    let floor_pitch = width / n_floor as f64;
+    let floor: Vec<(DVec2, f64, Kind)> = (0..n_floor)
+        .map(|k| {
+            (
+                DVec2::new((k as f64 + 0.5) * floor_pitch, 0.0),
+                0.5,
+                Kind::Floor,
+            )
+        })
+        .collect();
+    let mut grains = Grains::new(&free, &floor);
+    for v in grains.vel.iter_mut().take(n_free) {
+        *v = 0.1 * DVec2::new(2.0 * rng.gen::<f64>() - 1.0, 2.0 * rng.gen::<f64>() - 1.0);
+    }
+    grains
+}
+
+/// Surface height, bulk density and packing fraction of a settled system.
+fn measure(sys: &System, steps: u64) -> PackingStats {
+    let g = &sys.grains;
+    let surface = surface_height(g, sys.domain.width);
+    let (lo, hi) = (2.0, surface - 2.0);
+    let mut mass = 0.0;
+    let mut area = 0.0;
+    for k in 0..g.n_free {
+        let y = g.pos[k].y;
+        if y >= lo && y < hi {
+            mass += g.mass[k];
+            area += std::f64::consts::PI * g.radius[k] * g.radius[k];
+        }
+    }
+    let band = sys.domain.width * (hi - lo).max(1e-9);
+    PackingStats {
+        packing_fraction: area / band,
+        bulk_density: mass / band,
+        surface_height: surface,
+        settle_time: sys.time,
+        settle_steps: steps,
+        ke_per_grain: g.kinetic_energy() / g.n_free.max(1) as f64,
+    }
+}
+
+/// Free surface: the mean, over columns about one d wide, of the top y + R of the highest free
+/// grain whose centre lies in the column [d].
+pub fn surface_height(g: &Grains, width: f64) -> f64 {
+    let bins = width.floor().max(1.0) as usize;
+    let bin_w = width / bins as f64;
+    let mut top = vec![f64::NEG_INFINITY; bins];
+    for k in 0..g.n_free {
+        let b = ((g.pos[k].x / bin_w) as usize).min(bins - 1);
+        top[b] = top[b].max(g.pos[k].y + g.radius[k]);
+    }
+    let filled: Vec<f64> = top.into_iter().filter(|t| t.is_finite()).collect();
+    filled.iter().sum::<f64>() / filled.len().max(1) as f64
+}
+
+const MAGIC: &[u8; 8] = b"DEMPACK\0";
+/// Version of the byte format written by [`Packing::to_bytes`].
+pub const FORMAT_VERSION: u32 = 1;
+
+/// FNV-1a 64-bit hash, the checksum of the byte format.
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+impl Packing {
+    /// Serialises the packing: magic, format version, parameters (JSON), grains (x, y, vx, vy,
+    /// spin, radius as little-endian f64, kind as u8), contact history, statistics, checksum.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut b = Vec::with_capacity(64 + self.grains.len() * 49 + self.history.len() * 16);
+        b.extend_from_slice(MAGIC);
+        b.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        let params = serde_json::to_vec(&self.params).unwrap_or_default();
+        b.extend_from_slice(&(params.len() as u32).to_le_bytes());
+        b.extend_from_slice(&params);
+        b.extend_from_slice(&self.width.to_le_bytes());
+        let g = &self.grains;
+        b.extend_from_slice(&(g.len() as u32).to_le_bytes());
+        b.extend_from_slice(&(g.n_free as u32).to_le_bytes());
+        for k in 0..g.len() {
+            for v in [
+                g.pos[k].x,
+                g.pos[k].y,
+                g.vel[k].x,
+                g.vel[k].y,
+                g.spin[k],
+                g.radius[k],
+            ] {
+                b.extend_from_slice(&v.to_le_bytes());
+            }
+            b.push(g.kind[k] as u8);
+        }
+        b.extend_from_slice(&(self.history.len() as u32).to_le_bytes());
+        for &(i, j, s) in &self.history {
+            b.extend_from_slice(&i.to_le_bytes());
+            b.extend_from_slice(&j.to_le_bytes());
+            b.extend_from_slice(&s.to_le_bytes());
+        }
+        let st = &self.stats;
+        for v in [
+            st.packing_fraction,
+            st.bulk_density,
+            st.surface_height,
+            st.settle_time,
+            st.ke_per_grain,
+        ] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.extend_from_slice(&st.settle_steps.to_le_bytes());
+        let sum = fnv1a(&b);
+        b.extend_from_slice(&sum.to_le_bytes());
+        b
+    }
+
+    /// Reads bytes written by [`Packing::to_bytes`], checking magic, version and checksum.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Packing, PackingFormatError> {
+        use PackingFormatError as E;
+        if bytes.len() < 8 + 4 + 8 || &bytes[..8] != MAGIC {
+            return Err(E::BadMagic);
+        }
+        let body = &bytes[..bytes.len() - 8];
+        let stored = u64::from_le_bytes(
+            bytes[bytes.len() - 8..]
+                .try_into()
+                .map_err(|_| E::BadMagic)?,
+        );
+        let mut r = Reader { b: body, at: 8 };
+        let version = r.u32()?;
+        if version != FORMAT_VERSION {
+            return Err(E::UnsupportedVersion {
+                found: version,
+                supported: FORMAT_VERSION,
+            });
+        }
+        let computed = fnv1a(body);
+        if computed != stored {
+            return Err(E::Checksum { stored, computed });
+        }
+        let plen = r.u32()? as usize;
+        let params: PackingParams = serde_json::from_slice(r.take(plen)?)
+            .map_err(|e| E::Corrupt(format!("parameters: {e}")))?;
+        let width = r.f64()?;
+        let n = r.u32()? as usize;
+        let n_free = r.u32()? as usize;
+        if n_free > n || n > body.len() / 49 {
+            return Err(E::Corrupt(format!("grain counts {n_free} / {n}")));
+        }
+        let mut free = Vec::with_capacity(n_free);
+        let mut fixed = Vec::new();
+        let mut kin = Vec::with_capacity(n);
+        for k in 0..n {
+            let (x, y, vx, vy, w, rad) =
+                (r.f64()?, r.f64()?, r.f64()?, r.f64()?, r.f64()?, r.f64()?);
+            let kind = match r.u8()? {
+                0 => Kind::Free,
+                1 => Kind::Floor,
+                2 => Kind::Plate,
+                other => return Err(E::Corrupt(format!("grain {k} has kind {other}"))),
+            };
+            if (kind == Kind::Free) != (k < n_free) {
+                return Err(E::Corrupt(format!("grain {k} out of order")));
+            }
+            if !(rad > 0.0 && x.is_finite() && y.is_finite()) {
+                return Err(E::Corrupt(format!("grain {k} has bad geometry")));
+            }
+            if kind == Kind::Free {
+                free.push((DVec2::new(x, y), rad));
+            } else {
+                fixed.push((DVec2::new(x, y), rad, kind));
+            }
+            kin.push((DVec2::new(vx, vy), w));
+        }
+        let mut grains = Grains::new(&free, &fixed);
+        for (k, (v, w)) in kin.into_iter().enumerate() {
+            grains.vel[k] = v;
+            grains.spin[k] = w;
+        }
+        let nh = r.u32()? as usize;
+        if nh > body.len() / 16 {
+            return Err(E::Corrupt(format!("history length {nh}")));
+        }
+        let mut history = Vec::with_capacity(nh);
+        for _ in 0..nh {
+            let (i, j, s) = (r.u32()?, r.u32()?, r.f64()?);
+            if i as usize >= n || j as usize >= n || i >= j {
+                return Err(E::Corrupt(format!("history pair ({i}, {j})")));
+            }
+            history.push((i, j, s));
+        }
+        let stats = PackingStats {
+            packing_fraction: r.f64()?,
+            bulk_density: r.f64()?,
+            surface_height: r.f64()?,
+            settle_time: r.f64()?,
+            ke_per_grain: r.f64()?,
+            settle_steps: r.u64()?,
+        };
+        if r.at != body.len() {
+            return Err(E::Corrupt("trailing bytes".into()));
+        }
+        Ok(Packing {
+            params,
+            width,
+            grains,
+            history,
+            stats,
+        })
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    at: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], PackingFormatError> {
+        if self.at + n > self.b.len() {
+            return Err(PackingFormatError::Corrupt("unexpected end".into()));
+        }
+        let s = &self.b[self.at..self.at + n];
+        self.at += n;
+        Ok(s)
+    }
+    fn u8(&mut self) -> Result<u8, PackingFormatError> {
+        Ok(self.take(1)?[0])
+    }
+    fn u32(&mut self) -> Result<u32, PackingFormatError> {
+        let mut a = [0u8; 4];
+        a.copy_from_slice(self.take(4)?);
+        Ok(u32::from_le_bytes(a))
+    }
+    fn u64(&mut self) -> Result<u64, PackingFormatError> {
+        let mut a = [0u8; 8];
+        a.copy_from_slice(self.take(8)?);
+        Ok(u64::from_le_bytes(a))
+    }
+    fn f64(&mut self) -> Result<f64, PackingFormatError> {
+        Ok(f64::from_bits(self.u64()?))
+    }
+}

@@ -1,0 +1,387 @@
+//! The scene: every parameter of one uplift test, with the paper's defaults, in reduced units.
+//!
+//! A scene is what a user writes (JSON) and what the service stores. It is validated once
+//! ([`Scene::validate`]) before anything runs; every rule names the field and the range it
+//! allows. Unknown fields are rejected by serde (`deny_unknown_fields`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::contact::ContactLaw;
+use crate::error::SceneError;
+
+/// One dynamic uplift test, in the reduced units of the crate (m, d, g; time in t_g).
+///
+/// Every field has the paper's value as its default, so `{}` is the paper's reference scene
+/// (B = 10 d, H/B = 1, E = 1e4 mg/d^2, e_r = 0.5, mu = 0.5, v_inf = 1, tau = 1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scene {
+    /// Plate width B [d]. Default 10.
+    pub plate_width: f64,
+    /// Embedment ratio H/B [-]: the plate's centre line sits H below the free surface. Default 1.
+    pub depth_ratio: f64,
+    /// Domain width ratio L/B [-]; the domain is periodic in x with width L. Default 8.
+    pub width_ratio: f64,
+    /// Clearance between the fixed floor and the plate, in units of B [-]. Default 1
+    /// (the paper's "at least B above the floor").
+    pub clearance_ratio: f64,
+    /// Young's modulus E [mg/d^2]; the normal stiffness is k_n = E d. Default 1e4.
+    pub youngs_modulus: f64,
+    /// Coefficient of restitution e_r of a binary collision [-], in (0, 1]. Default 0.5.
+    pub restitution: f64,
+    /// Coulomb friction coefficient mu [-]. Default 0.5.
+    pub friction: f64,
+    /// Polydispersity p [-]: diameters uniform by number in [(1-p) d, (1+p) d]. Default 0.3.
+    pub polydispersity: f64,
+    /// Final uplift velocity v_inf [sqrt(g d)] of v(t) = v_inf (1 - exp(-t/tau)). Default 1.
+    /// Zero holds the plate still (then `stop_time` is required).
+    pub v_inf: f64,
+    /// Acceleration time tau [t_g] of the prescribed velocity. Default 1.
+    pub tau: f64,
+    /// Time step as a fraction of the shortest time scale min(t_c, tau, t_p) [-]. Default 1/20.
+    pub dt_fraction: f64,
+    /// Seed of the packing realisation [-]. Default 1.
+    pub seed: u64,
+    /// Plate displacement delta_y at which the test ends [d]. Default 8 (F_post needs 8).
+    pub stop_displacement: f64,
+    /// Optional time at which the test ends even if `stop_displacement` is not reached [t_g].
+    pub stop_time: Option<f64>,
+    /// Interval between two samples of the F(t), delta_y(t) series [t_g]. `None` (default)
+    /// samples about 1,000 points over the test; `0` records no series.
+    pub sample_interval: Option<f64>,
+}
+
+impl Default for Scene {
+    fn default() -> Self {
+        Scene {
+            plate_width: 10.0,
+            depth_ratio: 1.0,
+            width_ratio: 8.0,
+            clearance_ratio: 1.0,
+            youngs_modulus: 1e4,
+            restitution: 0.5,
+            friction: 0.5,
+            polydispersity: 0.3,
+            v_inf: 1.0,
+            tau: 1.0,
+            dt_fraction: 0.05,
+            seed: 1,
+            stop_displacement: 8.0,
+            stop_time: None,
+            sample_interval: None,
+        }
+    }
+}
+
+/// Caps that keep a scene from asking for absurd work; the service may set its own.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Limits {
+    /// Most grains a scene may need (estimated before the packing is built) [-].
+    pub max_grains: usize,
+    /// Most time steps an uplift test may need [-].
+    pub max_steps: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_grains: 2_000_000,
+            max_steps: 200_000_000,
+        }
+    }
+}
+
+/// The largest `dt_fraction` accepted: beyond it the explicit integrator of this contact law
+/// is not stable for the stiffest (smallest) pairs (see `docs` and the stability tests).
+pub const MAX_DT_FRACTION: f64 = 0.25;
+
+/// The parameters a settled packing depends on: geometry, material and seed, not the motion.
+///
+/// One packing serves every uplift test that shares these (v_inf, tau, dt_fraction and the
+/// stop rules do not enter).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PackingParams {
+    /// Plate width B [d].
+    pub plate_width: f64,
+    /// Embedment ratio H/B [-].
+    pub depth_ratio: f64,
+    /// Domain width ratio L/B [-].
+    pub width_ratio: f64,
+    /// Floor-to-plate clearance in units of B [-].
+    pub clearance_ratio: f64,
+    /// Young's modulus E [mg/d^2].
+    pub youngs_modulus: f64,
+    /// Restitution e_r [-].
+    pub restitution: f64,
+    /// Friction mu [-].
+    pub friction: f64,
+    /// Polydispersity p [-].
+    pub polydispersity: f64,
+    /// Realisation seed [-].
+    pub seed: u64,
+}
+
+impl PackingParams {
+    /// Domain width L = (L/B) B [d].
+    pub fn domain_width(&self) -> f64 {
+        self.width_ratio * self.plate_width
+    }
+    /// Plate depth H = (H/B) B [d].
+    pub fn plate_depth(&self) -> f64 {
+        self.depth_ratio * self.plate_width
+    }
+    /// Height of the free surface the preparation aims for, above the floor's centre line [d]:
+    /// clearance + H, plus one diameter of margin so that the clearance is at least what was
+    /// asked for despite the spread of the settled height.
+    pub fn target_surface_height(&self) -> f64 {
+        self.clearance_ratio * self.plate_width + self.plate_depth() + 1.5
+    }
+    /// Mean disk area for diameters uniform in [1-p, 1+p]: (pi/4) E[D^2] = (pi/4)(1 + p^2/3) [d^2].
+    pub fn mean_grain_area(&self) -> f64 {
+        std::f64::consts::FRAC_PI_4 * (1.0 + self.polydispersity * self.polydispersity / 3.0)
+    }
+    /// Number of free grains needed to fill L x (target height) at packing fraction 0.82 [-].
+    pub fn free_grain_count(&self) -> usize {
+        let area = self.domain_width() * (self.target_surface_height() - 0.5);
+        (0.82 * area / self.mean_grain_area()).ceil() as usize
+    }
+    /// The contact law of this material.
+    pub fn contact_law(&self) -> ContactLaw {
+        ContactLaw::new(self.youngs_modulus, self.restitution, self.friction)
+    }
+}
+
+/// What a scene will cost, known before it runs.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    /// Grains in the domain, free and fixed [-].
+    pub grains: usize,
+    /// Time steps of the uplift test [-].
+    pub steps: u64,
+    /// Time step dt [t_g].
+    pub dt: f64,
+    /// Simulated duration of the uplift test [t_g].
+    pub duration: f64,
+}
+
+impl Scene {
+    /// The packing parameters of this scene.
+    pub fn packing_params(&self) -> PackingParams {
+        PackingParams {
+            plate_width: self.plate_width,
+            depth_ratio: self.depth_ratio,
+            width_ratio: self.width_ratio,
+            clearance_ratio: self.clearance_ratio,
+            youngs_modulus: self.youngs_modulus,
+            restitution: self.restitution,
+            friction: self.friction,
+            polydispersity: self.polydispersity,
+            seed: self.seed,
+        }
+    }
+
+    /// Collision time t_c = sqrt(m / (E d)) [t_g].
+    pub fn collision_time(&self) -> f64 {
+        (1.0 / self.youngs_modulus).sqrt()
+    }
+
+    /// Plate displacement time t_p = d / v_inf [t_g] (infinite when v_inf = 0).
+    pub fn displacement_time(&self) -> f64 {
+        1.0 / self.v_inf
+    }
+
+    /// Time step dt = dt_fraction * min(t_c, tau, t_p) [t_g].
+    pub fn time_step(&self) -> f64 {
+        self.dt_fraction
+            * self
+                .collision_time()
+                .min(self.tau)
+                .min(self.displacement_time())
+    }
+
+    /// Elastic wave time to the surface t_w = (H/d) t_c [t_g].
+    pub fn wave_time(&self) -> f64 {
+        self.depth_ratio * self.plate_width * self.collision_time()
+    }
+
+    /// Duration of the test [t_g]: the time at which delta_y(t) = stop_displacement, or
+    /// `stop_time` if that comes first.
+    pub fn duration(&self) -> f64 {
+        let by_displacement = if self.v_inf > 0.0 {
+            crate::uplift::PlateMotion::new(self.v_inf, self.tau).time_at(self.stop_displacement)
+        } else {
+            f64::INFINITY
+        };
+        match self.stop_time {
+            Some(t) => by_displacement.min(t),
+            None => by_displacement,
+        }
+    }
+
+    /// Grains and steps this scene needs, estimated without building anything.
+    pub fn estimate(&self) -> Estimate {
+        let p = self.packing_params();
+        let floor = p.domain_width().round().max(1.0) as usize;
+        let dt = self.time_step();
+        let duration = self.duration();
+        let steps = (duration / dt).ceil();
+        Estimate {
+            grains: p.free_grain_count() + floor,
+            steps: if steps.is_finite() {
+                steps as u64
+            } else {
+                u64::MAX
+            },
+            dt,
+            duration,
+        }
+    }
+
+    /// Checks every field against its allowed range, then the cost against `limits`.
+    ///
+    /// Returns the first violation; its `field` is the scene field's JSON name.
+    pub fn validate(&self, limits: &Limits) -> Result<(), SceneError> {
+        use crate::error::SceneError as E;
+        fn range(field: &'static str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), E> {
+            if !v.is_finite() {
+                return Err(E::NotFinite { field, value: v });
+            }
+            if v < lo || v > hi {
+                return Err(E::OutOfRange {
+                    field,
+                    value: v,
+                    allowed: allowed.to_string(),
+                });
+            }
+            Ok(())
+        }
+        fn positive(field: &'static str, v: f64, hi: f64) -> Result<(), E> {
+            if !v.is_finite() {
+                return Err(E::NotFinite { field, value: v });
+            }
+            if v <= 0.0 || v > hi {
+                return Err(E::OutOfRange {
+                    field,
+                    value: v,
+                    allowed: format!("(0, {hi}]"),
+                });
+            }
+            Ok(())
+        }
+        range("plate_width", self.plate_width, 2.0, 1000.0, "[2, 1000] d")?;
+        positive("depth_ratio", self.depth_ratio, 100.0)?;
+        if self.depth_ratio * self.plate_width < 2.0 {
+            return Err(E::OutOfRange {
+                field: "depth_ratio",
+                value: self.depth_ratio,
+                allowed: "H = depth_ratio * plate_width >= 2 d".into(),
+            });
+        }
+        range("width_ratio", self.width_ratio, 1.5, 100.0, "[1.5, 100]")?;
+        if self.width_ratio * self.plate_width < 12.0 {
+            return Err(E::OutOfRange {
+                field: "width_ratio",
+                value: self.width_ratio,
+                allowed: "L = width_ratio * plate_width >= 12 d".into(),
+            });
+        }
+        range(
+            "clearance_ratio",
+            self.clearance_ratio,
+            0.1,
+            100.0,
+            "[0.1, 100]",
+        )?;
+        range(
+            "youngs_modulus",
+            self.youngs_modulus,
+            1e2,
+            1e8,
+            "[1e2, 1e8] mg/d^2",
+        )?;
+        positive("restitution", self.restitution, 1.0)?;
+        if self.restitution < crate::contact::MIN_RESTITUTION {
+            return Err(E::OutOfRange {
+                field: "restitution",
+                value: self.restitution,
+                allowed: format!(
+                    "[{}, 1]: lower values need an overdamped contact",
+                    crate::contact::MIN_RESTITUTION
+                ),
+            });
+        }
+        range("friction", self.friction, 0.0, 10.0, "[0, 10]")?;
+        if !self.polydispersity.is_finite() {
+            return Err(E::NotFinite {
+                field: "polydispersity",
+                value: self.polydispersity,
+            });
+        }
+        if !(0.0..0.9).contains(&self.polydispersity) {
+            return Err(E::OutOfRange {
+                field: "polydispersity",
+                value: self.polydispersity,
+                allowed: "[0, 0.9]".into(),
+            });
+        }
+        range("v_inf", self.v_inf, 0.0, 100.0, "[0, 100] sqrt(g d)")?;
+        positive("tau", self.tau, 1e4)?;
+        if !self.dt_fraction.is_finite() {
+            return Err(E::NotFinite {
+                field: "dt_fraction",
+                value: self.dt_fraction,
+            });
+        }
+        if self.dt_fraction <= 0.0 || self.dt_fraction > MAX_DT_FRACTION {
+            return Err(E::OutOfRange {
+                field: "dt_fraction",
+                value: self.dt_fraction,
+                allowed: format!(
+                    "(0, {MAX_DT_FRACTION}]: beyond {MAX_DT_FRACTION} the explicit integrator is unstable for this contact law"
+                ),
+            });
+        }
+        positive("stop_displacement", self.stop_displacement, 1e4)?;
+        if let Some(t) = self.stop_time {
+            positive("stop_time", t, 1e6)?;
+        } else if self.v_inf == 0.0 {
+            return Err(E::Missing {
+                field: "stop_time",
+                why: "v_inf = 0 never reaches stop_displacement",
+            });
+        }
+        if let Some(s) = self.sample_interval {
+            range("sample_interval", s, 0.0, 1e6, "[0, 1e6] t_g")?;
+            if s > 0.0 && self.duration() / s > 1e7 {
+                return Err(E::OutOfRange {
+                    field: "sample_interval",
+                    value: s,
+                    allowed: "at most 1e7 samples per test".into(),
+                });
+            }
+        }
+        let est = self.estimate();
+        if est.grains > limits.max_grains {
+            return Err(E::TooLarge {
+                field: "plate_width",
+                what: "grains",
+                needed: est.grains as f64,
+                limit: limits.max_grains as f64,
+            });
+        }
+        if est.steps > limits.max_steps {
+            return Err(E::TooLarge {
+                field: if self.stop_time.is_some() {
+                    "stop_time"
+                } else {
+                    "stop_displacement"
+                },
+                what: "time steps",
+                needed: est.steps as f64,
+                limit: limits.max_steps as f64,
+            });
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,397 @@
+//! The dynamic uplift test: tag the plate in a settled packing, pull it up with the prescribed
+//! velocity, and measure the drag F(t), its maximum F0, t_peak and F_post.
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::analysis;
+use crate::control::Control;
+use crate::error::DemError;
+use crate::grains::{Grains, Kind};
+use crate::health::LedgerReport;
+use crate::neighbours::Domain;
+use crate::packing::Packing;
+use crate::scene::Scene;
+use crate::system::{PlateState, System};
+
+/// Prescribed plate motion (Eq. Vinfi): v(t) = v_inf (1 - e^{-t/tau}),
+/// delta_y(t) = v_inf (t - tau (1 - e^{-t/tau})).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlateMotion {
+    /// Final velocity v_inf [sqrt(g d)].
+    pub v_inf: f64,
+    /// Acceleration time tau [t_g].
+    pub tau: f64,
+}
+
+impl PlateMotion {
+    /// The motion of final velocity `v_inf` [sqrt(g d)] and acceleration time `tau` [t_g].
+    pub fn new(v_inf: f64, tau: f64) -> Self {
+        PlateMotion { v_inf, tau }
+    }
+    /// Velocity v(t) [sqrt(g d)].
+    pub fn velocity(&self, t: f64) -> f64 {
+        self.v_inf * (-(-t / self.tau).exp_m1())
+    }
+    /// Acceleration a(t) = (v_inf / tau) e^{-t/tau} [g].
+    pub fn acceleration(&self, t: f64) -> f64 {
+        self.v_inf / self.tau * (-t / self.tau).exp()
+    }
+    /// Displacement delta_y(t) = v_inf (t - tau (1 - e^{-t/tau})) [d], written with expm1 so
+    /// that it stays exact for t << tau.
+    pub fn displacement(&self, t: f64) -> f64 {
+        self.v_inf * (t + self.tau * (-t / self.tau).exp_m1())
+    }
+    /// State at time t.
+    pub fn state(&self, t: f64) -> PlateState {
+        PlateState {
+            displacement: self.displacement(t),
+            velocity: self.velocity(t),
+        }
+    }
+    /// Time at which delta_y reaches `target` [t_g] (bisection on the monotone displacement).
+    pub fn time_at(&self, target: f64) -> f64 {
+        if self.v_inf <= 0.0 {
+            return f64::INFINITY;
+        }
+        // delta_y(t) >= v_inf (t - tau), so t = target / v_inf + tau is an upper bound.
+        let (mut lo, mut hi) = (0.0, target / self.v_inf + self.tau);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if self.displacement(mid) < target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        hi
+    }
+}
+
+/// The plate cut out of a packing.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlateGeometry {
+    /// Number of plate grains [-].
+    pub grains: usize,
+    /// Achieved width B: from the leftmost to the rightmost edge of the plate grains [d].
+    pub width: f64,
+    /// Achieved depth H: free surface minus the mean height of the plate grain centres [d].
+    pub depth: f64,
+    /// Height of the plate centre line above the floor's centre line [d].
+    pub height: f64,
+    /// Total mass of the plate grains [m] (its weight is this times g).
+    pub mass: f64,
+}
+
+/// A sample of the time series.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Time [t_g].
+    pub t: f64,
+    /// Plate displacement delta_y [d].
+    pub delta_y: f64,
+    /// Drag F, positive downward [mg].
+    pub f: f64,
+}
+
+/// The series F(t), delta_y(t), stored as columns.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Series {
+    /// Times [t_g].
+    pub t: Vec<f64>,
+    /// Plate displacements [d].
+    pub delta_y: Vec<f64>,
+    /// Drag forces, positive downward [mg].
+    pub f: Vec<f64>,
+}
+
+impl Series {
+    fn push(&mut self, s: Sample) {
+        self.t.push(s.t);
+        self.delta_y.push(s.delta_y);
+        self.f.push(s.f);
+    }
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.t.len()
+    }
+    /// Whether there is no sample.
+    pub fn is_empty(&self) -> bool {
+        self.t.is_empty()
+    }
+}
+
+/// Everything one uplift test measures. Units: forces [mg], masses [m], times [t_g], lengths [d].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct UpliftResult {
+    /// Maximum drag F0 over the test [mg].
+    pub f0: f64,
+    /// Time of the maximum t_peak [t_g].
+    pub t_peak: f64,
+    /// Plate displacement at the maximum [d].
+    pub delta_y_peak: f64,
+    /// F_post = (1/4d) integral of F d(delta_y) from 4 d to 8 d [mg]; null when the test
+    /// stopped before delta_y = 8 d.
+    pub f_post: Option<f64>,
+    /// Quasi-static capacity F_s = N_gamma M_h g [mg].
+    pub f_s: f64,
+    /// Hydrostatic mass M_h = rho B H d, from the measured density and achieved B, H [m].
+    pub m_h: f64,
+    /// N_gamma = 1 + (H/B) tan 15 deg [-].
+    pub n_gamma: f64,
+    /// Elastic wave time t_w = (H/d) t_c [t_g], with the achieved H.
+    pub t_w: f64,
+    /// Bulk density of the packing [m/d^3].
+    pub rho: f64,
+    /// The plate as cut out of the packing.
+    pub plate: PlateGeometry,
+    /// Drag at t = 0, which balances the plate weight: about -M_plate g [mg].
+    pub f_initial: f64,
+    /// Time steps taken [-].
+    pub steps: u64,
+    /// Time step [t_g].
+    pub dt: f64,
+    /// Grains in the system, free and prescribed [-].
+    pub grains: usize,
+    /// Verlet list builds [-].
+    pub list_builds: u64,
+    /// Largest overlap over the test, as a fraction of the smaller diameter [-].
+    pub max_overlap: f64,
+    /// Energy ledger at the end.
+    pub ledger: LedgerReport,
+    /// Wall time of the test, packing excluded [s].
+    pub wall_s: f64,
+    /// Samples of F and delta_y.
+    pub series: Series,
+}
+
+/// Cuts the plate out of a packing: the free grains whose centres lie in the band one d thick
+/// at depth H below the measured surface, with |x - L/2| <= B/2. Returns the grains reordered
+/// (free first, then floor and plate), the index map old -> new, and the plate geometry.
+pub fn tag_plate(
+    packing: &Packing,
+    scene: &Scene,
+) -> Result<(Grains, Vec<u32>, PlateGeometry), DemError> {
+    let g = &packing.grains;
+    let surface = packing.stats.surface_height;
+    let depth = scene.depth_ratio * scene.plate_width;
+    let y_plate = surface - depth;
+    let centre = 0.5 * packing.width;
+    let half = 0.5 * scene.plate_width;
+    let in_plate = |k: usize| {
+        g.kind[k] == Kind::Free
+            && (g.pos[k].y - y_plate).abs() <= 0.5
+            && (g.pos[k].x - centre).abs() <= half
+    };
+    let mut free = Vec::new();
+    let mut fixed = Vec::new();
+    let mut order_free = Vec::new();
+    let mut order_fixed = Vec::new();
+    for k in 0..g.len() {
+        if in_plate(k) {
+            fixed.push((g.pos[k], g.radius[k], Kind::Plate));
+            order_fixed.push(k);
+        } else if g.kind[k] == Kind::Free {
+            free.push((g.pos[k], g.radius[k]));
+            order_free.push(k);
+        } else {
+            fixed.push((g.pos[k], g.radius[k], g.kind[k]));
+            order_fixed.push(k);
+        }
+    }
+    let plate_idx: Vec<usize> = (0..fixed.len())
+        .filter(|&k| fixed[k].2 == Kind::Plate)
+        .collect();
+    if plate_idx.is_empty() {
+        return Err(DemError::EmptyPlate {
+            plate_width: scene.plate_width,
+            depth,
+        });
+    }
+    let mut grains = Grains::new(&free, &fixed);
+    let mut map = vec![0u32; g.len()];
+    for (new, &old) in order_free.iter().chain(order_fixed.iter()).enumerate() {
+        map[old] = new as u32;
+        if new < grains.n_free {
+            grains.vel[new] = g.vel[old];
+            grains.spin[new] = g.spin[old];
+        }
+    }
+    let left = plate_idx
+        .iter()
+        .map(|&k| fixed[k].0.x - fixed[k].1)
+        .fold(f64::INFINITY, f64::min);
+    let right = plate_idx
+        .iter()
+        .map(|&k| fixed[k].0.x + fixed[k].1)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mean_y = plate_idx.iter().map(|&k| fixed[k].0.y).sum::<f64>() / plate_idx.len() as f64;
+    let mass = plate_idx
+        .iter()
+        .map(|&k| crate::grains::disk_mass(fixed[k].1))
+        .sum();
+    let geom = PlateGeometry {
+        grains: plate_idx.len(),
+        width: right - left,
+        depth: surface - mean_y,
+        height: mean_y,
+        mass,
+    };
+    Ok((grains, map, geom))
+}
+
+/// Checks that a packing was prepared for this scene's geometry, material and seed.
+fn check_packing(packing: &Packing, scene: &Scene) -> Result<(), DemError> {
+    let want = scene.packing_params();
+    let have = &packing.params;
+    let fields: [(&'static str, f64, f64); 8] = [
+        ("plate_width", have.plate_width, want.plate_width),
+        ("depth_ratio", have.depth_ratio, want.depth_ratio),
+        ("width_ratio", have.width_ratio, want.width_ratio),
+        (
+            "clearance_ratio",
+            have.clearance_ratio,
+            want.clearance_ratio,
+        ),
+        ("youngs_modulus", have.youngs_modulus, want.youngs_modulus),
+        ("restitution", have.restitution, want.restitution),
+        ("friction", have.friction, want.friction),
+        ("polydispersity", have.polydispersity, want.polydispersity),
+    ];
+    for (field, a, b) in fields {
+        if a != b {
+            return Err(DemError::PackingMismatch {
+                field,
+                packing: a.to_string(),
+                scene: b.to_string(),
+            });
+        }
+    }
+    if have.seed != want.seed {
+        return Err(DemError::PackingMismatch {
+            field: "seed",
+            packing: have.seed.to_string(),
+            scene: want.seed.to_string(),
+        });
+    }
+    Ok(())
+}
+
+/// Runs the uplift test of `scene` on its settled `packing`.
+///
+/// The scene must be valid ([`Scene::validate`]) and the packing prepared for it.
+pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResult, DemError> {
+    let started = Instant::now();
+    check_packing(packing, scene)?;
+    let (grains, map, plate) = tag_plate(packing, scene)?;
+    let history: Vec<(u32, u32, f64)> = packing
+        .history
+        .iter()
+        .map(|&(i, j, s)| {
+            let (a, b) = (map[i as usize], map[j as usize]);
+            // Swapping a pair flips both its normal and its tangent, so the slip rate, and
+            // with it the stored stretch, is the same for (i, j) and (j, i).
+            (a.min(b), a.max(b), s)
+        })
+        .collect();
+    let domain = Domain {
+        width: packing.width,
+        height: None,
+    };
+    let dt = scene.time_step();
+    let mut sys = System::with_history(
+        grains,
+        domain,
+        scene.packing_params().contact_law(),
+        dt,
+        1.0,
+        &history,
+    );
+    let motion = PlateMotion::new(scene.v_inf, scene.tau);
+    let duration = scene.duration();
+    let steps = (duration / dt).ceil() as u64;
+    // Escapes: nothing should fly higher than a ballistic grain launched at twice the plate's
+    // speed from the surface, plus the plate's travel and a generous margin.
+    sys.health.ceiling = packing.stats.surface_height
+        + scene.stop_displacement
+        + 2.0 * (2.0 * scene.v_inf).powi(2)
+        + 50.0;
+
+    let interval = match scene.sample_interval {
+        Some(s) => s,
+        None => duration / 1000.0,
+    };
+    let sample_every = if interval > 0.0 {
+        ((interval / dt).round() as u64).max(1)
+    } else {
+        u64::MAX
+    };
+    let mut series = Series::default();
+    let f_initial = sys.sums.plate_force;
+    let mut peak = Sample {
+        t: 0.0,
+        delta_y: 0.0,
+        f: f_initial,
+    };
+    if interval > 0.0 {
+        series.push(peak);
+    }
+    let mut post = analysis::WindowIntegral::new(4.0, 8.0);
+    let mut prev = peak;
+    let mut max_overlap = sys.sums.max_overlap;
+    let report_every = (steps / 100).max(1);
+    for n in 1..=steps {
+        let t = n as f64 * dt;
+        sys.advance(motion.state(t))?;
+        let s = Sample {
+            t,
+            delta_y: sys.plate_state().displacement,
+            f: sys.sums.plate_force,
+        };
+        if s.f > peak.f {
+            peak = s;
+        }
+        post.add(prev.delta_y, prev.f, s.delta_y, s.f);
+        prev = s;
+        max_overlap = max_overlap.max(sys.sums.max_overlap);
+        if n % sample_every == 0 || (n == steps && interval > 0.0) {
+            series.push(s);
+        }
+        if n % report_every == 0 {
+            if ctl.cancelled() {
+                return Err(DemError::Cancelled { step: n, time: t });
+            }
+            ctl.report(n as f64 / steps as f64);
+        }
+    }
+    let rho = packing.stats.bulk_density;
+    let m_h = analysis::hydrostatic_mass(rho, plate.width, plate.depth);
+    let n_gamma = analysis::n_gamma(plate.depth / plate.width);
+    let ledger = sys.ledger.report(sys.total_energy());
+    Ok(UpliftResult {
+        f0: peak.f,
+        t_peak: peak.t,
+        delta_y_peak: peak.delta_y,
+        f_post: if scene.stop_displacement >= 8.0 && prev.delta_y >= 8.0 - 1e-9 {
+            Some(post.mean())
+        } else {
+            None
+        },
+        f_s: n_gamma * m_h,
+        m_h,
+        n_gamma,
+        t_w: plate.depth * scene.collision_time(),
+        rho,
+        plate,
+        f_initial,
+        steps,
+        dt,
+        grains: sys.grains.len(),
+        list_builds: sys.pairs.builds,
+        max_overlap,
+        ledger,
+        wall_s: started.elapsed().as_secs_f64(),
+        series,
+    })
+}
