@@ -120,8 +120,10 @@ pub fn tangential_force(
     let trial = xi + slip_rate * dt;
     let cap = mu * f_n / k_t;
     let stretch = trial.clamp(-cap, cap);
-    // Energy of the spring lost when the stretch is cut back to the Coulomb cap.
-    let dissipated = 0.5 * k_t * (trial * trial - stretch * stretch);
+    // Energy lost when the stretch is cut back to the Coulomb cap: the work the grains did on
+    // the spring, trapezoidal as velocity Verlet applies forces, (xi + xi')/2 * (trial - xi)
+    // times k_t, minus the energy it stored, k_t (xi'^2 - xi^2)/2. Zero while sticking.
+    let dissipated = 0.5 * k_t * (xi + stretch) * (trial - stretch);
     (-k_t * stretch, stretch, dissipated)
 }
 

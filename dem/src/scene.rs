@@ -95,6 +95,10 @@ impl Default for Limits {
 /// is not stable for the stiffest (smallest) pairs (see `docs` and the stability tests).
 pub const MAX_DT_FRACTION: f64 = 0.25;
 
+/// The largest polydispersity accepted: the smallest pair, of diameters 1 - p, collides in
+/// t_c sqrt((1-p)^2 / 2), and dt is set from the mean grain's t_c.
+pub const MAX_POLYDISPERSITY: f64 = 0.6;
+
 /// The parameters a settled packing depends on: geometry, material and seed, not the motion.
 ///
 /// One packing serves every uplift test that shares these (v_inf, tau, dt_fraction and the
@@ -318,11 +322,13 @@ impl Scene {
                 value: self.polydispersity,
             });
         }
-        if !(0.0..0.9).contains(&self.polydispersity) {
+        if !(0.0..=MAX_POLYDISPERSITY).contains(&self.polydispersity) {
             return Err(E::OutOfRange {
                 field: "polydispersity",
                 value: self.polydispersity,
-                allowed: "[0, 0.9]".into(),
+                allowed: format!(
+                    "[0, {MAX_POLYDISPERSITY}]: smaller grains would collide faster than the time step resolves"
+                ),
             });
         }
         range("v_inf", self.v_inf, 0.0, 100.0, "[0, 100] sqrt(g d)")?;

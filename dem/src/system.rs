@@ -112,6 +112,8 @@ pub struct System {
     plate_state: PlateState,
     pair_forces: Vec<PairForce>,
     loads: Vec<Load>,
+    /// Half-step velocities and spins of the free grains during a step.
+    half: Vec<(DVec2, f64)>,
 }
 
 impl System {
@@ -142,6 +144,7 @@ impl System {
             },
             pair_forces: Vec::new(),
             loads: vec![Load::default(); n],
+            half: vec![(DVec2::ZERO, 0.0); n],
         };
         s.rebuild_pairs();
         s.evaluate_forces();
@@ -222,6 +225,24 @@ impl System {
             .collect()
     }
 
+    /// The contacts of the last force evaluation: (i, j, force on i [mg], branch vector from i
+    /// to j [d]), for stress measurements and force-network snapshots.
+    pub fn contact_forces(&self) -> Vec<(usize, usize, DVec2, DVec2)> {
+        self.pairs
+            .pairs
+            .iter()
+            .zip(&self.pair_forces)
+            .filter(|(_, f)| f.on_i != DVec2::ZERO)
+            .map(|(p, f)| {
+                let (i, j) = (p.i as usize, p.j as usize);
+                let branch = self
+                    .domain
+                    .separation(self.grains.pos[i], self.grains.pos[j]);
+                (i, j, f.on_i, branch)
+            })
+            .collect()
+    }
+
     /// Kinetic + gravitational + elastic energy [m g d].
     pub fn total_energy(&self) -> f64 {
         self.grains.kinetic_energy()
@@ -240,19 +261,37 @@ impl System {
     }
 
     /// Advances one step of velocity Verlet; the plate takes `plate` at the new time.
+    ///
+    /// Kick-drift-kick with a velocity predictor for the velocity-dependent forces:
+    ///   v_{n+1/2} = v_n + (dt/2) a_n,   x_{n+1} = x_n + dt v_{n+1/2},
+    ///   v~_{n+1}  = v_{n+1/2} + (dt/2) a_n        (predicted, used by dashpots and slip),
+    ///   a_{n+1}   = a(x_{n+1}, v~_{n+1}),          v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
+    /// Using v~_{n+1} rather than v_{n+1/2} in the dashpot removes the half-step lag that
+    /// otherwise biases the restitution by a few per cent at dt = t_c/20.
     pub fn advance(&mut self, plate: PlateState) -> Result<(), DemError> {
         let dt = self.dt;
-        self.kick(0.5 * dt);
-        // Drift.
-        let n_free = self.grains.n_free;
+        let h = 0.5 * dt;
+        let g = self.gravity;
         let domain = self.domain;
-        for g in 0..n_free {
-            let p = self.grains.pos[g] + self.grains.vel[g] * dt;
-            self.grains.pos[g] = domain.wrap(p);
+        let gr = &mut self.grains;
+        for k in 0..gr.n_free {
+            let load = self.loads[k];
+            let a = load.force * gr.inv_mass[k] - DVec2::new(0.0, g);
+            let alpha = load.torque * gr.inv_inertia[k];
+            let v_half = gr.vel[k] + a * h;
+            let w_half = gr.spin[k] + alpha * h;
+            self.half[k] = (v_half, w_half);
+            gr.pos[k] = domain.wrap(gr.pos[k] + v_half * dt);
+            gr.vel[k] = v_half + a * h;
+            gr.spin[k] = w_half + alpha * h;
         }
-        for &(g, y0) in &self.plate {
-            self.grains.pos[g].y = y0 + plate.displacement;
-            self.grains.vel[g] = DVec2::new(0.0, plate.velocity);
+        // The plate moves exactly as prescribed; its half-step velocity is its mean velocity
+        // over the step, so that stretches accumulate its true displacement.
+        let plate_half = (plate.displacement - self.plate_state.displacement) / dt;
+        for &(k, y0) in &self.plate {
+            gr.pos[k].y = y0 + plate.displacement;
+            gr.vel[k] = DVec2::new(0.0, plate.velocity);
+            self.half[k] = (DVec2::new(0.0, plate_half), 0.0);
         }
         self.plate_state = plate;
         self.time += dt;
@@ -260,26 +299,24 @@ impl System {
         if self.pairs.needs_rebuild(&self.grains, &self.domain) {
             self.rebuild_pairs();
         }
+        let previous_plate_force = self.sums.plate_force;
         self.evaluate_forces();
-        self.kick(0.5 * dt);
-        // Work done by the plate over this step: F v dt (F on the plate is downward, so the
-        // plate pushes the grains up with F).
-        self.ledger.work_plate += self.sums.plate_force * plate.velocity * dt;
-        self.ledger.dissipated_normal += self.sums.dissipated_normal;
-        self.ledger.dissipated_tangential += self.sums.dissipated_tangential;
-        self.check()
-    }
-
-    /// Half kick of the free grains: v += (F/m - g y) h, omega += (T/I) h.
-    fn kick(&mut self, h: f64) {
-        let g = self.gravity;
         let gr = &mut self.grains;
         for k in 0..gr.n_free {
             let load = self.loads[k];
             let a = load.force * gr.inv_mass[k] - DVec2::new(0.0, g);
-            gr.vel[k] += a * h;
-            gr.spin[k] += load.torque * gr.inv_inertia[k] * h;
+            let (v_half, w_half) = self.half[k];
+            gr.vel[k] = v_half + a * h;
+            gr.spin[k] = w_half + load.torque * gr.inv_inertia[k] * h;
         }
+        // Work done by the plate over this step, trapezoidal in its displacement (consistent
+        // with velocity Verlet): (F_n + F_{n+1}) / 2 * (delta_{n+1} - delta_n). F on the plate is
+        // downward, so the plate pushes the grains up with F.
+        self.ledger.work_plate +=
+            0.5 * (previous_plate_force + self.sums.plate_force) * (plate_half * dt);
+        self.ledger.dissipated_normal += self.sums.dissipated_normal;
+        self.ledger.dissipated_tangential += self.sums.dissipated_tangential;
+        self.check()
     }
 
     /// Evaluates every pair force and gathers the load of each free grain.
@@ -290,11 +327,12 @@ impl System {
         let domain = self.domain;
         let law = self.law;
         let dt = self.dt;
+        let half = &self.half;
         let chunk_sums = par::map_chunks2(
             &mut self.pairs.pairs,
             &mut self.pair_forces,
             PAIR_CHUNK,
-            |_, pairs, out| pair_chunk(grains, &domain, &law, dt, pairs, out),
+            |_, pairs, out| pair_chunk(grains, half, &domain, &law, dt, pairs, out),
         );
         self.sums = chunk_sums
             .into_iter()
@@ -387,8 +425,13 @@ impl System {
 }
 
 /// The force loop over one chunk of pairs: contact detection, the contact law, history update.
+///
+/// The dashpot uses the predicted velocities at the new time (`grains.vel`); the tangential
+/// stretch accumulates the relative tangential displacement over the step, i.e. the half-step
+/// velocities (`half`) times dt, as positions do.
 fn pair_chunk(
     grains: &Grains,
+    half: &[(DVec2, f64)],
     domain: &Domain,
     law: &ContactLaw,
     dt: f64,
@@ -415,9 +458,9 @@ fn pair_chunk(
         let n = d / dist;
         let overlap = rsum - dist;
         let t = DVec2::new(-n.y, n.x);
-        let vrel = grains.vel[i] - grains.vel[j];
-        let approach = vrel.dot(n);
-        let slip = vrel.dot(t) + grains.spin[i] * ri + grains.spin[j] * rj;
+        let approach = (grains.vel[i] - grains.vel[j]).dot(n);
+        let ((vi, wi), (vj, wj)) = (half[i], half[j]);
+        let slip = (vi - vj).dot(t) + wi * ri + wj * rj;
         let f_n = normal_force(law.k_n, pair.gamma_n, overlap, approach);
         let (f_t, stretch, slid) = tangential_force(law.k_t, law.mu, f_n, pair.stretch, slip, dt);
         pair.stretch = stretch;

@@ -1,0 +1,98 @@
+//! The settled packing: density, hydrostatic stress, and its byte format.
+
+use dem::error::PackingFormatError;
+use dem::neighbours::Domain;
+use dem::system::System;
+use dem::Packing;
+
+use crate::fixtures::{packing_for, scene};
+
+#[test]
+fn settled_packing_is_dense_and_at_rest() {
+    let p = packing_for(&scene(serde_json::json!({})));
+    let st = p.stats;
+    assert!(
+        (0.78..=0.86).contains(&st.packing_fraction),
+        "packing fraction {}",
+        st.packing_fraction
+    );
+    // rho = phi * (grain mass per grain area) = phi * 4 / pi [m/d^3].
+    let rho_expected = st.packing_fraction * 4.0 / std::f64::consts::PI;
+    assert!((st.bulk_density - rho_expected).abs() < 0.02 * rho_expected);
+    assert!(
+        st.ke_per_grain < 1e-6,
+        "kinetic energy per grain {}",
+        st.ke_per_grain
+    );
+    // The plate at H = 10 d below the surface must keep B = 10 d of clearance from the floor.
+    let h = p.params.plate_depth();
+    let clearance = st.surface_height - h;
+    assert!(clearance >= 10.0, "clearance {clearance} below B");
+}
+
+#[test]
+fn vertical_stress_is_hydrostatic() {
+    // Love-Weber stress in horizontal bands: sigma_yy = -(1/A) sum f_i,y l_y over the contacts
+    // whose midpoint lies in the band; compare with rho g z at the band's depth z.
+    let p = packing_for(&scene(serde_json::json!({})));
+    let domain = Domain {
+        width: p.width,
+        height: None,
+    };
+    let law = p.params.contact_law();
+    let sys = System::with_history(p.grains.clone(), domain, law, 5e-4, 1.0, &p.history);
+    let surface = p.stats.surface_height;
+    let rho = p.stats.bulk_density;
+    let band = 3.0;
+    let mut y = 4.0;
+    let mut checked = 0;
+    while y + band < surface - 3.0 {
+        let mut sum = 0.0;
+        for (i, _, f, l) in sys.contact_forces() {
+            let mid = sys.grains.pos[i].y + 0.5 * l.y;
+            if mid >= y && mid < y + band {
+                sum -= f.y * l.y;
+            }
+        }
+        let sigma = sum / (p.width * band);
+        let z = surface - (y + 0.5 * band);
+        let expected = rho * z;
+        assert!(
+            (sigma - expected).abs() < 0.15 * expected,
+            "band [{y}, {}]: sigma_yy = {sigma:.3}, rho g z = {expected:.3}",
+            y + band
+        );
+        checked += 1;
+        y += band;
+    }
+    assert!(checked >= 3, "only {checked} bands checked");
+}
+
+#[test]
+fn packing_bytes_round_trip_and_detect_corruption() {
+    let p = packing_for(&scene(serde_json::json!({})));
+    let bytes = p.to_bytes();
+    // Compact: about 49 bytes per grain plus 16 per contact.
+    assert!(bytes.len() < p.grains.len() * 49 + p.history.len() * 16 + 1024);
+    let back = Packing::from_bytes(&bytes).expect("round trip");
+    assert_eq!(back, p);
+    assert_eq!(back.to_bytes(), bytes);
+
+    let mut flipped = bytes.clone();
+    flipped[200] ^= 1;
+    assert!(matches!(
+        Packing::from_bytes(&flipped),
+        Err(PackingFormatError::Checksum { .. })
+    ));
+    assert_eq!(
+        Packing::from_bytes(b"not a packing at all"),
+        Err(PackingFormatError::BadMagic)
+    );
+    let mut future = bytes.clone();
+    future[8] = 99;
+    assert!(matches!(
+        Packing::from_bytes(&future),
+        Err(PackingFormatError::UnsupportedVersion { found: 99, .. })
+    ));
+    assert!(Packing::from_bytes(&bytes[..bytes.len() / 2]).is_err());
+}
