@@ -42,7 +42,7 @@ pub fn disk_inertia(mass: f64, radius: f64) -> f64 {
 /// The grains of a system.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Grains {
-    /// Centre positions [d]; x is kept in [0, L) by the periodic wrap.
+    /// Centre positions [d]; x is wrapped into [0, L) at every list rebuild.
     pub pos: Vec<DVec2>,
     /// Translational velocities [sqrt(g d)].
     pub vel: Vec<DVec2>,

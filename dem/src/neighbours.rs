@@ -22,6 +22,30 @@ pub struct Domain {
 }
 
 impl Domain {
+    /// Periodic image (in periods) that brings b nearest to a.
+    #[inline]
+    pub fn image(&self, a: DVec2, b: DVec2) -> (i8, i8) {
+        let d = b - a;
+        let sx = -(d.x / self.width).round();
+        let sy = match self.height {
+            Some(h) => -(d.y / h).round(),
+            None => 0.0,
+        };
+        (sx as i8, sy as i8)
+    }
+
+    /// Offset of a periodic image [d].
+    #[inline(always)]
+    pub fn offset(&self, shift: (i8, i8)) -> DVec2 {
+        DVec2::new(
+            shift.0 as f64 * self.width,
+            match self.height {
+                Some(h) => shift.1 as f64 * h,
+                None => 0.0,
+            },
+        )
+    }
+
     /// Minimum-image separation b - a [d].
     #[inline(always)]
     pub fn separation(&self, a: DVec2, b: DVec2) -> DVec2 {
@@ -56,7 +80,30 @@ pub struct Pair {
     pub gamma_n: f64,
     /// Stored tangential stretch xi [d]; zero when the grains are not in contact.
     pub stretch: f64,
+    /// Periodic image of j seen from i, in periods (x, y): the separation is
+    /// pos[j] - pos[i] + (shift.0 L, shift.1 H). Fixed between rebuilds, because positions are
+    /// wrapped back into the box only at rebuilds.
+    pub shift: (i8, i8),
+    /// Whether j is a plate grain (its force on i enters the drag F).
+    pub plate: bool,
 }
+
+impl Pair {
+    /// A pair with no history.
+    pub fn new(i: u32, j: u32, shift: (i8, i8)) -> Self {
+        Pair {
+            i,
+            j,
+            gamma_n: 0.0,
+            stretch: 0.0,
+            shift,
+            plate: false,
+        }
+    }
+}
+
+/// Bit set in an `incident` entry when the grain is the pair's second grain (j).
+pub const SECOND: u32 = 1 << 31;
 
 /// The Verlet list, the per-grain incidence of its pairs, and the positions at the last build.
 #[derive(Clone, Debug, Default)]
@@ -65,7 +112,7 @@ pub struct PairList {
     pub pairs: Vec<Pair>,
     /// For free grain g, `incident[offsets[g]..offsets[g+1]]` are its pair indices, ascending.
     pub offsets: Vec<u32>,
-    /// Pair indices, grouped per free grain.
+    /// Pair indices, grouped per free grain, with [`SECOND`] set where the grain is j.
     pub incident: Vec<u32>,
     /// Skin: extra gap within which a pair is listed [d].
     pub skin: f64,
@@ -130,11 +177,14 @@ impl PairList {
             } else {
                 0.0
             };
+            let (iu, ju) = (i as usize, j as usize);
             new.push(Pair {
                 i,
                 j,
-                gamma_n: gamma(i as usize, j as usize),
+                gamma_n: gamma(iu, ju),
                 stretch,
+                shift: domain.image(grains.pos[iu], grains.pos[ju]),
+                plate: grains.kind[ju] == crate::grains::Kind::Plate,
             });
         }
         self.pairs = new;
@@ -148,6 +198,11 @@ impl PairList {
         self.pairs = pairs;
         self.index(grains.n_free);
         self.built_at.clone_from(&grains.pos);
+    }
+
+    /// Positions at the last build [d].
+    pub fn built_at(&self) -> &[DVec2] {
+        &self.built_at
     }
 
     /// Builds the per-free-grain incidence lists (CSR), in pair order.
@@ -174,7 +229,7 @@ impl PairList {
             fill[i] += 1;
             let j = p.j as usize;
             if j < n_free {
-                incident[fill[j] as usize] = k as u32;
+                incident[fill[j] as usize] = k as u32 | SECOND;
                 fill[j] += 1;
             }
         }

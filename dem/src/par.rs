@@ -33,20 +33,6 @@ where
     }
 }
 
-/// Applies `f` to fixed-size chunks of `a` (chunk index, chunk).
-pub fn for_chunks<A, F>(a: &mut [A], chunk: usize, f: F)
-where
-    A: Send,
-    F: Fn(usize, &mut [A]) + Sync + Send,
-{
-    #[cfg(feature = "parallel")]
-    a.par_chunks_mut(chunk)
-        .enumerate()
-        .for_each(|(k, x)| f(k, x));
-    #[cfg(not(feature = "parallel"))]
-    a.chunks_mut(chunk).enumerate().for_each(|(k, x)| f(k, x));
-}
-
 /// Concatenates `f(i)` for i in 0..n, in index order.
 pub fn flat_map_range<T, F>(n: usize, chunk: usize, f: F) -> Vec<T>
 where

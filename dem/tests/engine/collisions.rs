@@ -57,7 +57,7 @@ fn collide(
     for _ in 0..2_000_000 {
         sys.advance(STILL).expect("stable collision");
         // In contact while the (clipped) force is non-zero.
-        if !sys.contact_forces().is_empty() {
+        if sys.sums.loaded > 0 {
             started = true;
             in_contact += 1;
         } else if started {
