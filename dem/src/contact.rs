@@ -29,17 +29,22 @@ pub struct ContactLaw {
     pub zeta: f64,
     /// Coulomb friction coefficient mu [-].
     pub mu: f64,
+    /// mu / k_t [d/mg], precomputed so that the Coulomb cap on the stretch is mu f_n / k_t
+    /// without a division in the force loop.
+    pub mu_over_k_t: f64,
 }
 
 impl ContactLaw {
     /// Builds the law for Young's modulus E [mg/d^2], restitution e_r and friction mu.
     pub fn new(youngs_modulus: f64, restitution: f64, friction: f64) -> Self {
         let k_n = youngs_modulus;
+        let k_t = TANGENTIAL_STIFFNESS_RATIO * k_n;
         ContactLaw {
             k_n,
-            k_t: TANGENTIAL_STIFFNESS_RATIO * k_n,
+            k_t,
             zeta: damping_ratio_for_restitution(restitution),
             mu: friction,
+            mu_over_k_t: friction / k_t,
         }
     }
 
@@ -104,21 +109,21 @@ pub fn normal_force(k_n: f64, gamma_n: f64, overlap: f64, approach_rate: f64) ->
 
 /// One step of the Cundall-Strack tangential spring.
 ///
-/// `xi` is the stored stretch [d] before the step, `slip_rate` the tangential velocity of
+/// `mu_over_k_t` is mu / k_t [d/mg]; `xi` is the stored stretch [d] before the step, `slip_rate` the tangential velocity of
 /// grain i relative to j at the contact [sqrt(g d)], `dt` the step [t_g], `f_n` the normal force
 /// [mg]. Returns (f_t on grain i along the tangent [mg], the new stretch [d], the energy the
 /// rescale dissipated by sliding [m g d]).
 #[inline(always)]
 pub fn tangential_force(
     k_t: f64,
-    mu: f64,
+    mu_over_k_t: f64,
     f_n: f64,
     xi: f64,
     slip_rate: f64,
     dt: f64,
 ) -> (f64, f64, f64) {
     let trial = xi + slip_rate * dt;
-    let cap = mu * f_n / k_t;
+    let cap = mu_over_k_t * f_n;
     let stretch = trial.clamp(-cap, cap);
     // Energy lost when the stretch is cut back to the Coulomb cap: the work the grains did on
     // the spring, trapezoidal as velocity Verlet applies forces, (xi + xi')/2 * (trial - xi)

@@ -34,18 +34,6 @@ impl Domain {
         (sx as i8, sy as i8)
     }
 
-    /// Offset of a periodic image [d].
-    #[inline(always)]
-    pub fn offset(&self, shift: (i8, i8)) -> DVec2 {
-        DVec2::new(
-            shift.0 as f64 * self.width,
-            match self.height {
-                Some(h) => shift.1 as f64 * h,
-                None => 0.0,
-            },
-        )
-    }
-
     /// Minimum-image separation b - a [d].
     #[inline(always)]
     pub fn separation(&self, a: DVec2, b: DVec2) -> DVec2 {
@@ -80,25 +68,26 @@ pub struct Pair {
     pub gamma_n: f64,
     /// Stored tangential stretch xi [d]; zero when the grains are not in contact.
     pub stretch: f64,
-    /// Periodic image of j seen from i, in periods (x, y): the separation is
-    /// pos[j] - pos[i] + (shift.0 L, shift.1 H). Fixed between rebuilds, because positions are
+    /// x offset of the periodic image of j seen from i [d]: the separation is
+    /// pos[j] - pos[i] + (offset_x, shift_y H). Fixed between rebuilds, because positions are
     /// wrapped back into the box only at rebuilds.
-    pub shift: (i8, i8),
+    pub offset_x: f64,
+    /// Periodic image in y, in periods (test boxes only; 0 for the uplift scene).
+    pub shift_y: i8,
     /// Whether j is a plate grain (its force on i enters the drag F).
     pub plate: bool,
 }
 
 impl Pair {
-    /// A pair with no history.
-    pub fn new(i: u32, j: u32, shift: (i8, i8)) -> Self {
-        Pair {
-            i,
-            j,
-            gamma_n: 0.0,
-            stretch: 0.0,
-            shift,
-            plate: false,
+    /// Separation pos[j] - pos[i] across the periodic image of this pair [d].
+    #[inline(always)]
+    pub fn separation(&self, pi: DVec2, pj: DVec2, height: f64) -> DVec2 {
+        let mut d = pj - pi;
+        d.x += self.offset_x;
+        if self.shift_y != 0 {
+            d.y += self.shift_y as f64 * height;
         }
+        d
     }
 }
 
@@ -113,7 +102,11 @@ pub struct PairList {
     /// For free grain g, `incident[offsets[g]..offsets[g+1]]` are its pair indices, ascending.
     pub offsets: Vec<u32>,
     /// Pair indices, grouped per free grain, with [`SECOND`] set where the grain is j.
+    /// Within a group the entries where the grain is j come first (their pairs have a smaller
+    /// first grain, hence a smaller index).
     pub incident: Vec<u32>,
+    /// Pairs `first[g]..first[g+1]` have g as their first grain i (pairs are sorted by i).
+    pub first: Vec<u32>,
     /// Skin: extra gap within which a pair is listed [d].
     pub skin: f64,
     /// Positions at the last build [d].
@@ -178,12 +171,14 @@ impl PairList {
                 0.0
             };
             let (iu, ju) = (i as usize, j as usize);
+            let shift = domain.image(grains.pos[iu], grains.pos[ju]);
             new.push(Pair {
                 i,
                 j,
                 gamma_n: gamma(iu, ju),
                 stretch,
-                shift: domain.image(grains.pos[iu], grains.pos[ju]),
+                offset_x: shift.0 as f64 * domain.width,
+                shift_y: shift.1,
                 plate: grains.kind[ju] == crate::grains::Kind::Plate,
             });
         }
@@ -193,13 +188,6 @@ impl PairList {
         self.builds += 1;
     }
 
-    /// Replaces the list with explicit pairs (for restoring a saved packing), then indexes it.
-    pub fn restore(&mut self, grains: &Grains, pairs: Vec<Pair>) {
-        self.pairs = pairs;
-        self.index(grains.n_free);
-        self.built_at.clone_from(&grains.pos);
-    }
-
     /// Positions at the last build [d].
     pub fn built_at(&self) -> &[DVec2] {
         &self.built_at
@@ -207,6 +195,14 @@ impl PairList {
 
     /// Builds the per-free-grain incidence lists (CSR), in pair order.
     fn index(&mut self, n_free: usize) {
+        let mut first = vec![0u32; n_free + 1];
+        for p in &self.pairs {
+            first[p.i as usize + 1] += 1;
+        }
+        for g in 0..n_free {
+            first[g + 1] += first[g];
+        }
+        self.first = first;
         let mut counts = vec![0u32; n_free + 1];
         for p in &self.pairs {
             counts[p.i as usize] += 1;

@@ -42,8 +42,6 @@ pub struct StepSums {
     pub plate_force: f64,
     /// Largest overlap divided by the smaller diameter of its pair [-].
     pub max_overlap: f64,
-    /// Elastic energy stored in the contacts, 1/2 k_n delta^2 + 1/2 k_t xi^2 [m g d].
-    pub elastic_energy: f64,
     /// Energy taken by the normal dashpots during this step [m g d].
     pub dissipated_normal: f64,
     /// Energy lost by sliding (stretch rescaled) or released when a contact opened [m g d].
@@ -58,7 +56,6 @@ impl StepSums {
     fn combine(mut self, o: StepSums) -> StepSums {
         self.plate_force += o.plate_force;
         self.max_overlap = self.max_overlap.max(o.max_overlap);
-        self.elastic_energy += o.elastic_energy;
         self.dissipated_normal += o.dissipated_normal;
         self.dissipated_tangential += o.dissipated_tangential;
         self.contacts += o.contacts;
@@ -246,7 +243,7 @@ impl System {
             .iter()
             .filter_map(|p| {
                 let (i, j) = (p.i as usize, p.j as usize);
-                let d = g.pos[j] - g.pos[i] + self.domain.offset(p.shift);
+                let d = p.separation(g.pos[i], g.pos[j], self.domain.height.unwrap_or(0.0));
                 let dist = d.length();
                 let overlap = g.radius[i] + g.radius[j] - dist;
                 if overlap <= 0.0 {
@@ -262,11 +259,27 @@ impl System {
             .collect()
     }
 
+    /// Elastic energy stored in the contacts, sum of 1/2 k_n delta^2 + 1/2 k_t xi^2 [m g d].
+    pub fn elastic_energy(&self) -> f64 {
+        let g = &self.grains;
+        let h = self.domain.height.unwrap_or(0.0);
+        self.pairs
+            .pairs
+            .iter()
+            .map(|p| {
+                let (i, j) = (p.i as usize, p.j as usize);
+                let d = p.separation(g.pos[i], g.pos[j], h);
+                let overlap = (g.radius[i] + g.radius[j] - d.length()).max(0.0);
+                0.5 * (self.law.k_n * overlap * overlap + self.law.k_t * p.stretch * p.stretch)
+            })
+            .sum()
+    }
+
     /// Kinetic + gravitational + elastic energy [m g d].
     pub fn total_energy(&self) -> f64 {
         self.grains.kinetic_energy()
             + self.grains.potential_energy(self.gravity)
-            + self.sums.elastic_energy
+            + self.elastic_energy()
     }
 
     /// Current plate state.
@@ -291,20 +304,28 @@ impl System {
         let dt = self.dt;
         let h = 0.5 * dt;
         let gr = &mut self.grains;
+        let n = gr.n_free;
         let built = self.pairs.built_at();
         let fresh_list = built.len() == gr.len();
         let mut moved = 0.0f64;
-        for k in 0..gr.n_free {
-            let (a, alpha) = (self.accel[k], self.angular[k]);
-            let v_half = gr.vel[k] + a * h;
-            let w_half = gr.spin[k] + alpha * h;
-            self.half[k] = (v_half, w_half);
-            let p = gr.pos[k] + v_half * dt;
-            gr.pos[k] = p;
-            gr.vel[k] = v_half + a * h;
-            gr.spin[k] = w_half + alpha * h;
+        {
+            // Slices of exactly n free grains, so that indexing needs no bounds checks.
+            let (pos, vel, spin) = (&mut gr.pos[..n], &mut gr.vel[..n], &mut gr.spin[..n]);
+            let (accel, angular, half) =
+                (&self.accel[..n], &self.angular[..n], &mut self.half[..n]);
+            for k in 0..n {
+                let (a, alpha) = (accel[k], angular[k]);
+                let v_half = vel[k] + a * h;
+                let w_half = spin[k] + alpha * h;
+                half[k] = (v_half, w_half);
+                pos[k] += v_half * dt;
+                vel[k] = v_half + a * h;
+                spin[k] = w_half + alpha * h;
+            }
             if fresh_list {
-                moved = moved.max((p - built[k]).length_squared());
+                for (p, q) in pos.iter().zip(&built[..n]) {
+                    moved = moved.max((*p - *q).length_squared());
+                }
             }
         }
         // The plate moves exactly as prescribed; its half-step velocity is its mean velocity
@@ -326,11 +347,16 @@ impl System {
         let previous_plate_force = self.sums.plate_force;
         self.evaluate_forces();
         self.update_accelerations();
-        let gr = &mut self.grains;
-        for k in 0..gr.n_free {
-            let (v_half, w_half) = self.half[k];
-            gr.vel[k] = v_half + self.accel[k] * h;
-            gr.spin[k] = w_half + self.angular[k] * h;
+        {
+            let gr = &mut self.grains;
+            let n = gr.n_free;
+            let (vel, spin, half) = (&mut gr.vel[..n], &mut gr.spin[..n], &self.half[..n]);
+            let (accel, angular) = (&self.accel[..n], &self.angular[..n]);
+            for k in 0..n {
+                let (v_half, w_half) = half[k];
+                vel[k] = v_half + accel[k] * h;
+                spin[k] = w_half + angular[k] * h;
+            }
         }
         // Work done by the plate over this step, trapezoidal in its displacement (consistent
         // with velocity Verlet): (F_n + F_{n+1}) / 2 * (delta_{n+1} - delta_n). F on the plate is
@@ -346,11 +372,20 @@ impl System {
     /// (predicted) velocities of the force evaluation.
     fn update_accelerations(&mut self) {
         let gr = &self.grains;
+        let n = gr.n_free;
         let gravity = DVec2::new(0.0, self.gravity);
         let drag = self.drag_rate.unwrap_or(0.0);
-        for k in 0..gr.n_free {
-            self.accel[k] = self.force[k] * gr.inv_mass[k] - drag * gr.vel[k] - gravity;
-            self.angular[k] = self.tangential[k] * gr.radius[k] * gr.inv_inertia[k];
+        let (force, tangential) = (&self.force[..n], &self.tangential[..n]);
+        let (inv_mass, inv_inertia, radius, vel) = (
+            &gr.inv_mass[..n],
+            &gr.inv_inertia[..n],
+            &gr.radius[..n],
+            &gr.vel[..n],
+        );
+        let (accel, angular) = (&mut self.accel[..n], &mut self.angular[..n]);
+        for k in 0..n {
+            accel[k] = force[k] * inv_mass[k] - drag * vel[k] - gravity;
+            angular[k] = tangential[k] * radius[k] * inv_inertia[k];
         }
     }
 
@@ -367,38 +402,57 @@ impl System {
         }
     }
 
-    /// One pass: each pair's force goes straight to its grains.
+    /// One pass: each pair's force goes straight to its grains. Pairs are visited grain by
+    /// grain (they are sorted by their first grain i): the force on i accumulates in a
+    /// register and is added once, after the forces it received as a second grain.
     fn evaluate_forces_serial(&mut self) {
         let n_free = self.grains.n_free;
         self.force.fill(DVec2::ZERO);
         self.tangential.fill(0.0);
-        let (grains, half, domain, law, dt) =
-            (&self.grains, &self.half, &self.domain, &self.law, self.dt);
+        let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
+        let pairs = &mut self.pairs.pairs;
+        let first = &self.pairs.first;
+        let (force, tangential) = (&mut self.force[..n_free], &mut self.tangential[..n_free]);
         let mut total = StepSums::default();
-        for chunk in self.pairs.pairs.chunks_mut(PAIR_CHUNK) {
-            let mut s = StepSums::default();
-            for pair in chunk {
-                if let Some((on_i, f_t)) = contact(pair, grains, half, domain, law, dt, &mut s) {
-                    let (i, j) = (pair.i as usize, pair.j as usize);
-                    self.force[i] += on_i;
-                    self.tangential[i] += f_t;
-                    if j < n_free {
-                        self.force[j] -= on_i;
-                        self.tangential[j] += f_t;
+        let mut s = StepSums::default();
+        let mut fold_at = PAIR_CHUNK;
+        for i in 0..n_free {
+            let (mut a, b) = (first[i] as usize, first[i + 1] as usize);
+            let side = kernel.side(i);
+            let mut f_i = DVec2::ZERO;
+            let mut t_i = 0.0;
+            while a < b {
+                // Chunk sums fold in the same chunks as the parallel path.
+                if a == fold_at {
+                    total = total.combine(s);
+                    s = StepSums::default();
+                    fold_at += PAIR_CHUNK;
+                }
+                let end = b.min(fold_at);
+                for pair in &mut pairs[a..end] {
+                    if let Some((on_i, f_t)) = kernel.contact(&side, pair, &mut s) {
+                        f_i += on_i;
+                        t_i += f_t;
+                        let j = pair.j as usize;
+                        if j < n_free {
+                            force[j] -= on_i;
+                            tangential[j] += f_t;
+                        }
                     }
                 }
+                a = end;
             }
-            total = total.combine(s);
+            force[i] += f_i;
+            tangential[i] += t_i;
         }
-        self.sums = total;
+        self.sums = total.combine(s);
     }
 
     /// Pair forces per chunk in parallel, then a parallel gather per grain in pair order.
     fn evaluate_forces_parallel(&mut self) {
         let npairs = self.pairs.pairs.len();
         self.pair_forces.resize(npairs, PairForce::default());
-        let (grains, half, domain, law, dt) =
-            (&self.grains, &self.half, &self.domain, &self.law, self.dt);
+        let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
         let chunk_sums = par::map_chunks2(
             &mut self.pairs.pairs,
             &mut self.pair_forces,
@@ -406,7 +460,8 @@ impl System {
             |_, pairs, out| {
                 let mut s = StepSums::default();
                 for (pair, o) in pairs.iter_mut().zip(out.iter_mut()) {
-                    *o = match contact(pair, grains, half, domain, law, dt, &mut s) {
+                    let side = kernel.side(pair.i as usize);
+                    *o = match kernel.contact(&side, pair, &mut s) {
                         Some((on_i, tangential)) => PairForce {
                             on_i,
                             tangential,
@@ -431,9 +486,11 @@ impl System {
             GRAIN_CHUNK,
             |c, fs, ts| {
                 for (k, (f_out, t_out)) in fs.iter_mut().zip(ts.iter_mut()).enumerate() {
+                    // Same sums as the serial path: first the pairs where g is the second
+                    // grain, then, summed apart, those where it is the first.
                     let g = c * GRAIN_CHUNK + k;
-                    let mut f = DVec2::ZERO;
-                    let mut t = 0.0;
+                    let (mut f_second, mut t_second) = (DVec2::ZERO, 0.0);
+                    let (mut f_first, mut t_first) = (DVec2::ZERO, 0.0);
                     let (a, b) = (pairs.offsets[g] as usize, pairs.offsets[g + 1] as usize);
                     for &e in &pairs.incident[a..b] {
                         let pf = forces[(e & !SECOND) as usize];
@@ -441,14 +498,15 @@ impl System {
                             continue;
                         }
                         if e & SECOND == 0 {
-                            f += pf.on_i;
+                            f_first += pf.on_i;
+                            t_first += pf.tangential;
                         } else {
-                            f -= pf.on_i;
+                            f_second -= pf.on_i;
+                            t_second += pf.tangential;
                         }
-                        t += pf.tangential;
                     }
-                    *f_out = f;
-                    *t_out = t;
+                    *f_out = f_second + f_first;
+                    *t_out = t_second + t_first;
                 }
             },
         );
@@ -509,56 +567,119 @@ impl System {
     }
 }
 
-/// The contact law on one listed pair: detection, normal and tangential forces, history.
-///
-/// Returns the force on grain i and the tangential force when the grains overlap. The dashpot
-/// uses the predicted velocities at the new time (`grains.vel`); the tangential stretch
-/// accumulates the relative tangential displacement over the step, i.e. the half-step
-/// velocities (`half`) times dt, as positions do.
-#[inline(always)]
-fn contact(
-    pair: &mut Pair,
-    grains: &Grains,
-    half: &[(DVec2, f64)],
-    domain: &Domain,
-    law: &ContactLaw,
+/// What the contact law reads: grain state, box periods, law and step.
+struct Kernel<'a> {
+    pos: &'a [DVec2],
+    vel: &'a [DVec2],
+    half: &'a [(DVec2, f64)],
+    radius: &'a [f64],
+    /// Period in y [d] (0 when y is not periodic; shifts are then 0).
+    height: f64,
+    law: ContactLaw,
     dt: f64,
-    s: &mut StepSums,
-) -> Option<(DVec2, f64)> {
-    let (i, j) = (pair.i as usize, pair.j as usize);
-    let (ri, rj) = (grains.radius[i], grains.radius[j]);
-    let d = grains.pos[j] - grains.pos[i] + domain.offset(pair.shift);
-    let dist2 = d.length_squared();
-    let rsum = ri + rj;
-    if dist2 >= rsum * rsum {
-        if pair.stretch != 0.0 {
-            // The contact opened: its tangential spring energy is released (lost).
-            s.dissipated_tangential += 0.5 * law.k_t * pair.stretch * pair.stretch;
-            pair.stretch = 0.0;
+}
+
+/// The state of a pair's first grain, loaded once for all its pairs.
+#[derive(Clone, Copy)]
+struct Side {
+    pos: DVec2,
+    vel: DVec2,
+    half_v: DVec2,
+    half_w: f64,
+    radius: f64,
+}
+
+impl<'a> Kernel<'a> {
+    fn new(
+        grains: &'a Grains,
+        half: &'a [(DVec2, f64)],
+        domain: &Domain,
+        law: &ContactLaw,
+        dt: f64,
+    ) -> Self {
+        assert!(
+            grains.vel.len() == grains.len()
+                && grains.radius.len() == grains.len()
+                && half.len() == grains.len(),
+            "grain arrays out of step"
+        );
+        Kernel {
+            pos: &grains.pos,
+            vel: &grains.vel,
+            half,
+            radius: &grains.radius,
+            height: domain.height.unwrap_or(0.0),
+            law: *law,
+            dt,
         }
-        return None;
     }
-    let dist = dist2.sqrt();
-    let n = d / dist;
-    let overlap = rsum - dist;
-    let t = DVec2::new(-n.y, n.x);
-    let approach = (grains.vel[i] - grains.vel[j]).dot(n);
-    let ((vi, wi), (vj, wj)) = (half[i], half[j]);
-    let slip = (vi - vj).dot(t) + wi * ri + wj * rj;
-    let f_n = normal_force(law.k_n, pair.gamma_n, overlap, approach);
-    let (f_t, stretch, slid) = tangential_force(law.k_t, law.mu, f_n, pair.stretch, slip, dt);
-    pair.stretch = stretch;
-    let on_i = -f_n * n + f_t * t;
-    if pair.plate {
-        s.plate_force += on_i.y;
+
+    /// The first grain's state.
+    #[inline(always)]
+    fn side(&self, i: usize) -> Side {
+        let (half_v, half_w) = self.half[i];
+        Side {
+            pos: self.pos[i],
+            vel: self.vel[i],
+            half_v,
+            half_w,
+            radius: self.radius[i],
+        }
     }
-    s.contacts += 1;
-    s.loaded += (f_n > 0.0) as usize;
-    s.elastic_energy += 0.5 * law.k_n * overlap * overlap + 0.5 * law.k_t * stretch * stretch;
-    // Dashpot power (f_n - k delta) delta_dot: gamma delta_dot^2 unclipped, and the spring
-    // energy dropped by the clip otherwise; both are >= 0.
-    s.dissipated_normal += (f_n - law.k_n * overlap) * approach * dt;
-    s.dissipated_tangential += slid;
-    s.max_overlap = s.max_overlap.max(overlap / (2.0 * ri.min(rj)));
-    Some((on_i, f_t))
+
+    /// The contact law on one listed pair: detection, normal and tangential forces, history.
+    ///
+    /// Returns the force on grain i and the tangential force when the grains overlap. The
+    /// dashpot uses the predicted velocities at the new time (`vel`); the tangential stretch
+    /// accumulates the relative tangential displacement over the step, i.e. the half-step
+    /// velocities (`half`) times dt, as positions do.
+    #[inline(always)]
+    fn contact(&self, a: &Side, pair: &mut Pair, s: &mut StepSums) -> Option<(DVec2, f64)> {
+        let j = pair.j as usize;
+        debug_assert!(j < self.pos.len());
+        // SAFETY: a PairList only holds indices of existing grains (j < grains.len(), as
+        // built from the grains), and `Kernel::new` asserts that every array read here has
+        // grains.len() entries.
+        let (pj, rj) = unsafe { (*self.pos.get_unchecked(j), *self.radius.get_unchecked(j)) };
+        let d = pair.separation(a.pos, pj, self.height);
+        let dist2 = d.length_squared();
+        let rsum = a.radius + rj;
+        let law = &self.law;
+        if dist2 >= rsum * rsum {
+            if pair.stretch != 0.0 {
+                // The contact opened: its tangential spring energy is released (lost).
+                s.dissipated_tangential += 0.5 * law.k_t * pair.stretch * pair.stretch;
+                pair.stretch = 0.0;
+            }
+            return None;
+        }
+        // SAFETY: as above.
+        let (vj, (hvj, hwj)) = unsafe { (*self.vel.get_unchecked(j), *self.half.get_unchecked(j)) };
+        let dist = dist2.sqrt();
+        let n = d * (1.0 / dist);
+        let overlap = rsum - dist;
+        let t = DVec2::new(-n.y, n.x);
+        let approach = (a.vel - vj).dot(n);
+        let slip = (a.half_v - hvj).dot(t) + a.half_w * a.radius + hwj * rj;
+        let f_n = normal_force(law.k_n, pair.gamma_n, overlap, approach);
+        let (f_t, stretch, slid) =
+            tangential_force(law.k_t, law.mu_over_k_t, f_n, pair.stretch, slip, self.dt);
+        pair.stretch = stretch;
+        let on_i = -f_n * n + f_t * t;
+        if pair.plate {
+            s.plate_force += on_i.y;
+        }
+        s.contacts += 1;
+        s.loaded += (f_n > 0.0) as usize;
+        // Dashpot power (f_n - k delta) delta_dot: gamma delta_dot^2 unclipped, and the spring
+        // energy dropped by the clip otherwise; both are >= 0.
+        s.dissipated_normal += (f_n - law.k_n * overlap) * approach * self.dt;
+        s.dissipated_tangential += slid;
+        // Overlap relative to the smaller diameter; the division only when it is a new maximum.
+        let d_min = 2.0 * a.radius.min(rj);
+        if overlap > s.max_overlap * d_min {
+            s.max_overlap = overlap / d_min;
+        }
+        Some((on_i, f_t))
+    }
 }

@@ -61,6 +61,9 @@ enum Command {
         /// Rayon threads.
         #[arg(long, default_value_t = 1)]
         threads: usize,
+        /// Reuse the settled packing in this file if it exists, else prepare and write it.
+        #[arg(long)]
+        packing: Option<PathBuf>,
     },
 }
 
@@ -209,13 +212,25 @@ fn run(cli: Cli) -> Result<()> {
             grains,
             steps,
             threads,
+            packing: packing_file,
         } => {
             if grains < 100 {
                 return Err(anyhow!("--grains must be at least 100"));
             }
             let pool = pool(Some(threads))?;
             let result = pool.install(|| -> Result<_> {
-                let packing = dem::bench::bench_packing(grains)?;
+                let packing = match &packing_file {
+                    Some(p) if p.exists() => {
+                        let bytes = std::fs::read(p)
+                            .with_context(|| format!("cannot read {}", p.display()))?;
+                        Packing::from_bytes(&bytes).with_context(|| format!("{}", p.display()))?
+                    }
+                    _ => dem::bench::bench_packing(grains)?,
+                };
+                if let Some(p) = packing_file.as_ref().filter(|p| !p.exists()) {
+                    std::fs::write(p, packing.to_bytes())
+                        .with_context(|| format!("cannot write {}", p.display()))?;
+                }
                 Ok(dem::bench::run(&packing, steps, threads)?)
             })?;
             println!("{}", serde_json::to_string(&result)?);

@@ -58,21 +58,36 @@ fn quasi_static_drag_matches_the_uplift_capacity() {
 
 #[test]
 fn halving_the_time_step_keeps_the_dynamic_peak() {
-    for (v_inf, tau) in [(2.0, 1.0), (3.0, 0.1)] {
-        let base = serde_json::json!({"v_inf": v_inf, "tau": tau, "stop_displacement": 2.0});
-        let coarse = run(&scene(base.clone()));
-        let mut fine_scene = scene(base);
-        fine_scene.dt_fraction = 0.025;
-        let fine = run(&fine_scene);
-        let change = (coarse.f0 - fine.f0).abs() / fine.f0;
-        assert!(
-            change < 0.005,
-            "v_inf = {v_inf}, tau = {tau}: F0 {:.3} at dt/20 vs {:.3} at dt/40 ({:.2} %)",
-            coarse.f0,
-            fine.f0,
-            100.0 * change
-        );
+    // Where both runs find the same, early dynamic peak (same t_peak), F0 must agree within
+    // 0.5 %. A run may instead find its maximum later on the chaotic plateau (the peaks are
+    // close in height); such maxima only need to agree statistically, within 10 %.
+    let mut same_peak = 0;
+    for v_inf in [2.0, 3.0, 5.0] {
+        for tau in [0.03, 0.3, 1.0] {
+            let base = serde_json::json!({"v_inf": v_inf, "tau": tau, "stop_displacement": 2.0});
+            let coarse = run(&scene(base.clone()));
+            let mut fine_scene = scene(base);
+            fine_scene.dt_fraction = 0.025;
+            let fine = run(&fine_scene);
+            let change = (coarse.f0 - fine.f0).abs() / fine.f0;
+            let same = (coarse.t_peak - fine.t_peak).abs() < 0.02 * fine.t_peak + 10.0 * coarse.dt;
+            let bound = if same { 0.005 } else { 0.10 };
+            assert!(
+                change < bound,
+                "v_inf = {v_inf}, tau = {tau}: F0 {:.3} (t_peak {:.4}) at dt/20 vs {:.3} (t_peak {:.4}) at dt/40: {:.2} %",
+                coarse.f0,
+                coarse.t_peak,
+                fine.f0,
+                fine.t_peak,
+                100.0 * change
+            );
+            same_peak += same as usize;
+        }
     }
+    assert!(
+        same_peak >= 7,
+        "only {same_peak} of 9 cases kept their early peak"
+    );
 }
 
 #[test]
