@@ -21,12 +21,37 @@ use crate::system::{PlateState, System};
 /// Time step of the preparation as a fraction of t_c (the paper's 1/20) [-].
 pub const PREPARATION_DT_FRACTION: f64 = 0.05;
 
-/// How the packing is settled. Defaults are the documented protocol; they enter the packing's
-/// identity through [`PREPARATION_PROTOCOL`].
+/// How grains are first placed, loose and without contact.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Placement {
+    /// A square lattice of pitch 1.05 D_max, each grain jittered in its cell (packing fraction
+    /// about 0.4): the straightforward start, kept for comparison.
+    Lattice,
+    /// Rows filled left to right with the grains' own diameters and random gaps of 0.02-0.12 d
+    /// (packing fraction about 0.55): less height to fall, same random, contact-free start.
+    Rows,
+}
+
+/// How the packing is settled. Defaults are the documented protocol; its name and version,
+/// [`PREPARATION_PROTOCOL`], are part of a packing's identity.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Protocol {
-    /// Terminal velocity of the background drag, v_max = m g / xi [sqrt(g d)].
+    /// Initial placement.
+    pub placement: Placement,
+    /// Terminal velocity of the background drag while the grains fall, v_max = m g / xi
+    /// [sqrt(g d)].
     pub terminal_velocity: f64,
+    /// Kinetic energy per free grain below which the fall counts as over and the quench
+    /// starts [m g d].
+    pub quench_below: f64,
+    /// Drag rate of the quench on velocities and spins [1/t_g]; the paper's drag is the
+    /// translational part, a stronger one once the grains are in place.
+    pub quench_rate: f64,
+    /// Drag rate of the quench on spins [1/t_g]. Surface grains that roll on the free
+    /// surface are what the settling waits for (nothing else stops a rolling disk); a spin
+    /// drag of the order of their rocking frequency stops them soonest, a much stronger one
+    /// only freezes them until the drag is released.
+    pub quench_spin_rate: f64,
     /// Kinetic energy per free grain below which the packing counts as settled [m g d].
     pub ke_threshold: f64,
     /// Longest settling allowed before giving up [t_g].
@@ -36,15 +61,34 @@ pub struct Protocol {
 }
 
 /// Name and version of the settling protocol, part of a packing's identity.
-pub const PREPARATION_PROTOCOL: &str = "drag-settle-v1";
+pub const PREPARATION_PROTOCOL: &str = "rows-fall-quench-v2";
 
 impl Default for Protocol {
     fn default() -> Self {
         Protocol {
-            terminal_velocity: 1.0,
+            placement: Placement::Rows,
+            terminal_velocity: 1.5,
+            quench_below: 1e-3,
+            quench_rate: 1.5,
+            quench_spin_rate: 1.5,
             ke_threshold: 1e-7,
             max_time: 600.0,
             relax_time: 1.0,
+        }
+    }
+}
+
+impl Protocol {
+    /// The straightforward protocol: lattice start, fall at v_max = 1 with the same drag until
+    /// the kinetic energy is below the threshold.
+    pub fn straightforward() -> Self {
+        Protocol {
+            placement: Placement::Lattice,
+            terminal_velocity: 1.0,
+            quench_below: 0.0,
+            quench_rate: 1.0,
+            quench_spin_rate: 0.0,
+            ..Protocol::default()
         }
     }
 }
@@ -95,7 +139,7 @@ pub fn prepare_with(
     ctl: &Control,
 ) -> Result<Packing, DemError> {
     let width = params.domain_width();
-    let grains = loose_configuration(params);
+    let grains = loose_configuration(params, protocol.placement);
     let domain = Domain {
         width,
         height: None,
@@ -109,9 +153,9 @@ pub fn prepare_with(
         velocity: 0.0,
     };
     let n_free = sys.grains.n_free as f64;
-    let check = ((0.5 / dt) as u64).max(1); // every 0.5 t_g
-    let fall_height = sys.grains.pos.iter().map(|p| p.y).fold(0.0, f64::max);
-    let min_time = fall_height / protocol.terminal_velocity;
+    let check = ((0.25 / dt) as u64).max(1); // every 0.25 t_g
+    let log_span = (1.0 / protocol.ke_threshold).ln();
+    let mut quenching = false;
     loop {
         sys.advance(at_rest)?;
         if sys.step.is_multiple_of(check) {
@@ -122,14 +166,15 @@ pub fn prepare_with(
                 });
             }
             let ke = sys.grains.kinetic_energy() / n_free;
-            // Progress: kinetic energy falls exponentially; report its log-distance.
-            let frac = (sys.time / min_time).min(1.0) * 0.5
-                + 0.5
-                    * ((1.0 / ke.max(1e-300)).ln() / (1.0 / protocol.ke_threshold).ln())
-                        .clamp(0.0, 1.0);
-            ctl.report(0.95 * frac);
-            if sys.time > min_time && ke < protocol.ke_threshold {
+            // Progress: the kinetic energy falls exponentially; report its log-distance.
+            ctl.report(0.95 * ((1.0 / ke.max(1e-300)).ln() / log_span).clamp(0.0, 1.0));
+            if sys.time > 1.0 && ke < protocol.ke_threshold {
                 break;
+            }
+            if !quenching && sys.time > 1.0 && ke < protocol.quench_below {
+                quenching = true;
+                sys.drag_rate = Some(protocol.quench_rate);
+                sys.spin_drag_rate = Some(protocol.quench_spin_rate);
             }
             if sys.time > protocol.max_time {
                 return Err(DemError::NotSettled {
@@ -141,6 +186,7 @@ pub fn prepare_with(
         }
     }
     sys.drag_rate = None;
+    sys.spin_drag_rate = None;
     let relax_steps = (protocol.relax_time / dt).ceil() as u64;
     for _ in 0..relax_steps {
         sys.advance(at_rest)?;
@@ -156,27 +202,55 @@ pub fn prepare_with(
     })
 }
 
-/// Floor grains (diameter d, touching, centres on y = 0) and free grains on a loose jittered
-/// lattice, none touching: lattice spacing 5% above the largest diameter, each grain displaced
-/// at random within its lattice cell, with a small random velocity.
-fn loose_configuration(params: &PackingParams) -> Grains {
+/// Floor grains (diameter d, touching, centres on y = 0) and the free grains, placed without
+/// contact as `placement` says, each with a small random velocity (|v_x|, |v_y| < 0.1).
+fn loose_configuration(params: &PackingParams, placement: Placement) -> Grains {
     let mut rng = ChaCha8Rng::seed_from_u64(params.seed);
     let width = params.domain_width();
     let p = params.polydispersity;
     let n_free = params.free_grain_count();
+    let radii: Vec<f64> = (0..n_free)
+        .map(|_| 0.5 * (1.0 + p * (2.0 * rng.gen::<f64>() - 1.0)))
+        .collect();
     let r_max = 0.5 * (1.0 + p);
-    let pitch = 2.0 * r_max * 1.05 + 0.02;
-    let per_row = (width / pitch).floor().max(1.0) as usize;
-    let pitch_x = width / per_row as f64;
     let mut free = Vec::with_capacity(n_free);
-    for k in 0..n_free {
-        let (row, col) = (k / per_row, k % per_row);
-        let r = 0.5 * (1.0 + p * (2.0 * rng.gen::<f64>() - 1.0));
-        let room_x = (0.5 * pitch_x - r - 0.005).max(0.0);
-        let room_y = (0.5 * pitch - r - 0.005).max(0.0);
-        let x = (col as f64 + 0.5) * pitch_x + room_x * (2.0 * rng.gen::<f64>() - 1.0);
-        let y = 0.5 + 0.05 + (row as f64 + 0.5) * pitch + room_y * (2.0 * rng.gen::<f64>() - 1.0);
-        free.push((DVec2::new(x, y), r));
+    match placement {
+        Placement::Lattice => {
+            let pitch = 2.0 * r_max * 1.05 + 0.02;
+            let per_row = (width / pitch).floor().max(1.0) as usize;
+            let pitch_x = width / per_row as f64;
+            for (k, &r) in radii.iter().enumerate() {
+                let (row, col) = (k / per_row, k % per_row);
+                let room_x = (0.5 * pitch_x - r - 0.005).max(0.0);
+                let room_y = (0.5 * pitch - r - 0.005).max(0.0);
+                let x = (col as f64 + 0.5) * pitch_x + room_x * (2.0 * rng.gen::<f64>() - 1.0);
+                let y = 0.55 + (row as f64 + 0.5) * pitch + room_y * (2.0 * rng.gen::<f64>() - 1.0);
+                free.push((DVec2::new(x, y), r));
+            }
+        }
+        Placement::Rows => {
+            // Each row is a band of height 2 R_max + 0.05; grains sit side by side along x
+            // with random gaps, each at a random height inside the band.
+            let band = 2.0 * r_max + 0.05;
+            let mut row_base = 0.55;
+            let mut k = 0;
+            while k < n_free {
+                let mut x = 0.0;
+                while k < n_free {
+                    let r = radii[k];
+                    let centre = x + 0.02 + 0.1 * rng.gen::<f64>() + r;
+                    // The row's last grain keeps a gap to the first one's periodic image.
+                    if centre + r + 0.02 > width {
+                        break;
+                    }
+                    let y = row_base + r + (band - 2.0 * r) * rng.gen::<f64>();
+                    free.push((DVec2::new(centre, y), r));
+                    x = centre + r;
+                    k += 1;
+                }
+                row_base += band;
+            }
+        }
     }
     let n_floor = width.ceil() as usize;
     let floor_pitch = width / n_floor as f64;

@@ -89,6 +89,8 @@ pub struct System {
     pub gravity: f64,
     /// Background drag rate xi/m = g / v_max [1/t_g], on during preparation only.
     pub drag_rate: Option<f64>,
+    /// Rotational drag rate [1/t_g] (alpha -= rate * omega), on during preparation only.
+    pub spin_drag_rate: Option<f64>,
     /// Time step [t_g].
     pub dt: f64,
     /// Simulated time [t_g].
@@ -137,6 +139,7 @@ impl System {
             pairs: PairList::new(DEFAULT_SKIN),
             gravity,
             drag_rate: None,
+            spin_drag_rate: None,
             dt,
             time: 0.0,
             step: 0,
@@ -368,24 +371,26 @@ impl System {
         self.check()
     }
 
-    /// a = F/m - (xi/m) v - g y and alpha = R sum f_t / I for the free grains, with the
-    /// (predicted) velocities of the force evaluation.
+    /// a = F/m - (xi/m) v - g y and alpha = R sum f_t / I - rate omega for the free grains,
+    /// with the (predicted) velocities of the force evaluation.
     fn update_accelerations(&mut self) {
         let gr = &self.grains;
         let n = gr.n_free;
         let gravity = DVec2::new(0.0, self.gravity);
         let drag = self.drag_rate.unwrap_or(0.0);
+        let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
         let (force, tangential) = (&self.force[..n], &self.tangential[..n]);
-        let (inv_mass, inv_inertia, radius, vel) = (
+        let (inv_mass, inv_inertia, radius, vel, spin) = (
             &gr.inv_mass[..n],
             &gr.inv_inertia[..n],
             &gr.radius[..n],
             &gr.vel[..n],
+            &gr.spin[..n],
         );
         let (accel, angular) = (&mut self.accel[..n], &mut self.angular[..n]);
         for k in 0..n {
             accel[k] = force[k] * inv_mass[k] - drag * vel[k] - gravity;
-            angular[k] = tangential[k] * radius[k] * inv_inertia[k];
+            angular[k] = tangential[k] * radius[k] * inv_inertia[k] - spin_drag * spin[k];
         }
     }
 

@@ -92,41 +92,31 @@ fn halving_the_time_step_keeps_the_dynamic_peak() {
 
 #[test]
 fn extremes_of_the_paper_range_finish_cleanly() {
-    // (overrides, overlap bound): a plate at v_inf hitting a grain at rest compresses it by
-    // about v_inf t_c sqrt(m*/m); the bound is twice that for the smallest grain (d = 0.7).
+    // Overlap bound: a plate at v_inf hitting a grain at rest compresses the contact by about
+    // v_inf t_c (effective mass m); allow twice that on the smallest grain (d = 0.7), plus
+    // 0.02 for the static load of the packing.
+    // Ledger bound: the run conserves energy to second order in dt; measured closures are
+    // about 1e-4, the bound is ten times that.
     let cases = [
-        (
-            serde_json::json!({"tau": 0.01, "v_inf": 5.0, "stop_displacement": 2.0}),
-            0.15,
-        ),
-        (
-            serde_json::json!({"youngs_modulus": 1000.0, "v_inf": 5.0, "stop_displacement": 2.0}),
-            0.35,
-        ),
-        (
-            serde_json::json!({"restitution": 0.3, "v_inf": 3.0, "stop_displacement": 2.0}),
-            0.1,
-        ),
-        (
-            serde_json::json!({"restitution": 0.7, "v_inf": 3.0, "stop_displacement": 2.0}),
-            0.1,
-        ),
-        (
-            serde_json::json!({"tau": 4.0, "v_inf": 0.1, "stop_displacement": 0.5}),
-            0.05,
-        ),
+        serde_json::json!({"tau": 0.01, "v_inf": 5.0, "stop_displacement": 2.0}),
+        serde_json::json!({"youngs_modulus": 1000.0, "v_inf": 5.0, "stop_displacement": 2.0}),
+        serde_json::json!({"restitution": 0.3, "v_inf": 3.0, "stop_displacement": 2.0}),
+        serde_json::json!({"restitution": 0.7, "v_inf": 3.0, "stop_displacement": 2.0}),
+        serde_json::json!({"tau": 4.0, "v_inf": 0.1, "stop_displacement": 0.5}),
     ];
-    for (overrides, bound) in cases {
-        let r = run(&scene(overrides.clone()));
+    for overrides in cases {
+        let s = scene(overrides.clone());
+        let r = run(&s);
+        let bound = 2.0 * s.v_inf * s.collision_time() / 0.7 + 0.02;
         assert!(r.f0.is_finite() && r.f0 > 0.0, "{overrides}: F0 = {}", r.f0);
         assert!(
             r.max_overlap < bound,
-            "{overrides}: max overlap {:.4} of the smaller diameter, bound {bound}",
+            "{overrides}: max overlap {:.4} of the smaller diameter, bound {bound:.4}",
             r.max_overlap
         );
         assert!(
-            r.ledger.closure < 0.03,
-            "{overrides}: energy ledger closure {:.4}",
+            r.ledger.closure < 1e-3,
+            "{overrides}: energy ledger closure {:.2e}",
             r.ledger.closure
         );
     }
