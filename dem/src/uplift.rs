@@ -365,6 +365,7 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
             ctl.report(n as f64 / steps as f64);
         }
     }
+    ctl.report(1.0);
     let rho = packing.stats.bulk_density;
     let m_h = analysis::hydrostatic_mass(rho, plate.width, plate.depth);
     let n_gamma = analysis::n_gamma(plate.depth / plate.width);

@@ -121,3 +121,58 @@ fn extremes_of_the_paper_range_finish_cleanly() {
         );
     }
 }
+
+#[test]
+fn progress_is_reported_and_cancellation_stops_the_run() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Mutex;
+    let s = scene(serde_json::json!({"v_inf": 2.0, "stop_displacement": 1.0}));
+    let p = packing_for(&s);
+    let seen = Mutex::new(Vec::new());
+    let report = |f: f64| seen.lock().expect("lock").push(f);
+    let ctl = Control {
+        progress: Some(&report),
+        cancel: None,
+    };
+    uplift::run(&s, &p, &ctl).expect("runs");
+    let seen = seen.into_inner().expect("lock");
+    assert!(seen.len() >= 50, "only {} progress reports", seen.len());
+    assert!(
+        seen.windows(2).all(|w| w[1] >= w[0]),
+        "progress went backwards"
+    );
+    assert!((seen[seen.len() - 1] - 1.0).abs() < 1e-12);
+
+    let cancel = AtomicBool::new(false);
+    let stop_half_way = |f: f64| {
+        if f >= 0.5 {
+            cancel.store(true, Ordering::Relaxed);
+        }
+    };
+    let ctl = Control {
+        progress: Some(&stop_half_way),
+        cancel: Some(&cancel),
+    };
+    match uplift::run(&s, &p, &ctl) {
+        Err(dem::DemError::Cancelled { step, .. }) => assert!(step > 0),
+        other => panic!("expected a cancellation, got {other:?}"),
+    }
+}
+
+#[test]
+fn an_unstable_run_fails_loudly_naming_quantity_step_and_time() {
+    // dt_fraction 2 is far beyond the stability limit (validation refuses it; run it anyway).
+    let mut s = scene(serde_json::json!({"v_inf": 1.0, "stop_displacement": 1.0}));
+    let p = packing_for(&s);
+    s.dt_fraction = 2.0;
+    let err = uplift::run(&s, &p, &Control::none()).expect_err("must blow up");
+    let text = err.to_string();
+    assert!(text.starts_with("unstable:"), "{text}");
+    assert!(text.contains("at step") && text.contains("t_g"), "{text}");
+    assert!(matches!(
+        err,
+        dem::DemError::Overlap { .. }
+            | dem::DemError::NonFinite { .. }
+            | dem::DemError::Escaped { .. }
+    ));
+}
