@@ -1,0 +1,266 @@
+//! Fits of F0 = F_s + alpha v_inf per group of a sweep (all scene fields but v_inf and seed),
+//! with `dem::analysis`: alpha with F_s fixed at the group's mean measured f_s, the
+//! free-intercept fit, the spread of alpha across realisations (one fixed-intercept fit per
+//! seed, then their standard deviation), the model's alpha from the measured M_h and t_w with
+//! beta = 2, and beta fitted over all groups of the sweep.
+
+use std::collections::BTreeMap;
+
+use dem::analysis;
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::db::{now_ms, Db};
+use crate::error::ApiResult;
+
+/// One row of `fits`.
+#[derive(Clone, Debug, Serialize, ToSchema, sqlx::FromRow)]
+pub struct Fit {
+    /// Canonical JSON of the group's scene, v_inf and seed left out.
+    pub group_key: String,
+    pub plate_width: f64,
+    pub depth_ratio: f64,
+    pub width_ratio: f64,
+    pub youngs_modulus: f64,
+    pub restitution: f64,
+    pub friction: f64,
+    pub polydispersity: f64,
+    pub tau: f64,
+    pub dt_fraction: f64,
+    pub stop_displacement: f64,
+    /// Finished uplift tests in the group.
+    pub runs: i64,
+    /// Distinct v_inf values.
+    pub velocities: i64,
+    /// Distinct seeds.
+    pub realizations: i64,
+    /// Fixed intercept F_s: mean f_s of the group's runs [mg].
+    pub f_s: f64,
+    /// alpha with the intercept fixed at f_s [m sqrt(g/d)].
+    pub alpha: Option<f64>,
+    pub alpha_error: Option<f64>,
+    /// alpha of the free-intercept fit.
+    pub alpha_free: Option<f64>,
+    pub intercept_free: Option<f64>,
+    pub alpha_free_error: Option<f64>,
+    /// Standard deviation across realisations of the per-seed alpha.
+    pub alpha_spread: Option<f64>,
+    /// Mean measured M_h [m] and t_w [t_g].
+    pub m_h: f64,
+    pub t_w: f64,
+    /// The model's alpha with beta = 2.
+    pub model_alpha: f64,
+    /// beta fitted over the sweep, and the model's alpha with it.
+    pub beta: Option<f64>,
+    pub model_alpha_beta: Option<f64>,
+}
+
+#[derive(sqlx::FromRow)]
+struct RunRow {
+    group_key: String,
+    plate_width: f64,
+    depth_ratio: f64,
+    width_ratio: f64,
+    youngs_modulus: f64,
+    restitution: f64,
+    friction: f64,
+    polydispersity: f64,
+    tau: f64,
+    dt_fraction: f64,
+    stop_displacement: f64,
+    v_inf: f64,
+    seed: i64,
+    f0: f64,
+    f_s: f64,
+    m_h: f64,
+    t_w: f64,
+}
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// Computes the fits of a sweep from its runs.
+fn compute(rows: &[RunRow]) -> Vec<Fit> {
+    let mut groups: BTreeMap<&str, Vec<&RunRow>> = BTreeMap::new();
+    for r in rows {
+        groups.entry(&r.group_key).or_default().push(r);
+    }
+    let mut fits: Vec<Fit> = groups
+        .values()
+        .map(|runs| {
+            let first = runs[0];
+            let xs: Vec<f64> = runs.iter().map(|r| r.v_inf).collect();
+            let ys: Vec<f64> = runs.iter().map(|r| r.f0).collect();
+            let (f_s, _) = analysis::mean_std(&runs.iter().map(|r| r.f_s).collect::<Vec<_>>());
+            let (m_h, _) = analysis::mean_std(&runs.iter().map(|r| r.m_h).collect::<Vec<_>>());
+            let (t_w, _) = analysis::mean_std(&runs.iter().map(|r| r.t_w).collect::<Vec<_>>());
+            let fixed = analysis::fit_slope_fixed_intercept(&xs, &ys, f_s);
+            let free = analysis::fit_line(&xs, &ys);
+            let mut by_seed: BTreeMap<i64, Vec<&RunRow>> = BTreeMap::new();
+            for r in runs {
+                by_seed.entry(r.seed).or_default().push(r);
+            }
+            let per_seed: Vec<f64> = by_seed
+                .values()
+                .filter_map(|rs| {
+                    let xs: Vec<f64> = rs.iter().map(|r| r.v_inf).collect();
+                    let ys: Vec<f64> = rs.iter().map(|r| r.f0).collect();
+                    let (c, _) = analysis::mean_std(&rs.iter().map(|r| r.f_s).collect::<Vec<_>>());
+                    analysis::fit_slope_fixed_intercept(&xs, &ys, c).map(|f| f.slope)
+                })
+                .collect();
+            let alpha_spread = (per_seed.len() >= 2).then(|| analysis::mean_std(&per_seed).1);
+            let mut velocities: Vec<f64> = xs.clone();
+            velocities.sort_by(f64::total_cmp);
+            velocities.dedup();
+            Fit {
+                group_key: first.group_key.clone(),
+                plate_width: first.plate_width,
+                depth_ratio: first.depth_ratio,
+                width_ratio: first.width_ratio,
+                youngs_modulus: first.youngs_modulus,
+                restitution: first.restitution,
+                friction: first.friction,
+                polydispersity: first.polydispersity,
+                tau: first.tau,
+                dt_fraction: first.dt_fraction,
+                stop_displacement: first.stop_displacement,
+                runs: runs.len() as i64,
+                velocities: velocities.len() as i64,
+                realizations: by_seed.len() as i64,
+                f_s,
+                alpha: fixed.and_then(|f| finite(f.slope)),
+                alpha_error: fixed.and_then(|f| finite(f.slope_error)),
+                alpha_free: free.and_then(|f| finite(f.slope)),
+                intercept_free: free.and_then(|f| finite(f.intercept)),
+                alpha_free_error: free.and_then(|f| finite(f.slope_error)),
+                alpha_spread: alpha_spread.and_then(finite),
+                m_h,
+                t_w,
+                model_alpha: analysis::model_alpha(m_h, t_w, first.tau, 2.0),
+                beta: None,
+                model_alpha_beta: None,
+            }
+        })
+        .collect();
+    let measured: Vec<(f64, f64, f64, f64)> = fits
+        .iter()
+        .filter_map(|f| f.alpha.map(|a| (a, f.m_h, f.t_w, f.tau)))
+        .collect();
+    if let Some(beta) = analysis::fit_beta(&measured) {
+        for f in &mut fits {
+            f.beta = Some(beta);
+            f.model_alpha_beta = finite(analysis::model_alpha(f.m_h, f.t_w, f.tau, beta));
+        }
+    }
+    fits
+}
+
+/// Recomputes the sweep's rows of `fits` from its runs and returns them.
+pub async fn refresh(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
+    let rows: Vec<RunRow> = sqlx::query_as(
+        "SELECT group_key, plate_width, depth_ratio, width_ratio, youngs_modulus, restitution,
+                friction, polydispersity, tau, dt_fraction, stop_displacement, v_inf, seed, f0,
+                f_s, m_h, t_w
+         FROM runs WHERE sweep_id = ? ORDER BY run_id",
+    )
+    .bind(sweep_id)
+    .fetch_all(&db.reader)
+    .await?;
+    let fits = compute(&rows);
+    let mut tx = db.writer.begin().await?;
+    sqlx::query("DELETE FROM fits WHERE sweep_id = ?")
+        .bind(sweep_id)
+        .execute(&mut *tx)
+        .await?;
+    let now = now_ms();
+    for f in &fits {
+        sqlx::query(
+            "INSERT INTO fits (sweep_id, group_key, plate_width, depth_ratio, width_ratio,
+                youngs_modulus, restitution, friction, polydispersity, tau, dt_fraction,
+                stop_displacement, runs, velocities, realizations, f_s, alpha, alpha_error,
+                alpha_free, intercept_free, alpha_free_error, alpha_spread, m_h, t_w,
+                model_alpha, beta, model_alpha_beta, updated_ms)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
+                     ?, ?, ?)",
+        )
+        .bind(sweep_id)
+        .bind(&f.group_key)
+        .bind(f.plate_width)
+        .bind(f.depth_ratio)
+        .bind(f.width_ratio)
+        .bind(f.youngs_modulus)
+        .bind(f.restitution)
+        .bind(f.friction)
+        .bind(f.polydispersity)
+        .bind(f.tau)
+        .bind(f.dt_fraction)
+        .bind(f.stop_displacement)
+        .bind(f.runs)
+        .bind(f.velocities)
+        .bind(f.realizations)
+        .bind(f.f_s)
+        .bind(f.alpha)
+        .bind(f.alpha_error)
+        .bind(f.alpha_free)
+        .bind(f.intercept_free)
+        .bind(f.alpha_free_error)
+        .bind(f.alpha_spread)
+        .bind(f.m_h)
+        .bind(f.t_w)
+        .bind(f.model_alpha)
+        .bind(f.beta)
+        .bind(f.model_alpha_beta)
+        .bind(now)
+        .execute(&mut *tx)
+        .await?;
+    }
+    tx.commit().await?;
+    Ok(fits)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(v: f64, seed: i64, f0: f64) -> RunRow {
+        RunRow {
+            group_key: "g".into(),
+            plate_width: 10.0,
+            depth_ratio: 1.0,
+            width_ratio: 8.0,
+            youngs_modulus: 1e4,
+            restitution: 0.5,
+            friction: 0.5,
+            polydispersity: 0.3,
+            tau: 1.0,
+            dt_fraction: 0.05,
+            stop_displacement: 8.0,
+            v_inf: v,
+            seed,
+            f0,
+            f_s: 100.0,
+            m_h: 100.0,
+            t_w: 0.1,
+        }
+    }
+
+    #[test]
+    fn exact_line_gives_its_slope_and_no_spread() {
+        let rows: Vec<RunRow> = [1, 2]
+            .iter()
+            .flat_map(|&s| [0.5, 1.0, 2.0].map(|v| run(v, s, 100.0 + 300.0 * v)))
+            .collect();
+        let fits = compute(&rows);
+        assert_eq!(fits.len(), 1);
+        let f = &fits[0];
+        let alpha = f.alpha.expect("fixed-intercept fit");
+        assert!((alpha - 300.0).abs() < 1e-9, "alpha {alpha}");
+        assert!((f.alpha_free.unwrap() - 300.0).abs() < 1e-9);
+        assert!(f.alpha_spread.unwrap() < 1e-9);
+        assert_eq!((f.runs, f.velocities, f.realizations), (6, 3, 2));
+        let model = analysis::model_alpha(100.0, 0.1, 1.0, 2.0);
+        assert!((f.model_alpha - model).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,152 @@
+//! `/api/jobs`: the worker endpoints (claim, heartbeat, complete, fail). All need the token.
+
+use std::time::Duration;
+
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::middleware::from_fn_with_state;
+use axum::response::{IntoResponse, Response};
+use axum::routing::post;
+use axum::{extract::DefaultBodyLimit, Json, Router};
+use dem::UpliftResult;
+use worker::protocol::{
+    ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, FailRequest, FailResponse,
+    HeartbeatRequest, HeartbeatResponse,
+};
+
+use crate::error::{ApiError, ApiResult, ErrorBody};
+use crate::extract::ApiJson;
+use crate::jobs::{self, Completion};
+use crate::{auth, AppState, LARGE_BODY_LIMIT};
+
+/// Routes of this resource.
+pub fn router(state: &AppState) -> Router<AppState> {
+    Router::new()
+        .route("/api/jobs/claim", post(claim))
+        .route("/api/jobs/{id}/heartbeat", post(heartbeat))
+        .route(
+            "/api/jobs/{id}/complete",
+            post(complete).layer(DefaultBodyLimit::max(LARGE_BODY_LIMIT)),
+        )
+        .route("/api/jobs/{id}/fail", post(fail))
+        .route_layer(from_fn_with_state(state.clone(), auth::require_token))
+}
+
+fn lease_ms(state: &AppState) -> i64 {
+    state.config.lease.as_millis() as i64
+}
+
+#[utoipa::path(post, path = "/api/jobs/claim", request_body = ClaimRequest,
+    responses((status = 200, body = ClaimedJob), (status = 204, description = "no job within wait_s"),
+              (status = 400, body = ErrorBody), (status = 401, body = ErrorBody)))]
+/// Claims the next job, long-polling up to `wait_s` seconds when none is queued.
+pub async fn claim(
+    State(state): State<AppState>,
+    ApiJson(req): ApiJson<ClaimRequest>,
+) -> ApiResult<Response> {
+    if req.worker.is_empty() || req.worker.len() > 200 {
+        return Err(ApiError::invalid("worker", "a name of 1 to 200 bytes"));
+    }
+    let wait = match req.wait_s {
+        None => Duration::from_secs(20),
+        Some(w) if w.is_finite() && w >= 0.0 => Duration::from_secs_f64(w),
+        Some(_) => return Err(ApiError::invalid("wait_s", "a number of seconds >= 0")),
+    }
+    .min(state.config.max_claim_wait);
+    let deadline = tokio::time::Instant::now() + wait;
+    loop {
+        let notified = state.work.notified();
+        tokio::pin!(notified);
+        notified.as_mut().enable();
+        if let Some(job) = jobs::claim(&state.db, &req.worker, lease_ms(&state)).await? {
+            tracing::info!(job = job.id, kind = job.kind.as_str(), worker = %req.worker,
+                           token = job.token, attempt = job.attempt, "claimed");
+            return Ok(Json(job).into_response());
+        }
+        if state.is_stopping() || tokio::time::Instant::now() >= deadline {
+            return Ok(StatusCode::NO_CONTENT.into_response());
+        }
+        let stop = state.stop.notified();
+        tokio::select! {
+            _ = notified => {}
+            _ = stop => {}
+            _ = tokio::time::sleep_until(deadline) => {}
+        }
+    }
+}
+
+#[utoipa::path(post, path = "/api/jobs/{id}/heartbeat", request_body = HeartbeatRequest,
+    params(("id" = i64, Path, description = "job id")),
+    responses((status = 200, body = HeartbeatResponse), (status = 401, body = ErrorBody),
+              (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+/// Renews the lease and records progress; says whether to cancel.
+pub async fn heartbeat(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+    ApiJson(req): ApiJson<HeartbeatRequest>,
+) -> ApiResult<Json<HeartbeatResponse>> {
+    let id = super::job_id(&raw)?;
+    if !req.progress.is_finite() {
+        return Err(ApiError::invalid("progress", "a fraction in [0, 1]"));
+    }
+    let cancel = jobs::heartbeat(&state.db, id, req.token, req.progress, lease_ms(&state)).await?;
+    Ok(Json(HeartbeatResponse {
+        cancel,
+        lease_s: state.config.lease.as_secs_f64(),
+    }))
+}
+
+#[utoipa::path(post, path = "/api/jobs/{id}/complete", request_body = CompleteRequest,
+    params(("id" = i64, Path, description = "job id")),
+    responses((status = 200, body = CompleteResponse), (status = 400, body = ErrorBody),
+              (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+              (status = 409, body = ErrorBody), (status = 413, body = ErrorBody)))]
+/// Completes a job (idempotent for the same lease; a stale token gets 409).
+pub async fn complete(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+    ApiJson(req): ApiJson<CompleteRequest>,
+) -> ApiResult<Json<CompleteResponse>> {
+    let id = super::job_id(&raw)?;
+    let result: Option<UpliftResult> = match req.result {
+        None => None,
+        Some(v) => Some(serde_path_to_error::deserialize(v).map_err(|e| {
+            ApiError::bad_request(
+                crate::extract::join("result", &e.path().to_string()),
+                e.inner().to_string(),
+            )
+        })?),
+    };
+    let outcome = jobs::complete(&state.db, id, req.token, result).await?;
+    if outcome == Completion::Accepted {
+        // A finished packing may have made uplift tests claimable.
+        state.work.notify_waiters();
+    }
+    tracing::info!(job = id, token = req.token, ?outcome, "completed");
+    Ok(Json(CompleteResponse {
+        status: match outcome {
+            Completion::Accepted => "accepted".into(),
+            Completion::Duplicate => "duplicate".into(),
+        },
+    }))
+}
+
+#[utoipa::path(post, path = "/api/jobs/{id}/fail", request_body = FailRequest,
+    params(("id" = i64, Path, description = "job id")),
+    responses((status = 200, body = FailResponse), (status = 401, body = ErrorBody),
+              (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+/// Reports a failure: the job is retried until `max_attempts`, then failed with its error.
+pub async fn fail(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+    ApiJson(req): ApiJson<FailRequest>,
+) -> ApiResult<Json<FailResponse>> {
+    let id = super::job_id(&raw)?;
+    let error: String = req.error.chars().take(10_000).collect();
+    let new_state = jobs::fail(&state.db, id, req.token, &error, req.release).await?;
+    if new_state == "queued" {
+        state.work.notify_waiters();
+    }
+    tracing::warn!(job = id, token = req.token, state = %new_state, %error, "job failed");
+    Ok(Json(FailResponse { state: new_state }))
+}

@@ -1,0 +1,70 @@
+//! `/api/runs/{id}`: one finished uplift test in full, and its F(delta_y) series.
+
+use axum::extract::{Path, State};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::error::{ApiError, ApiResult, ErrorBody};
+use crate::jobs::decode_series;
+use crate::AppState;
+
+/// Routes of this resource.
+pub fn router() -> Router<AppState> {
+    Router::new()
+        .route("/api/runs/{id}", get(result))
+        .route("/api/runs/{id}/series", get(series))
+}
+
+#[utoipa::path(get, path = "/api/runs/{id}", params(("id" = i64, Path, description = "run id (= job id)")),
+    responses((status = 200, description = "the dem::UpliftResult, series left out", body = Object),
+              (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// The whole `dem::UpliftResult` of a run, without its series.
+pub async fn result(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<serde_json::Value>> {
+    let id = super::job_id(&raw)?;
+    let (text,): (String,) = sqlx::query_as("SELECT result FROM results WHERE job_id = ?")
+        .bind(id)
+        .fetch_optional(&state.db.reader)
+        .await?
+        .ok_or_else(|| ApiError::not_found("id", format!("no finished run {id}")))?;
+    let value = serde_json::from_str(&text).map_err(|e| ApiError::Internal(e.to_string()))?;
+    Ok(Json(value))
+}
+
+/// The sampled series of a run (stored as f32).
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SeriesBody {
+    pub run_id: i64,
+    /// Times [t_g].
+    pub t: Vec<f64>,
+    /// Plate displacements [d].
+    pub delta_y: Vec<f64>,
+    /// Drag forces, positive downward [mg].
+    pub f: Vec<f64>,
+}
+
+#[utoipa::path(get, path = "/api/runs/{id}/series", params(("id" = i64, Path, description = "run id (= job id)")),
+    responses((status = 200, body = SeriesBody), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// The F(t), delta_y(t) samples of a run.
+pub async fn series(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<SeriesBody>> {
+    let id = super::job_id(&raw)?;
+    let (blob,): (Vec<u8>,) = sqlx::query_as("SELECT series FROM results WHERE job_id = ?")
+        .bind(id)
+        .fetch_optional(&state.db.reader)
+        .await?
+        .ok_or_else(|| ApiError::not_found("id", format!("no finished run {id}")))?;
+    let s = decode_series(&blob);
+    Ok(Json(SeriesBody {
+        run_id: id,
+        t: s.t,
+        delta_y: s.delta_y,
+        f: s.f,
+    }))
+}

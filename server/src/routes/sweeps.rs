@@ -1,0 +1,467 @@
+//! `/api/sweeps`: submit, list, inspect, watch and cancel sweeps.
+
+use std::convert::Infallible;
+use std::time::Duration;
+
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::middleware::from_fn_with_state;
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::routing::{get, post};
+use axum::{Json, Router};
+use futures_util::Stream;
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::error::{ApiError, ApiResult, ErrorBody};
+use crate::extract::ApiJson;
+use crate::fits::Fit;
+use crate::sweep::{self, SweepDefinition};
+use crate::{auth, jobs, AppState};
+
+/// Routes of this resource.
+pub fn router(state: &AppState) -> Router<AppState> {
+    let protected = Router::new()
+        .route("/api/sweeps", post(create))
+        .route("/api/sweeps/{id}/cancel", post(cancel))
+        .route_layer(from_fn_with_state(state.clone(), auth::require_token));
+    Router::new()
+        .route("/api/sweeps", get(list))
+        .route("/api/sweeps/{id}", get(detail))
+        .route("/api/sweeps/{id}/runs", get(runs))
+        .route("/api/sweeps/{id}/fits", get(fits))
+        .route("/api/sweeps/{id}/events", get(events))
+        .merge(protected)
+}
+
+/// What a sweep will cost.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Estimate {
+    /// Uplift tests of the sweep (grid product x realizations).
+    pub uplift_tests: usize,
+    /// Of those, already finished by earlier sweeps and reused.
+    pub reused_uplift_tests: usize,
+    /// Uplift tests that will run.
+    pub new_uplift_tests: usize,
+    /// Packings the sweep uses, and how many must be prepared.
+    pub packings: usize,
+    pub new_packings: usize,
+    /// Estimated grain-steps of the new work (packings and uplift tests).
+    pub grain_steps: f64,
+    /// grain_steps at `grain_steps_per_core_second` [core s].
+    pub core_seconds: f64,
+    /// The rate used (a `dem bench --threads 1` figure).
+    pub grain_steps_per_core_second: f64,
+}
+
+/// Answer to a submission.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Created {
+    /// Sweep id.
+    pub id: String,
+    /// Uplift tests of the sweep (grid product x realizations).
+    pub jobs: usize,
+    /// Packing jobs it needs (shared with other sweeps where they agree).
+    pub packing_jobs: usize,
+    /// Job ids of the uplift tests reused from earlier sweeps (finished, not run again).
+    pub reused: Vec<i64>,
+    pub estimate: Estimate,
+}
+
+#[utoipa::path(post, path = "/api/sweeps", request_body = SweepDefinition,
+    responses((status = 201, body = Created), (status = 400, body = ErrorBody),
+              (status = 401, body = ErrorBody), (status = 413, body = ErrorBody),
+              (status = 422, body = ErrorBody)))]
+/// Validates, expands and stores a sweep.
+pub async fn create(
+    State(state): State<AppState>,
+    ApiJson(def): ApiJson<SweepDefinition>,
+) -> ApiResult<(StatusCode, Json<Created>)> {
+    Ok((StatusCode::CREATED, Json(submit(&state, def).await?)))
+}
+
+/// Validates, expands and stores a sweep (the handler's work, also used by `server --submit`).
+pub async fn submit(state: &AppState, def: SweepDefinition) -> ApiResult<Created> {
+    let config = &state.config;
+    let expansion = {
+        let def = def.clone();
+        let max_jobs = config.max_jobs;
+        tokio::task::spawn_blocking(move || sweep::expand(&def, &dem::Limits::default(), max_jobs))
+            .await
+            .map_err(|e| ApiError::Internal(e.to_string()))??
+    };
+    let id = uuid::Uuid::new_v4().hyphenated().to_string();
+    let submitted = jobs::submit(
+        &state.db,
+        &id,
+        &def,
+        &expansion,
+        config.max_attempts,
+        config.grain_steps_per_core_second,
+    )
+    .await?;
+    state.work.notify_waiters();
+    tracing::info!(sweep = %id, uplift_tests = expansion.uplifts.len(),
+                   reused = submitted.reused.len(), "sweep submitted");
+    let estimate = Estimate {
+        uplift_tests: expansion.uplifts.len(),
+        reused_uplift_tests: submitted.reused.len(),
+        new_uplift_tests: submitted.new_uplift_tests,
+        packings: expansion.packings.len(),
+        new_packings: submitted.new_packings,
+        grain_steps: submitted.grain_steps,
+        core_seconds: submitted.grain_steps / config.grain_steps_per_core_second,
+        grain_steps_per_core_second: config.grain_steps_per_core_second,
+    };
+    Ok(Created {
+        id,
+        jobs: expansion.uplifts.len(),
+        packing_jobs: expansion.packings.len(),
+        reused: submitted.reused,
+        estimate,
+    })
+}
+
+/// A sweep in the list.
+#[derive(Debug, Serialize, ToSchema, sqlx::FromRow)]
+pub struct SweepSummary {
+    pub id: String,
+    pub name: String,
+    /// active, done or cancelled.
+    pub state: String,
+    pub uplift_tests: i64,
+    /// Finished uplift tests.
+    pub done: i64,
+    pub created_ms: i64,
+    pub finished_ms: Option<i64>,
+}
+
+#[utoipa::path(get, path = "/api/sweeps", responses((status = 200, body = Vec<SweepSummary>)))]
+/// All sweeps, newest first.
+pub async fn list(State(state): State<AppState>) -> ApiResult<Json<Vec<SweepSummary>>> {
+    let rows = sqlx::query_as::<_, SweepSummary>(
+        "SELECT s.id, s.name, s.state, s.uplift_tests,
+                (SELECT COUNT(*) FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+                 WHERE sj.sweep_id = s.id AND j.kind = 'uplift' AND j.state = 'done') AS done,
+                s.created_ms, s.finished_ms
+         FROM sweeps s ORDER BY s.created_ms DESC, s.id",
+    )
+    .fetch_all(&state.db.reader)
+    .await?;
+    Ok(Json(rows))
+}
+
+/// Counts of jobs per state.
+#[derive(Debug, Default, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Counts {
+    pub waiting: i64,
+    pub queued: i64,
+    pub leased: i64,
+    pub done: i64,
+    pub failed: i64,
+    pub cancelled: i64,
+}
+
+/// Progress of a sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Progress {
+    /// active, done or cancelled.
+    pub state: String,
+    /// Uplift jobs per state.
+    pub uplift: Counts,
+    /// Packing jobs per state.
+    pub packing: Counts,
+    /// Fraction of the uplift tests that ended (done, failed or cancelled).
+    pub fraction: f64,
+    /// Mean progress of the leased jobs, from their heartbeats.
+    pub leased_progress: f64,
+    /// Estimated seconds to the end, from the rate of this sweep's finished new work; null
+    /// before anything finished or when nothing is left.
+    pub eta_s: Option<f64>,
+}
+
+/// A sweep in full.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SweepDetail {
+    pub id: String,
+    pub name: String,
+    /// The submitted definition.
+    pub definition: SweepDefinition,
+    pub created_ms: i64,
+    pub finished_ms: Option<i64>,
+    pub uplift_tests: i64,
+    /// Uplift tests reused from earlier sweeps.
+    pub reused: i64,
+    /// Estimated grain-steps and core-seconds of the new work at submission.
+    pub grain_steps: f64,
+    pub core_seconds: f64,
+    pub progress: Progress,
+}
+
+async fn sweep_row(
+    state: &AppState,
+    id: &str,
+) -> ApiResult<(String, String, String, i64, Option<i64>, i64, i64, f64, f64)> {
+    sqlx::query_as(
+        "SELECT name, definition, state, created_ms, finished_ms, uplift_tests, reused,
+                grain_steps, core_seconds
+         FROM sweeps WHERE id = ?",
+    )
+    .bind(id)
+    .fetch_optional(&state.db.reader)
+    .await?
+    .ok_or_else(|| ApiError::not_found("id", format!("no sweep {id}")))
+}
+
+/// Counts, progress and ETA of a sweep.
+pub async fn progress(state: &AppState, id: &str, sweep_state: String) -> ApiResult<Progress> {
+    let rows: Vec<(String, String, i64, f64, f64, f64, Option<i64>, Option<i64>)> = sqlx::query_as(
+        "SELECT j.kind, j.state, COUNT(*), SUM(j.progress), SUM(j.est_grain_steps),
+                    SUM(CASE WHEN sj.reused THEN 0 ELSE j.est_grain_steps END),
+                    MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
+                    MAX(j.finished_ms)
+             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+             WHERE sj.sweep_id = ? GROUP BY j.kind, j.state",
+    )
+    .bind(id)
+    .fetch_all(&state.db.reader)
+    .await?;
+    let mut uplift = Counts::default();
+    let mut packing = Counts::default();
+    let (mut leased_n, mut leased_sum) = (0i64, 0.0);
+    let (mut left_gs, mut done_new_gs) = (0.0, 0.0);
+    let mut first_start: Option<i64> = None;
+    for (kind, st, n, prog, gs, new_gs, started, _) in &rows {
+        let c = if kind == "uplift" {
+            &mut uplift
+        } else {
+            &mut packing
+        };
+        match st.as_str() {
+            "waiting" => c.waiting = *n,
+            "queued" => c.queued = *n,
+            "leased" => c.leased = *n,
+            "done" => c.done = *n,
+            "failed" => c.failed = *n,
+            _ => c.cancelled = *n,
+        }
+        match st.as_str() {
+            "leased" => {
+                leased_n += n;
+                leased_sum += prog;
+                left_gs += gs * (1.0 - prog / *n as f64);
+            }
+            "waiting" | "queued" => left_gs += gs,
+            "done" => done_new_gs += new_gs,
+            _ => {}
+        }
+        if let Some(s) = started {
+            first_start = Some(first_start.map_or(*s, |f: i64| f.min(*s)));
+        }
+    }
+    let total = uplift.waiting
+        + uplift.queued
+        + uplift.leased
+        + uplift.done
+        + uplift.failed
+        + uplift.cancelled;
+    let ended = uplift.done + uplift.failed + uplift.cancelled;
+    let elapsed_s = first_start.map(|s| (crate::db::now_ms() - s) as f64 / 1000.0);
+    let eta_s = match elapsed_s {
+        Some(e) if e > 0.0 && done_new_gs > 0.0 && left_gs > 0.0 && sweep_state == "active" => {
+            Some(left_gs / (done_new_gs / e))
+        }
+        _ => None,
+    };
+    Ok(Progress {
+        state: sweep_state,
+        uplift,
+        packing,
+        fraction: if total > 0 {
+            ended as f64 / total as f64
+        } else {
+            1.0
+        },
+        leased_progress: if leased_n > 0 {
+            leased_sum / leased_n as f64
+        } else {
+            0.0
+        },
+        eta_s,
+    })
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = SweepDetail), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// The definition of a sweep, its job counts per state and its ETA.
+pub async fn detail(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<SweepDetail>> {
+    let id = super::sweep_id(&raw)?;
+    let (name, definition, st, created_ms, finished_ms, uplift_tests, reused, gs, cs) =
+        sweep_row(&state, &id).await?;
+    let definition: SweepDefinition =
+        serde_json::from_str(&definition).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let progress = progress(&state, &id, st).await?;
+    Ok(Json(SweepDetail {
+        id,
+        name,
+        definition,
+        created_ms,
+        finished_ms,
+        uplift_tests,
+        reused,
+        grain_steps: gs,
+        core_seconds: cs,
+        progress,
+    }))
+}
+
+/// One finished uplift test (the columns of the `runs` view less the internals).
+#[derive(Debug, Serialize, ToSchema, sqlx::FromRow)]
+pub struct Run {
+    pub run_id: i64,
+    pub point: Option<i64>,
+    pub realization: i64,
+    pub reused: bool,
+    pub plate_width: f64,
+    pub depth_ratio: f64,
+    pub width_ratio: f64,
+    pub youngs_modulus: f64,
+    pub restitution: f64,
+    pub friction: f64,
+    pub polydispersity: f64,
+    pub v_inf: f64,
+    pub tau: f64,
+    pub dt_fraction: f64,
+    pub seed: i64,
+    pub stop_displacement: f64,
+    pub f0: f64,
+    pub t_peak: f64,
+    pub delta_y_peak: f64,
+    pub f_post: Option<f64>,
+    pub f_s: f64,
+    pub m_h: f64,
+    pub n_gamma: f64,
+    pub t_w: f64,
+    pub rho: f64,
+    pub steps: i64,
+    pub dt: f64,
+    pub grains: i64,
+    pub max_overlap: f64,
+    pub wall_s: f64,
+    pub series_len: i64,
+    pub worker: Option<String>,
+    pub finished_ms: i64,
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/runs", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = Vec<Run>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// One row per finished uplift test of the sweep (series at `/api/runs/{run_id}/series`).
+pub async fn runs(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<Vec<Run>>> {
+    let id = super::sweep_id(&raw)?;
+    sweep_row(&state, &id).await?;
+    let rows = sqlx::query_as::<_, Run>(
+        "SELECT run_id, point, realization, reused, plate_width, depth_ratio, width_ratio,
+                youngs_modulus, restitution, friction, polydispersity, v_inf, tau, dt_fraction,
+                seed, stop_displacement, f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma,
+                t_w, rho, steps, dt, grains, max_overlap, wall_s, series_len, worker,
+                finished_ms
+         FROM runs WHERE sweep_id = ? ORDER BY point, realization",
+    )
+    .bind(&id)
+    .fetch_all(&state.db.reader)
+    .await?;
+    Ok(Json(rows))
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/fits", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = Vec<Fit>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// Fits per group of the sweep, recomputed from its finished runs.
+pub async fn fits(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<Vec<Fit>>> {
+    let id = super::sweep_id(&raw)?;
+    sweep_row(&state, &id).await?;
+    Ok(Json(crate::fits::refresh(&state.db, &id).await?))
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/events", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, description = "text/event-stream of `progress` events (a Progress as JSON) and a last `end` event"),
+              (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// Server-Sent Events: a `progress` event whenever the counts change (checked twice a
+/// second), and `end` once the sweep is no longer active.
+pub async fn events(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Sse<impl Stream<Item = Result<Event, Infallible>>>> {
+    let id = super::sweep_id(&raw)?;
+    sweep_row(&state, &id).await?;
+    let stream = futures_util::stream::unfold(
+        (state, id, None::<Progress>, false),
+        |(state, id, last, ended)| async move {
+            if ended {
+                return None;
+            }
+            let mut first = last.is_none();
+            loop {
+                if !first {
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                }
+                first = false;
+                let st = match sweep_row(&state, &id).await {
+                    Ok(row) => row.2,
+                    Err(_) => return None,
+                };
+                let Ok(p) = progress(&state, &id, st).await else {
+                    return None;
+                };
+                let done = p.state != "active";
+                if done {
+                    let data = serde_json::to_string(&p).unwrap_or_default();
+                    let ev = Event::default().event("end").data(data);
+                    return Some((Ok(ev), (state, id, Some(p), true)));
+                }
+                if last.as_ref() != Some(&p) {
+                    let data = serde_json::to_string(&p).unwrap_or_default();
+                    let ev = Event::default().event("progress").data(data);
+                    return Some((Ok(ev), (state, id, Some(p), false)));
+                }
+            }
+        },
+    );
+    Ok(Sse::new(stream).keep_alive(KeepAlive::default()))
+}
+
+/// Answer to a cancellation.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Cancelled {
+    pub id: String,
+    pub state: String,
+    /// Uplift jobs per state after the cancellation (finished ones are kept).
+    pub uplift: Counts,
+}
+
+#[utoipa::path(post, path = "/api/sweeps/{id}/cancel", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = Cancelled), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
+              (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+/// Cancels a sweep; finished results are kept, running jobs stop at their next heartbeat.
+pub async fn cancel(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<Cancelled>> {
+    let id = super::sweep_id(&raw)?;
+    jobs::cancel_sweep(&state.db, &id).await?;
+    let p = progress(&state, &id, "cancelled".into()).await?;
+    tracing::info!(sweep = %id, "sweep cancelled");
+    Ok(Json(Cancelled {
+        id,
+        state: p.state,
+        uplift: p.uplift,
+    }))
+}

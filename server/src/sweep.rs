@@ -1,0 +1,329 @@
+//! Sweep definitions: validation of the whole definition, expansion into packing and uplift
+//! jobs, their content hashes, and the cost estimate.
+//!
+//! Expansion: the grid's fields are taken in sorted order and expanded row-major into their
+//! cartesian product; each grid point is repeated for realisations r = 0..N-1, and the
+//! realisation sets the scene's `seed` to `scene.seed + r`. Grid values are set on the
+//! user's scene JSON and the result is deserialised into `dem::Scene`, so every field rule
+//! is `dem`'s own.
+
+use std::collections::{BTreeMap, HashMap};
+
+use dem::{Limits, PackingParams, Scene};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+use sha2::{Digest, Sha256};
+use utoipa::ToSchema;
+
+use crate::error::ApiError;
+use crate::extract::join;
+
+/// What a user submits with `POST /api/sweeps`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SweepDefinition {
+    /// A name for people (at most 200 characters). Default empty.
+    #[serde(default)]
+    pub name: String,
+    /// The base scene: any fields of `dem::Scene`; missing ones take the paper's defaults.
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub scene: Map<String, Value>,
+    /// Scene fields to vary, each with the list of its values: `{"v_inf": [0.5, 1, 2]}`.
+    #[schema(value_type = Object)]
+    pub grid: BTreeMap<String, Vec<f64>>,
+    /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...). Default 1.
+    #[serde(default = "one")]
+    pub realizations: u32,
+}
+
+fn one() -> u32 {
+    1
+}
+
+/// Most realisations per grid point.
+pub const MAX_REALIZATIONS: u32 = 1000;
+
+/// One packing a sweep needs.
+#[derive(Clone, Debug)]
+pub struct PackingSpec {
+    /// Content hash (see [`packing_hash`]).
+    pub hash: String,
+    /// Its parameters as canonical JSON.
+    pub params_json: String,
+    /// Estimated grain-steps of its preparation.
+    pub grain_steps: f64,
+    /// Realisation index of the first uplift test that uses it.
+    pub realization: i64,
+}
+
+/// One uplift test a sweep needs.
+#[derive(Clone, Debug)]
+pub struct UpliftSpec {
+    /// Content hash (see [`uplift_hash`]).
+    pub hash: String,
+    /// Hash of its packing.
+    pub packing_hash: String,
+    /// The scene as canonical JSON.
+    pub scene_json: String,
+    /// Index of the grid point.
+    pub point: i64,
+    /// Realisation index.
+    pub realization: i64,
+    /// Estimated grain-steps of the test.
+    pub grain_steps: f64,
+}
+
+/// A validated, expanded sweep.
+#[derive(Clone, Debug)]
+pub struct Expansion {
+    /// Distinct packings, in first-use order.
+    pub packings: Vec<PackingSpec>,
+    /// Uplift tests, in grid order then realisation order.
+    pub uplifts: Vec<UpliftSpec>,
+}
+
+fn hex_sha256(parts: &[&str]) -> String {
+    let mut h = Sha256::new();
+    for p in parts {
+        h.update(p.as_bytes());
+        h.update(b"\n");
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Canonical JSON of a value: serde's field order of the `dem` struct (fixed for a dem
+/// version, which is part of every hash) and the shortest round-trip form of each float.
+pub fn canonical_json<T: Serialize>(value: &T) -> String {
+    serde_json::to_string(value).unwrap_or_default()
+}
+
+/// Content hash of a packing: sha256 of "packing", the dem version, the settling protocol and
+/// the canonical parameters.
+pub fn packing_hash(params_json: &str) -> String {
+    hex_sha256(&[
+        "packing",
+        dem::VERSION,
+        dem::packing::PREPARATION_PROTOCOL,
+        params_json,
+    ])
+}
+
+/// Content hash of an uplift test: sha256 of "uplift", the dem version and the canonical scene.
+pub fn uplift_hash(scene_json: &str) -> String {
+    hex_sha256(&["uplift", dem::VERSION, scene_json])
+}
+
+/// The fit group of a scene: its canonical JSON with v_inf and seed blanked out.
+pub fn group_key(scene: &Scene) -> String {
+    let mut s = scene.clone();
+    s.v_inf = 0.0;
+    s.seed = 0;
+    canonical_json(&s)
+}
+
+/// Estimated grain-steps of preparing a packing: the settling usually takes about 25 t_g at
+/// dt = PREPARATION_DT_FRACTION t_c (a rough figure; preparation is a small share of a sweep).
+fn packing_grain_steps(scene: &Scene) -> f64 {
+    let steps = 25.0 / (dem::packing::PREPARATION_DT_FRACTION * scene.collision_time());
+    scene.estimate().grains as f64 * steps
+}
+
+fn scene_error(e: dem::SceneError, grid: &BTreeMap<String, Vec<f64>>) -> ApiError {
+    let field = e.field();
+    let prefix = if grid.contains_key(field) {
+        "grid"
+    } else {
+        "scene"
+    };
+    ApiError::invalid(join(prefix, field), e.to_string())
+}
+
+fn deserialize_scene(value: Value, prefix: &str) -> Result<Scene, ApiError> {
+    serde_path_to_error::deserialize(value).map_err(|e| {
+        let message = e.inner().to_string();
+        let path = e.path().to_string();
+        let base = if path == "." { "" } else { path.as_str() };
+        let name = message
+            .strip_prefix("unknown field `")
+            .and_then(|rest| rest.split('`').next());
+        let field = match name {
+            Some(n) => join(&join(prefix, base), n),
+            None => join(prefix, base),
+        };
+        ApiError::bad_request(field, message)
+    })
+}
+
+/// Validates the whole definition and expands it. Nothing is stored; the first problem is
+/// returned with the field it concerns.
+pub fn expand(
+    def: &SweepDefinition,
+    limits: &Limits,
+    max_jobs: u64,
+) -> Result<Expansion, ApiError> {
+    if def.name.chars().count() > 200 {
+        return Err(ApiError::invalid("name", "at most 200 characters"));
+    }
+    let base = deserialize_scene(Value::Object(def.scene.clone()), "scene")?;
+    base.validate(limits)
+        .map_err(|e| ApiError::invalid(join("scene", e.field()), e.to_string()))?;
+    if def.realizations == 0 || def.realizations > MAX_REALIZATIONS {
+        return Err(ApiError::invalid(
+            "realizations",
+            format!(
+                "must be in [1, {MAX_REALIZATIONS}], got {}",
+                def.realizations
+            ),
+        ));
+    }
+    if def.grid.is_empty() {
+        return Err(ApiError::invalid(
+            "grid",
+            "must name at least one scene field with its values",
+        ));
+    }
+    let mut jobs: u64 = u64::from(def.realizations);
+    for (field, values) in &def.grid {
+        let path = join("grid", field);
+        if field == "seed" {
+            return Err(ApiError::invalid(
+                path,
+                "the seed is set by realizations (seed = scene.seed + r), not by the grid",
+            ));
+        }
+        if values.is_empty() {
+            return Err(ApiError::invalid(path, "needs at least one value"));
+        }
+        for (i, v) in values.iter().enumerate() {
+            if values[..i].contains(v) {
+                return Err(ApiError::invalid(
+                    format!("{path}[{i}]"),
+                    format!("duplicate value {v}"),
+                ));
+            }
+        }
+        // Each field on its own first, so a bad value is named precisely.
+        for (i, v) in values.iter().enumerate() {
+            let mut obj = def.scene.clone();
+            obj.insert(field.clone(), Value::from(*v));
+            let scene = deserialize_scene(Value::Object(obj), "grid").map_err(|e| match e {
+                ApiError::BadRequest { message, .. } if !message.starts_with("unknown field") => {
+                    ApiError::bad_request(format!("{path}[{i}]"), message)
+                }
+                other => other,
+            })?;
+            if let Err(e) = scene.validate(limits) {
+                if e.field() == field {
+                    return Err(ApiError::invalid(format!("{path}[{i}]"), e.to_string()));
+                }
+            }
+        }
+        jobs = jobs.saturating_mul(values.len() as u64);
+    }
+    if jobs > max_jobs {
+        return Err(ApiError::invalid(
+            "grid",
+            format!("the sweep expands to {jobs} uplift tests, more than the cap of {max_jobs}"),
+        ));
+    }
+
+    let fields: Vec<(&String, &Vec<f64>)> = def.grid.iter().collect();
+    let points: usize = fields.iter().map(|(_, v)| v.len()).product();
+    let mut packings: Vec<PackingSpec> = Vec::new();
+    let mut packing_index: HashMap<String, usize> = HashMap::new();
+    let mut uplifts = Vec::with_capacity(jobs as usize);
+    for point in 0..points {
+        let mut obj = def.scene.clone();
+        let mut rest = point;
+        for (field, values) in fields.iter().rev() {
+            obj.insert((*field).clone(), Value::from(values[rest % values.len()]));
+            rest /= values.len();
+        }
+        let scene = deserialize_scene(Value::Object(obj), "grid")?;
+        for r in 0..def.realizations {
+            let mut scene = scene.clone();
+            scene.seed = base.seed.checked_add(u64::from(r)).ok_or_else(|| {
+                ApiError::invalid("scene.seed", "scene.seed + realizations overflows")
+            })?;
+            scene
+                .validate(limits)
+                .map_err(|e| scene_error(e, &def.grid))?;
+            let params: PackingParams = scene.packing_params();
+            let params_json = canonical_json(&params);
+            let p_hash = packing_hash(&params_json);
+            if !packing_index.contains_key(&p_hash) {
+                packing_index.insert(p_hash.clone(), packings.len());
+                packings.push(PackingSpec {
+                    hash: p_hash.clone(),
+                    params_json,
+                    grain_steps: packing_grain_steps(&scene),
+                    realization: i64::from(r),
+                });
+            }
+            let est = scene.estimate();
+            let scene_json = canonical_json(&scene);
+            uplifts.push(UpliftSpec {
+                hash: uplift_hash(&scene_json),
+                packing_hash: p_hash,
+                scene_json,
+                point: point as i64,
+                realization: i64::from(r),
+                grain_steps: est.grains as f64 * est.steps as f64,
+            });
+        }
+    }
+    Ok(Expansion { packings, uplifts })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn def(json: &str) -> SweepDefinition {
+        serde_json::from_str(json).expect("test definition parses")
+    }
+
+    #[test]
+    fn grid_expands_to_the_product_times_realizations_with_seeds() {
+        let d = def(
+            r#"{"scene": {"plate_width": 4, "width_ratio": 3, "seed": 7},
+                       "grid": {"v_inf": [0.5, 1], "tau": [0.1, 1, 2]}, "realizations": 2}"#,
+        );
+        let e = expand(&d, &Limits::default(), 1000).expect("valid sweep");
+        assert_eq!(e.uplifts.len(), 12);
+        assert_eq!(e.packings.len(), 2, "one packing per seed");
+        let seeds: Vec<u64> = e
+            .uplifts
+            .iter()
+            .map(|u| serde_json::from_str::<Scene>(&u.scene_json).unwrap().seed)
+            .collect();
+        assert_eq!(&seeds[..4], &[7, 8, 7, 8]);
+        let distinct: std::collections::HashSet<_> = e.uplifts.iter().map(|u| &u.hash).collect();
+        assert_eq!(distinct.len(), 12);
+    }
+
+    #[test]
+    fn bad_values_name_their_field() {
+        let field = |json: &str| match expand(&def(json), &Limits::default(), 100) {
+            Err(ApiError::Invalid { field, .. }) | Err(ApiError::BadRequest { field, .. }) => field,
+            other => panic!("expected an error for {json}, got {other:?}"),
+        };
+        assert_eq!(field(r#"{"grid": {"v_inf": [1, -1]}}"#), "grid.v_inf[1]");
+        assert_eq!(field(r#"{"grid": {"v_inf": []}}"#), "grid.v_inf");
+        assert_eq!(field(r#"{"grid": {}}"#), "grid");
+        assert_eq!(field(r#"{"grid": {"bogus": [1]}}"#), "grid.bogus");
+        assert_eq!(
+            field(r#"{"scene": {"tau": 0}, "grid": {"v_inf": [1]}}"#),
+            "scene.tau"
+        );
+        assert_eq!(
+            field(r#"{"scene": {"nope": 1}, "grid": {"v_inf": [1]}}"#),
+            "scene.nope"
+        );
+        assert_eq!(
+            field(r#"{"grid": {"v_inf": [1, 2, 3]}, "realizations": 40}"#),
+            "grid"
+        );
+    }
+}
