@@ -72,10 +72,17 @@ pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
 /// The JSON path of the field an error is about: the path where it happened, plus the name
 /// quoted in "unknown field `x`" or "missing field `x`" messages.
 fn field_of(path: &str, message: &str) -> String {
+    if path.starts_with('[') {
+        return "body".into();
+    }
     let base = if path == "." { "" } else { path };
     for prefix in ["unknown field `", "missing field `"] {
         if let Some(rest) = message.strip_prefix(prefix) {
             if let Some(name) = rest.split('`').next() {
+                // serde_path_to_error already ends the path with an unknown key.
+                if base == name || base.ends_with(&format!(".{name}")) {
+                    return base.to_string();
+                }
                 return join(base, name);
             }
         }

@@ -653,7 +653,7 @@ pub async fn reap_expired(db: &Db) -> ApiResult<usize> {
                          ELSE error END,
             finished_ms = CASE WHEN cancel_requested OR attempts >= max_attempts THEN ?1
                                ELSE NULL END,
-            expirations = expirations + 1, worker = NULL, lease_expires_ms = NULL
+            expirations = expirations + 1, lease_expires_ms = NULL
          WHERE state = 'leased' AND lease_expires_ms < ?1
          RETURNING id, kind, state, attempts, token, worker, packing_hash",
     )

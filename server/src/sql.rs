@@ -23,8 +23,8 @@ use utoipa::ToSchema;
 
 use crate::error::ApiError;
 
-/// Pragmas that only read (when given without a value).
-const READ_PRAGMAS: &[&str] = &[
+/// Pragmas whose argument names what to describe: they only read, argument or not.
+const DESCRIBE_PRAGMAS: &[&str] = &[
     "table_info",
     "table_xinfo",
     "table_list",
@@ -32,6 +32,10 @@ const READ_PRAGMAS: &[&str] = &[
     "index_info",
     "index_xinfo",
     "foreign_key_list",
+];
+
+/// Pragmas that only read when given without a value (with one, they set it).
+const READ_PRAGMAS: &[&str] = &[
     "user_version",
     "schema_version",
     "page_count",
@@ -69,6 +73,13 @@ fn authorize(ctx: AuthContext<'_>) -> Authorization {
             } else {
                 Authorization::Allow
             }
+        }
+        AuthAction::Pragma { pragma_name, .. }
+            if DESCRIBE_PRAGMAS
+                .iter()
+                .any(|p| p.eq_ignore_ascii_case(pragma_name)) =>
+        {
+            Authorization::Allow
         }
         AuthAction::Pragma {
             pragma_name,

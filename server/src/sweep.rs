@@ -147,9 +147,10 @@ fn deserialize_scene(value: Value, prefix: &str) -> Result<Scene, ApiError> {
         let name = message
             .strip_prefix("unknown field `")
             .and_then(|rest| rest.split('`').next());
+        let path = join(prefix, base);
         let field = match name {
-            Some(n) => join(&join(prefix, base), n),
-            None => join(prefix, base),
+            Some(n) if !(base == n || base.ends_with(&format!(".{n}"))) => join(&path, n),
+            _ => path,
         };
         ApiError::bad_request(field, message)
     })

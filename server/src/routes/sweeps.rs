@@ -216,8 +216,8 @@ async fn sweep_row(
 /// Counts, progress and ETA of a sweep.
 pub async fn progress(state: &AppState, id: &str, sweep_state: String) -> ApiResult<Progress> {
     let rows: Vec<(String, String, i64, f64, f64, f64, Option<i64>, Option<i64>)> = sqlx::query_as(
-        "SELECT j.kind, j.state, COUNT(*), SUM(j.progress), SUM(j.est_grain_steps),
-                    SUM(CASE WHEN sj.reused THEN 0 ELSE j.est_grain_steps END),
+        "SELECT j.kind, j.state, COUNT(*), TOTAL(j.progress), TOTAL(j.est_grain_steps),
+                    TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
                     MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
                     MAX(j.finished_ms)
              FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id

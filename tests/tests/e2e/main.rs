@@ -1,0 +1,9 @@
+//! End-to-end tests: the real `server` and `worker` binaries on loopback, a temporary SQLite
+//! file each. One module per concern.
+
+mod auth;
+mod bad_input;
+mod crashes;
+mod leases;
+mod sql;
+mod sweep;
