@@ -55,11 +55,14 @@ pub async fn open(path: &Path) -> Result<Db, OpenError> {
     let writer = SqlitePoolOptions::new()
         .max_connections(1)
         .min_connections(1)
+        // A ping before every acquire would double the round trips of the hot path.
+        .test_before_acquire(false)
         .connect_with(options(path)?)
         .await?;
     MIGRATOR.run(&writer).await?;
     let reader = SqlitePoolOptions::new()
         .max_connections(4)
+        .test_before_acquire(false)
         .connect_with(options(path)?)
         .await?;
     Ok(Db { writer, reader })

@@ -248,8 +248,8 @@ pub async fn submit(
 }
 
 /// Claims the next queued job for `worker` with one atomic statement, or returns None.
+/// (The `job_claimed` trigger records the claim in `job_events`.)
 pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<ClaimedJob>> {
-    let mut tx = db.writer.begin().await?;
     let now = now_ms();
     let row: Option<(i64, String, String, String, String, i64, i64)> = sqlx::query_as(
         "UPDATE jobs SET state = 'leased', attempts = attempts + 1, token = token + 1,
@@ -261,22 +261,11 @@ pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<Cla
     .bind(worker)
     .bind(now)
     .bind(lease_ms)
-    .fetch_optional(&mut *tx)
+    .fetch_optional(&db.writer)
     .await?;
     let Some((id, kind, hash, packing_hash, payload, token, attempts)) = row else {
         return Ok(None);
     };
-    event(
-        &mut tx,
-        id,
-        "claimed",
-        Some(attempts),
-        Some(token),
-        Some(worker),
-        None,
-    )
-    .await?;
-    tx.commit().await?;
     let kind = if kind == "packing" {
         JobKind::Packing
     } else {
@@ -394,6 +383,25 @@ pub async fn complete(
     token: i64,
     result: Option<UpliftResult>,
 ) -> ApiResult<Completion> {
+    // Fast path, the usual case: the current lease delivers an uplift result. The lease is
+    // read on a reader; the INSERT re-checks it (same statement, so atomically) and the
+    // `result_accepted` trigger marks the job done.
+    if let Some(result) = &result {
+        let mut conn = db.reader.acquire().await?;
+        let row = lease_row(&mut conn, id).await?;
+        drop(conn);
+        if row.kind == "uplift"
+            && row.token == token
+            && matches!(row.state.as_str(), "leased" | "queued")
+        {
+            let scene: Scene = serde_json::from_str(&row.payload)
+                .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
+            let mut conn = db.writer.acquire().await?;
+            if insert_result(&mut conn, id, token, row.worker.as_deref(), &scene, result).await? {
+                return Ok(Completion::Accepted);
+            }
+        }
+    }
     let mut tx = db.writer.begin().await?;
     let row = lease_row(&mut tx, id).await?;
     if row.state == "done" {
@@ -466,25 +474,24 @@ pub async fn complete(
         let scene: Scene = serde_json::from_str(&row.payload)
             .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
         insert_result(&mut tx, id, token, row.worker.as_deref(), &scene, &result).await?;
-    } else {
-        let ready: Option<(i64,)> =
-            sqlx::query_as("SELECT 1 FROM packings WHERE hash = ? AND data IS NOT NULL")
-                .bind(&row.packing_hash)
-                .fetch_optional(&mut *tx)
-                .await?;
-        if ready.is_none() {
-            return Err(ApiError::conflict(
-                "result",
-                "upload the packing with PUT /api/packings/{hash} before completing",
-            ));
-        }
-        sqlx::query(
-            "UPDATE jobs SET state = 'queued' WHERE packing_hash = ? AND state = 'waiting'",
-        )
+        tx.commit().await?;
+        return Ok(Completion::Accepted);
+    }
+    let ready: Option<(i64,)> =
+        sqlx::query_as("SELECT 1 FROM packings WHERE hash = ? AND data IS NOT NULL")
+            .bind(&row.packing_hash)
+            .fetch_optional(&mut *tx)
+            .await?;
+    if ready.is_none() {
+        return Err(ApiError::conflict(
+            "result",
+            "upload the packing with PUT /api/packings/{hash} before completing",
+        ));
+    }
+    sqlx::query("UPDATE jobs SET state = 'queued' WHERE packing_hash = ? AND state = 'waiting'")
         .bind(&row.packing_hash)
         .execute(&mut *tx)
         .await?;
-    }
     sqlx::query(
         "UPDATE jobs SET state = 'done', progress = 1, finished_ms = ?, lease_expires_ms = NULL
          WHERE id = ?",
@@ -507,6 +514,9 @@ pub async fn complete(
     Ok(Completion::Accepted)
 }
 
+/// Stores a result if `token` is still the job's current lease (leased, or expired and not
+/// yet re-claimed); the `result_accepted` trigger then marks the job done. Returns whether
+/// it was stored.
 async fn insert_result(
     tx: &mut SqliteConnection,
     id: i64,
@@ -514,19 +524,21 @@ async fn insert_result(
     worker: Option<&str>,
     s: &Scene,
     r: &UpliftResult,
-) -> Result<(), sqlx::Error> {
+) -> Result<bool, sqlx::Error> {
     let mut summary = r.clone();
     summary.series = Default::default();
     let summary = serde_json::to_string(&summary).unwrap_or_default();
-    sqlx::query(
+    let done = sqlx::query(
         "INSERT INTO results (job_id, token, worker, group_key,
             plate_width, depth_ratio, width_ratio, clearance_ratio, youngs_modulus, restitution,
             friction, polydispersity, v_inf, tau, dt_fraction, seed, stop_displacement,
             f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma, t_w, rho, plate_grains,
             plate_mass, f_initial, steps, dt, grains, max_overlap, wall_s, result, series_len,
             series, finished_ms)
-         VALUES (?, ?, ?, ?,  ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
-                 ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+         SELECT ?, ?, ?, ?,  ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
+                ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?
+         WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ? AND token = ? AND kind = 'uplift'
+                       AND state IN ('leased', 'queued'))",
     )
     .bind(id)
     .bind(token)
@@ -566,9 +578,11 @@ async fn insert_result(
     .bind(r.series.len() as i64)
     .bind(encode_series(&r.series))
     .bind(now_ms())
+    .bind(id)
+    .bind(token)
     .execute(tx)
     .await?;
-    Ok(())
+    Ok(done.rows_affected() == 1)
 }
 
 /// Fails every uplift test waiting for a packing that failed for good.
@@ -638,12 +652,15 @@ pub async fn fail(db: &Db, id: i64, token: i64, error: &str, release: bool) -> A
     Ok(state.to_string())
 }
 
+/// id, kind, new state, attempts, token, last worker, packing hash of an expired lease.
+type ExpiredRow = (i64, String, String, i64, i64, Option<String>, String);
+
 /// Requeues (or fails for good, or cancels) every job whose lease has expired. Returns how
 /// many jobs went back to the queue.
 pub async fn reap_expired(db: &Db) -> ApiResult<usize> {
     let mut tx = db.writer.begin().await?;
     let now = now_ms();
-    let rows: Vec<(i64, String, String, i64, i64, Option<String>, String)> = sqlx::query_as(
+    let rows: Vec<ExpiredRow> = sqlx::query_as(
         "UPDATE jobs SET
             state = CASE WHEN cancel_requested THEN 'cancelled'
                          WHEN attempts >= max_attempts THEN 'failed'

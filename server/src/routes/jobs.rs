@@ -9,6 +9,7 @@ use axum::response::{IntoResponse, Response};
 use axum::routing::post;
 use axum::{extract::DefaultBodyLimit, Json, Router};
 use dem::UpliftResult;
+#[allow(unused_imports)] // CompleteRequest documents the body in the OpenAPI description.
 use worker::protocol::{
     ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, FailRequest, FailResponse,
     HeartbeatRequest, HeartbeatResponse,
@@ -30,6 +31,15 @@ pub fn router(state: &AppState) -> Router<AppState> {
         )
         .route("/api/jobs/{id}/fail", post(fail))
         .route_layer(from_fn_with_state(state.clone(), auth::require_token))
+}
+
+/// [`CompleteRequest`] parsed straight into the dem result type (one pass over the series).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CompleteBody {
+    token: i64,
+    #[serde(default)]
+    result: Option<UpliftResult>,
 }
 
 fn lease_ms(state: &AppState) -> i64 {
@@ -105,19 +115,10 @@ pub async fn heartbeat(
 pub async fn complete(
     State(state): State<AppState>,
     Path(raw): Path<String>,
-    ApiJson(req): ApiJson<CompleteRequest>,
+    ApiJson(req): ApiJson<CompleteBody>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
-    let result: Option<UpliftResult> = match req.result {
-        None => None,
-        Some(v) => Some(serde_path_to_error::deserialize(v).map_err(|e| {
-            ApiError::bad_request(
-                crate::extract::join("result", &e.path().to_string()),
-                e.inner().to_string(),
-            )
-        })?),
-    };
-    let outcome = jobs::complete(&state.db, id, req.token, result).await?;
+    let outcome = jobs::complete(&state.db, id, req.token, req.result).await?;
     if outcome == Completion::Accepted {
         // A finished packing may have made uplift tests claimable.
         state.work.notify_waiters();

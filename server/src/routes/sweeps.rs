@@ -213,9 +213,13 @@ async fn sweep_row(
     .ok_or_else(|| ApiError::not_found("id", format!("no sweep {id}")))
 }
 
+/// kind, state, count, summed progress, grain-steps, grain-steps not reused, first start,
+/// last finish of a sweep's jobs in one state.
+type StateRow = (String, String, i64, f64, f64, f64, Option<i64>, Option<i64>);
+
 /// Counts, progress and ETA of a sweep.
 pub async fn progress(state: &AppState, id: &str, sweep_state: String) -> ApiResult<Progress> {
-    let rows: Vec<(String, String, i64, f64, f64, f64, Option<i64>, Option<i64>)> = sqlx::query_as(
+    let rows: Vec<StateRow> = sqlx::query_as(
         "SELECT j.kind, j.state, COUNT(*), TOTAL(j.progress), TOTAL(j.est_grain_steps),
                     TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
                     MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
