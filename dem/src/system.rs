@@ -1,11 +1,11 @@
 //! A system of grains and its time stepping: the force loop over the Verlet list and the
 //! velocity-Verlet integrator (kick, drift, forces, kick).
 //!
-//! The force loop runs over fixed-size chunks of the pair list (in parallel with the
-//! `parallel` feature): each pair's force is computed once and stored; each free grain then
-//! gathers the forces of its pairs in pair order. Chunk sums (plate force, energies) are
-//! combined in chunk order. Nothing depends on the thread count, so results are bit-identical
-//! on any pool.
+//! The force loop runs over fixed-size chunks of the pair list. On one thread each pair's force
+//! is added straight to its two grains; on several threads each chunk stores its pair forces
+//! (in parallel) and each free grain then gathers them. Either way a grain sums its pair
+//! forces in pair order, and chunk sums (plate force, energies) are combined in chunk order,
+//! so results are bit-identical on any pool.
 
 use glam::DVec2;
 
@@ -13,7 +13,7 @@ use crate::contact::{normal_force, tangential_force, ContactLaw};
 use crate::error::DemError;
 use crate::grains::{Grains, Kind};
 use crate::health::{EnergyLedger, HealthLimits};
-use crate::neighbours::{Domain, Pair, PairList};
+use crate::neighbours::{Domain, Pair, PairList, SECOND};
 use crate::par;
 
 /// Verlet skin [d]: pairs closer than this gap are listed (the LAMMPS reference uses 0.3 d).
@@ -24,14 +24,15 @@ const PAIR_CHUNK: usize = 2048;
 /// Grains per chunk of the gather.
 const GRAIN_CHUNK: usize = 1024;
 
-/// The force a pair exerts on its first grain, and the tangential component that makes the
-/// torques.
+/// The force a pair exerts on its first grain, kept for the gather of the parallel path.
 #[derive(Clone, Copy, Debug, Default)]
 struct PairForce {
     /// Force on grain i [mg] (grain j receives the opposite).
     on_i: DVec2,
     /// Tangential force f_t [mg]; the torque on each grain is R f_t.
     tangential: f64,
+    /// Whether the grains overlap (only overlapping pairs are summed).
+    touching: bool,
 }
 
 /// Sums over the pairs of one force evaluation.
@@ -41,33 +42,26 @@ pub struct StepSums {
     pub plate_force: f64,
     /// Largest overlap divided by the smaller diameter of its pair [-].
     pub max_overlap: f64,
-    /// Elastic energy stored in the contacts, 1/2 k_n delta^2 + 1/2 k_t xi^2 [m g d].
-    pub elastic_energy: f64,
     /// Energy taken by the normal dashpots during this step [m g d].
     pub dissipated_normal: f64,
     /// Energy lost by sliding (stretch rescaled) or released when a contact opened [m g d].
     pub dissipated_tangential: f64,
-    /// Number of pairs in contact [-].
+    /// Number of pairs that overlap [-].
     pub contacts: usize,
+    /// Number of pairs whose (clipped) normal force is non-zero [-].
+    pub loaded: usize,
 }
 
 impl StepSums {
     fn combine(mut self, o: StepSums) -> StepSums {
         self.plate_force += o.plate_force;
         self.max_overlap = self.max_overlap.max(o.max_overlap);
-        self.elastic_energy += o.elastic_energy;
         self.dissipated_normal += o.dissipated_normal;
         self.dissipated_tangential += o.dissipated_tangential;
         self.contacts += o.contacts;
+        self.loaded += o.loaded;
         self
     }
-}
-
-/// Per-grain load from the gather: force [mg] and torque [mg d].
-#[derive(Clone, Copy, Debug, Default)]
-struct Load {
-    force: DVec2,
-    torque: f64,
 }
 
 /// The prescribed state of the plate at a given time.
@@ -82,7 +76,8 @@ pub struct PlateState {
 /// Grains, box, contact law and the state of the time stepping.
 #[derive(Clone, Debug)]
 pub struct System {
-    /// The grains.
+    /// The grains. Between list rebuilds free grains may drift out of [0, L) by less than
+    /// the skin; [`System::wrap_positions`] brings them back.
     pub grains: Grains,
     /// The periodic box.
     pub domain: Domain,
@@ -94,6 +89,8 @@ pub struct System {
     pub gravity: f64,
     /// Background drag rate xi/m = g / v_max [1/t_g], on during preparation only.
     pub drag_rate: Option<f64>,
+    /// Rotational drag rate [1/t_g] (alpha -= rate * omega), on during preparation only.
+    pub spin_drag_rate: Option<f64>,
     /// Time step [t_g].
     pub dt: f64,
     /// Simulated time [t_g].
@@ -110,14 +107,27 @@ pub struct System {
     plate: Vec<(usize, f64)>,
     /// Current plate state.
     plate_state: PlateState,
+    /// Plate displacement at the last list build [d].
+    plate_at_build: f64,
+    /// Per-pair forces (parallel path only).
     pair_forces: Vec<PairForce>,
-    loads: Vec<Load>,
+    /// Contact force on each free grain [mg].
+    force: Vec<DVec2>,
+    /// Sum of the tangential forces on each free grain [mg]; the torque is R times it.
+    tangential: Vec<f64>,
+    /// Acceleration of each free grain from the last force evaluation [g].
+    accel: Vec<DVec2>,
+    /// Angular acceleration of each free grain [g/d].
+    angular: Vec<f64>,
+    /// Half-step velocities and spins of every grain during a step.
+    half: Vec<(DVec2, f64)>,
 }
 
 impl System {
     /// Builds a system at rest and evaluates its initial forces.
     pub fn new(grains: Grains, domain: Domain, law: ContactLaw, dt: f64, gravity: f64) -> Self {
         let n = grains.len();
+        let n_free = grains.n_free;
         let plate = (0..n)
             .filter(|&g| grains.kind[g] == Kind::Plate)
             .map(|g| (g, grains.pos[g].y))
@@ -129,6 +139,7 @@ impl System {
             pairs: PairList::new(DEFAULT_SKIN),
             gravity,
             drag_rate: None,
+            spin_drag_rate: None,
             dt,
             time: 0.0,
             step: 0,
@@ -140,16 +151,23 @@ impl System {
                 displacement: 0.0,
                 velocity: 0.0,
             },
+            plate_at_build: 0.0,
             pair_forces: Vec::new(),
-            loads: vec![Load::default(); n],
+            force: vec![DVec2::ZERO; n_free],
+            tangential: vec![0.0; n_free],
+            accel: vec![DVec2::ZERO; n_free],
+            angular: vec![0.0; n_free],
+            half: vec![(DVec2::ZERO, 0.0); n],
         };
+        s.wrap_positions();
         s.rebuild_pairs();
         s.evaluate_forces();
+        s.update_accelerations();
         s.ledger.reset(s.total_energy());
         s
     }
 
-    /// Like [`System::new`], but restores a saved contact history instead of building a list.
+    /// Like [`System::new`], but restores a saved contact history (i, j, stretch [d]).
     pub fn with_history(
         grains: Grains,
         domain: Domain,
@@ -159,33 +177,19 @@ impl System {
         history: &[(u32, u32, f64)],
     ) -> Self {
         let mut s = System::new(grains, domain, law, dt, gravity);
-        // Rebuild with the saved stretches carried: restore them onto a fresh list.
-        let mut saved: Vec<Pair> = history
-            .iter()
-            .map(|&(i, j, stretch)| Pair {
-                i,
-                j,
-                gamma_n: 0.0,
-                stretch,
-            })
-            .collect();
-        saved.sort_by_key(|p| (p.i, p.j));
-        let fresh = std::mem::take(&mut s.pairs.pairs);
+        let mut saved = history.to_vec();
+        saved.sort_by_key(|&(i, j, _)| (i, j));
         let mut k = 0;
-        let merged: Vec<Pair> = fresh
-            .into_iter()
-            .map(|mut p| {
-                while k < saved.len() && (saved[k].i, saved[k].j) < (p.i, p.j) {
-                    k += 1;
-                }
-                if k < saved.len() && (saved[k].i, saved[k].j) == (p.i, p.j) {
-                    p.stretch = saved[k].stretch;
-                }
-                p
-            })
-            .collect();
-        s.pairs.restore(&s.grains, merged);
+        for p in s.pairs.pairs.iter_mut() {
+            while k < saved.len() && (saved[k].0, saved[k].1) < (p.i, p.j) {
+                k += 1;
+            }
+            if k < saved.len() && (saved[k].0, saved[k].1) == (p.i, p.j) {
+                p.stretch = saved[k].2;
+            }
+        }
         s.evaluate_forces();
+        s.update_accelerations();
         s.ledger.reset(s.total_energy());
         s
     }
@@ -204,12 +208,22 @@ impl System {
         }
     }
 
+    /// Brings free grains back into the periodic box.
+    pub fn wrap_positions(&mut self) {
+        let domain = self.domain;
+        for p in self.grains.pos.iter_mut().take(self.grains.n_free) {
+            *p = domain.wrap(*p);
+        }
+    }
+
     fn rebuild_pairs(&mut self) {
+        self.wrap_positions();
         let grains = &self.grains;
         let law = self.law;
         self.pairs.rebuild(grains, &self.domain, |i, j| {
             law.gamma_n(Self::effective_mass(grains, i, j))
         });
+        self.plate_at_build = self.plate_state.displacement;
     }
 
     /// The saved contact history: (i, j, stretch) for every pair with a non-zero stretch.
@@ -222,11 +236,53 @@ impl System {
             .collect()
     }
 
+    /// The loaded contacts, recomputed from the current state: (i, j, force on i [mg], branch
+    /// vector from i to j [d]), for stress measurements and force-network snapshots.
+    pub fn contact_forces(&self) -> Vec<(usize, usize, DVec2, DVec2)> {
+        let g = &self.grains;
+        let law = &self.law;
+        self.pairs
+            .pairs
+            .iter()
+            .filter_map(|p| {
+                let (i, j) = (p.i as usize, p.j as usize);
+                let d = p.separation(g.pos[i], g.pos[j], self.domain.height.unwrap_or(0.0));
+                let dist = d.length();
+                let overlap = g.radius[i] + g.radius[j] - dist;
+                if overlap <= 0.0 {
+                    return None;
+                }
+                let n = d / dist;
+                let approach = (g.vel[i] - g.vel[j]).dot(n);
+                let f_n = normal_force(law.k_n, p.gamma_n, overlap, approach);
+                let f_t = -law.k_t * p.stretch;
+                let on_i = -f_n * n + f_t * DVec2::new(-n.y, n.x);
+                (f_n > 0.0 || f_t != 0.0).then_some((i, j, on_i, d))
+            })
+            .collect()
+    }
+
+    /// Elastic energy stored in the contacts, sum of 1/2 k_n delta^2 + 1/2 k_t xi^2 [m g d].
+    pub fn elastic_energy(&self) -> f64 {
+        let g = &self.grains;
+        let h = self.domain.height.unwrap_or(0.0);
+        self.pairs
+            .pairs
+            .iter()
+            .map(|p| {
+                let (i, j) = (p.i as usize, p.j as usize);
+                let d = p.separation(g.pos[i], g.pos[j], h);
+                let overlap = (g.radius[i] + g.radius[j] - d.length()).max(0.0);
+                0.5 * (self.law.k_n * overlap * overlap + self.law.k_t * p.stretch * p.stretch)
+            })
+            .sum()
+    }
+
     /// Kinetic + gravitational + elastic energy [m g d].
     pub fn total_energy(&self) -> f64 {
         self.grains.kinetic_energy()
             + self.grains.potential_energy(self.gravity)
-            + self.sums.elastic_energy
+            + self.elastic_energy()
     }
 
     /// Current plate state.
@@ -240,95 +296,225 @@ impl System {
     }
 
     /// Advances one step of velocity Verlet; the plate takes `plate` at the new time.
+    ///
+    /// Kick-drift-kick with a velocity predictor for the velocity-dependent forces:
+    ///   v_{n+1/2} = v_n + (dt/2) a_n,   x_{n+1} = x_n + dt v_{n+1/2},
+    ///   v~_{n+1}  = v_{n+1/2} + (dt/2) a_n        (predicted, used by dashpots and drag),
+    ///   a_{n+1}   = a(x_{n+1}, v~_{n+1}),          v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
+    /// Using v~_{n+1} rather than v_{n+1/2} in the dashpot removes the half-step lag that
+    /// otherwise biases the restitution by a few per cent at dt = t_c/20.
     pub fn advance(&mut self, plate: PlateState) -> Result<(), DemError> {
         let dt = self.dt;
-        self.kick(0.5 * dt);
-        // Drift.
-        let n_free = self.grains.n_free;
-        let domain = self.domain;
-        for g in 0..n_free {
-            let p = self.grains.pos[g] + self.grains.vel[g] * dt;
-            self.grains.pos[g] = domain.wrap(p);
+        let h = 0.5 * dt;
+        let gr = &mut self.grains;
+        let n = gr.n_free;
+        let built = self.pairs.built_at();
+        let fresh_list = built.len() == gr.len();
+        let mut moved = 0.0f64;
+        {
+            // Slices of exactly n free grains, so that indexing needs no bounds checks.
+            let (pos, vel, spin) = (&mut gr.pos[..n], &mut gr.vel[..n], &mut gr.spin[..n]);
+            let (accel, angular, half) =
+                (&self.accel[..n], &self.angular[..n], &mut self.half[..n]);
+            for k in 0..n {
+                let (a, alpha) = (accel[k], angular[k]);
+                let v_half = vel[k] + a * h;
+                let w_half = spin[k] + alpha * h;
+                half[k] = (v_half, w_half);
+                pos[k] += v_half * dt;
+                vel[k] = v_half + a * h;
+                spin[k] = w_half + alpha * h;
+            }
+            if fresh_list {
+                for (p, q) in pos.iter().zip(&built[..n]) {
+                    moved = moved.max((*p - *q).length_squared());
+                }
+            }
         }
-        for &(g, y0) in &self.plate {
-            self.grains.pos[g].y = y0 + plate.displacement;
-            self.grains.vel[g] = DVec2::new(0.0, plate.velocity);
+        // The plate moves exactly as prescribed; its half-step velocity is its mean velocity
+        // over the step, so that stretches accumulate its true displacement.
+        let plate_half = (plate.displacement - self.plate_state.displacement) / dt;
+        for &(k, y0) in &self.plate {
+            gr.pos[k].y = y0 + plate.displacement;
+            gr.vel[k] = DVec2::new(0.0, plate.velocity);
+            self.half[k] = (DVec2::new(0.0, plate_half), 0.0);
         }
         self.plate_state = plate;
         self.time += dt;
         self.step += 1;
-        if self.pairs.needs_rebuild(&self.grains, &self.domain) {
+        let reach = 0.5 * self.pairs.skin;
+        let plate_moved = (plate.displacement - self.plate_at_build).abs();
+        if !fresh_list || moved > reach * reach || plate_moved > reach {
             self.rebuild_pairs();
         }
+        let previous_plate_force = self.sums.plate_force;
         self.evaluate_forces();
-        self.kick(0.5 * dt);
-        // Work done by the plate over this step: F v dt (F on the plate is downward, so the
-        // plate pushes the grains up with F).
-        self.ledger.work_plate += self.sums.plate_force * plate.velocity * dt;
+        self.update_accelerations();
+        {
+            let gr = &mut self.grains;
+            let n = gr.n_free;
+            let (vel, spin, half) = (&mut gr.vel[..n], &mut gr.spin[..n], &self.half[..n]);
+            let (accel, angular) = (&self.accel[..n], &self.angular[..n]);
+            for k in 0..n {
+                let (v_half, w_half) = half[k];
+                vel[k] = v_half + accel[k] * h;
+                spin[k] = w_half + angular[k] * h;
+            }
+        }
+        // Work done by the plate over this step, trapezoidal in its displacement (consistent
+        // with velocity Verlet): (F_n + F_{n+1}) / 2 * (delta_{n+1} - delta_n). F on the plate is
+        // downward, so the plate pushes the grains up with F.
+        self.ledger.work_plate +=
+            0.5 * (previous_plate_force + self.sums.plate_force) * (plate_half * dt);
         self.ledger.dissipated_normal += self.sums.dissipated_normal;
         self.ledger.dissipated_tangential += self.sums.dissipated_tangential;
         self.check()
     }
 
-    /// Half kick of the free grains: v += (F/m - g y) h, omega += (T/I) h.
-    fn kick(&mut self, h: f64) {
-        let g = self.gravity;
-        let gr = &mut self.grains;
-        for k in 0..gr.n_free {
-            let load = self.loads[k];
-            let a = load.force * gr.inv_mass[k] - DVec2::new(0.0, g);
-            gr.vel[k] += a * h;
-            gr.spin[k] += load.torque * gr.inv_inertia[k] * h;
+    /// a = F/m - (xi/m) v - g y and alpha = R sum f_t / I - rate omega for the free grains,
+    /// with the (predicted) velocities of the force evaluation.
+    fn update_accelerations(&mut self) {
+        let gr = &self.grains;
+        let n = gr.n_free;
+        let gravity = DVec2::new(0.0, self.gravity);
+        let drag = self.drag_rate.unwrap_or(0.0);
+        let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
+        let (force, tangential) = (&self.force[..n], &self.tangential[..n]);
+        let (inv_mass, inv_inertia, radius, vel, spin) = (
+            &gr.inv_mass[..n],
+            &gr.inv_inertia[..n],
+            &gr.radius[..n],
+            &gr.vel[..n],
+            &gr.spin[..n],
+        );
+        let (accel, angular) = (&mut self.accel[..n], &mut self.angular[..n]);
+        for k in 0..n {
+            accel[k] = force[k] * inv_mass[k] - drag * vel[k] - gravity;
+            angular[k] = tangential[k] * radius[k] * inv_inertia[k] - spin_drag * spin[k];
         }
     }
 
-    /// Evaluates every pair force and gathers the load of each free grain.
+    /// Evaluates every pair force and sums the force and tangential force on each free grain.
     fn evaluate_forces(&mut self) {
+        #[cfg(feature = "parallel")]
+        let serial = rayon::current_num_threads() == 1;
+        #[cfg(not(feature = "parallel"))]
+        let serial = true;
+        if serial {
+            self.evaluate_forces_serial();
+        } else {
+            self.evaluate_forces_parallel();
+        }
+    }
+
+    /// One pass: each pair's force goes straight to its grains. Pairs are visited grain by
+    /// grain (they are sorted by their first grain i): the force on i accumulates in a
+    /// register and is added once, after the forces it received as a second grain.
+    fn evaluate_forces_serial(&mut self) {
+        let n_free = self.grains.n_free;
+        self.force.fill(DVec2::ZERO);
+        self.tangential.fill(0.0);
+        let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
+        let pairs = &mut self.pairs.pairs;
+        let first = &self.pairs.first;
+        let (force, tangential) = (&mut self.force[..n_free], &mut self.tangential[..n_free]);
+        let mut total = StepSums::default();
+        let mut s = StepSums::default();
+        let mut fold_at = PAIR_CHUNK;
+        for i in 0..n_free {
+            let (mut a, b) = (first[i] as usize, first[i + 1] as usize);
+            let side = kernel.side(i);
+            let mut f_i = DVec2::ZERO;
+            let mut t_i = 0.0;
+            while a < b {
+                // Chunk sums fold in the same chunks as the parallel path.
+                if a == fold_at {
+                    total = total.combine(s);
+                    s = StepSums::default();
+                    fold_at += PAIR_CHUNK;
+                }
+                let end = b.min(fold_at);
+                for pair in &mut pairs[a..end] {
+                    if let Some((on_i, f_t)) = kernel.contact(&side, pair, &mut s) {
+                        f_i += on_i;
+                        t_i += f_t;
+                        let j = pair.j as usize;
+                        if j < n_free {
+                            force[j] -= on_i;
+                            tangential[j] += f_t;
+                        }
+                    }
+                }
+                a = end;
+            }
+            force[i] += f_i;
+            tangential[i] += t_i;
+        }
+        self.sums = total.combine(s);
+    }
+
+    /// Pair forces per chunk in parallel, then a parallel gather per grain in pair order.
+    fn evaluate_forces_parallel(&mut self) {
         let npairs = self.pairs.pairs.len();
         self.pair_forces.resize(npairs, PairForce::default());
-        let grains = &self.grains;
-        let domain = self.domain;
-        let law = self.law;
-        let dt = self.dt;
+        let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
         let chunk_sums = par::map_chunks2(
             &mut self.pairs.pairs,
             &mut self.pair_forces,
             PAIR_CHUNK,
-            |_, pairs, out| pair_chunk(grains, &domain, &law, dt, pairs, out),
+            |_, pairs, out| {
+                let mut s = StepSums::default();
+                for (pair, o) in pairs.iter_mut().zip(out.iter_mut()) {
+                    let side = kernel.side(pair.i as usize);
+                    *o = match kernel.contact(&side, pair, &mut s) {
+                        Some((on_i, tangential)) => PairForce {
+                            on_i,
+                            tangential,
+                            touching: true,
+                        },
+                        None => PairForce::default(),
+                    };
+                }
+                s
+            },
         );
         self.sums = chunk_sums
             .into_iter()
             .fold(StepSums::default(), StepSums::combine);
-
         let pairs = &self.pairs;
         let forces = &self.pair_forces;
-        let drag = self.drag_rate;
-        let n_free = grains.n_free;
-        par::for_chunks(&mut self.loads[..n_free], GRAIN_CHUNK, |c, loads| {
-            for (k, load) in loads.iter_mut().enumerate() {
-                let g = c * GRAIN_CHUNK + k;
-                let mut f = DVec2::ZERO;
-                let mut t = 0.0;
-                let (a, b) = (pairs.offsets[g] as usize, pairs.offsets[g + 1] as usize);
-                for &p in &pairs.incident[a..b] {
-                    let pf = forces[p as usize];
-                    if pairs.pairs[p as usize].i as usize == g {
-                        f += pf.on_i;
-                    } else {
-                        f -= pf.on_i;
+        let n_free = self.grains.n_free;
+        let tangential = &mut self.tangential;
+        par::map_chunks2(
+            &mut self.force[..n_free],
+            &mut tangential[..n_free],
+            GRAIN_CHUNK,
+            |c, fs, ts| {
+                for (k, (f_out, t_out)) in fs.iter_mut().zip(ts.iter_mut()).enumerate() {
+                    // Same sums as the serial path: first the pairs where g is the second
+                    // grain, then, summed apart, those where it is the first.
+                    let g = c * GRAIN_CHUNK + k;
+                    let (mut f_second, mut t_second) = (DVec2::ZERO, 0.0);
+                    let (mut f_first, mut t_first) = (DVec2::ZERO, 0.0);
+                    let (a, b) = (pairs.offsets[g] as usize, pairs.offsets[g + 1] as usize);
+                    for &e in &pairs.incident[a..b] {
+                        let pf = forces[(e & !SECOND) as usize];
+                        if !pf.touching {
+                            continue;
+                        }
+                        if e & SECOND == 0 {
+                            f_first += pf.on_i;
+                            t_first += pf.tangential;
+                        } else {
+                            f_second -= pf.on_i;
+                            t_second += pf.tangential;
+                        }
                     }
-                    t += pf.tangential;
+                    *f_out = f_second + f_first;
+                    *t_out = t_second + t_first;
                 }
-                t *= grains.radius[g];
-                if let Some(rate) = drag {
-                    f -= grains.mass[g] * rate * grains.vel[g];
-                }
-                *load = Load {
-                    force: f,
-                    torque: t,
-                };
-            }
-        });
+            },
+        );
     }
 
     /// Health checks after a step: finite state, overlap, escapes.
@@ -342,7 +528,7 @@ impl System {
                 time,
             });
         }
-        if step % self.health.check_every == 0 {
+        if step.is_multiple_of(self.health.check_every) {
             let gr = &self.grains;
             for g in 0..gr.n_free {
                 let (p, v, w) = (gr.pos[g], gr.vel[g], gr.spin[g]);
@@ -386,56 +572,119 @@ impl System {
     }
 }
 
-/// The force loop over one chunk of pairs: contact detection, the contact law, history update.
-fn pair_chunk(
-    grains: &Grains,
-    domain: &Domain,
-    law: &ContactLaw,
+/// What the contact law reads: grain state, box periods, law and step.
+struct Kernel<'a> {
+    pos: &'a [DVec2],
+    vel: &'a [DVec2],
+    half: &'a [(DVec2, f64)],
+    radius: &'a [f64],
+    /// Period in y [d] (0 when y is not periodic; shifts are then 0).
+    height: f64,
+    law: ContactLaw,
     dt: f64,
-    pairs: &mut [Pair],
-    out: &mut [PairForce],
-) -> StepSums {
-    let mut s = StepSums::default();
-    for (pair, o) in pairs.iter_mut().zip(out.iter_mut()) {
-        let (i, j) = (pair.i as usize, pair.j as usize);
-        let (ri, rj) = (grains.radius[i], grains.radius[j]);
-        let d = domain.separation(grains.pos[i], grains.pos[j]);
+}
+
+/// The state of a pair's first grain, loaded once for all its pairs.
+#[derive(Clone, Copy)]
+struct Side {
+    pos: DVec2,
+    vel: DVec2,
+    half_v: DVec2,
+    half_w: f64,
+    radius: f64,
+}
+
+impl<'a> Kernel<'a> {
+    fn new(
+        grains: &'a Grains,
+        half: &'a [(DVec2, f64)],
+        domain: &Domain,
+        law: &ContactLaw,
+        dt: f64,
+    ) -> Self {
+        assert!(
+            grains.vel.len() == grains.len()
+                && grains.radius.len() == grains.len()
+                && half.len() == grains.len(),
+            "grain arrays out of step"
+        );
+        Kernel {
+            pos: &grains.pos,
+            vel: &grains.vel,
+            half,
+            radius: &grains.radius,
+            height: domain.height.unwrap_or(0.0),
+            law: *law,
+            dt,
+        }
+    }
+
+    /// The first grain's state.
+    #[inline(always)]
+    fn side(&self, i: usize) -> Side {
+        let (half_v, half_w) = self.half[i];
+        Side {
+            pos: self.pos[i],
+            vel: self.vel[i],
+            half_v,
+            half_w,
+            radius: self.radius[i],
+        }
+    }
+
+    /// The contact law on one listed pair: detection, normal and tangential forces, history.
+    ///
+    /// Returns the force on grain i and the tangential force when the grains overlap. The
+    /// dashpot uses the predicted velocities at the new time (`vel`); the tangential stretch
+    /// accumulates the relative tangential displacement over the step, i.e. the half-step
+    /// velocities (`half`) times dt, as positions do.
+    #[inline(always)]
+    fn contact(&self, a: &Side, pair: &mut Pair, s: &mut StepSums) -> Option<(DVec2, f64)> {
+        let j = pair.j as usize;
+        debug_assert!(j < self.pos.len());
+        // SAFETY: a PairList only holds indices of existing grains (j < grains.len(), as
+        // built from the grains), and `Kernel::new` asserts that every array read here has
+        // grains.len() entries.
+        let (pj, rj) = unsafe { (*self.pos.get_unchecked(j), *self.radius.get_unchecked(j)) };
+        let d = pair.separation(a.pos, pj, self.height);
         let dist2 = d.length_squared();
-        let rsum = ri + rj;
+        let rsum = a.radius + rj;
+        let law = &self.law;
         if dist2 >= rsum * rsum {
             if pair.stretch != 0.0 {
                 // The contact opened: its tangential spring energy is released (lost).
                 s.dissipated_tangential += 0.5 * law.k_t * pair.stretch * pair.stretch;
                 pair.stretch = 0.0;
             }
-            *o = PairForce::default();
-            continue;
+            return None;
         }
+        // SAFETY: as above.
+        let (vj, (hvj, hwj)) = unsafe { (*self.vel.get_unchecked(j), *self.half.get_unchecked(j)) };
         let dist = dist2.sqrt();
-        let n = d / dist;
+        let n = d * (1.0 / dist);
         let overlap = rsum - dist;
         let t = DVec2::new(-n.y, n.x);
-        let vrel = grains.vel[i] - grains.vel[j];
-        let approach = vrel.dot(n);
-        let slip = vrel.dot(t) + grains.spin[i] * ri + grains.spin[j] * rj;
+        let approach = (a.vel - vj).dot(n);
+        let slip = (a.half_v - hvj).dot(t) + a.half_w * a.radius + hwj * rj;
         let f_n = normal_force(law.k_n, pair.gamma_n, overlap, approach);
-        let (f_t, stretch, slid) = tangential_force(law.k_t, law.mu, f_n, pair.stretch, slip, dt);
+        let (f_t, stretch, slid) =
+            tangential_force(law.k_t, law.mu_over_k_t, f_n, pair.stretch, slip, self.dt);
         pair.stretch = stretch;
         let on_i = -f_n * n + f_t * t;
-        *o = PairForce {
-            on_i,
-            tangential: f_t,
-        };
-        if grains.kind[j] == Kind::Plate {
+        if pair.plate {
             s.plate_force += on_i.y;
         }
         s.contacts += 1;
-        s.elastic_energy += 0.5 * law.k_n * overlap * overlap + 0.5 * law.k_t * stretch * stretch;
+        s.loaded += (f_n > 0.0) as usize;
         // Dashpot power (f_n - k delta) delta_dot: gamma delta_dot^2 unclipped, and the spring
         // energy dropped by the clip otherwise; both are >= 0.
-        s.dissipated_normal += (f_n - law.k_n * overlap) * approach * dt;
+        s.dissipated_normal += (f_n - law.k_n * overlap) * approach * self.dt;
         s.dissipated_tangential += slid;
-        s.max_overlap = s.max_overlap.max(overlap / (2.0 * ri.min(rj)));
+        // Overlap relative to the smaller diameter; the division only when it is a new maximum.
+        let d_min = 2.0 * a.radius.min(rj);
+        if overlap > s.max_overlap * d_min {
+            s.max_overlap = overlap / d_min;
+        }
+        Some((on_i, f_t))
     }
-    s
 }
