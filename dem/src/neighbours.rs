@@ -91,20 +91,11 @@ impl Pair {
     }
 }
 
-/// Bit set in an `incident` entry when the grain is the pair's second grain (j).
-pub const SECOND: u32 = 1 << 31;
-
 /// The Verlet list, the per-grain incidence of its pairs, and the positions at the last build.
 #[derive(Clone, Debug, Default)]
 pub struct PairList {
     /// Listed pairs sorted by (i, j).
     pub pairs: Vec<Pair>,
-    /// For free grain g, `incident[offsets[g]..offsets[g+1]]` are its pair indices, ascending.
-    pub offsets: Vec<u32>,
-    /// Pair indices, grouped per free grain, with [`SECOND`] set where the grain is j.
-    /// Within a group the entries where the grain is j come first (their pairs have a smaller
-    /// first grain, hence a smaller index).
-    pub incident: Vec<u32>,
     /// Pairs `first[g]..first[g+1]` have g as their first grain i (pairs are sorted by i).
     pub first: Vec<u32>,
     /// Skin: extra gap within which a pair is listed [d].
@@ -193,7 +184,7 @@ impl PairList {
         &self.built_at
     }
 
-    /// Builds the per-free-grain incidence lists (CSR), in pair order.
+    /// Indexes the pairs by first grain.
     fn index(&mut self, n_free: usize) {
         let mut first = vec![0u32; n_free + 1];
         for p in &self.pairs {
@@ -203,34 +194,6 @@ impl PairList {
             first[g + 1] += first[g];
         }
         self.first = first;
-        let mut counts = vec![0u32; n_free + 1];
-        for p in &self.pairs {
-            counts[p.i as usize] += 1;
-            if (p.j as usize) < n_free {
-                counts[p.j as usize] += 1;
-            }
-        }
-        let mut offsets = Vec::with_capacity(n_free + 1);
-        let mut acc = 0u32;
-        for c in counts.iter().take(n_free) {
-            offsets.push(acc);
-            acc += c;
-        }
-        offsets.push(acc);
-        let mut fill = offsets.clone();
-        let mut incident = vec![0u32; acc as usize];
-        for (k, p) in self.pairs.iter().enumerate() {
-            let i = p.i as usize;
-            incident[fill[i] as usize] = k as u32;
-            fill[i] += 1;
-            let j = p.j as usize;
-            if j < n_free {
-                incident[fill[j] as usize] = k as u32 | SECOND;
-                fill[j] += 1;
-            }
-        }
-        self.offsets = offsets;
-        self.incident = incident;
     }
 }
 

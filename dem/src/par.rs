@@ -33,6 +33,23 @@ where
     }
 }
 
+/// Maps `f` over owned items, results in item order.
+pub fn map_vec<T, R, F>(items: Vec<T>, f: F) -> Vec<R>
+where
+    T: Send,
+    R: Send,
+    F: Fn(T) -> R + Sync + Send,
+{
+    #[cfg(feature = "parallel")]
+    {
+        items.into_par_iter().map(f).collect()
+    }
+    #[cfg(not(feature = "parallel"))]
+    {
+        items.into_iter().map(f).collect()
+    }
+}
+
 /// Concatenates `f(i)` for i in 0..n, in index order.
 pub fn flat_map_range<T, F>(n: usize, chunk: usize, f: F) -> Vec<T>
 where

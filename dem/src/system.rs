@@ -13,27 +13,15 @@ use crate::contact::{normal_force, tangential_force, ContactLaw};
 use crate::error::DemError;
 use crate::grains::{Grains, Kind};
 use crate::health::{EnergyLedger, HealthLimits};
-use crate::neighbours::{Domain, Pair, PairList, SECOND};
+use crate::neighbours::{Domain, Pair, PairList};
 use crate::par;
 
 /// Verlet skin [d]: pairs closer than this gap are listed (the LAMMPS reference uses 0.3 d).
 pub const DEFAULT_SKIN: f64 = 0.3;
 
-/// Pairs per chunk of the force loop (fixed, so that chunk sums never depend on threads).
-const PAIR_CHUNK: usize = 2048;
-/// Grains per chunk of the gather.
-const GRAIN_CHUNK: usize = 1024;
-
-/// The force a pair exerts on its first grain, kept for the gather of the parallel path.
-#[derive(Clone, Copy, Debug, Default)]
-struct PairForce {
-    /// Force on grain i [mg] (grain j receives the opposite).
-    on_i: DVec2,
-    /// Tangential force f_t [mg]; the torque on each grain is R f_t.
-    tangential: f64,
-    /// Whether the grains overlap (only overlapping pairs are summed).
-    touching: bool,
-}
+/// Free grains per block of the force loop. The block decomposition is fixed (it never
+/// depends on the number of threads), so neither do the sums.
+const BLOCK: usize = 1024;
 
 /// Sums over the pairs of one force evaluation.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -109,12 +97,12 @@ pub struct System {
     plate_state: PlateState,
     /// Plate displacement at the last list build [d].
     plate_at_build: f64,
-    /// Per-pair forces (parallel path only).
-    pair_forces: Vec<PairForce>,
     /// Contact force on each free grain [mg].
     force: Vec<DVec2>,
     /// Sum of the tangential forces on each free grain [mg]; the torque is R times it.
     tangential: Vec<f64>,
+    /// Forces received as the second grain of pairs of the grain's own block [mg].
+    second: Vec<(DVec2, f64)>,
     /// Acceleration of each free grain from the last force evaluation [g].
     accel: Vec<DVec2>,
     /// Angular acceleration of each free grain [g/d].
@@ -152,8 +140,8 @@ impl System {
                 velocity: 0.0,
             },
             plate_at_build: 0.0,
-            pair_forces: Vec::new(),
             force: vec![DVec2::ZERO; n_free],
+            second: vec![(DVec2::ZERO, 0.0); n_free],
             tangential: vec![0.0; n_free],
             accel: vec![DVec2::ZERO; n_free],
             angular: vec![0.0; n_free],
@@ -395,123 +383,92 @@ impl System {
     }
 
     /// Evaluates every pair force and sums the force and tangential force on each free grain.
+    ///
+    /// Free grains are cut into fixed blocks of [`BLOCK`] grains, and a block owns the pairs
+    /// whose first grain it holds (pairs are sorted by first grain). Blocks run in parallel:
+    /// each sums the force on its first grains in a register, adds the force on second grains
+    /// of its own block to `second`, and lists the forces on grains of later blocks. Then each
+    /// grain's force is, in this fixed order: its own block's seconds, the listed forces from
+    /// earlier blocks (block by block, each in pair order), its firsts. The order depends only
+    /// on the pair list, so results are bit-identical on any number of threads.
     fn evaluate_forces(&mut self) {
-        #[cfg(feature = "parallel")]
-        let serial = rayon::current_num_threads() == 1;
-        #[cfg(not(feature = "parallel"))]
-        let serial = true;
-        if serial {
-            self.evaluate_forces_serial();
-        } else {
-            self.evaluate_forces_parallel();
-        }
-    }
-
-    /// One pass: each pair's force goes straight to its grains. Pairs are visited grain by
-    /// grain (they are sorted by their first grain i): the force on i accumulates in a
-    /// register and is added once, after the forces it received as a second grain.
-    fn evaluate_forces_serial(&mut self) {
         let n_free = self.grains.n_free;
-        self.force.fill(DVec2::ZERO);
-        self.tangential.fill(0.0);
         let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
-        let pairs = &mut self.pairs.pairs;
         let first = &self.pairs.first;
-        let (force, tangential) = (&mut self.force[..n_free], &mut self.tangential[..n_free]);
-        let mut total = StepSums::default();
-        let mut s = StepSums::default();
-        let mut fold_at = PAIR_CHUNK;
-        for i in 0..n_free {
-            let (mut a, b) = (first[i] as usize, first[i + 1] as usize);
-            let side = kernel.side(i);
-            let mut f_i = DVec2::ZERO;
-            let mut t_i = 0.0;
-            while a < b {
-                // Chunk sums fold in the same chunks as the parallel path.
-                if a == fold_at {
-                    total = total.combine(s);
-                    s = StepSums::default();
-                    fold_at += PAIR_CHUNK;
-                }
-                let end = b.min(fold_at);
-                for pair in &mut pairs[a..end] {
-                    if let Some((on_i, f_t)) = kernel.contact(&side, pair, &mut s) {
-                        f_i += on_i;
-                        t_i += f_t;
-                        let j = pair.j as usize;
-                        if j < n_free {
-                            force[j] -= on_i;
-                            tangential[j] += f_t;
+        // Cut pairs and per-grain arrays into the blocks' disjoint slices.
+        let mut tasks = Vec::with_capacity(n_free.div_ceil(BLOCK));
+        let mut pairs: &mut [Pair] = &mut self.pairs.pairs;
+        let mut force: &mut [DVec2] = &mut self.force[..n_free];
+        let mut tangential: &mut [f64] = &mut self.tangential[..n_free];
+        let mut second: &mut [(DVec2, f64)] = &mut self.second[..n_free];
+        let mut g0 = 0;
+        while g0 < n_free {
+            let g1 = (g0 + BLOCK).min(n_free);
+            let np = (first[g1] - first[g0]) as usize;
+            let (p, rest) = std::mem::take(&mut pairs).split_at_mut(np);
+            pairs = rest;
+            let (f, rest) = std::mem::take(&mut force).split_at_mut(g1 - g0);
+            force = rest;
+            let (t, rest) = std::mem::take(&mut tangential).split_at_mut(g1 - g0);
+            tangential = rest;
+            let (sc, rest) = std::mem::take(&mut second).split_at_mut(g1 - g0);
+            second = rest;
+            tasks.push(BlockTask {
+                g0,
+                pairs: p,
+                force: f,
+                tangential: t,
+                second: sc,
+            });
+            g0 = g1;
+        }
+        let outputs = par::map_vec(tasks, |task| task.run(&kernel, first, n_free));
+        self.sums = outputs
+            .iter()
+            .fold(StepSums::default(), |a, o| a.combine(o.sums));
+        // Listed forces on later blocks, per source block: sorted by grain (stable, so pair
+        // order is kept within a grain) and summed per grain: the force on j is -on_i.
+        let partials: Vec<Vec<(u32, DVec2, f64)>> = outputs
+            .into_iter()
+            .map(|o| {
+                let mut listed = o.foreign;
+                listed.sort_by_key(|&(j, _, _)| j);
+                let mut out: Vec<(u32, DVec2, f64)> = Vec::with_capacity(listed.len());
+                for (j, on_i, f_t) in listed {
+                    match out.last_mut() {
+                        Some(last) if last.0 == j => {
+                            last.1 -= on_i;
+                            last.2 += f_t;
                         }
+                        _ => out.push((j, DVec2::ZERO - on_i, 0.0 + f_t)),
                     }
                 }
-                a = end;
-            }
-            force[i] += f_i;
-            tangential[i] += t_i;
-        }
-        self.sums = total.combine(s);
-    }
-
-    /// Pair forces per chunk in parallel, then a parallel gather per grain in pair order.
-    fn evaluate_forces_parallel(&mut self) {
-        let npairs = self.pairs.pairs.len();
-        self.pair_forces.resize(npairs, PairForce::default());
-        let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
-        let chunk_sums = par::map_chunks2(
-            &mut self.pairs.pairs,
-            &mut self.pair_forces,
-            PAIR_CHUNK,
-            |_, pairs, out| {
-                let mut s = StepSums::default();
-                for (pair, o) in pairs.iter_mut().zip(out.iter_mut()) {
-                    let side = kernel.side(pair.i as usize);
-                    *o = match kernel.contact(&side, pair, &mut s) {
-                        Some((on_i, tangential)) => PairForce {
-                            on_i,
-                            tangential,
-                            touching: true,
-                        },
-                        None => PairForce::default(),
-                    };
-                }
-                s
-            },
-        );
-        self.sums = chunk_sums
-            .into_iter()
-            .fold(StepSums::default(), StepSums::combine);
-        let pairs = &self.pairs;
-        let forces = &self.pair_forces;
-        let n_free = self.grains.n_free;
-        let tangential = &mut self.tangential;
+                out
+            })
+            .collect();
+        let second = &self.second;
+        let partials = &partials;
         par::map_chunks2(
             &mut self.force[..n_free],
-            &mut tangential[..n_free],
-            GRAIN_CHUNK,
+            &mut self.tangential[..n_free],
+            BLOCK,
             |c, fs, ts| {
-                for (k, (f_out, t_out)) in fs.iter_mut().zip(ts.iter_mut()).enumerate() {
-                    // Same sums as the serial path: first the pairs where g is the second
-                    // grain, then, summed apart, those where it is the first.
-                    let g = c * GRAIN_CHUNK + k;
-                    let (mut f_second, mut t_second) = (DVec2::ZERO, 0.0);
-                    let (mut f_first, mut t_first) = (DVec2::ZERO, 0.0);
-                    let (a, b) = (pairs.offsets[g] as usize, pairs.offsets[g + 1] as usize);
-                    for &e in &pairs.incident[a..b] {
-                        let pf = forces[(e & !SECOND) as usize];
-                        if !pf.touching {
-                            continue;
-                        }
-                        if e & SECOND == 0 {
-                            f_first += pf.on_i;
-                            t_first += pf.tangential;
-                        } else {
-                            f_second -= pf.on_i;
-                            t_second += pf.tangential;
-                        }
+                let g0 = c * BLOCK;
+                let g1 = g0 + fs.len();
+                let mut extra = vec![(DVec2::ZERO, 0.0); fs.len()];
+                for list in &partials[..c] {
+                    let lo = list.partition_point(|e| (e.0 as usize) < g0);
+                    for &(j, pf, pt) in list[lo..].iter().take_while(|e| (e.0 as usize) < g1) {
+                        let e = &mut extra[j as usize - g0];
+                        e.0 += pf;
+                        e.1 += pt;
                     }
-                    *f_out = f_second + f_first;
-                    *t_out = t_second + t_first;
+                }
+                for (k, (f, t)) in fs.iter_mut().zip(ts.iter_mut()).enumerate() {
+                    let (sf, st) = second[g0 + k];
+                    // (own seconds + listed) + firsts; IEEE addition commutes exactly.
+                    *f += sf + extra[k].0;
+                    *t += st + extra[k].1;
                 }
             },
         );
@@ -569,6 +526,57 @@ impl System {
             }
         }
         Ok(())
+    }
+}
+
+/// One block of the force loop: its first grains g0.., their pairs, and its output slices.
+struct BlockTask<'a> {
+    g0: usize,
+    pairs: &'a mut [Pair],
+    /// Force on the block's grains as first grains [mg].
+    force: &'a mut [DVec2],
+    /// Tangential force on the block's grains as first grains [mg].
+    tangential: &'a mut [f64],
+    /// Force and tangential force on the block's grains as second grains of its own pairs.
+    second: &'a mut [(DVec2, f64)],
+}
+
+/// What a block hands back: its sums and the forces it exerts on grains of later blocks.
+struct BlockOut {
+    sums: StepSums,
+    /// (j, force on the pair's first grain, tangential force), in pair order.
+    foreign: Vec<(u32, DVec2, f64)>,
+}
+
+impl BlockTask<'_> {
+    fn run(self, kernel: &Kernel, first: &[u32], n_free: usize) -> BlockOut {
+        let (g0, g1) = (self.g0, self.g0 + self.force.len());
+        self.second.fill((DVec2::ZERO, 0.0));
+        let base = first[g0] as usize;
+        let mut s = StepSums::default();
+        let mut foreign = Vec::new();
+        for (k, g) in (g0..g1).enumerate() {
+            let side = kernel.side(g);
+            let (a, b) = (first[g] as usize - base, first[g + 1] as usize - base);
+            let (mut f_i, mut t_i) = (DVec2::ZERO, 0.0);
+            for pair in &mut self.pairs[a..b] {
+                if let Some((on_i, f_t)) = kernel.contact(&side, pair, &mut s) {
+                    f_i += on_i;
+                    t_i += f_t;
+                    let j = pair.j as usize;
+                    if j < g1 {
+                        let e = &mut self.second[j - g0];
+                        e.0 -= on_i;
+                        e.1 += f_t;
+                    } else if j < n_free {
+                        foreign.push((j as u32, on_i, f_t));
+                    }
+                }
+            }
+            self.force[k] = f_i;
+            self.tangential[k] = t_i;
+        }
+        BlockOut { sums: s, foreign }
     }
 }
 
