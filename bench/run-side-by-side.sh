@@ -6,8 +6,9 @@
 #                                                    (dem run    vs  lammps/in.uplift)
 # at 1 and 2 threads (ours) / MPI ranks (LAMMPS), and prints the table case, ours, LAMMPS, ratio.
 #
-# Usage: bench/run-side-by-side.sh [--quick] [--threads "1 2"] [--work DIR] [--no-build]
+# Usage: bench/run-side-by-side.sh [--quick] [--prepare-only] [--threads "1 2"] [--work DIR] [--no-build]
 #   --quick     tiny sizes and step counts (CI smoke test; asserts nothing about speed)
+#   --prepare-only  settle the packings (LAMMPS static + uplift, ours uplift) and stop
 #   --threads   thread / rank counts to run (default "1 2")
 #   --work      folder for packings, logs and results (default bench/work; packings are reused)
 #   --no-build  use the existing dem binary
@@ -21,9 +22,11 @@ QUICK=0
 THREADS="1 2"
 WORK=${BENCH_WORK:-$BENCH/work}
 BUILD=1
+PREPONLY=0
 while [ $# -gt 0 ]; do
   case "$1" in
     --quick) QUICK=1 ;;
+    --prepare-only) PREPONLY=1 ;;
     --threads) THREADS=$2; shift ;;
     --work) WORK=$2; shift ;;
     --no-build) BUILD=0 ;;
@@ -95,15 +98,34 @@ loop_time() {  # loop_time LOG [MARKER]: seconds of the first "Loop time" after 
 }
 peak_kb() { awk -F: '/Maximum resident set size/ {gsub(/ /,"",$2); print $2}' "$1"; }
 
-# ---- static contact phase --------------------------------------------------------------------
+# ---- packings (prepared once, kept in $WORK, never timed) ---------------------------------------
 for SIZE in small large; do
-  if [ "$SIZE" = small ]; then VARS=$SMALL_LMP; NOURS=$SMALL_OURS; else VARS=$LARGE_LMP; NOURS=$LARGE_OURS; fi
+  if [ "$SIZE" = small ]; then VARS=$SMALL_LMP; else VARS=$LARGE_LMP; fi
   PACK=$WORK/lammps-$TAG-$SIZE.restart
   if [ ! -f "$PACK" ]; then
     say "LAMMPS: settling the $SIZE packing (not timed)"
     # shellcheck disable=SC2086
     lmp $VARS -var OUT "$PACK" -in "$DECKS/in.settle" -log "$LOGS/lammps-settle-$TAG-$SIZE.log" > /dev/null
   fi
+done
+LPACK=$WORK/lammps-$TAG-uplift.restart
+if [ ! -f "$LPACK" ]; then
+  say "LAMMPS: settling the uplift packing (not timed)"
+  # shellcheck disable=SC2086
+  lmp $UPLIFT_LMP -var ONLYPREP 1 -var DECKDIR "$DECKS" -var PACK "$LPACK" -in "$DECKS/in.uplift" \
+    -log "$LOGS/lammps-settle-$TAG-uplift.log" > /dev/null
+fi
+OPACK=$WORK/ours-$TAG-uplift.pack
+if [ ! -f "$OPACK" ]; then
+  say "ours: preparing the uplift packing (not timed)"
+  "$DEM" prepare "$SCENE" --out "$OPACK" --quiet > "$LOGS/ours-prepare-$TAG-uplift.json"
+fi
+if [ "$PREPONLY" -eq 1 ]; then say "packings ready in $WORK"; exit 0; fi
+
+# ---- static contact phase --------------------------------------------------------------------
+for SIZE in small large; do
+  if [ "$SIZE" = small ]; then VARS=$SMALL_LMP; NOURS=$SMALL_OURS; else VARS=$LARGE_LMP; NOURS=$LARGE_OURS; fi
+  PACK=$WORK/lammps-$TAG-$SIZE.restart
   for T in $THREADS; do
     say "LAMMPS static $SIZE, $T rank(s), $STEPS steps"
     LOG=$LOGS/lammps-static-$TAG-$SIZE-np$T.log
@@ -120,18 +142,6 @@ for SIZE in small large; do
 done
 
 # ---- uplift test -----------------------------------------------------------------------------
-LPACK=$WORK/lammps-$TAG-uplift.restart
-if [ ! -f "$LPACK" ]; then
-  say "LAMMPS: settling the uplift packing (not timed)"
-  # shellcheck disable=SC2086
-  lmp $UPLIFT_LMP -var ONLYPREP 1 -var DECKDIR "$DECKS" -var PACK "$LPACK" -in "$DECKS/in.uplift" \
-    -log "$LOGS/lammps-settle-$TAG-uplift.log" > /dev/null
-fi
-OPACK=$WORK/ours-$TAG-uplift.pack
-if [ ! -f "$OPACK" ]; then
-  say "ours: preparing the uplift packing (not timed)"
-  "$DEM" prepare "$SCENE" --out "$OPACK" --quiet > "$LOGS/ours-prepare-$TAG-uplift.json"
-fi
 for T in $THREADS; do
   say "LAMMPS uplift, $T rank(s)"
   LOG=$LOGS/lammps-uplift-$TAG-np$T.log
