@@ -133,9 +133,11 @@ for SIZE in small large; do
     LT=$(loop_time "$LOG" "reset_timestep")
     NMOB=$(awk '/atoms in group mobile/ {print $1; exit}' "$LOG")
     L_RATE=$(python3 -c "print($NMOB*$STEPS/$LT)")
-    say "ours static $SIZE, $T thread(s), $STEPS steps (packing preparation included in the process, not in the rate)"
+    say "ours static $SIZE, $T thread(s), $STEPS steps (packing settled once, cached in $WORK)"
     OUT=$LOGS/ours-static-$TAG-$SIZE-t$T.json
-    /usr/bin/time -v -o "$OUT.time" "$DEM" bench --grains "$NOURS" --steps "$STEPS" --threads "$T" > "$OUT"
+    OBENCH=$WORK/ours-$TAG-bench-$NOURS.pack
+    [ -f "$OBENCH" ] || "$DEM" bench --grains "$NOURS" --steps 1 --threads 1 --packing "$OBENCH" > /dev/null
+    /usr/bin/time -v -o "$OUT.time" "$DEM" bench --grains "$NOURS" --steps "$STEPS" --threads "$T" --packing "$OBENCH" > "$OUT"
     read -r O_N O_RATE < <(python3 -c "import json; r=json.load(open('$OUT')); print(r['grains'], r['grain_steps_per_s'])")
     record static "$SIZE" "$T" "$O_N" "$O_RATE" "$NMOB" "$L_RATE" "$(peak_kb "$OUT.time")" "$(peak_kb "$LOG.time")"
   done
