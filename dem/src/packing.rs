@@ -145,7 +145,7 @@ pub fn prepare_with(
         height: None,
     };
     let law = params.contact_law();
-    let dt = PREPARATION_DT_FRACTION * (1.0 / params.youngs_modulus).sqrt();
+    let dt = params.preparation_time_step();
     let mut sys = System::new(grains, domain, law, dt, 1.0);
     sys.drag_rate = Some(1.0 / protocol.terminal_velocity);
     let at_rest = PlateState {

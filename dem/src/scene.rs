@@ -150,6 +150,24 @@ impl PackingParams {
         let area = self.domain_width() * (self.target_surface_height() - 0.5);
         (0.82 * area / self.mean_grain_area()).ceil() as usize
     }
+    /// Expected simulated settling time of the default preparation protocol [t_g]: the fall
+    /// and quench take about 8 t_g plus 0.5 t_g per d of packing height (measured on
+    /// B = 10 d, H/B = 1-3: 16-30 t_g). An estimate for planning, not a bound.
+    pub fn estimated_settle_time(&self) -> f64 {
+        8.0 + 0.5 * self.target_surface_height()
+    }
+
+    /// Time step of the preparation, 1/20 of t_c [t_g].
+    pub fn preparation_time_step(&self) -> f64 {
+        crate::packing::PREPARATION_DT_FRACTION * (1.0 / self.youngs_modulus).sqrt()
+    }
+
+    /// Expected grain-steps of preparing this packing [-].
+    pub fn estimated_grain_steps(&self) -> f64 {
+        let grains = self.free_grain_count() as f64 + self.domain_width().ceil();
+        grains * self.estimated_settle_time() / self.preparation_time_step()
+    }
+
     /// The contact law of this material.
     pub fn contact_law(&self) -> ContactLaw {
         ContactLaw::new(self.youngs_modulus, self.restitution, self.friction)

@@ -122,11 +122,9 @@ pub fn group_key(scene: &Scene) -> String {
     canonical_json(&s)
 }
 
-/// Estimated grain-steps of preparing a packing: the settling usually takes about 25 t_g at
-/// dt = PREPARATION_DT_FRACTION t_c (a rough figure; preparation is a small share of a sweep).
+/// Estimated grain-steps of preparing a packing (the engine's empirical settling estimate).
 fn packing_grain_steps(scene: &Scene) -> f64 {
-    let steps = 25.0 / (dem::packing::PREPARATION_DT_FRACTION * scene.collision_time());
-    scene.estimate().grains as f64 * steps
+    scene.packing_params().estimated_grain_steps()
 }
 
 fn scene_error(e: dem::SceneError, grid: &BTreeMap<String, Vec<f64>>) -> ApiError {
