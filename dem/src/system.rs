@@ -338,17 +338,6 @@ impl System {
         let previous_plate_force = self.sums.plate_force;
         self.evaluate_forces();
         self.update_accelerations();
-        {
-            let gr = &mut self.grains;
-            let n = gr.n_free;
-            let (vel, spin, half) = (&mut gr.vel[..n], &mut gr.spin[..n], &self.half[..n]);
-            let (accel, angular) = (&self.accel[..n], &self.angular[..n]);
-            for k in 0..n {
-                let (v_half, w_half) = half[k];
-                vel[k] = v_half + accel[k] * h;
-                spin[k] = w_half + angular[k] * h;
-            }
-        }
         // Work done by the plate over this step, trapezoidal in its displacement (consistent
         // with velocity Verlet): (F_n + F_{n+1}) / 2 * (delta_{n+1} - delta_n). F on the plate is
         // downward, so the plate pushes the grains up with F.
@@ -360,25 +349,31 @@ impl System {
     }
 
     /// a = F/m - (xi/m) v - g y and alpha = R sum f_t / I - rate omega for the free grains,
-    /// with the (predicted) velocities of the force evaluation.
+    /// with the (predicted) velocities of the force evaluation; then, once stepping has begun,
+    /// the second half kick with these accelerations.
     fn update_accelerations(&mut self) {
-        let gr = &self.grains;
+        let h = 0.5 * self.dt;
+        let gr = &mut self.grains;
         let n = gr.n_free;
         let gravity = DVec2::new(0.0, self.gravity);
         let drag = self.drag_rate.unwrap_or(0.0);
         let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
-        let (force, tangential) = (&self.force[..n], &self.tangential[..n]);
-        let (inv_mass, inv_inertia, radius, vel, spin) = (
-            &gr.inv_mass[..n],
-            &gr.inv_inertia[..n],
-            &gr.radius[..n],
-            &gr.vel[..n],
-            &gr.spin[..n],
-        );
+        let (force, tangential, half) = (&self.force[..n], &self.tangential[..n], &self.half[..n]);
+        let (inv_mass, inv_inertia, radius) =
+            (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
+        let (vel, spin) = (&mut gr.vel[..n], &mut gr.spin[..n]);
         let (accel, angular) = (&mut self.accel[..n], &mut self.angular[..n]);
         for k in 0..n {
-            accel[k] = force[k] * inv_mass[k] - drag * vel[k] - gravity;
-            angular[k] = tangential[k] * radius[k] * inv_inertia[k] - spin_drag * spin[k];
+            let a = force[k] * inv_mass[k] - drag * vel[k] - gravity;
+            let alpha = tangential[k] * radius[k] * inv_inertia[k] - spin_drag * spin[k];
+            accel[k] = a;
+            angular[k] = alpha;
+            if self.step > 0 {
+                // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
+                let (v_half, w_half) = half[k];
+                vel[k] = v_half + a * h;
+                spin[k] = w_half + alpha * h;
+            }
         }
     }
 
@@ -455,7 +450,7 @@ impl System {
             |c, fs, ts| {
                 let g0 = c * BLOCK;
                 let g1 = g0 + fs.len();
-                let mut extra = vec![(DVec2::ZERO, 0.0); fs.len()];
+                let mut extra = vec![(DVec2::ZERO, 0.0); if c > 0 { fs.len() } else { 0 }];
                 for list in &partials[..c] {
                     let lo = list.partition_point(|e| (e.0 as usize) < g0);
                     for &(j, pf, pt) in list[lo..].iter().take_while(|e| (e.0 as usize) < g1) {
@@ -466,9 +461,10 @@ impl System {
                 }
                 for (k, (f, t)) in fs.iter_mut().zip(ts.iter_mut()).enumerate() {
                     let (sf, st) = second[g0 + k];
+                    let (ef, et) = extra.get(k).copied().unwrap_or((DVec2::ZERO, 0.0));
                     // (own seconds + listed) + firsts; IEEE addition commutes exactly.
-                    *f += sf + extra[k].0;
-                    *t += st + extra[k].1;
+                    *f += sf + ef;
+                    *t += st + et;
                 }
             },
         );
