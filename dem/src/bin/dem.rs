@@ -99,6 +99,18 @@ fn main() -> ExitCode {
     }
 }
 
+/// User + system CPU time of this process [s], from /proc/self/stat (Linux; `None` elsewhere).
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which is in parentheses and may hold spaces).
+    let rest = stat.rsplit_once(')')?.1;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: f64 = fields.get(11)?.parse().ok()?;
+    let stime: f64 = fields.get(12)?.parse().ok()?;
+    // Linux reports these in clock ticks of 1/100 s (USER_HZ) on every mainstream platform.
+    Some((utime + stime) / 100.0)
+}
+
 fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(t) = threads {
@@ -231,9 +243,22 @@ fn run(cli: Cli) -> Result<()> {
                     std::fs::write(p, packing.to_bytes())
                         .with_context(|| format!("cannot write {}", p.display()))?;
                 }
-                Ok(dem::bench::run(&packing, steps, threads)?)
+                let cpu0 = process_cpu_seconds();
+                let r = dem::bench::run(&packing, steps, threads)?;
+                Ok((r, cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a)))
             })?;
-            println!("{}", serde_json::to_string(&result)?);
+            let (result, cpu) = result;
+            let mut line = serde_json::to_value(&result)?;
+            if let (Some(obj), Some(cpu)) = (line.as_object_mut(), cpu) {
+                // CPU time of the process over the timed steps (all threads): on a shared
+                // machine, grain-steps per CPU second is what the code costs.
+                obj.insert("cpu_s".into(), cpu.into());
+                if cpu > 0.0 {
+                    let per_cpu = result.grains as f64 * result.steps as f64 / cpu;
+                    obj.insert("grain_steps_per_cpu_s".into(), per_cpu.into());
+                }
+            }
+            println!("{}", serde_json::to_string(&line)?);
             Ok(())
         }
     }
