@@ -67,6 +67,14 @@ pub struct LineFit {
     pub slope_error: f64,
 }
 
+/// Residual sum of squares of the line y = a + b x.
+fn residual_sum(xs: &[f64], ys: &[f64], a: f64, b: f64) -> f64 {
+    xs.iter()
+        .zip(ys)
+        .map(|(x, y)| (y - a - b * x).powi(2))
+        .sum()
+}
+
 /// Slope of y = intercept + slope x with the intercept fixed: sum x (y - c) / sum x^2.
 pub fn fit_slope_fixed_intercept(xs: &[f64], ys: &[f64], intercept: f64) -> Option<LineFit> {
     let sxx: f64 = xs.iter().map(|x| x * x).sum();
@@ -80,11 +88,7 @@ pub fn fit_slope_fixed_intercept(xs: &[f64], ys: &[f64], intercept: f64) -> Opti
         .sum::<f64>()
         / sxx;
     let n = xs.len() as f64;
-    let rss: f64 = xs
-        .iter()
-        .zip(ys)
-        .map(|(x, y)| (y - intercept - slope * x).powi(2))
-        .sum();
+    let rss = residual_sum(xs, ys, intercept, slope);
     let slope_error = if n > 1.0 {
         (rss / (n - 1.0) / sxx).sqrt()
     } else {
@@ -112,11 +116,7 @@ pub fn fit_line(xs: &[f64], ys: &[f64]) -> Option<LineFit> {
     let sxy: f64 = xs.iter().zip(ys).map(|(x, y)| (x - mx) * (y - my)).sum();
     let slope = sxy / sxx;
     let intercept = my - slope * mx;
-    let rss: f64 = xs
-        .iter()
-        .zip(ys)
-        .map(|(x, y)| (y - intercept - slope * x).powi(2))
-        .sum();
+    let rss = residual_sum(xs, ys, intercept, slope);
     let slope_error = if n > 2.0 {
         (rss / (n - 2.0) / sxx).sqrt()
     } else {

@@ -197,10 +197,18 @@ impl PairList {
     }
 }
 
-/// Whether a pair of grains is ever listed: prescribed grains do not interact with each other.
+/// Whether a pair belongs in the list: the gap between the disks is below the skin, and at
+/// least one grain is free (prescribed grains do not interact with each other).
 #[inline]
-fn interacts(grains: &Grains, i: usize, j: usize) -> bool {
-    !(grains.kind[i].is_prescribed() && grains.kind[j].is_prescribed())
+fn listed(grains: &Grains, domain: &Domain, skin: f64, i: usize, j: usize) -> bool {
+    if grains.kind[i].is_prescribed() && grains.kind[j].is_prescribed() {
+        return false;
+    }
+    let reach = grains.radius[i] + grains.radius[j] + skin;
+    domain
+        .separation(grains.pos[i], grains.pos[j])
+        .length_squared()
+        < reach * reach
 }
 
 /// All pairs (i < j) whose gap is below `skin`, by checking every pair: O(N^2).
@@ -209,15 +217,7 @@ pub fn brute_force_pairs(grains: &Grains, domain: &Domain, skin: f64) -> Vec<(u3
     let mut out = Vec::new();
     for i in 0..n {
         for j in i + 1..n {
-            if !interacts(grains, i, j) {
-                continue;
-            }
-            let reach = grains.radius[i] + grains.radius[j] + skin;
-            if domain
-                .separation(grains.pos[i], grains.pos[j])
-                .length_squared()
-                < reach * reach
-            {
+            if listed(grains, domain, skin, i, j) {
                 out.push((i as u32, j as u32));
             }
         }
@@ -332,17 +332,8 @@ impl CellGrid {
             for c in self.block(self.cell_of[i] as usize) {
                 let cell = &self.grains_in[self.start[c] as usize..self.start[c + 1] as usize];
                 for &j in cell {
-                    let j = j as usize;
-                    if j <= i || !interacts(grains, i, j) {
-                        continue;
-                    }
-                    let reach = grains.radius[i] + grains.radius[j] + skin;
-                    if domain
-                        .separation(grains.pos[i], grains.pos[j])
-                        .length_squared()
-                        < reach * reach
-                    {
-                        js.push(j as u32);
+                    if j as usize > i && listed(grains, domain, skin, i, j as usize) {
+                        js.push(j);
                     }
                 }
             }
