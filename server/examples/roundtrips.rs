@@ -7,6 +7,8 @@
 //! packing with dem, then CLIENTS concurrent fake workers (default 8) each loop claim ->
 //! complete with a real `UpliftResult` (about a thousand series samples) until the queue is
 //! empty. Prints one JSON line with the rate. `NO_SERIES=1` posts results without series.
+//! `COMBINED=1`: each completion also claims the next job (`"next": {"worker": ...}` in the
+//! complete body), so a round trip is one HTTP request once a client has its first job.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -70,27 +72,45 @@ async fn main() -> anyhow::Result<()> {
     }
     let result = Arc::new(result);
 
+    let combined = std::env::var_os("COMBINED").is_some();
     let done = Arc::new(AtomicU64::new(0));
     let start = Instant::now();
     let mut tasks = Vec::new();
     for c in 0..clients {
         let (http, url, result, done) = (http.clone(), url.clone(), result.clone(), done.clone());
         tasks.push(tokio::spawn(async move {
+            let worker = format!("fake-{c}");
+            let mut next: Option<Value> = None;
             loop {
-                let resp = http
-                    .post(format!("{url}/api/jobs/claim"))
-                    .json(&json!({"worker": format!("fake-{c}"), "wait_s": 0}))
-                    .send()
-                    .await?;
-                if resp.status() == reqwest::StatusCode::NO_CONTENT {
-                    return anyhow::Ok(());
-                }
-                let job: Value = resp.json().await?;
-                http.post(format!("{url}/api/jobs/{}/complete", job["id"]))
-                    .json(&json!({"token": job["token"], "result": &*result}))
+                let job = match next.take() {
+                    Some(job) => job,
+                    None => {
+                        let resp = http
+                            .post(format!("{url}/api/jobs/claim"))
+                            .json(&json!({"worker": worker, "wait_s": 0}))
+                            .send()
+                            .await?;
+                        if resp.status() == reqwest::StatusCode::NO_CONTENT {
+                            return anyhow::Ok(());
+                        }
+                        resp.json().await?
+                    }
+                };
+                let body = if combined {
+                    json!({"token": job["token"], "result": &*result, "next": {"worker": worker}})
+                } else {
+                    json!({"token": job["token"], "result": &*result})
+                };
+                let answer: Value = http
+                    .post(format!("{url}/api/jobs/{}/complete", job["id"]))
+                    .json(&body)
                     .send()
                     .await?
-                    .error_for_status()?;
+                    .error_for_status()?
+                    .json()
+                    .await?;
+                anyhow::ensure!(answer["status"] == "accepted", "completion: {answer}");
+                next = answer.get("next").filter(|n| n.is_object()).cloned();
                 done.fetch_add(1, Ordering::Relaxed);
             }
         }));
@@ -103,7 +123,7 @@ async fn main() -> anyhow::Result<()> {
     tokio::time::sleep(Duration::from_millis(300)).await;
     println!(
         "{}",
-        json!({"round_trips": n, "clients": clients, "wall_s": elapsed,
+        json!({"round_trips": n, "clients": clients, "combined": combined, "wall_s": elapsed,
                "round_trips_per_s": n as f64 / elapsed,
                "series_samples": result.series.len()})
     );

@@ -1,6 +1,7 @@
 //! The job store: submission of an expanded sweep, claims, heartbeats, completion, failure,
-//! lease expiry and cancellation. Every state change goes through the single writer
-//! connection, inside one transaction, and leaves a row in `job_events`.
+//! lease expiry and cancellation. Every state change of the lease path runs on the job writer
+//! thread ([`Db::write`]), atomically, and leaves a row in `job_events`; submission uses the
+//! sqlx writer connection, in one transaction.
 //!
 //! Job states: `waiting` (an uplift test whose packing is not ready), `queued`, `leased`,
 //! `done`, `failed` (for good, error kept), `cancelled`.
@@ -14,6 +15,7 @@
 //!   a completion with an older token is `stale` (409), never stored.
 
 use dem::{Scene, UpliftResult};
+use rusqlite::{params, Connection, OptionalExtension};
 use sqlx::{Sqlite, SqliteConnection, Transaction};
 use worker::protocol::{ClaimedJob, JobKind};
 
@@ -34,7 +36,7 @@ pub struct Submitted {
     pub grain_steps: f64,
 }
 
-async fn event(
+async fn sqlx_event(
     tx: &mut SqliteConnection,
     job_id: i64,
     event: &str,
@@ -115,7 +117,7 @@ async fn upsert_job(
             .bind(id)
             .execute(&mut **tx)
             .await?;
-            event(&mut *tx, id, "resubmitted", None, None, None, None).await?;
+            sqlx_event(&mut *tx, id, "resubmitted", None, None, None, None).await?;
         }
         "leased" => {
             sqlx::query("UPDATE jobs SET cancel_requested = 0 WHERE id = ?")
@@ -247,25 +249,35 @@ pub async fn submit(
     })
 }
 
-/// Claims the next queued job for `worker` with one atomic statement, or returns None.
-/// (The `job_claimed` trigger records the claim in `job_events`.)
-pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<ClaimedJob>> {
-    let now = now_ms();
-    let row: Option<(i64, String, String, String, String, i64, i64)> = sqlx::query_as(
+/// The columns a claim returns.
+type ClaimRow = (i64, String, String, String, String, i64, i64);
+
+/// The atomic claim: one `UPDATE ... RETURNING` that increments the fencing token (the
+/// `job_claimed` trigger records the claim in `job_events`).
+fn claim_on(conn: &Connection, worker: &str, lease_ms: i64) -> rusqlite::Result<Option<ClaimRow>> {
+    conn.prepare_cached(
         "UPDATE jobs SET state = 'leased', attempts = attempts + 1, token = token + 1,
                 worker = ?1, lease_expires_ms = ?2 + ?3, started_ms = COALESCE(started_ms, ?2),
                 progress = 0
          WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY priority, id LIMIT 1)
          RETURNING id, kind, hash, packing_hash, payload, token, attempts",
-    )
-    .bind(worker)
-    .bind(now)
-    .bind(lease_ms)
-    .fetch_optional(&db.writer)
-    .await?;
-    let Some((id, kind, hash, packing_hash, payload, token, attempts)) = row else {
-        return Ok(None);
-    };
+    )?
+    .query_row(params![worker, now_ms(), lease_ms], |r| {
+        Ok((
+            r.get(0)?,
+            r.get(1)?,
+            r.get(2)?,
+            r.get(3)?,
+            r.get(4)?,
+            r.get(5)?,
+            r.get(6)?,
+        ))
+    })
+    .optional()
+}
+
+fn claimed_job(row: ClaimRow, lease_ms: i64) -> ApiResult<ClaimedJob> {
+    let (id, kind, hash, packing_hash, payload, token, attempts) = row;
     let kind = if kind == "packing" {
         JobKind::Packing
     } else {
@@ -273,7 +285,7 @@ pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<Cla
     };
     let payload =
         serde_json::from_str(&payload).map_err(|e| ApiError::Internal(format!("job {id}: {e}")))?;
-    Ok(Some(ClaimedJob {
+    Ok(ClaimedJob {
         id,
         kind,
         hash,
@@ -282,11 +294,19 @@ pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<Cla
         token,
         attempt: attempts,
         lease_s: lease_ms as f64 / 1000.0,
-    }))
+    })
+}
+
+/// Claims the next queued job for `worker` with one atomic statement, or returns None.
+pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<ClaimedJob>> {
+    let worker = worker.to_string();
+    let row = db
+        .write(move |conn| Ok(Ok(claim_on(conn, &worker, lease_ms)?)))
+        .await?;
+    row.map(|row| claimed_job(row, lease_ms)).transpose()
 }
 
 /// The lease fields of a job.
-#[derive(sqlx::FromRow)]
 struct LeaseRow {
     kind: String,
     state: String,
@@ -299,16 +319,56 @@ struct LeaseRow {
     worker: Option<String>,
 }
 
-async fn lease_row(tx: &mut SqliteConnection, id: i64) -> ApiResult<LeaseRow> {
-    sqlx::query_as::<_, LeaseRow>(
+fn lease_row(conn: &Connection, id: i64) -> rusqlite::Result<Option<LeaseRow>> {
+    conn.prepare_cached(
         "SELECT kind, state, token, attempts, max_attempts, cancel_requested, packing_hash,
                 payload, worker
          FROM jobs WHERE id = ?",
-    )
-    .bind(id)
-    .fetch_optional(&mut *tx)
-    .await?
-    .ok_or_else(|| ApiError::not_found("id", format!("no job {id}")))
+    )?
+    .query_row([id], |r| {
+        Ok(LeaseRow {
+            kind: r.get(0)?,
+            state: r.get(1)?,
+            token: r.get(2)?,
+            attempts: r.get(3)?,
+            max_attempts: r.get(4)?,
+            cancel_requested: r.get(5)?,
+            packing_hash: r.get(6)?,
+            payload: r.get(7)?,
+            worker: r.get(8)?,
+        })
+    })
+    .optional()
+}
+
+fn no_job(id: i64) -> ApiError {
+    ApiError::not_found("id", format!("no job {id}"))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn event(
+    conn: &Connection,
+    job_id: i64,
+    event: &str,
+    attempt: Option<i64>,
+    token: Option<i64>,
+    worker: Option<&str>,
+    detail: Option<&str>,
+) -> rusqlite::Result<()> {
+    conn.prepare_cached(
+        "INSERT INTO job_events (job_id, at_ms, event, attempt, token, worker, detail)
+         VALUES (?, ?, ?, ?, ?, ?, ?)",
+    )?
+    .execute(params![
+        job_id,
+        now_ms(),
+        event,
+        attempt,
+        token,
+        worker,
+        detail
+    ])?;
+    Ok(())
 }
 
 /// Renews the lease; returns whether the worker should cancel.
@@ -319,28 +379,28 @@ pub async fn heartbeat(
     progress: f64,
     lease_ms: i64,
 ) -> ApiResult<bool> {
-    let row: Option<(bool,)> = sqlx::query_as(
-        "UPDATE jobs SET lease_expires_ms = ?, progress = ?
-         WHERE id = ? AND token = ? AND state = 'leased'
-         RETURNING cancel_requested",
-    )
-    .bind(now_ms() + lease_ms)
-    .bind(progress.clamp(0.0, 1.0))
-    .bind(id)
-    .bind(token)
-    .fetch_optional(&db.writer)
-    .await?;
-    match row {
-        Some((cancel,)) => Ok(cancel),
-        None => {
-            let mut conn = db.reader.acquire().await?;
-            lease_row(&mut conn, id).await?;
-            Err(ApiError::conflict(
+    let progress = progress.clamp(0.0, 1.0);
+    db.write(move |conn| {
+        let row: Option<bool> = conn
+            .prepare_cached(
+                "UPDATE jobs SET lease_expires_ms = ?, progress = ?
+                 WHERE id = ? AND token = ? AND state = 'leased'
+                 RETURNING cancel_requested",
+            )?
+            .query_row(params![now_ms() + lease_ms, progress, id, token], |r| {
+                r.get(0)
+            })
+            .optional()?;
+        Ok(match row {
+            Some(cancel) => Ok(cancel),
+            None if lease_row(conn, id)?.is_none() => Err(no_job(id)),
+            None => Err(ApiError::conflict(
                 "token",
                 format!("job {id}: the lease with token {token} is no longer held"),
-            ))
-        }
-    }
+            )),
+        })
+    })
+    .await
 }
 
 /// How a completion was taken.
@@ -375,6 +435,28 @@ pub fn decode_series(bytes: &[u8]) -> dem::uplift::Series {
     s
 }
 
+/// An uplift result ready to store: what can be computed off the writer thread is.
+struct PreparedResult {
+    result: UpliftResult,
+    /// The result as JSON, series left out.
+    summary: String,
+    series: Vec<u8>,
+}
+
+impl PreparedResult {
+    fn new(mut result: UpliftResult) -> Self {
+        let series = encode_series(&result.series);
+        let samples = std::mem::take(&mut result.series);
+        let summary = serde_json::to_string(&result).unwrap_or_default();
+        result.series = samples;
+        PreparedResult {
+            result,
+            summary,
+            series,
+        }
+    }
+}
+
 /// Completes a job. `result` is required for uplift jobs; a packing job's data must have
 /// been uploaded first.
 pub async fn complete(
@@ -383,153 +465,165 @@ pub async fn complete(
     token: i64,
     result: Option<UpliftResult>,
 ) -> ApiResult<Completion> {
-    // Fast path, the usual case: the current lease delivers an uplift result. The lease is
-    // read on a reader; the INSERT re-checks it (same statement, so atomically) and the
-    // `result_accepted` trigger marks the job done.
-    if let Some(result) = &result {
-        let mut conn = db.reader.acquire().await?;
-        let row = lease_row(&mut conn, id).await?;
-        drop(conn);
-        if row.kind == "uplift"
-            && row.token == token
-            && matches!(row.state.as_str(), "leased" | "queued")
-        {
-            let scene: Scene = serde_json::from_str(&row.payload)
-                .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
-            let mut conn = db.writer.acquire().await?;
-            if insert_result(&mut conn, id, token, row.worker.as_deref(), &scene, result).await? {
-                return Ok(Completion::Accepted);
-            }
-        }
-    }
-    let mut tx = db.writer.begin().await?;
-    let row = lease_row(&mut tx, id).await?;
+    Ok(complete_and_claim(db, id, token, result, None).await?.0)
+}
+
+/// [`complete`], then, when the completion is accepted or a duplicate and `next` names a
+/// worker, a claim of the next queued job for it (never waiting), in the same transaction.
+pub async fn complete_and_claim(
+    db: &Db,
+    id: i64,
+    token: i64,
+    result: Option<UpliftResult>,
+    next: Option<(String, i64)>,
+) -> ApiResult<(Completion, Option<ClaimedJob>)> {
+    let prepared = result.map(PreparedResult::new);
+    let lease_ms = next.as_ref().map_or(0, |n| n.1);
+    let (completion, row) = db
+        .write(move |conn| {
+            let completion = match complete_on(conn, id, token, prepared.as_ref())? {
+                Ok(c) => c,
+                Err(e) => return Ok(Err(e)),
+            };
+            let row = match &next {
+                Some((worker, lease_ms)) => claim_on(conn, worker, *lease_ms)?,
+                None => None,
+            };
+            Ok(Ok((completion, row)))
+        })
+        .await?;
+    let next = row.map(|row| claimed_job(row, lease_ms)).transpose()?;
+    Ok((completion, next))
+}
+
+fn complete_on(
+    conn: &Connection,
+    id: i64,
+    token: i64,
+    result: Option<&PreparedResult>,
+) -> rusqlite::Result<ApiResult<Completion>> {
+    let Some(row) = lease_row(conn, id)? else {
+        return Ok(Err(no_job(id)));
+    };
     if row.state == "done" {
-        let delivered: Option<(i64,)> = if row.kind == "uplift" {
-            sqlx::query_as("SELECT token FROM results WHERE job_id = ?")
-                .bind(id)
-                .fetch_optional(&mut *tx)
-                .await?
+        let delivered: Option<i64> = if row.kind == "uplift" {
+            conn.prepare_cached("SELECT token FROM results WHERE job_id = ?")?
+                .query_row([id], |r| r.get(0))
+                .optional()?
         } else {
-            Some((row.token,))
+            Some(row.token)
         };
-        if delivered.map(|d| d.0) == Some(token) {
+        if delivered == Some(token) {
             event(
-                &mut tx,
+                conn,
                 id,
                 "duplicate",
                 Some(row.attempts),
                 Some(token),
                 None,
                 None,
-            )
-            .await?;
-            tx.commit().await?;
-            return Ok(Completion::Duplicate);
+            )?;
+            return Ok(Ok(Completion::Duplicate));
         }
         event(
-            &mut tx,
+            conn,
             id,
             "stale",
             Some(row.attempts),
             Some(token),
             None,
             None,
-        )
-        .await?;
-        tx.commit().await?;
-        return Err(ApiError::conflict(
+        )?;
+        return Ok(Err(ApiError::conflict(
             "token",
             format!("job {id} was completed by another lease"),
-        ));
+        )));
     }
     // A result from the latest lease is good even if the lease just expired (nobody else
     // holds the job then); anything older is stale.
     let current = token == row.token && matches!(row.state.as_str(), "leased" | "queued");
     if !current {
         event(
-            &mut tx,
+            conn,
             id,
             "stale",
             Some(row.attempts),
             Some(token),
             None,
             None,
-        )
-        .await?;
-        tx.commit().await?;
-        return Err(ApiError::conflict(
+        )?;
+        return Ok(Err(ApiError::conflict(
             "token",
             format!(
                 "job {id}: token {token} is stale (job is {}, current token {})",
                 row.state, row.token
             ),
-        ));
+        )));
     }
-    let now = now_ms();
     if row.kind == "uplift" {
-        let result = result.ok_or_else(|| {
-            ApiError::bad_request("result", "an uplift job completes with its result")
-        })?;
-        let scene: Scene = serde_json::from_str(&row.payload)
-            .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
-        insert_result(&mut tx, id, token, row.worker.as_deref(), &scene, &result).await?;
-        tx.commit().await?;
-        return Ok(Completion::Accepted);
+        let Some(result) = result else {
+            return Ok(Err(ApiError::bad_request(
+                "result",
+                "an uplift job completes with its result",
+            )));
+        };
+        let scene: Scene = match serde_json::from_str(&row.payload) {
+            Ok(s) => s,
+            Err(e) => return Ok(Err(ApiError::Internal(format!("job {id} scene: {e}")))),
+        };
+        if !insert_result(conn, id, token, row.worker.as_deref(), &scene, result)? {
+            return Ok(Err(ApiError::Internal(format!(
+                "job {id}: the guarded result insert found no current lease"
+            ))));
+        }
+        return Ok(Ok(Completion::Accepted));
     }
-    let ready: Option<(i64,)> =
-        sqlx::query_as("SELECT 1 FROM packings WHERE hash = ? AND data IS NOT NULL")
-            .bind(&row.packing_hash)
-            .fetch_optional(&mut *tx)
-            .await?;
+    let ready: Option<i64> = conn
+        .prepare_cached("SELECT 1 FROM packings WHERE hash = ? AND data IS NOT NULL")?
+        .query_row([&row.packing_hash], |r| r.get(0))
+        .optional()?;
     if ready.is_none() {
-        return Err(ApiError::conflict(
+        return Ok(Err(ApiError::conflict(
             "result",
             "upload the packing with PUT /api/packings/{hash} before completing",
-        ));
+        )));
     }
-    sqlx::query("UPDATE jobs SET state = 'queued' WHERE packing_hash = ? AND state = 'waiting'")
-        .bind(&row.packing_hash)
-        .execute(&mut *tx)
-        .await?;
-    sqlx::query(
+    conn.prepare_cached(
+        "UPDATE jobs SET state = 'queued' WHERE packing_hash = ? AND state = 'waiting'",
+    )?
+    .execute([&row.packing_hash])?;
+    conn.prepare_cached(
         "UPDATE jobs SET state = 'done', progress = 1, finished_ms = ?, lease_expires_ms = NULL
          WHERE id = ?",
-    )
-    .bind(now)
-    .bind(id)
-    .execute(&mut *tx)
-    .await?;
+    )?
+    .execute(params![now_ms(), id])?;
     event(
-        &mut tx,
+        conn,
         id,
         "done",
         Some(row.attempts),
         Some(token),
         row.worker.as_deref(),
         None,
-    )
-    .await?;
-    tx.commit().await?;
-    Ok(Completion::Accepted)
+    )?;
+    Ok(Ok(Completion::Accepted))
 }
 
 /// Stores a result if `token` is still the job's current lease (leased, or expired and not
 /// yet re-claimed); the `result_accepted` trigger then marks the job done. Returns whether
 /// it was stored.
-async fn insert_result(
-    tx: &mut SqliteConnection,
+fn insert_result(
+    conn: &Connection,
     id: i64,
     token: i64,
     worker: Option<&str>,
     s: &Scene,
-    r: &UpliftResult,
-) -> Result<bool, sqlx::Error> {
-    let mut summary = r.clone();
-    summary.series = Default::default();
-    let summary = serde_json::to_string(&summary).unwrap_or_default();
-    let done = sqlx::query(
-        "INSERT INTO results (job_id, token, worker, group_key,
+    p: &PreparedResult,
+) -> rusqlite::Result<bool> {
+    let r = &p.result;
+    let n = conn
+        .prepare_cached(
+            "INSERT INTO results (job_id, token, worker, group_key,
             plate_width, depth_ratio, width_ratio, clearance_ratio, youngs_modulus, restitution,
             friction, polydispersity, v_inf, tau, dt_fraction, seed, stop_displacement,
             f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma, t_w, rho, plate_grains,
@@ -539,117 +633,116 @@ async fn insert_result(
                 ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?
          WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ? AND token = ? AND kind = 'uplift'
                        AND state IN ('leased', 'queued'))",
-    )
-    .bind(id)
-    .bind(token)
-    .bind(worker)
-    .bind(group_key(s))
-    .bind(s.plate_width)
-    .bind(s.depth_ratio)
-    .bind(s.width_ratio)
-    .bind(s.clearance_ratio)
-    .bind(s.youngs_modulus)
-    .bind(s.restitution)
-    .bind(s.friction)
-    .bind(s.polydispersity)
-    .bind(s.v_inf)
-    .bind(s.tau)
-    .bind(s.dt_fraction)
-    .bind(s.seed as i64)
-    .bind(s.stop_displacement)
-    .bind(r.f0)
-    .bind(r.t_peak)
-    .bind(r.delta_y_peak)
-    .bind(r.f_post)
-    .bind(r.f_s)
-    .bind(r.m_h)
-    .bind(r.n_gamma)
-    .bind(r.t_w)
-    .bind(r.rho)
-    .bind(r.plate.grains as i64)
-    .bind(r.plate.mass)
-    .bind(r.f_initial)
-    .bind(r.steps as i64)
-    .bind(r.dt)
-    .bind(r.grains as i64)
-    .bind(r.max_overlap)
-    .bind(r.wall_s)
-    .bind(summary)
-    .bind(r.series.len() as i64)
-    .bind(encode_series(&r.series))
-    .bind(now_ms())
-    .bind(id)
-    .bind(token)
-    .execute(tx)
-    .await?;
-    Ok(done.rows_affected() == 1)
+        )?
+        .execute(params![
+            id,
+            token,
+            worker,
+            group_key(s),
+            s.plate_width,
+            s.depth_ratio,
+            s.width_ratio,
+            s.clearance_ratio,
+            s.youngs_modulus,
+            s.restitution,
+            s.friction,
+            s.polydispersity,
+            s.v_inf,
+            s.tau,
+            s.dt_fraction,
+            s.seed as i64,
+            s.stop_displacement,
+            r.f0,
+            r.t_peak,
+            r.delta_y_peak,
+            r.f_post,
+            r.f_s,
+            r.m_h,
+            r.n_gamma,
+            r.t_w,
+            r.rho,
+            r.plate.grains as i64,
+            r.plate.mass,
+            r.f_initial,
+            r.steps as i64,
+            r.dt,
+            r.grains as i64,
+            r.max_overlap,
+            r.wall_s,
+            p.summary,
+            r.series.len() as i64,
+            p.series,
+            now_ms(),
+            id,
+            token,
+        ])?;
+    Ok(n == 1)
 }
 
 /// Fails every uplift test waiting for a packing that failed for good.
-async fn fail_dependents(
-    tx: &mut SqliteConnection,
-    packing_hash: &str,
-    error: &str,
-) -> Result<(), sqlx::Error> {
-    sqlx::query(
+fn fail_dependents(conn: &Connection, packing_hash: &str, error: &str) -> rusqlite::Result<()> {
+    conn.prepare_cached(
         "UPDATE jobs SET state = 'failed', error = ?, finished_ms = ?
          WHERE packing_hash = ? AND kind = 'uplift' AND state = 'waiting'",
-    )
-    .bind(format!("packing failed: {error}"))
-    .bind(now_ms())
-    .bind(packing_hash)
-    .execute(tx)
-    .await?;
+    )?
+    .execute(params![
+        format!("packing failed: {error}"),
+        now_ms(),
+        packing_hash
+    ])?;
     Ok(())
 }
 
 /// A worker reports a failure (or hands the job back with `release`). Returns the new state.
 pub async fn fail(db: &Db, id: i64, token: i64, error: &str, release: bool) -> ApiResult<String> {
-    let mut tx = db.writer.begin().await?;
-    let row = lease_row(&mut tx, id).await?;
-    if row.state != "leased" || row.token != token {
-        return Err(ApiError::conflict(
-            "token",
-            format!("job {id}: the lease with token {token} is no longer held"),
-        ));
-    }
-    let (state, ev) = if row.cancel_requested {
-        ("cancelled", "cancelled")
-    } else if release {
-        ("queued", "released")
-    } else if row.attempts >= row.max_attempts {
-        ("failed", "failed")
-    } else {
-        ("queued", "retry")
-    };
-    let finished = matches!(state, "cancelled" | "failed").then(now_ms);
-    sqlx::query(
-        "UPDATE jobs SET state = ?, error = ?, worker = NULL, lease_expires_ms = NULL,
-                finished_ms = ?, attempts = attempts - ?
-         WHERE id = ?",
-    )
-    .bind(state)
-    .bind(error)
-    .bind(finished)
-    .bind(i64::from(release && state == "queued"))
-    .bind(id)
-    .execute(&mut *tx)
-    .await?;
-    if state == "failed" && row.kind == "packing" {
-        fail_dependents(&mut tx, &row.packing_hash, error).await?;
-    }
-    event(
-        &mut tx,
-        id,
-        ev,
-        Some(row.attempts),
-        Some(token),
-        row.worker.as_deref(),
-        Some(error),
-    )
-    .await?;
-    tx.commit().await?;
-    Ok(state.to_string())
+    let error = error.to_string();
+    db.write(move |conn| {
+        let Some(row) = lease_row(conn, id)? else {
+            return Ok(Err(no_job(id)));
+        };
+        if row.state != "leased" || row.token != token {
+            return Ok(Err(ApiError::conflict(
+                "token",
+                format!("job {id}: the lease with token {token} is no longer held"),
+            )));
+        }
+        let (state, ev) = if row.cancel_requested {
+            ("cancelled", "cancelled")
+        } else if release {
+            ("queued", "released")
+        } else if row.attempts >= row.max_attempts {
+            ("failed", "failed")
+        } else {
+            ("queued", "retry")
+        };
+        let finished = matches!(state, "cancelled" | "failed").then(now_ms);
+        conn.prepare_cached(
+            "UPDATE jobs SET state = ?, error = ?, worker = NULL, lease_expires_ms = NULL,
+                    finished_ms = ?, attempts = attempts - ?
+             WHERE id = ?",
+        )?
+        .execute(params![
+            state,
+            error,
+            finished,
+            i64::from(release && state == "queued"),
+            id
+        ])?;
+        if state == "failed" && row.kind == "packing" {
+            fail_dependents(conn, &row.packing_hash, &error)?;
+        }
+        event(
+            conn,
+            id,
+            ev,
+            Some(row.attempts),
+            Some(token),
+            row.worker.as_deref(),
+            Some(&error),
+        )?;
+        Ok(Ok(state.to_string()))
+    })
+    .await
 }
 
 /// id, kind, new state, attempts, token, last worker, packing hash of an expired lease.
@@ -658,47 +751,59 @@ type ExpiredRow = (i64, String, String, i64, i64, Option<String>, String);
 /// Requeues (or fails for good, or cancels) every job whose lease has expired. Returns how
 /// many jobs went back to the queue.
 pub async fn reap_expired(db: &Db) -> ApiResult<usize> {
-    let mut tx = db.writer.begin().await?;
-    let now = now_ms();
-    let rows: Vec<ExpiredRow> = sqlx::query_as(
-        "UPDATE jobs SET
-            state = CASE WHEN cancel_requested THEN 'cancelled'
-                         WHEN attempts >= max_attempts THEN 'failed'
-                         ELSE 'queued' END,
-            error = CASE WHEN attempts >= max_attempts
-                         THEN 'lease expired on attempt ' || attempts || ' of ' || max_attempts
-                         ELSE error END,
-            finished_ms = CASE WHEN cancel_requested OR attempts >= max_attempts THEN ?1
-                               ELSE NULL END,
-            expirations = expirations + 1, lease_expires_ms = NULL
-         WHERE state = 'leased' AND lease_expires_ms < ?1
-         RETURNING id, kind, state, attempts, token, worker, packing_hash",
-    )
-    .bind(now)
-    .fetch_all(&mut *tx)
-    .await?;
-    let mut requeued = 0;
-    for (id, kind, state, attempts, token, worker, packing_hash) in &rows {
-        event(
-            &mut tx,
-            *id,
-            "expired",
-            Some(*attempts),
-            Some(*token),
-            worker.as_deref(),
-            Some(state),
-        )
+    let (expired, requeued) = db
+        .write(|conn| {
+            let now = now_ms();
+            let rows: Vec<ExpiredRow> = conn
+                .prepare_cached(
+                    "UPDATE jobs SET
+                state = CASE WHEN cancel_requested THEN 'cancelled'
+                             WHEN attempts >= max_attempts THEN 'failed'
+                             ELSE 'queued' END,
+                error = CASE WHEN attempts >= max_attempts
+                             THEN 'lease expired on attempt ' || attempts || ' of ' || max_attempts
+                             ELSE error END,
+                finished_ms = CASE WHEN cancel_requested OR attempts >= max_attempts THEN ?1
+                                   ELSE NULL END,
+                expirations = expirations + 1, lease_expires_ms = NULL
+             WHERE state = 'leased' AND lease_expires_ms < ?1
+             RETURNING id, kind, state, attempts, token, worker, packing_hash",
+                )?
+                .query_map([now], |r| {
+                    Ok((
+                        r.get(0)?,
+                        r.get(1)?,
+                        r.get(2)?,
+                        r.get(3)?,
+                        r.get(4)?,
+                        r.get(5)?,
+                        r.get(6)?,
+                    ))
+                })?
+                .collect::<rusqlite::Result<_>>()?;
+            let mut requeued = 0;
+            for (id, kind, state, attempts, token, worker, packing_hash) in &rows {
+                event(
+                    conn,
+                    *id,
+                    "expired",
+                    Some(*attempts),
+                    Some(*token),
+                    worker.as_deref(),
+                    Some(state),
+                )?;
+                if state == "failed" && kind == "packing" {
+                    fail_dependents(conn, packing_hash, "lease expired too often")?;
+                }
+                if state == "queued" {
+                    requeued += 1;
+                }
+            }
+            Ok(Ok((rows.len(), requeued)))
+        })
         .await?;
-        if state == "failed" && kind == "packing" {
-            fail_dependents(&mut tx, packing_hash, "lease expired too often").await?;
-        }
-        if state == "queued" {
-            requeued += 1;
-        }
-    }
-    tx.commit().await?;
-    if !rows.is_empty() {
-        tracing::warn!(expired = rows.len(), requeued, "leases expired");
+    if expired > 0 {
+        tracing::warn!(expired, requeued, "leases expired");
     }
     Ok(requeued)
 }
@@ -706,46 +811,42 @@ pub async fn reap_expired(db: &Db) -> ApiResult<usize> {
 /// Cancels a sweep: its queued and waiting jobs that serve no other active sweep are
 /// cancelled, leased ones are told to stop at their next heartbeat. Finished results stay.
 pub async fn cancel_sweep(db: &Db, id: &str) -> ApiResult<()> {
-    let mut tx = db.writer.begin().await?;
-    let state: Option<(String,)> = sqlx::query_as("SELECT state FROM sweeps WHERE id = ?")
-        .bind(id)
-        .fetch_optional(&mut *tx)
-        .await?;
-    match state {
-        None => return Err(ApiError::not_found("id", format!("no sweep {id}"))),
-        Some((s,)) if s != "active" => {
-            return Err(ApiError::conflict(
-                "id",
-                format!("sweep {id} is already {s}"),
-            ))
+    let id = id.to_string();
+    db.write(move |conn| {
+        let state: Option<String> = conn
+            .prepare_cached("SELECT state FROM sweeps WHERE id = ?")?
+            .query_row([&id], |r| r.get(0))
+            .optional()?;
+        match state {
+            None => return Ok(Err(ApiError::not_found("id", format!("no sweep {id}")))),
+            Some(s) if s != "active" => {
+                return Ok(Err(ApiError::conflict(
+                    "id",
+                    format!("sweep {id} is already {s}"),
+                )))
+            }
+            Some(_) => {}
         }
-        Some(_) => {}
-    }
-    let now = now_ms();
-    sqlx::query("UPDATE sweeps SET state = 'cancelled', finished_ms = ? WHERE id = ?")
-        .bind(now)
-        .bind(id)
-        .execute(&mut *tx)
-        .await?;
-    let only_here = "id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?1)
-         AND NOT EXISTS (SELECT 1 FROM sweep_jobs o JOIN sweeps s ON s.id = o.sweep_id
-                         WHERE o.job_id = jobs.id AND s.state = 'active')";
-    sqlx::query(&format!(
-        "UPDATE jobs SET state = 'cancelled', finished_ms = ?2
-         WHERE state IN ('waiting', 'queued') AND {only_here}"
-    ))
-    .bind(id)
-    .bind(now)
-    .execute(&mut *tx)
-    .await?;
-    sqlx::query(&format!(
-        "UPDATE jobs SET cancel_requested = 1 WHERE state = 'leased' AND {only_here}"
-    ))
-    .bind(id)
-    .execute(&mut *tx)
-    .await?;
-    tx.commit().await?;
-    Ok(())
+        let now = now_ms();
+        conn.prepare_cached("UPDATE sweeps SET state = 'cancelled', finished_ms = ? WHERE id = ?")?
+            .execute(params![now, id])?;
+        let only_here = "id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?1)
+             AND NOT EXISTS (SELECT 1 FROM sweep_jobs o JOIN sweeps s ON s.id = o.sweep_id
+                             WHERE o.job_id = jobs.id AND s.state = 'active')";
+        conn.execute(
+            &format!(
+                "UPDATE jobs SET state = 'cancelled', finished_ms = ?2
+                 WHERE state IN ('waiting', 'queued') AND {only_here}"
+            ),
+            params![id, now],
+        )?;
+        conn.execute(
+            &format!("UPDATE jobs SET cancel_requested = 1 WHERE state = 'leased' AND {only_here}"),
+            params![id],
+        )?;
+        Ok(Ok(()))
+    })
+    .await
 }
 
 #[cfg(test)]

@@ -507,6 +507,7 @@ async fn run_job(
                     let body = CompleteRequest {
                         token: job.token,
                         result: None,
+                        next: None,
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }

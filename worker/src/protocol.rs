@@ -89,6 +89,19 @@ pub struct CompleteRequest {
     #[serde(default)]
     #[schema(value_type = Option<Object>)]
     pub result: Option<serde_json::Value>,
+    /// Optional: also claim the next queued job for this worker, in the same call (saves a
+    /// claim round trip). Never waits; the claim is made only when the completion is
+    /// `accepted` or `duplicate`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next: Option<ClaimNext>,
+}
+
+/// The `next` field of a completion: who claims the next job.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ClaimNext {
+    /// Name of the worker (as in [`ClaimRequest`]).
+    pub worker: String,
 }
 
 /// Answer to a completion.
@@ -96,6 +109,11 @@ pub struct CompleteRequest {
 pub struct CompleteResponse {
     /// `accepted` the first time, `duplicate` when the same lease completes again.
     pub status: String,
+    /// With `next` in the request: the job claimed for the worker (a lease like the answer of
+    /// `POST /api/jobs/claim`); absent when none was queued (then claim as usual) or when
+    /// the request did not ask.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next: Option<ClaimedJob>,
 }
 
 /// `POST /api/jobs/{id}/fail`.

@@ -11,8 +11,8 @@ use axum::{extract::DefaultBodyLimit, Json, Router};
 use dem::UpliftResult;
 #[allow(unused_imports)] // CompleteRequest documents the body in the OpenAPI description.
 use worker::protocol::{
-    ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, FailRequest, FailResponse,
-    HeartbeatRequest, HeartbeatResponse,
+    ClaimNext, ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, FailRequest,
+    FailResponse, HeartbeatRequest, HeartbeatResponse,
 };
 
 use crate::error::{ApiError, ApiResult, ErrorBody};
@@ -40,6 +40,15 @@ pub struct CompleteBody {
     token: i64,
     #[serde(default)]
     result: Option<UpliftResult>,
+    #[serde(default)]
+    next: Option<ClaimNext>,
+}
+
+fn check_worker(worker: &str) -> ApiResult<()> {
+    if worker.is_empty() || worker.len() > 200 {
+        return Err(ApiError::invalid("worker", "a name of 1 to 200 bytes"));
+    }
+    Ok(())
 }
 
 fn lease_ms(state: &AppState) -> i64 {
@@ -54,9 +63,7 @@ pub async fn claim(
     State(state): State<AppState>,
     ApiJson(req): ApiJson<ClaimRequest>,
 ) -> ApiResult<Response> {
-    if req.worker.is_empty() || req.worker.len() > 200 {
-        return Err(ApiError::invalid("worker", "a name of 1 to 200 bytes"));
-    }
+    check_worker(&req.worker)?;
     let wait = match req.wait_s {
         None => Duration::from_secs(20),
         Some(w) if w.is_finite() && w >= 0.0 => Duration::from_secs_f64(w),
@@ -111,24 +118,41 @@ pub async fn heartbeat(
     responses((status = 200, body = CompleteResponse), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
               (status = 409, body = ErrorBody), (status = 413, body = ErrorBody)))]
-/// Completes a job (idempotent for the same lease; a stale token gets 409).
+/// Completes a job (idempotent for the same lease; a stale token gets 409). With `next`, also
+/// claims the next queued job for that worker (without waiting) and returns it in `next`.
 pub async fn complete(
     State(state): State<AppState>,
     Path(raw): Path<String>,
     ApiJson(req): ApiJson<CompleteBody>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
-    let outcome = jobs::complete(&state.db, id, req.token, req.result).await?;
+    let next = match req.next {
+        Some(n) => {
+            check_worker(&n.worker)?;
+            Some((n.worker, lease_ms(&state)))
+        }
+        None => None,
+    };
+    let worker = next.as_ref().map(|n| n.0.clone());
+    let claim = next.is_some() && !state.is_stopping();
+    let (outcome, next) =
+        jobs::complete_and_claim(&state.db, id, req.token, req.result, next.filter(|_| claim))
+            .await?;
     if outcome == Completion::Accepted {
         // A finished packing may have made uplift tests claimable.
         state.work.notify_waiters();
     }
     tracing::info!(job = id, token = req.token, ?outcome, "completed");
+    if let (Some(job), Some(worker)) = (&next, &worker) {
+        tracing::info!(job = job.id, kind = job.kind.as_str(), worker = %worker,
+                       token = job.token, attempt = job.attempt, "claimed");
+    }
     Ok(Json(CompleteResponse {
         status: match outcome {
             Completion::Accepted => "accepted".into(),
             Completion::Duplicate => "duplicate".into(),
         },
+        next,
     }))
 }
 
