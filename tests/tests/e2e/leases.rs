@@ -126,6 +126,74 @@ fn duplicate_and_stale_completions_are_never_counted_twice() -> Result<()> {
 }
 
 #[test]
+fn a_completion_can_claim_the_next_job_in_the_same_call() -> Result<()> {
+    let dir = TempDir::new("next");
+    let server = Server::start(&dir, &[])?;
+    server.submit(&json!({"scene": tiny_scene(), "grid": {"v_inf": [1.0, 2.0]}}))?;
+    let next = json!({"worker": "hand"});
+
+    // The packing's completion queues both uplift tests and claims the first of them.
+    let job = claim(&server)?;
+    assert_eq!(job["kind"], "packing");
+    let params: dem::PackingParams = serde_json::from_value(job["payload"].clone())?;
+    let packing = dem::packing::prepare(&params, &dem::Control::none())?;
+    let hash = job["packing_hash"].as_str().context("hash")?;
+    let put = server.put_bytes(&format!("/api/packings/{hash}"), packing.to_bytes())?;
+    assert_eq!(put.status, 204, "{:?}", put.body);
+    let done = server.post(
+        &format!("/api/jobs/{}/complete", job["id"]),
+        &json!({"token": job["token"], "next": next}),
+    )?;
+    assert_eq!(done.status, 200, "{:?}", done.body);
+    assert_eq!(done.body["status"], "accepted");
+    let a = done.body["next"].clone();
+    assert_eq!(a["kind"], "uplift", "{:?}", done.body);
+    let scene: dem::Scene = serde_json::from_value(a["payload"].clone())?;
+    let result = dem::uplift::run(&scene, &packing, &dem::Control::none())?;
+    let complete = |job: &Value, token: &Value| {
+        server.post(
+            &format!("/api/jobs/{}/complete", job["id"]),
+            &json!({"token": token, "result": result, "next": next}),
+        )
+    };
+
+    let ok = complete(&a, &a["token"])?;
+    assert_eq!(ok.body["status"], "accepted", "{:?}", ok.body);
+    let b = ok.body["next"].clone();
+    assert_eq!(b["kind"], "uplift", "{:?}", ok.body);
+    assert_ne!(a["id"], b["id"]);
+    // A duplicate is answered as such; the queue is empty, so no next job.
+    let again = complete(&a, &a["token"])?;
+    assert_eq!(again.body["status"], "duplicate", "{:?}", again.body);
+    assert!(again.body.get("next").is_none(), "{:?}", again.body);
+    // A stale token is refused and claims nothing: b keeps its lease.
+    let stale = complete(&b, &json!(b["token"].as_i64().unwrap() - 1))?;
+    assert_eq!(
+        (stale.status, stale.field()),
+        (409, "token"),
+        "{:?}",
+        stale.body
+    );
+    let last = complete(&b, &b["token"])?;
+    assert_eq!(last.body["status"], "accepted", "{:?}", last.body);
+    assert!(last.body.get("next").is_none(), "{:?}", last.body);
+
+    assert_eq!(server.sql_i64("SELECT COUNT(*) FROM results")?, 2);
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM job_events WHERE event = 'claimed'")?,
+        3
+    );
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM job_events WHERE event = 'done'")?,
+        3
+    );
+    // The plain claim still works, and answers 204 on an empty queue.
+    let none = server.post("/api/jobs/claim", &json!({"worker": "hand", "wait_s": 0}))?;
+    assert_eq!(none.status, 204);
+    Ok(())
+}
+
+#[test]
 fn a_job_fails_for_good_after_its_attempts_with_its_error_kept() -> Result<()> {
     let dir = TempDir::new("attempts");
     let server = Server::start(&dir, &["--max-attempts", "3"])?;
