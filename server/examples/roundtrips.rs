@@ -96,10 +96,11 @@ async fn main() -> anyhow::Result<()> {
                         resp.json().await?
                     }
                 };
-                let body = if combined {
-                    json!({"token": job["token"], "result": &*result, "next": {"worker": worker}})
-                } else {
-                    json!({"token": job["token"], "result": &*result})
+                // Serialised straight from the result (no JSON value tree), as a real client does.
+                let body = Body {
+                    token: &job["token"],
+                    result: &result,
+                    next: combined.then_some(Next { worker: &worker }),
                 };
                 let answer: Value = http
                     .post(format!("{url}/api/jobs/{}/complete", job["id"]))
@@ -130,4 +131,19 @@ async fn main() -> anyhow::Result<()> {
     running.shutdown();
     let _ = std::fs::remove_dir_all(&dir);
     Ok(())
+}
+
+/// A completion body borrowing the result.
+#[derive(serde::Serialize)]
+struct Body<'a> {
+    token: &'a Value,
+    result: &'a dem::UpliftResult,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    next: Option<Next<'a>>,
+}
+
+/// The optional claim of the next job.
+#[derive(serde::Serialize)]
+struct Next<'a> {
+    worker: &'a str,
 }

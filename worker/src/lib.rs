@@ -514,7 +514,16 @@ async fn run_job(
             }
         }
         Output::Uplift(result) => {
-            let body = serde_json::json!({ "token": job.token, "result": result });
+            // Serialised straight from the result, without a JSON value tree.
+            #[derive(Serialize)]
+            struct Body<'a> {
+                token: i64,
+                result: &'a dem::UpliftResult,
+            }
+            let body = Body {
+                token: job.token,
+                result: &result,
+            };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
     };
