@@ -52,9 +52,10 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    if !cli.server.starts_with("http://") && !cli.server.starts_with("https://") {
+    if !cli.server.starts_with("http://") {
+        // The HTTP client is built without TLS: an https:// URL would fail at every call.
         eprintln!(
-            "worker: --server must be an http:// URL, got {:?}",
+            "worker: --server must be an http:// URL (TLS is not supported; put a TLS proxy in front), got {:?}",
             cli.server
         );
         return ExitCode::from(2);
