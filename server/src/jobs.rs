@@ -34,6 +34,58 @@ pub struct Submitted {
     pub grain_steps: f64,
 }
 
+/// What [`submit`] would find, without storing anything: the uplift tests and packings
+/// already done (reused) and the grain-steps of the rest. `reused` holds the job ids.
+pub async fn dry_run(db: &Db, expansion: &Expansion) -> ApiResult<Submitted> {
+    let packing_hashes: Vec<&str> = expansion.packings.iter().map(|p| p.hash.as_str()).collect();
+    let uplift_hashes: Vec<&str> = expansion.uplifts.iter().map(|u| u.hash.as_str()).collect();
+    let done_packings = done_jobs(db, "packing", &packing_hashes).await?;
+    let done_uplifts = done_jobs(db, "uplift", &uplift_hashes).await?;
+    let mut grain_steps = 0.0;
+    let mut new_packings = 0;
+    for p in &expansion.packings {
+        if !done_packings.contains_key(p.hash.as_str()) {
+            grain_steps += p.grain_steps;
+            new_packings += 1;
+        }
+    }
+    let mut reused = Vec::new();
+    for u in &expansion.uplifts {
+        match done_uplifts.get(u.hash.as_str()) {
+            Some(&id) => reused.push(id),
+            None => grain_steps += u.grain_steps,
+        }
+    }
+    Ok(Submitted {
+        new_uplift_tests: expansion.uplifts.len() - reused.len(),
+        reused,
+        new_packings,
+        grain_steps,
+    })
+}
+
+/// Ids of the done jobs of one kind among `hashes`, by hash (queried in chunks so the
+/// statement stays under SQLite's parameter limit).
+async fn done_jobs(
+    db: &Db,
+    kind: &str,
+    hashes: &[&str],
+) -> ApiResult<std::collections::HashMap<String, i64>> {
+    let mut done = std::collections::HashMap::new();
+    for chunk in hashes.chunks(500) {
+        let marks = vec!["?"; chunk.len()].join(",");
+        let sql = format!(
+            "SELECT hash, id FROM jobs WHERE kind = ? AND state = 'done' AND hash IN ({marks})"
+        );
+        let mut q = sqlx::query_as::<_, (String, i64)>(&sql).bind(kind);
+        for h in chunk {
+            q = q.bind(*h);
+        }
+        done.extend(q.fetch_all(&db.reader).await?);
+    }
+    Ok(done)
+}
+
 async fn event(
     tx: &mut SqliteConnection,
     job_id: i64,

@@ -15,9 +15,13 @@ use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
     ),
     paths(
         sweeps::create,
+        sweeps::estimate,
         sweeps::list,
+        sweeps::list_events,
         sweeps::detail,
         sweeps::runs,
+        sweeps::runs_csv,
+        sweeps::failed,
         sweeps::fits,
         sweeps::events,
         sweeps::cancel,

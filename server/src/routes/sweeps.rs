@@ -4,9 +4,10 @@ use std::convert::Infallible;
 use std::time::Duration;
 
 use axum::extract::{Path, State};
-use axum::http::StatusCode;
+use axum::http::{header, StatusCode};
 use axum::middleware::from_fn_with_state;
 use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::IntoResponse;
 use axum::routing::{get, post};
 use axum::{Json, Router};
 use futures_util::Stream;
@@ -27,8 +28,12 @@ pub fn router(state: &AppState) -> Router<AppState> {
         .route_layer(from_fn_with_state(state.clone(), auth::require_token));
     Router::new()
         .route("/api/sweeps", get(list))
+        .route("/api/sweeps/estimate", post(estimate))
+        .route("/api/events", get(list_events))
         .route("/api/sweeps/{id}", get(detail))
         .route("/api/sweeps/{id}/runs", get(runs))
+        .route("/api/sweeps/{id}/runs.csv", get(runs_csv))
+        .route("/api/sweeps/{id}/failed", get(failed))
         .route("/api/sweeps/{id}/fits", get(fits))
         .route("/api/sweeps/{id}/events", get(events))
         .merge(protected)
@@ -80,16 +85,37 @@ pub async fn create(
     Ok((StatusCode::CREATED, Json(submit(&state, def).await?)))
 }
 
+/// Validates and expands a definition off the async threads.
+async fn expand(state: &AppState, def: &SweepDefinition) -> ApiResult<sweep::Expansion> {
+    let def = def.clone();
+    let max_jobs = state.config.max_jobs;
+    tokio::task::spawn_blocking(move || sweep::expand(&def, &dem::Limits::default(), max_jobs))
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?
+}
+
+fn estimate_of(
+    state: &AppState,
+    expansion: &sweep::Expansion,
+    submitted: &jobs::Submitted,
+) -> Estimate {
+    let rate = state.config.grain_steps_per_core_second;
+    Estimate {
+        uplift_tests: expansion.uplifts.len(),
+        reused_uplift_tests: submitted.reused.len(),
+        new_uplift_tests: submitted.new_uplift_tests,
+        packings: expansion.packings.len(),
+        new_packings: submitted.new_packings,
+        grain_steps: submitted.grain_steps,
+        core_seconds: submitted.grain_steps / rate,
+        grain_steps_per_core_second: rate,
+    }
+}
+
 /// Validates, expands and stores a sweep (the handler's work, also used by `server --submit`).
 pub async fn submit(state: &AppState, def: SweepDefinition) -> ApiResult<Created> {
     let config = &state.config;
-    let expansion = {
-        let def = def.clone();
-        let max_jobs = config.max_jobs;
-        tokio::task::spawn_blocking(move || sweep::expand(&def, &dem::Limits::default(), max_jobs))
-            .await
-            .map_err(|e| ApiError::Internal(e.to_string()))??
-    };
+    let expansion = expand(state, &def).await?;
     let id = uuid::Uuid::new_v4().hyphenated().to_string();
     let submitted = jobs::submit(
         &state.db,
@@ -103,16 +129,7 @@ pub async fn submit(state: &AppState, def: SweepDefinition) -> ApiResult<Created
     state.work.notify_waiters();
     tracing::info!(sweep = %id, uplift_tests = expansion.uplifts.len(),
                    reused = submitted.reused.len(), "sweep submitted");
-    let estimate = Estimate {
-        uplift_tests: expansion.uplifts.len(),
-        reused_uplift_tests: submitted.reused.len(),
-        new_uplift_tests: submitted.new_uplift_tests,
-        packings: expansion.packings.len(),
-        new_packings: submitted.new_packings,
-        grain_steps: submitted.grain_steps,
-        core_seconds: submitted.grain_steps / config.grain_steps_per_core_second,
-        grain_steps_per_core_second: config.grain_steps_per_core_second,
-    };
+    let estimate = estimate_of(state, &expansion, &submitted);
     Ok(Created {
         id,
         jobs: expansion.uplifts.len(),
@@ -122,8 +139,22 @@ pub async fn submit(state: &AppState, def: SweepDefinition) -> ApiResult<Created
     })
 }
 
+#[utoipa::path(post, path = "/api/sweeps/estimate", request_body = SweepDefinition,
+    responses((status = 200, body = Estimate), (status = 400, body = ErrorBody),
+              (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)))]
+/// A dry run of `POST /api/sweeps`: the same validation (the same errors, naming the same
+/// fields) and the estimate it would answer, but nothing is stored. Needs no token.
+pub async fn estimate(
+    State(state): State<AppState>,
+    ApiJson(def): ApiJson<SweepDefinition>,
+) -> ApiResult<Json<Estimate>> {
+    let expansion = expand(&state, &def).await?;
+    let submitted = jobs::dry_run(&state.db, &expansion).await?;
+    Ok(Json(estimate_of(&state, &expansion, &submitted)))
+}
+
 /// A sweep in the list.
-#[derive(Debug, Serialize, ToSchema, sqlx::FromRow)]
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 pub struct SweepSummary {
     pub id: String,
     pub name: String,
@@ -134,21 +165,94 @@ pub struct SweepSummary {
     pub done: i64,
     pub created_ms: i64,
     pub finished_ms: Option<i64>,
+    /// Counts per state, fraction ended and ETA (as in `GET /api/sweeps/{id}`).
+    pub progress: Progress,
 }
 
 #[utoipa::path(get, path = "/api/sweeps", responses((status = 200, body = Vec<SweepSummary>)))]
-/// All sweeps, newest first.
+/// All sweeps, newest first, each with its progress.
 pub async fn list(State(state): State<AppState>) -> ApiResult<Json<Vec<SweepSummary>>> {
-    let rows = sqlx::query_as::<_, SweepSummary>(
-        "SELECT s.id, s.name, s.state, s.uplift_tests,
-                (SELECT COUNT(*) FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
-                 WHERE sj.sweep_id = s.id AND j.kind = 'uplift' AND j.state = 'done') AS done,
-                s.created_ms, s.finished_ms
-         FROM sweeps s ORDER BY s.created_ms DESC, s.id",
+    Ok(Json(summaries(&state).await?))
+}
+
+/// All sweeps with their progress: two queries whatever the number of sweeps.
+pub async fn summaries(state: &AppState) -> ApiResult<Vec<SweepSummary>> {
+    let sweeps: Vec<(String, String, String, i64, i64, Option<i64>)> = sqlx::query_as(
+        "SELECT id, name, state, uplift_tests, created_ms, finished_ms
+         FROM sweeps ORDER BY created_ms DESC, id",
     )
     .fetch_all(&state.db.reader)
     .await?;
-    Ok(Json(rows))
+    let rows: Vec<SweepStateRow> = sqlx::query_as(
+        "SELECT sj.sweep_id, j.kind, j.state, COUNT(*), TOTAL(j.progress),
+                    TOTAL(j.est_grain_steps),
+                    TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
+                    MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
+                    MAX(j.finished_ms), SUM(j.expirations)
+             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+             GROUP BY sj.sweep_id, j.kind, j.state",
+    )
+    .fetch_all(&state.db.reader)
+    .await?;
+    let mut by_sweep: std::collections::HashMap<String, Vec<StateRow>> = Default::default();
+    for (sweep, kind, st, n, prog, gs, new_gs, started, finished, exp) in rows {
+        by_sweep
+            .entry(sweep)
+            .or_default()
+            .push((kind, st, n, prog, gs, new_gs, started, finished, exp));
+    }
+    let now = crate::db::now_ms();
+    Ok(sweeps
+        .into_iter()
+        .map(|(id, name, st, uplift_tests, created_ms, finished_ms)| {
+            let rows = by_sweep.remove(&id).unwrap_or_default();
+            let progress = progress_of(&rows, st.clone(), now);
+            SweepSummary {
+                done: progress.uplift.done,
+                id,
+                name,
+                state: st,
+                uplift_tests,
+                created_ms,
+                finished_ms,
+                progress,
+            }
+        })
+        .collect())
+}
+
+#[utoipa::path(get, path = "/api/events",
+    responses((status = 200, description = "text/event-stream of `sweeps` events: the whole list (Vec<SweepSummary> as JSON) whenever it changes")))]
+/// Server-Sent Events for the list of sweeps: a `sweeps` event at once and then whenever a
+/// sweep appears or its progress changes (checked twice a second). One stream serves the
+/// whole list, so a page needs one connection however many sweeps run.
+pub async fn list_events(
+    State(state): State<AppState>,
+) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+    let stream = futures_util::stream::unfold(
+        (state, None::<Vec<SweepSummary>>),
+        |(state, last)| async move {
+            let mut first = last.is_none();
+            loop {
+                if state.is_stopping() {
+                    return None;
+                }
+                if !first {
+                    tokio::time::sleep(Duration::from_millis(500)).await;
+                }
+                first = false;
+                let Ok(list) = summaries(&state).await else {
+                    return None;
+                };
+                if last.as_ref() != Some(&list) {
+                    let data = serde_json::to_string(&list).unwrap_or_default();
+                    let ev = Event::default().event("sweeps").data(data);
+                    return Some((Ok(ev), (state, Some(list))));
+                }
+            }
+        },
+    );
+    Sse::new(stream).keep_alive(KeepAlive::default())
 }
 
 /// Counts of jobs per state.
@@ -160,6 +264,9 @@ pub struct Counts {
     pub done: i64,
     pub failed: i64,
     pub cancelled: i64,
+    /// Lease expirations so far (not a state: an expired lease requeues its job, or fails it
+    /// after the last attempt).
+    pub expired: i64,
 }
 
 /// Progress of a sweep.
@@ -214,8 +321,32 @@ async fn sweep_row(
 }
 
 /// kind, state, count, summed progress, grain-steps, grain-steps not reused, first start,
-/// last finish of a sweep's jobs in one state.
-type StateRow = (String, String, i64, f64, f64, f64, Option<i64>, Option<i64>);
+/// last finish and lease expirations of a sweep's jobs in one state.
+type StateRow = (
+    String,
+    String,
+    i64,
+    f64,
+    f64,
+    f64,
+    Option<i64>,
+    Option<i64>,
+    i64,
+);
+
+/// A [`StateRow`] preceded by its sweep id.
+type SweepStateRow = (
+    String,
+    String,
+    String,
+    i64,
+    f64,
+    f64,
+    f64,
+    Option<i64>,
+    Option<i64>,
+    i64,
+);
 
 /// Counts, progress and ETA of a sweep.
 pub async fn progress(state: &AppState, id: &str, sweep_state: String) -> ApiResult<Progress> {
@@ -223,24 +354,30 @@ pub async fn progress(state: &AppState, id: &str, sweep_state: String) -> ApiRes
         "SELECT j.kind, j.state, COUNT(*), TOTAL(j.progress), TOTAL(j.est_grain_steps),
                     TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
                     MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
-                    MAX(j.finished_ms)
+                    MAX(j.finished_ms), SUM(j.expirations)
              FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
              WHERE sj.sweep_id = ? GROUP BY j.kind, j.state",
     )
     .bind(id)
     .fetch_all(&state.db.reader)
     .await?;
+    Ok(progress_of(&rows, sweep_state, crate::db::now_ms()))
+}
+
+/// Counts, progress and ETA from a sweep's per-state rows at time `now_ms`.
+fn progress_of(rows: &[StateRow], sweep_state: String, now_ms: i64) -> Progress {
     let mut uplift = Counts::default();
     let mut packing = Counts::default();
     let (mut leased_n, mut leased_sum) = (0i64, 0.0);
     let (mut left_gs, mut done_new_gs) = (0.0, 0.0);
     let mut first_start: Option<i64> = None;
-    for (kind, st, n, prog, gs, new_gs, started, _) in &rows {
+    for (kind, st, n, prog, gs, new_gs, started, _, expirations) in rows {
         let c = if kind == "uplift" {
             &mut uplift
         } else {
             &mut packing
         };
+        c.expired += expirations;
         match st.as_str() {
             "waiting" => c.waiting = *n,
             "queued" => c.queued = *n,
@@ -270,14 +407,14 @@ pub async fn progress(state: &AppState, id: &str, sweep_state: String) -> ApiRes
         + uplift.failed
         + uplift.cancelled;
     let ended = uplift.done + uplift.failed + uplift.cancelled;
-    let elapsed_s = first_start.map(|s| (crate::db::now_ms() - s) as f64 / 1000.0);
+    let elapsed_s = first_start.map(|s| (now_ms - s) as f64 / 1000.0);
     let eta_s = match elapsed_s {
         Some(e) if e > 0.0 && done_new_gs > 0.0 && left_gs > 0.0 && sweep_state == "active" => {
             Some(left_gs / (done_new_gs / e))
         }
         _ => None,
     };
-    Ok(Progress {
+    Progress {
         state: sweep_state,
         uplift,
         packing,
@@ -292,7 +429,7 @@ pub async fn progress(state: &AppState, id: &str, sweep_state: String) -> ApiRes
             0.0
         },
         eta_s,
-    })
+    }
 }
 
 #[utoipa::path(get, path = "/api/sweeps/{id}", params(("id" = String, Path, description = "sweep id (UUID)")),
@@ -369,13 +506,145 @@ pub async fn runs(
 ) -> ApiResult<Json<Vec<Run>>> {
     let id = super::sweep_id(&raw)?;
     sweep_row(&state, &id).await?;
-    let rows = sqlx::query_as::<_, Run>(
+    Ok(Json(run_rows(&state, &id).await?))
+}
+
+async fn run_rows(state: &AppState, id: &str) -> ApiResult<Vec<Run>> {
+    Ok(sqlx::query_as::<_, Run>(
         "SELECT run_id, point, realization, reused, plate_width, depth_ratio, width_ratio,
                 youngs_modulus, restitution, friction, polydispersity, v_inf, tau, dt_fraction,
                 seed, stop_displacement, f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma,
                 t_w, rho, steps, dt, grains, max_overlap, wall_s, series_len, worker,
                 finished_ms
          FROM runs WHERE sweep_id = ? ORDER BY point, realization",
+    )
+    .bind(id)
+    .fetch_all(&state.db.reader)
+    .await?)
+}
+
+/// The columns of `runs.csv`, in order (the fields of [`Run`]).
+pub const CSV_COLUMNS: &[&str] = &[
+    "run_id",
+    "point",
+    "realization",
+    "reused",
+    "plate_width",
+    "depth_ratio",
+    "width_ratio",
+    "youngs_modulus",
+    "restitution",
+    "friction",
+    "polydispersity",
+    "v_inf",
+    "tau",
+    "dt_fraction",
+    "seed",
+    "stop_displacement",
+    "f0",
+    "t_peak",
+    "delta_y_peak",
+    "f_post",
+    "f_s",
+    "m_h",
+    "n_gamma",
+    "t_w",
+    "rho",
+    "steps",
+    "dt",
+    "grains",
+    "max_overlap",
+    "wall_s",
+    "series_len",
+    "worker",
+    "finished_ms",
+];
+
+/// One CSV field: numbers as JSON writes them (shortest round trip), null as empty, text
+/// quoted when it holds a comma, quote or line break.
+fn csv_field(v: &serde_json::Value) -> String {
+    match v {
+        serde_json::Value::Null => String::new(),
+        serde_json::Value::String(t) if t.contains([',', '"', '\n', '\r']) => {
+            format!("\"{}\"", t.replace('"', "\"\""))
+        }
+        serde_json::Value::String(t) => t.clone(),
+        other => other.to_string(),
+    }
+}
+
+/// The runs of a sweep as CSV text (header line, then one line per run).
+pub fn runs_to_csv(rows: &[Run]) -> String {
+    let mut out = CSV_COLUMNS.join(",");
+    out.push('\n');
+    for row in rows {
+        let value = serde_json::to_value(row).unwrap_or_default();
+        let fields: Vec<String> = CSV_COLUMNS.iter().map(|c| csv_field(&value[c])).collect();
+        out.push_str(&fields.join(","));
+        out.push('\n');
+    }
+    out
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/runs.csv", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, description = "text/csv: a header line with the columns of `runs`, then one line per finished uplift test", content_type = "text/csv"),
+              (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// The runs of a sweep as a CSV download (`sweep-<id>-runs.csv`).
+pub async fn runs_csv(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    let id = super::sweep_id(&raw)?;
+    sweep_row(&state, &id).await?;
+    let rows = run_rows(&state, &id).await?;
+    let disposition = format!("attachment; filename=\"sweep-{id}-runs.csv\"");
+    Ok((
+        [
+            (header::CONTENT_TYPE, "text/csv; charset=utf-8".to_string()),
+            (header::CONTENT_DISPOSITION, disposition),
+        ],
+        runs_to_csv(&rows),
+    ))
+}
+
+/// A job of a sweep that failed for good.
+#[derive(Debug, Serialize, ToSchema, sqlx::FromRow)]
+pub struct FailedJob {
+    /// Job id.
+    pub id: i64,
+    /// packing or uplift.
+    pub kind: String,
+    /// Grid point index (uplift jobs) and realisation index.
+    pub point: Option<i64>,
+    pub realization: i64,
+    /// Claims made.
+    pub attempts: i64,
+    /// Lease expirations.
+    pub expirations: i64,
+    /// The text of the last failure.
+    pub error: Option<String>,
+    /// The job's input: the Scene (uplift) or PackingParams (packing) as JSON text.
+    pub payload: String,
+    /// Worker of the last attempt.
+    pub worker: Option<String>,
+    pub finished_ms: Option<i64>,
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/failed", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = Vec<FailedJob>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// The jobs of a sweep that failed for good, with their error text.
+pub async fn failed(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<Vec<FailedJob>>> {
+    let id = super::sweep_id(&raw)?;
+    sweep_row(&state, &id).await?;
+    let rows = sqlx::query_as::<_, FailedJob>(
+        "SELECT j.id, j.kind, sj.point, sj.realization, j.attempts, j.expirations, j.error,
+                j.payload, j.worker, j.finished_ms
+         FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+         WHERE sj.sweep_id = ? AND j.state = 'failed'
+         ORDER BY j.kind, sj.point, sj.realization",
     )
     .bind(&id)
     .fetch_all(&state.db.reader)
