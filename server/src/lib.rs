@@ -20,6 +20,7 @@ use std::time::Duration;
 
 use axum::Router;
 use tokio::sync::Notify;
+use tower_http::compression::CompressionLayer;
 use tower_http::trace::TraceLayer;
 
 pub mod auth;
@@ -137,6 +138,10 @@ pub fn app(state: AppState) -> Router {
         .merge(routes::runs::router())
         .merge(routes::sql::router())
         .merge(routes::meta::router())
+        .merge(routes::web::router())
+        // gzip for clients that ask (browsers): the plotting library shrinks from 1.1 MB to
+        // about 0.37 MB. Event streams are never compressed (tower-http's default predicate).
+        .layer(CompressionLayer::new())
         .layer(TraceLayer::new_for_http())
         .with_state(state)
 }

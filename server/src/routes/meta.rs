@@ -1,6 +1,5 @@
-//! `/healthz`, `/api/openapi.json` and the page at `/`.
+//! `/healthz` and `/api/openapi.json` (the page is [`super::web`]).
 
-use axum::response::Html;
 use axum::routing::get;
 use axum::{Json, Router};
 use serde::Serialize;
@@ -8,19 +7,11 @@ use utoipa::{OpenApi, ToSchema};
 
 use crate::AppState;
 
-/// The browser page, embedded at build time from `web/index.html`.
-const PAGE: &str = include_str!("../../../web/index.html");
-
 /// Routes of this resource.
 pub fn router() -> Router<AppState> {
     Router::new()
-        .route("/", get(page))
         .route("/healthz", get(healthz))
         .route("/api/openapi.json", get(openapi))
-}
-
-async fn page() -> Html<&'static str> {
-    Html(PAGE)
 }
 
 /// Liveness answer.

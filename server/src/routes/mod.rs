@@ -6,6 +6,7 @@ pub mod packings;
 pub mod runs;
 pub mod sql;
 pub mod sweeps;
+pub mod web;
 
 use crate::error::ApiError;
 

@@ -1,0 +1,697 @@
+// The sweep page: three views behind the URL hash (#/ the list, #/sweep/ID a sweep,
+// #/submit the form), plain DOM, Plotly for the plots. Everything it loads comes from the
+// server that serves it; live updates come over Server-Sent Events.
+'use strict';
+
+// ---------------------------------------------------------------------------------------
+// Helpers
+
+/** Builds an element: el('div', {class: 'x', onclick: f}, child, 'text', ...). */
+function el(tag, attrs, ...children) {
+  const node = document.createElement(tag);
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (v === null || v === undefined || v === false) continue;
+    if (k.startsWith('on')) node.addEventListener(k.slice(2), v);
+    else if (k === 'class') node.className = v;
+    else if (k === 'html') node.innerHTML = v;
+    else node.setAttribute(k, v === true ? '' : v);
+  }
+  for (const c of children.flat()) {
+    if (c === null || c === undefined || c === false) continue;
+    node.append(c instanceof Node ? c : document.createTextNode(String(c)));
+  }
+  return node;
+}
+
+/** Fetches JSON: {status, body}; never throws on an HTTP error status. */
+async function api(path, options) {
+  const opts = Object.assign({ headers: {} }, options || {});
+  if (opts.json !== undefined) {
+    opts.method = opts.method || 'POST';
+    opts.body = JSON.stringify(opts.json);
+    opts.headers['content-type'] = 'application/json';
+    delete opts.json;
+  }
+  const token = localStorage.getItem('sweepToken');
+  if (token && opts.method && opts.method !== 'GET') opts.headers.authorization = 'Bearer ' + token;
+  const resp = await fetch(path, opts);
+  let body = null;
+  try { body = await resp.json(); } catch (_) { body = null; }
+  return { status: resp.status, body };
+}
+
+/** A number with 4 significant digits, '–' for null. */
+function fmt(x, digits) {
+  if (x === null || x === undefined || Number.isNaN(x)) return '–';
+  if (typeof x !== 'number') return String(x);
+  if (Number.isInteger(x) && Math.abs(x) < 1e6) return String(x);
+  const a = Math.abs(x);
+  if (a !== 0 && (a < 1e-3 || a >= 1e6)) return x.toExponential((digits || 4) - 1);
+  return String(Number(x.toPrecision(digits || 4)));
+}
+
+function fmtDuration(s) {
+  if (s === null || s === undefined) return '–';
+  if (s < 60) return `${Math.round(s)} s`;
+  if (s < 3600) return `${Math.floor(s / 60)} min ${Math.round(s % 60)} s`;
+  if (s < 86400) return `${Math.floor(s / 3600)} h ${Math.round((s % 3600) / 60)} min`;
+  return `${(s / 86400).toFixed(1)} d`;
+}
+
+function fmtTime(ms) {
+  return ms ? new Date(ms).toLocaleString() : '–';
+}
+
+function mean(xs) { return xs.reduce((a, b) => a + b, 0) / xs.length; }
+/** Sample standard deviation (0 for one value). */
+function std(xs) {
+  if (xs.length < 2) return 0;
+  const m = mean(xs);
+  return Math.sqrt(xs.reduce((a, b) => a + (b - m) * (b - m), 0) / (xs.length - 1));
+}
+function logspace(lo, hi, n) {
+  const a = Math.log10(lo), b = Math.log10(hi);
+  return Array.from({ length: n }, (_, i) => 10 ** (a + (b - a) * i / (n - 1)));
+}
+
+// ---------------------------------------------------------------------------------------
+// Scene fields: defaults and units (the contract's), and how quantities are labelled.
+
+const SCENE_FIELDS = [
+  { name: 'plate_width', label: 'Plate width B', unit: 'd', def: 10 },
+  { name: 'depth_ratio', label: 'Embedment H/B', unit: '–', def: 1 },
+  { name: 'width_ratio', label: 'Domain width L/B', unit: '–', def: 8 },
+  { name: 'clearance_ratio', label: 'Floor clearance / B', unit: '–', def: 1 },
+  { name: 'youngs_modulus', label: "Young's modulus E", unit: 'mg/d²', def: 1e4 },
+  { name: 'restitution', label: 'Restitution e_r', unit: '–', def: 0.5 },
+  { name: 'friction', label: 'Friction μ', unit: '–', def: 0.5 },
+  { name: 'polydispersity', label: 'Polydispersity p', unit: '–', def: 0.3 },
+  { name: 'v_inf', label: 'Final velocity v∞', unit: '√(g d)', def: 1 },
+  { name: 'tau', label: 'Acceleration time τ', unit: 't_g', def: 1 },
+  { name: 'dt_fraction', label: 'Time step fraction', unit: '–', def: 0.05 },
+  { name: 'stop_displacement', label: 'Stop displacement', unit: 'd', def: 8 },
+  { name: 'seed', label: 'Seed (first realisation)', unit: '–', def: 1, noGrid: true },
+];
+const FIELD = Object.fromEntries(SCENE_FIELDS.map((f) => [f.name, f]));
+
+/** Axis title with its unit. */
+const AXIS = {
+  v_inf: 'v<sub>∞</sub> [√(g d)]',
+  tau: 'τ [t<sub>g</sub>]',
+  f0: 'F<sub>0</sub> [mg]',
+  f_post: 'F<sub>post</sub> [mg]',
+  t_peak: 't<sub>peak</sub> / t<sub>g</sub>',
+  tau_tg: 'τ / t<sub>g</sub>',
+  alpha: 'α [m √(g/d)]',
+  collapse_x: 'τ / t<sub>w</sub> [–]',
+  collapse_y: 'α t<sub>w</sub> / M<sub>h</sub> [–]',
+  delta_y: 'δ<sub>y</sub> [d]',
+  force: 'F [mg]',
+};
+
+const PALETTE = ['#1f77b4', '#d62728', '#2ca02c', '#9467bd', '#ff7f0e', '#17becf', '#8c564b',
+  '#e377c2', '#7f7f7f', '#bcbd22'];
+
+const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ['select2d', 'lasso2d'] };
+
+function baseLayout(xTitle, yTitle, extra) {
+  return Object.assign({
+    margin: { l: 64, r: 12, t: 10, b: 52 },
+    xaxis: { title: { text: xTitle }, zeroline: false, automargin: true },
+    yaxis: { title: { text: yTitle }, zeroline: false, automargin: true },
+    legend: { orientation: 'h', y: -0.22, font: { size: 11 } },
+    hovermode: 'closest',
+    font: { family: 'system-ui, sans-serif', size: 12 },
+    paper_bgcolor: '#fff', plot_bgcolor: '#fff',
+  }, extra || {});
+}
+
+// ---------------------------------------------------------------------------------------
+// Router
+
+let cleanup = [];
+function leaveView() {
+  for (const f of cleanup) { try { f(); } catch (_) { /* already closed */ } }
+  cleanup = [];
+}
+
+function route() {
+  leaveView();
+  const view = document.getElementById('view');
+  view.replaceChildren();
+  const hash = location.hash || '#/';
+  document.getElementById('nav-list').classList.toggle('active', hash === '#/' || hash.startsWith('#/?'));
+  document.getElementById('nav-submit').classList.toggle('active', hash.startsWith('#/submit'));
+  const m = hash.match(/^#\/sweep\/([0-9a-f-]{36})/);
+  if (m) return sweepView(view, m[1]);
+  if (hash.startsWith('#/submit')) return submitView(view);
+  return listView(view);
+}
+
+// ---------------------------------------------------------------------------------------
+// Progress bar and counts (shared by the list and a sweep's page)
+
+function progressBar(p, total) {
+  const u = p.uplift;
+  const n = Math.max(total, 1);
+  const pct = (x) => `${(100 * x / n).toFixed(2)}%`;
+  const bar = el('div', {
+    class: 'bar', role: 'progressbar', 'aria-valuemin': 0, 'aria-valuemax': 1,
+    'aria-valuenow': p.fraction.toFixed(4),
+    title: `${Math.round(100 * p.fraction)}% ended`,
+  },
+  el('span', { class: 'done', style: `width:${pct(u.done)}` }),
+  el('span', { class: 'failed', style: `width:${pct(u.failed)}` }),
+  el('span', { class: 'cancelled', style: `width:${pct(u.cancelled)}` }),
+  el('span', { class: 'leased', style: `width:${pct(u.leased * (p.leased_progress || 0))}` }));
+  return bar;
+}
+
+function countsLine(p) {
+  const u = p.uplift;
+  const item = (cls, label, n) => el('span', { 'data-count': cls },
+    el('span', { class: 'dot', style: `background:var(--${cls === 'expired' ? 'cancelled' : cls})` }),
+    `${label} `, el('b', {}, n));
+  return el('div', { class: 'counts' },
+    item('queued', 'queued', u.waiting + u.queued),
+    item('leased', 'leased', u.leased),
+    item('done', 'done', u.done),
+    item('failed', 'failed', u.failed),
+    item('expired', 'expired', u.expired),
+    u.cancelled ? item('cancelled', 'cancelled', u.cancelled) : null,
+    el('span', {}, 'ETA ', el('b', { 'data-eta': '' }, p.state === 'active' ? fmtDuration(p.eta_s) : '–')));
+}
+
+// ---------------------------------------------------------------------------------------
+// View: the list of sweeps
+
+function listView(view) {
+  const filter = el('select', { id: 'state-filter', 'aria-label': 'filter by state' },
+    ...[['all', 'all states'], ['active', 'active'], ['done', 'done'], ['cancelled', 'cancelled'],
+      ['failed', 'with failed jobs']].map(([v, t]) => el('option', { value: v }, t)));
+  filter.value = sessionStorage.getItem('stateFilter') || 'all';
+  const list = el('div', { id: 'sweeps' }, el('p', { class: 'muted' }, 'Loading…'));
+  const status = el('span', { class: 'muted', id: 'live' }, '');
+  view.append(
+    el('div', { class: 'toolbar' }, el('h1', {}, 'Sweeps'), filter, status,
+      el('a', { href: '#/submit' }, 'Submit a sweep…')),
+    list);
+  let last = [];
+  const render = () => {
+    const f = filter.value;
+    const shown = last.filter((s) => f === 'all' || (f === 'failed' ? s.progress.uplift.failed + s.progress.packing.failed > 0 : s.state === f));
+    if (!shown.length) {
+      list.replaceChildren(el('p', { class: 'muted' }, last.length ? 'No sweep in this state.' : 'No sweep yet.'));
+      return;
+    }
+    list.replaceChildren(...shown.map((s) => el('div', { class: 'card sweep-row', 'data-sweep': s.id },
+      el('div', {},
+        el('a', { class: 'name', href: `#/sweep/${s.id}` }, s.name || '(unnamed)'),
+        el('span', { class: `state ${s.state}` }, s.state),
+        el('div', { class: 'muted', style: 'font-size:.8rem' },
+          `${s.uplift_tests} uplift tests · ${fmtTime(s.created_ms)}`)),
+      el('div', {}, progressBar(s.progress, s.uplift_tests), countsLine(s.progress)))));
+  };
+  filter.addEventListener('change', () => { sessionStorage.setItem('stateFilter', filter.value); render(); });
+  // One stream for the whole list; the first event is the current list.
+  const events = new EventSource('/api/events');
+  events.addEventListener('sweeps', (e) => {
+    last = JSON.parse(e.data);
+    status.textContent = `live · ${new Date().toLocaleTimeString()}`;
+    render();
+  });
+  events.onerror = () => { status.textContent = 'reconnecting…'; };
+  cleanup.push(() => events.close());
+}
+
+// ---------------------------------------------------------------------------------------
+// View: one sweep
+
+function sweepView(view, id) {
+  const state = { id, detail: null, runs: [], fits: [], failed: [], sortKey: 'run_id', sortDir: 1, picked: null, plotted: false };
+  const head = el('div', { id: 'sweep-head' }, el('p', { class: 'muted' }, 'Loading…'));
+  const plots = el('div', { class: 'plots' });
+  const plotCard = (pid, title, note) => el('div', { class: 'card plot-card' },
+    el('h3', {}, title), note ? el('p', { class: 'muted' }, note) : null,
+    el('div', { class: 'plot', id: pid, 'data-plot': pid }));
+  plots.append(
+    plotCard('plot-f0', 'Peak force F₀ against v∞', 'Dots: runs (click one for its trace). Squares: mean ± std over realisations. Line: F_s + α v∞; diamond: F_s.'),
+    plotCard('plot-alpha', 'α against τ', 'Fitted α ± spread over realisations; lines: model (M_h/t_w)/(τ/(β t_w)+1), β = 2 solid, fitted β dashed.'),
+    plotCard('plot-collapse', 'Collapse: α t_w/M_h against τ/t_w', 'Every group of the sweep; lines: 1/(x/β + 1) for β = 2 and the fitted β (paper Fig. 6c).'),
+    plotCard('plot-fpost', 'F_post against v∞', 'Mean force over δ_y = 4–8 d (paper Fig. 10); runs stopped before 8 d have none.'),
+    plotCard('plot-tpeak', 't_peak against τ', 'Runs, with the guide (τ/t_g)/(1 + τ/t_g) (paper Fig. 12).'),
+    plotCard('plot-trace', 'F(δ_y) of one run', 'Pick a run in a plot or in the table.'));
+  const tableWrap = el('div', { class: 'table-wrap', id: 'runs-table' });
+  const failedBox = el('div', { id: 'failed' });
+  view.append(head, plots,
+    el('h2', {}, 'Runs ', el('a', { href: `/api/sweeps/${id}/runs.csv`, download: '', id: 'csv-link', style: 'font-size:.85rem;font-weight:400' }, 'download CSV')),
+    tableWrap,
+    el('h2', {}, 'Failed jobs'), failedBox);
+
+  let alive = true;
+  cleanup.push(() => { alive = false; });
+
+  const renderHead = () => {
+    const d = state.detail;
+    const p = d.progress;
+    const grid = Object.entries(d.definition.grid).map(([k, v]) => `${k} ∈ {${v.map((x) => fmt(x)).join(', ')}}`).join('; ');
+    const cancel = p.state === 'active'
+      ? el('button', { class: 'danger', id: 'cancel', onclick: onCancel }, 'Cancel sweep') : null;
+    head.replaceChildren(
+      el('div', { class: 'toolbar' },
+        el('h1', {}, d.name || '(unnamed)'), el('span', { class: `state ${p.state}`, id: 'sweep-state' }, p.state), cancel),
+      el('div', { class: 'card' },
+        progressBar(p, d.uplift_tests), countsLine(p),
+        el('div', { class: 'summary', style: 'margin-top:.5rem' },
+          el('span', {}, 'grid: ', el('b', {}, grid)),
+          el('span', {}, 'realisations: ', el('b', {}, d.definition.realizations)),
+          el('span', {}, 'uplift tests: ', el('b', {}, d.uplift_tests), ` (${d.reused} reused)`),
+          el('span', {}, 'estimate: ', el('b', {}, fmtDuration(d.core_seconds)), ' core time'),
+          el('span', {}, 'created ', fmtTime(d.created_ms)),
+          d.finished_ms ? el('span', {}, 'ended ', fmtTime(d.finished_ms)) : null,
+          el('span', { class: 'muted' }, 'id ', d.id))));
+  };
+
+  let armed = false;
+  async function onCancel(e) {
+    const b = e.currentTarget;
+    if (!armed) { armed = true; b.textContent = 'Click again to cancel'; setTimeout(() => { armed = false; if (b.isConnected) b.textContent = 'Cancel sweep'; }, 4000); return; }
+    b.disabled = true;
+    const r = await api(`/api/sweeps/${id}/cancel`, { method: 'POST' });
+    if (r.status !== 200) { b.disabled = false; b.textContent = `Cancel failed: ${r.body && r.body.error}`; return; }
+    await refreshDetail();
+  }
+
+  const refreshDetail = async () => {
+    const r = await api(`/api/sweeps/${id}`);
+    if (!alive) return;
+    if (r.status !== 200) { head.replaceChildren(el('p', { class: 'estimate error' }, (r.body && r.body.error) || `error ${r.status}`)); return; }
+    state.detail = r.body;
+    renderHead();
+  };
+
+  const refreshData = async () => {
+    const [runs, fits, failed] = await Promise.all([
+      api(`/api/sweeps/${id}/runs`), api(`/api/sweeps/${id}/fits`), api(`/api/sweeps/${id}/failed`)]);
+    if (!alive) return;
+    state.runs = runs.status === 200 ? runs.body : [];
+    state.fits = fits.status === 200 ? fits.body : [];
+    state.failed = failed.status === 200 ? failed.body : [];
+    drawPlots(state);
+    renderTable(state, tableWrap, pick);
+    renderFailed(state, failedBox);
+    if (state.picked === null && state.runs.length) pick(state.runs[0].run_id);
+  };
+
+  const pick = async (runId) => {
+    state.picked = runId;
+    for (const tr of tableWrap.querySelectorAll('tr[data-run]')) tr.classList.toggle('picked', Number(tr.dataset.run) === runId);
+    const r = await api(`/api/runs/${runId}/series`);
+    if (!alive || r.status !== 200) return;
+    const run = state.runs.find((x) => x.run_id === runId) || {};
+    const s = r.body;
+    Plotly.react('plot-trace', [{
+      x: s.delta_y, y: s.f, type: 'scatter', mode: 'lines', name: `run ${runId}`,
+      line: { width: 1.5, color: '#1f77b4' }, hovertemplate: 'δy %{x:.3f} d<br>F %{y:.4g} mg<extra></extra>',
+    }], baseLayout(AXIS.delta_y, AXIS.force, { showlegend: false }), PLOT_CONFIG);
+    const div = document.getElementById('plot-trace');
+    div.dataset.run = String(runId);
+    div.previousElementSibling.textContent = `Run ${runId}: v∞ = ${fmt(run.v_inf)} √(g d), τ = ${fmt(run.tau)} t_g, seed ${run.seed}, `
+      + `F₀ = ${fmt(run.f0)} mg. Pick another in a plot or in the table.`;
+  };
+  state.pick = pick;
+
+  // Live: progress over SSE; when the number of finished jobs changes, reload the data
+  // (at most once a second).
+  let lastEnded = -1;
+  let pending = null;
+  const scheduleData = () => {
+    if (pending) return;
+    pending = setTimeout(async () => { pending = null; await refreshData(); }, 1000);
+  };
+  cleanup.push(() => { if (pending) clearTimeout(pending); });
+  const onProgress = (p, ended) => {
+    if (!state.detail) return;
+    state.detail.progress = p;
+    if (ended) state.detail.finished_ms = state.detail.finished_ms || Date.now();
+    renderHead();
+    const n = p.uplift.done + p.uplift.failed;
+    if (n !== lastEnded) { lastEnded = n; scheduleData(); }
+  };
+
+  (async () => {
+    await refreshDetail();
+    if (!state.detail) return;
+    lastEnded = state.detail.progress.uplift.done + state.detail.progress.uplift.failed;
+    await refreshData();
+    if (!alive || state.detail.progress.state !== 'active') return;
+    const events = new EventSource(`/api/sweeps/${id}/events`);
+    cleanup.push(() => events.close());
+    events.addEventListener('progress', (e) => onProgress(JSON.parse(e.data), false));
+    events.addEventListener('end', async (e) => {
+      events.close();
+      onProgress(JSON.parse(e.data), true);
+      await refreshDetail();
+    });
+  })();
+}
+
+/** The key of a run's or fit's series: the values of the varied fields but `skip`. */
+function seriesOf(grid, skip) {
+  const fields = Object.keys(grid).filter((f) => !skip.includes(f) && grid[f].length > 1);
+  return {
+    key: (row) => fields.map((f) => row[f]).join('|'),
+    label: (row) => fields.length
+      ? fields.map((f) => `${f === 'tau' ? 'τ' : f} = ${fmt(row[f])}${FIELD[f] && FIELD[f].unit !== '–' ? ' ' + FIELD[f].unit : ''}`).join(', ')
+      : 'all runs',
+  };
+}
+
+function groupBy(rows, key) {
+  const m = new Map();
+  for (const r of rows) {
+    const k = key(r);
+    if (!m.has(k)) m.set(k, []);
+    m.get(k).push(r);
+  }
+  return m;
+}
+
+/** Traces of one per-run quantity against v_inf: the runs, and mean ± std per velocity. */
+function perVelocityTraces(runs, series, yKey, withFit, fits) {
+  const traces = [];
+  let i = 0;
+  for (const [k, rows] of groupBy(runs, series.key)) {
+    const color = PALETTE[i++ % PALETTE.length];
+    const label = series.label(rows[0]);
+    const ok = rows.filter((r) => r[yKey] !== null && r[yKey] !== undefined);
+    traces.push({
+      x: ok.map((r) => r.v_inf), y: ok.map((r) => r[yKey]), customdata: ok.map((r) => r.run_id),
+      type: 'scatter', mode: 'markers', name: `${label}: runs`, meta: 'runs', legendgroup: k, showlegend: false,
+      marker: { color, size: 6, opacity: 0.45 },
+      hovertemplate: `run %{customdata}<br>v∞ %{x}<br>${yKey} %{y:.4g}<extra>${label}</extra>`,
+    });
+    const byV = groupBy(ok, (r) => r.v_inf);
+    const vs = [...byV.keys()].sort((a, b) => a - b);
+    traces.push({
+      x: vs, y: vs.map((v) => mean(byV.get(v).map((r) => r[yKey]))),
+      error_y: { type: 'data', array: vs.map((v) => std(byV.get(v).map((r) => r[yKey]))), visible: true, color, thickness: 1.2, width: 4 },
+      type: 'scatter', mode: 'markers', name: label, meta: 'mean', legendgroup: k,
+      marker: { color, size: 9, symbol: 'square' }, hoverinfo: 'skip',
+    });
+    if (withFit) {
+      const f = fits.find((ft) => series.key(ft) === k);
+      if (f && f.alpha !== null) {
+        const vmax = Math.max(...vs) * 1.05;
+        traces.push({
+          x: [0, vmax], y: [f.f_s, f.f_s + f.alpha * vmax], type: 'scatter', mode: 'lines', meta: 'fit',
+          name: `${label}: F_s + α v∞, α = ${fmt(f.alpha)}`, legendgroup: k, showlegend: false,
+          line: { color, width: 1.5 }, hoverinfo: 'skip',
+        });
+        traces.push({
+          x: [0], y: [f.f_s], type: 'scatter', mode: 'markers', meta: 'fs', name: `F_s = ${fmt(f.f_s)} mg`,
+          legendgroup: k, showlegend: false, marker: { color, size: 11, symbol: 'diamond-open', line: { width: 2 } },
+          hovertemplate: `F_s = %{y:.4g} mg<extra>${label}</extra>`,
+        });
+      }
+    }
+  }
+  return traces;
+}
+
+function drawPlots(state) {
+  const grid = state.detail.definition.grid;
+  const runs = state.runs;
+  const fits = state.fits;
+  const byV = seriesOf(grid, ['v_inf']);
+  const plotsDone = [];
+  const draw = (pid, traces, layout) => {
+    const div = document.getElementById(pid);
+    if (!div) return;
+    plotsDone.push(Plotly.react(div, traces, layout, PLOT_CONFIG).then(() => {
+      if (!div.dataset.clickBound) {
+        div.dataset.clickBound = '1';
+        div.on('plotly_click', (ev) => {
+          const pt = ev.points && ev.points[0];
+          if (pt && pt.data.meta === 'runs' && pt.customdata !== undefined) state.pick(pt.customdata);
+        });
+      }
+    }));
+  };
+
+  // F0 against v_inf, per series, with fits and F_s.
+  draw('plot-f0', perVelocityTraces(runs, byV, 'f0', true, fits), baseLayout(AXIS.v_inf, AXIS.f0));
+
+  // alpha against tau (log-log), with the model for beta = 2 and the fitted beta.
+  const byTau = seriesOf(grid, ['v_inf', 'tau']);
+  const alphaTraces = [];
+  const collapseTraces = [];
+  const positive = fits.filter((f) => f.alpha !== null && f.alpha > 0);
+  const beta = fits.length ? fits[0].beta : null;
+  let i = 0;
+  for (const [k, group] of groupBy(positive, byTau.key)) {
+    const color = PALETTE[i++ % PALETTE.length];
+    const label = byTau.label(group[0]);
+    group.sort((a, b) => a.tau - b.tau);
+    alphaTraces.push({
+      x: group.map((f) => f.tau), y: group.map((f) => f.alpha), meta: 'fits', name: label, legendgroup: k,
+      error_y: { type: 'data', array: group.map((f) => f.alpha_spread ?? f.alpha_error ?? 0), visible: true, color, thickness: 1.2, width: 4 },
+      type: 'scatter', mode: 'markers', marker: { color, size: 9 },
+      hovertemplate: 'τ %{x}<br>α %{y:.4g}<extra></extra>',
+    });
+    const mh = mean(group.map((f) => f.m_h));
+    const tw = mean(group.map((f) => f.t_w));
+    const taus = logspace(Math.min(...group.map((f) => f.tau)) / 2, Math.max(...group.map((f) => f.tau)) * 2, 60);
+    const model = (b) => taus.map((t) => (mh / tw) / (t / (b * tw) + 1));
+    alphaTraces.push({ x: taus, y: model(2), type: 'scatter', mode: 'lines', meta: 'model', name: 'model β = 2', legendgroup: k, showlegend: i === 1, line: { color, width: 1.2 }, hoverinfo: 'skip' });
+    if (beta !== null && beta > 0) {
+      alphaTraces.push({ x: taus, y: model(beta), type: 'scatter', mode: 'lines', meta: 'model', name: `model β = ${fmt(beta, 3)} (fitted)`, legendgroup: k, showlegend: i === 1, line: { color, width: 1.2, dash: 'dash' }, hoverinfo: 'skip' });
+    }
+    collapseTraces.push({
+      x: group.map((f) => f.tau / f.t_w), y: group.map((f) => f.alpha * f.t_w / f.m_h), meta: 'fits', name: label,
+      type: 'scatter', mode: 'markers', marker: { color, size: 9 },
+      error_y: { type: 'data', array: group.map((f) => (f.alpha_spread ?? f.alpha_error ?? 0) * f.t_w / f.m_h), visible: true, color, thickness: 1.2, width: 4 },
+      hovertemplate: 'τ/t_w %{x:.4g}<br>α t_w/M_h %{y:.4g}<extra></extra>',
+    });
+  }
+  draw('plot-alpha', alphaTraces, baseLayout(AXIS.tau, AXIS.alpha, {
+    xaxis: { title: { text: AXIS.tau }, type: 'log', automargin: true },
+    yaxis: { title: { text: AXIS.alpha }, type: 'log', automargin: true },
+  }));
+  if (positive.length) {
+    const xs = positive.map((f) => f.tau / f.t_w);
+    const xr = logspace(Math.min(...xs) / 3, Math.max(...xs) * 3, 80);
+    collapseTraces.push({ x: xr, y: xr.map((x) => 1 / (x / 2 + 1)), type: 'scatter', mode: 'lines', meta: 'model', name: 'β = 2', line: { color: '#333', width: 1.2 }, hoverinfo: 'skip' });
+    if (beta !== null && beta > 0) {
+      collapseTraces.push({ x: xr, y: xr.map((x) => 1 / (x / beta + 1)), type: 'scatter', mode: 'lines', meta: 'model', name: `β = ${fmt(beta, 3)} (fitted)`, line: { color: '#333', width: 1.2, dash: 'dash' }, hoverinfo: 'skip' });
+    }
+  }
+  draw('plot-collapse', collapseTraces, baseLayout(AXIS.collapse_x, AXIS.collapse_y, {
+    xaxis: { title: { text: AXIS.collapse_x }, type: 'log', automargin: true },
+    yaxis: { title: { text: AXIS.collapse_y }, type: 'log', automargin: true },
+  }));
+
+  // F_post against v_inf.
+  draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(AXIS.v_inf, AXIS.f_post));
+
+  // t_peak against tau with the guide.
+  const byTauRuns = seriesOf(grid, ['tau']);
+  const tpeakTraces = [];
+  i = 0;
+  for (const [k, rows] of groupBy(runs, byTauRuns.key)) {
+    const color = PALETTE[i++ % PALETTE.length];
+    tpeakTraces.push({
+      x: rows.map((r) => r.tau), y: rows.map((r) => r.t_peak), customdata: rows.map((r) => r.run_id),
+      type: 'scatter', mode: 'markers', meta: 'runs', name: byTauRuns.label(rows[0]), legendgroup: k,
+      marker: { color, size: 7, opacity: 0.6 }, hovertemplate: 'run %{customdata}<br>τ %{x}<br>t_peak %{y:.4g}<extra></extra>',
+    });
+  }
+  const allPositive = runs.length > 0 && runs.every((r) => r.tau > 0 && r.t_peak > 0);
+  if (runs.length) {
+    const taus = runs.map((r) => r.tau);
+    const lo = Math.min(...taus), hi = Math.max(...taus);
+    const xr = allPositive ? logspace(lo / 2, hi * 2, 60) : Array.from({ length: 60 }, (_, j) => hi * 1.1 * j / 59);
+    tpeakTraces.push({ x: xr, y: xr.map((x) => x / (1 + x)), type: 'scatter', mode: 'lines', meta: 'guide', name: 'guide (τ/t_g)/(1 + τ/t_g)', line: { color: '#333', width: 1.2, dash: 'dot' }, hoverinfo: 'skip' });
+  }
+  const axType = allPositive ? 'log' : 'linear';
+  draw('plot-tpeak', tpeakTraces, baseLayout(AXIS.tau_tg, AXIS.t_peak, {
+    xaxis: { title: { text: AXIS.tau_tg }, type: axType, automargin: true },
+    yaxis: { title: { text: AXIS.t_peak }, type: axType, automargin: true },
+  }));
+
+  Promise.all(plotsDone).then(() => {
+    if (!state.plotted && runs.length) {
+      state.plotted = true;
+      performance.mark('first-plot');
+    }
+    document.getElementById('view').dataset.plottedRuns = String(runs.length);
+  });
+}
+
+const TABLE_COLUMNS = [
+  ['run_id', 'run'], ['point', 'point'], ['realization', 'r'], ['v_inf', 'v∞ [√(gd)]'], ['tau', 'τ [t_g]'],
+  ['plate_width', 'B [d]'], ['depth_ratio', 'H/B'], ['seed', 'seed'], ['f0', 'F₀ [mg]'], ['t_peak', 't_peak [t_g]'],
+  ['f_post', 'F_post [mg]'], ['f_s', 'F_s [mg]'], ['m_h', 'M_h [m]'], ['t_w', 't_w [t_g]'], ['grains', 'grains'],
+  ['steps', 'steps'], ['wall_s', 'wall [s]'], ['worker', 'worker'],
+];
+
+function renderTable(state, wrap, pick) {
+  const key = state.sortKey;
+  const dir = state.sortDir;
+  const rows = [...state.runs].sort((a, b) => {
+    const x = a[key], y = b[key];
+    if (x === y) return a.run_id - b.run_id;
+    if (x === null || x === undefined) return 1;
+    if (y === null || y === undefined) return -1;
+    return (x < y ? -1 : 1) * dir;
+  });
+  const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;' }[c]));
+  const head = TABLE_COLUMNS.map(([k, t]) => `<th data-key="${k}" class="${k === 'worker' ? 'text ' : ''}${k === key ? (dir > 0 ? 'sorted-asc' : 'sorted-desc') : ''}">${esc(t)}</th>`).join('');
+  const body = rows.map((r) => `<tr data-run="${r.run_id}"${r.run_id === state.picked ? ' class="picked"' : ''}>${
+    TABLE_COLUMNS.map(([k]) => `<td${k === 'worker' ? ' class="text"' : ''}>${esc(fmt(r[k]))}</td>`).join('')}</tr>`).join('');
+  wrap.innerHTML = rows.length
+    ? `<table><thead><tr>${head}</tr></thead><tbody>${body}</tbody></table>`
+    : '<p class="muted" style="padding:.5rem">No finished run yet.</p>';
+  wrap.onclick = (e) => {
+    const th = e.target.closest('th');
+    if (th) {
+      const k = th.dataset.key;
+      if (state.sortKey === k) state.sortDir = -state.sortDir; else { state.sortKey = k; state.sortDir = 1; }
+      renderTable(state, wrap, pick);
+      return;
+    }
+    const tr = e.target.closest('tr[data-run]');
+    if (tr) pick(Number(tr.dataset.run));
+  };
+}
+
+function renderFailed(state, box) {
+  if (!state.failed.length) { box.replaceChildren(el('p', { class: 'muted' }, 'None.')); return; }
+  box.replaceChildren(el('div', { class: 'table-wrap' }, el('table', {},
+    el('thead', {}, el('tr', {}, ...['job', 'kind', 'point', 'r', 'attempts', 'expired', 'worker', 'error'].map((t) => el('th', { class: t === 'error' ? 'text' : '' }, t)))),
+    el('tbody', {}, ...state.failed.map((f) => el('tr', { 'data-failed': f.id },
+      el('td', {}, f.id), el('td', {}, f.kind), el('td', {}, fmt(f.point)), el('td', {}, f.realization),
+      el('td', {}, f.attempts), el('td', {}, f.expirations), el('td', { class: 'text' }, f.worker || '–'),
+      el('td', { class: 'text' }, el('pre', { class: 'error' }, f.error || '(no text)'))))))));
+}
+
+// ---------------------------------------------------------------------------------------
+// View: submit a sweep
+
+function submitView(view) {
+  const rows = [];
+  const form = el('form', { id: 'submit-form', novalidate: true });
+  const errorBox = el('p', { class: 'field-error', id: 'form-error', 'data-field': '' });
+  const estimate = el('div', { class: 'card estimate', id: 'estimate' }, 'Fill in the grid to see the estimate.');
+  const name = el('input', { id: 'f-name', name: 'name', placeholder: 'e.g. tau scan B=10', maxlength: 200 });
+  const realizations = el('input', { id: 'f-realizations', name: 'realizations', type: 'number', min: 1, max: 1000, value: 2 });
+  const token = el('input', { id: 'f-token', type: 'password', placeholder: 'only if the server has one', value: localStorage.getItem('sweepToken') || '' });
+  const gridEl = el('div', { class: 'form-grid' },
+    el('span', { class: 'head' }, 'scene field [unit]'), el('span', { class: 'head' }, 'value (empty: default)'),
+    el('span', { class: 'head' }, 'grid values (comma separated)'));
+  const example = { v_inf: '0.5, 1, 2', tau: '0.1, 1' };
+  for (const f of SCENE_FIELDS) {
+    const base = el('input', { id: `f-scene-${f.name}`, 'data-path': `scene.${f.name}`, inputmode: 'decimal', placeholder: String(f.def) });
+    const gridInput = el('input', { id: `f-grid-${f.name}`, 'data-path': `grid.${f.name}`, inputmode: 'decimal', disabled: f.noGrid, placeholder: f.noGrid ? 'set by realisations' : '', value: example[f.name] || '' });
+    const err = el('p', { class: 'field-error', hidden: true });
+    gridEl.append(el('label', { for: base.id }, `${f.label} [${f.unit}]`, el('small', {}, f.name)), base, gridInput, err);
+    rows.push({ f, base, gridInput, err });
+  }
+  const nameErr = el('p', { class: 'field-error', hidden: true });
+  const realErr = el('p', { class: 'field-error', hidden: true });
+  const submit = el('button', { type: 'submit', id: 'f-submit' }, 'Submit sweep');
+  form.append(
+    el('div', { class: 'card form-grid' },
+      el('label', { for: 'f-name' }, 'Name'), name, el('span', {}), nameErr,
+      el('label', { for: 'f-realizations' }, 'Realisations', el('small', {}, 'seeds seed, seed+1, …')), realizations, el('span', {}), realErr,
+      el('label', { for: 'f-token' }, 'Access token', el('small', {}, 'kept in this browser')), token, el('span', {})),
+    el('div', { class: 'card' }, gridEl),
+    estimate, errorBox,
+    el('div', { class: 'toolbar' }, submit));
+  view.append(el('h1', {}, 'Submit a sweep'),
+    el('p', { class: 'muted' }, 'Every field in the reduced units of the paper. The grid expands to the product of its fields × realisations; the estimate comes from the server before anything is sent.'),
+    form);
+
+  /** The definition, or {error, input} for what cannot be read as numbers. */
+  const readForm = () => {
+    const def = { name: name.value.trim(), scene: {}, grid: {}, realizations: Number(realizations.value || 1) };
+    for (const { f, base, gridInput } of rows) {
+      const v = base.value.trim();
+      if (v !== '') {
+        const x = Number(v);
+        if (!Number.isFinite(x)) return { error: `not a number: ${v}`, input: base };
+        def.scene[f.name] = x;
+      }
+      const g = gridInput.value.trim();
+      if (g !== '') {
+        const xs = g.split(/[\s,;]+/).filter((s) => s !== '').map(Number);
+        const bad = xs.findIndex((x) => !Number.isFinite(x));
+        if (bad >= 0) return { error: `value ${bad + 1} is not a number`, input: gridInput };
+        def.grid[f.name] = xs;
+      }
+    }
+    return { def };
+  };
+
+  const clearErrors = () => {
+    for (const p of form.querySelectorAll('.field-error')) { p.hidden = true; p.textContent = ''; p.dataset.field = ''; }
+    errorBox.hidden = false;
+    for (const i of form.querySelectorAll('[aria-invalid]')) i.removeAttribute('aria-invalid');
+  };
+  /** Shows an error next to the field it names (scene.tau, grid.v_inf[1], realizations, ...). */
+  const showError = (field, message, input) => {
+    let target = errorBox;
+    let bad = input || null;
+    const m = /^(scene|grid)\.([a-z_]+)/.exec(field || '');
+    if (m) {
+      const row = rows.find((r) => r.f.name === m[2]);
+      if (row) { target = row.err; bad = m[1] === 'scene' ? row.base : row.gridInput; }
+    } else if (field === 'name') { target = nameErr; bad = name; } else if (field === 'realizations') { target = realErr; bad = realizations; }
+    if (input) { const row = rows.find((r) => r.base === input || r.gridInput === input); if (row) target = row.err; }
+    target.hidden = false;
+    target.dataset.field = field || '';
+    target.textContent = field ? `${field}: ${message}` : message;
+    if (bad) bad.setAttribute('aria-invalid', 'true');
+  };
+
+  let seq = 0;
+  const updateEstimate = async () => {
+    const my = ++seq;
+    clearErrors();
+    const read = readForm();
+    if (read.error) { showError('', read.error, read.input); estimate.className = 'card estimate error'; estimate.textContent = 'No estimate: fix the marked field.'; return; }
+    const r = await api('/api/sweeps/estimate', { json: read.def });
+    if (my !== seq) return;
+    if (r.status === 200) {
+      const e = r.body;
+      estimate.className = 'card estimate';
+      estimate.replaceChildren(el('b', {}, 'Estimate: '),
+        `${e.uplift_tests} uplift tests (${e.reused_uplift_tests} reused, ${e.new_uplift_tests} to run), `,
+        `${e.packings} packings (${e.new_packings} to prepare), ${fmt(e.grain_steps, 3)} grain-steps ≈ `,
+        el('b', { 'data-core-seconds': e.core_seconds }, fmtDuration(e.core_seconds)), ' of one core.');
+    } else {
+      estimate.className = 'card estimate error';
+      estimate.textContent = 'The server refuses this sweep:';
+      showError(r.body && r.body.field, (r.body && r.body.error) || `error ${r.status}`);
+    }
+  };
+  let timer = null;
+  form.addEventListener('input', () => { clearTimeout(timer); timer = setTimeout(updateEstimate, 300); });
+  cleanup.push(() => clearTimeout(timer));
+  token.addEventListener('change', () => { if (token.value) localStorage.setItem('sweepToken', token.value); else localStorage.removeItem('sweepToken'); });
+  form.addEventListener('submit', async (ev) => {
+    ev.preventDefault();
+    clearErrors();
+    const read = readForm();
+    if (read.error) { showError('', read.error, read.input); return; }
+    submit.disabled = true;
+    const r = await api('/api/sweeps', { json: read.def });
+    submit.disabled = false;
+    if (r.status === 201) { location.hash = `#/sweep/${r.body.id}`; return; }
+    showError(r.body && r.body.field, (r.body && r.body.error) || `error ${r.status}`);
+  });
+  updateEstimate();
+}
+
+window.addEventListener('hashchange', route);
+route();
