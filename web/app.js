@@ -429,6 +429,7 @@ function drawPlots(state) {
     const div = document.getElementById(pid);
     if (!div) return;
     plotsDone.push(Plotly.react(div, traces, layout, PLOT_CONFIG).then(() => {
+      if (!state.plotted && runs.length && !performance.getEntriesByName('first-plot').length) performance.mark('first-plot');
       if (!div.dataset.clickBound) {
         div.dataset.clickBound = '1';
         div.on('plotly_click', (ev) => {
@@ -522,7 +523,7 @@ function drawPlots(state) {
   Promise.all(plotsDone).then(() => {
     if (!state.plotted && runs.length) {
       state.plotted = true;
-      performance.mark('first-plot');
+      performance.mark('plots-drawn');
     }
     document.getElementById('view').dataset.plottedRuns = String(runs.length);
   });
