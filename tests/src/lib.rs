@@ -12,6 +12,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+pub mod browser;
+
 use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};
 

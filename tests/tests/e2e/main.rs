@@ -1,5 +1,5 @@
 //! End-to-end tests: the real `server` and `worker` binaries on loopback, a temporary SQLite
-//! file each. One module per concern.
+//! file each; `web` adds a real browser. One module per concern.
 
 mod auth;
 mod bad_input;
@@ -7,3 +7,5 @@ mod crashes;
 mod leases;
 mod sql;
 mod sweep;
+mod web;
+mod web_api;

@@ -1,0 +1,411 @@
+//! The page in a real browser (headless chromium through chromedriver): a finished sweep and
+//! a running one on the real server and worker. Screenshots of each view, the page weight
+//! and the time to the first plot land in `target/web-artefacts/`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{ensure, Context, Result};
+use serde_json::{json, Value};
+use tests::browser::Browser;
+use tests::{bin_dir, slow_scene, tiny_scene, Server, TempDir, Worker};
+
+/// `target/web-artefacts/` (beside `target/<profile>/`).
+fn artefacts() -> PathBuf {
+    let dir = bin_dir()
+        .parent()
+        .map(|p| p.join("web-artefacts"))
+        .unwrap_or_else(|| bin_dir().join("web-artefacts"));
+    let _ = std::fs::create_dir_all(&dir);
+    dir
+}
+
+/// Markers actually drawn (SVG `path.point`) in the traces of a plot whose `meta` is `meta`.
+fn drawn_points(browser: &Browser, plot: &str, meta: &str) -> Result<i64> {
+    let v = browser.execute(
+        "const div = document.getElementById(arguments[0]);
+         if (!div) return -1;
+         let n = 0;
+         for (const g of div.querySelectorAll('.scatterlayer .trace')) {
+           const cd = g.__data__;
+           if (cd && cd[0] && cd[0].trace && cd[0].trace.meta === arguments[1])
+             n += g.querySelectorAll('path.point').length;
+         }
+         return n;",
+        json!([plot, meta]),
+    )?;
+    v.as_i64().context("a count")
+}
+
+/// Console entries of level SEVERE (errors, failed loads, uncaught exceptions), less the one
+/// the test provokes: chromium logs every 4xx answer, so the estimate's 422 for the invalid
+/// value typed into the form appears as a failed load.
+fn console_errors(browser: &Browser) -> Result<Vec<Value>> {
+    Ok(browser
+        .console_log()?
+        .into_iter()
+        .filter(|e| e["level"] == "SEVERE")
+        .filter(|e| {
+            let m = e["message"].as_str().unwrap_or("");
+            !(m.contains("/api/sweeps/estimate - Failed to load resource")
+                && m.contains("status of 422"))
+        })
+        .collect())
+}
+
+#[test]
+fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
+    let dir = TempDir::new("web");
+    let out = artefacts();
+    let server = Server::start(&dir, &[])?;
+    let worker = Worker::start(&dir, &server, "w1", 2)?;
+
+    // A finished sweep: 3 velocities x 2 tau x 2 realisations; F_post needs delta_y = 8 d.
+    let mut scene = tiny_scene();
+    scene["stop_displacement"] = json!(8);
+    let finished = server.submit(&json!({"name": "finished tiny sweep", "scene": scene,
+        "grid": {"v_inf": [0.5, 1.0, 2.0], "tau": [0.3, 1.0]}, "realizations": 2}))?;
+    let finished_id = finished["id"].as_str().context("id")?.to_string();
+    server.wait_sweep(&finished_id, Duration::from_secs(120))?;
+    let runs = server.get(&format!("/api/sweeps/{finished_id}/runs"))?.body;
+    let runs = runs.as_array().context("runs")?.clone();
+    ensure!(runs.len() == 12, "12 runs, got {}", runs.len());
+    let with_f_post = runs.iter().filter(|r| r["f_post"].is_number()).count() as i64;
+    let fits = server.get(&format!("/api/sweeps/{finished_id}/fits"))?.body;
+    let positive_fits = fits
+        .as_array()
+        .context("fits")?
+        .iter()
+        .filter(|f| f["alpha"].as_f64().is_some_and(|a| a > 0.0))
+        .count() as i64;
+
+    let browser = Browser::start(1280, 900)?;
+    let mut metrics = serde_json::Map::new();
+
+    // The list: both sweeps, live, with a progress bar that advances without a reload.
+    browser.goto(&format!("{}/", server.url))?;
+    browser.wait_until(
+        "the finished sweep listed",
+        "document.querySelectorAll('[data-sweep]').length === 1",
+        Duration::from_secs(20),
+    )?;
+    let weight = browser.eval(
+        "performance.getEntriesByType('navigation').concat(performance.getEntriesByType('resource'))
+           .reduce((n, e) => n + (e.transferSize || 0), 0)",
+    )?;
+    metrics.insert("first_load_bytes_transferred".into(), weight.clone());
+    let resources = browser.eval(
+        "performance.getEntriesByType('navigation').concat(performance.getEntriesByType('resource'))
+           .map(e => [e.name, e.transferSize, e.decodedBodySize])",
+    )?;
+    metrics.insert("first_load_resources".into(), resources);
+    browser.eval("(window.__notReloaded = true)")?;
+    // A running sweep, submitted while the page is open: 40 uplift tests of a few tenths of
+    // a second on the worker's two slots. It appears, and its bar advances, without reload.
+    let running = server.submit(&json!({"name": "running sweep", "scene": slow_scene(),
+        "grid": {"v_inf": [0.1, 0.15, 0.2, 0.25, 0.3], "tau": [0.5, 1.0, 2.0, 4.0]},
+        "realizations": 2}))?;
+    let running_id = running["id"].as_str().context("id")?.to_string();
+    browser.wait_until(
+        "the running sweep listed",
+        &format!("document.querySelector('[data-sweep=\"{running_id}\"] [role=progressbar]')"),
+        Duration::from_secs(20),
+    )?;
+    let bar = format!(
+        "Number(document.querySelector('[data-sweep=\"{running_id}\"] [role=progressbar]').getAttribute('aria-valuenow'))"
+    );
+    let before = browser.eval(&bar)?.as_f64().context("progress value")?;
+    ensure!(
+        before < 1.0,
+        "the running sweep has not ended yet ({before})"
+    );
+    browser.screenshot(&out.join("list.png"))?;
+    let after = browser.wait_until(
+        "the running sweep's bar to advance",
+        &format!("window.__notReloaded === true && {bar} > {before} && {bar}"),
+        Duration::from_secs(60),
+    )?;
+    println!("progress bar advanced from {before} to {after} without a reload");
+    browser.screenshot(&out.join("list-live.png"))?;
+    // The filter by state.
+    browser.execute(
+        "const s = document.getElementById('state-filter'); s.value = 'done';
+         s.dispatchEvent(new Event('change'));",
+        json!([]),
+    )?;
+    let shown = browser.eval("document.querySelectorAll('[data-sweep]').length")?;
+    ensure!(
+        shown == json!(1),
+        "the done filter shows one sweep, got {shown}"
+    );
+
+    // The running sweep's page, then cancel it with its button.
+    browser.resize(1280, 1400)?;
+    browser.goto(&format!("{}/#/sweep/{running_id}", server.url))?;
+    browser.wait_until(
+        "the cancel button",
+        "document.getElementById('cancel')",
+        Duration::from_secs(20),
+    )?;
+    browser.screenshot(&out.join("sweep-running.png"))?;
+    browser.execute(
+        "document.getElementById('cancel').click(); document.getElementById('cancel').click();",
+        json!([]),
+    )?;
+    browser.wait_until(
+        "the sweep to show cancelled",
+        "document.getElementById('sweep-state').textContent === 'cancelled'",
+        Duration::from_secs(20),
+    )?;
+
+    // The finished sweep's page: every run drawn once per per-run plot, every fit group in
+    // the alpha and collapse plots.
+    browser.resize(1280, 2600)?;
+    browser.goto(&format!("{}/#/sweep/{finished_id}", server.url))?;
+    browser.wait_until(
+        "the plots",
+        "document.getElementById('view').dataset.plottedRuns === '12'",
+        Duration::from_secs(20),
+    )?;
+    for (plot, meta, expected) in [
+        ("plot-f0", "runs", 12),
+        ("plot-fpost", "runs", with_f_post),
+        ("plot-tpeak", "runs", 12),
+        ("plot-alpha", "fits", positive_fits),
+        ("plot-collapse", "fits", positive_fits),
+    ] {
+        let n = drawn_points(&browser, plot, meta)?;
+        ensure!(
+            n == expected,
+            "{plot}: {n} {meta} points drawn, expected {expected}"
+        );
+    }
+    // Axis titles carry units.
+    let titles = browser.eval(
+        "[...document.querySelectorAll('#plot-f0 .xtitle, #plot-f0 .ytitle, #plot-alpha .ytitle')].map(t => t.textContent)",
+    )?;
+    let titles = titles.to_string();
+    ensure!(
+        titles.contains("√(g d)") && titles.contains("[mg]") && titles.contains("√(g/d)"),
+        "axis titles with units: {titles}"
+    );
+    // A run picked in the table shows its F(delta_y) trace.
+    let last_run = runs
+        .last()
+        .and_then(|r| r["run_id"].as_i64())
+        .context("run")?;
+    browser.execute(
+        "document.querySelector(`tr[data-run=\"${arguments[0]}\"]`).click();",
+        json!([last_run]),
+    )?;
+    browser.wait_until(
+        "the picked run's trace",
+        &format!(
+            "document.getElementById('plot-trace').dataset.run === '{last_run}' && \
+             document.querySelectorAll('#plot-trace .scatterlayer path.js-line').length === 1"
+        ),
+        Duration::from_secs(10),
+    )?;
+    // Sorting by F0 puts the largest first on the second click.
+    browser.execute(
+        "const th = document.querySelector('#runs-table th[data-key=f0]'); th.click();
+         document.querySelector('#runs-table th[data-key=f0]').click();",
+        json!([]),
+    )?;
+    let first_f0 = browser.eval("document.querySelector('#runs-table tbody tr').dataset.run")?;
+    let max_run = runs
+        .iter()
+        .max_by(|a, b| {
+            a["f0"]
+                .as_f64()
+                .unwrap_or(0.0)
+                .total_cmp(&b["f0"].as_f64().unwrap_or(0.0))
+        })
+        .and_then(|r| r["run_id"].as_i64())
+        .context("max run")?;
+    ensure!(
+        first_f0 == json!(max_run.to_string()),
+        "sorted by F0 descending, first {first_f0}, expected {max_run}"
+    );
+    browser.screenshot(&out.join("sweep.png"))?;
+    // The CSV link serves the runs.
+    let href = browser.eval("document.getElementById('csv-link').getAttribute('href')")?;
+    let csv = server
+        .client()
+        .get(format!("{}{}", server.url, href.as_str().context("href")?))
+        .send()?
+        .text()?;
+    ensure!(csv.lines().count() == 13, "CSV: header + 12 lines:\n{csv}");
+
+    // The form: the server's estimate, then its field error for an invalid grid value.
+    browser.resize(1280, 1500)?;
+    browser.goto(&format!("{}/#/submit", server.url))?;
+    browser.wait_until(
+        "the estimate",
+        "document.querySelector('[data-core-seconds]')",
+        Duration::from_secs(20),
+    )?;
+    browser.execute(
+        "const i = document.getElementById('f-grid-v_inf'); i.value = '1, -1';
+         i.dispatchEvent(new Event('input', {bubbles: true}));",
+        json!([]),
+    )?;
+    let message = browser.wait_until(
+        "the server's field error",
+        "(() => { const p = document.querySelector('.field-error[data-field=\"grid.v_inf[1]\"]');
+                  return p && !p.hidden && p.textContent; })()",
+        Duration::from_secs(20),
+    )?;
+    println!("field error shown: {message}");
+    browser.screenshot(&out.join("submit.png"))?;
+
+    // A phone-sized window.
+    browser.resize(390, 1600)?;
+    browser.goto(&format!("{}/#/sweep/{finished_id}", server.url))?;
+    browser.wait_until(
+        "the plots on a phone",
+        "document.getElementById('view').dataset.plottedRuns === '12'",
+        Duration::from_secs(20),
+    )?;
+    browser.screenshot(&out.join("sweep-phone.png"))?;
+    browser.goto(&format!("{}/", server.url))?;
+    browser.wait_until(
+        "the list on a phone",
+        "document.querySelectorAll('[data-sweep]').length >= 1",
+        Duration::from_secs(20),
+    )?;
+    browser.screenshot(&out.join("list-phone.png"))?;
+
+    let errors = console_errors(&browser)?;
+    ensure!(errors.is_empty(), "console errors: {errors:#?}");
+    std::fs::write(
+        out.join("metrics.json"),
+        serde_json::to_string_pretty(&Value::Object(metrics.clone()))?,
+    )?;
+    println!(
+        "page weight on first load: {weight} bytes; screenshots in {}",
+        out.display()
+    );
+    drop(worker);
+    Ok(())
+}
+
+/// Claims and completes every job of the server by hand: packings are prepared with `dem`,
+/// the first uplift test is run with `dem` and its result is the template of the others,
+/// whose F0, t_peak and F_post are set from the model (alpha with beta = 2, the t_peak
+/// guide) with a little scatter per seed. The results go through the server's own
+/// `/api/jobs/{id}/complete`, so they land in `results`, `runs` and `fits` as real ones do.
+fn complete_synthetically(server: &Server, jobs: usize) -> Result<()> {
+    let mut template: Option<Value> = None;
+    let mut completed = 0;
+    while completed < jobs {
+        let a = server.post(
+            "/api/jobs/claim",
+            &json!({"worker": "synthetic", "wait_s": 5}),
+        )?;
+        ensure!(a.status == 200, "claim: {} {}", a.status, a.body);
+        let job = a.body;
+        let result = if job["kind"] == "packing" {
+            let params: dem::PackingParams = serde_json::from_value(job["payload"].clone())?;
+            let packing = dem::packing::prepare(&params, &dem::Control::none())?;
+            let hash = job["packing_hash"].as_str().context("hash")?;
+            let put = server.put_bytes(&format!("/api/packings/{hash}"), packing.to_bytes())?;
+            ensure!(put.status == 204, "packing upload: {:?}", put.body);
+            None
+        } else {
+            let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
+            if template.is_none() {
+                let hash = job["packing_hash"].as_str().context("hash")?;
+                let bytes = server
+                    .client()
+                    .get(format!("{}/api/packings/{hash}", server.url))
+                    .send()?
+                    .bytes()?;
+                let packing = dem::packing::Packing::from_bytes(&bytes)?;
+                let r = dem::uplift::run(&scene, &packing, &dem::Control::none())?;
+                template = Some(serde_json::to_value(&r)?);
+            }
+            let mut r = template.clone().context("template")?;
+            let (m_h, t_w, f_s) = (
+                r["m_h"].as_f64().unwrap_or(1.0),
+                r["t_w"].as_f64().unwrap_or(1.0),
+                r["f_s"].as_f64().unwrap_or(0.0),
+            );
+            let scatter = 1.0 + 0.03 * ((scene.seed % 7) as f64 - 3.0);
+            let alpha = (m_h / t_w) / (scene.tau / (2.0 * t_w) + 1.0);
+            r["f0"] = json!(f_s + alpha * scene.v_inf * scatter);
+            r["t_peak"] = json!(scene.tau / (1.0 + scene.tau) * scatter);
+            r["f_post"] = json!(f_s * 0.5 + 0.2 * alpha * scene.v_inf * scatter);
+            completed += 1;
+            Some(r)
+        };
+        let mut body = json!({"token": job["token"]});
+        if let Some(r) = result {
+            body["result"] = r;
+        }
+        let done = server.post(&format!("/api/jobs/{}/complete", job["id"]), &body)?;
+        ensure!(
+            done.status == 200,
+            "complete: {} {:?}",
+            done.status,
+            done.body
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn a_sweep_of_1000_runs_is_plotted_quickly() -> Result<()> {
+    let dir = TempDir::new("web-1000");
+    let out = artefacts();
+    let server = Server::start(&dir, &[])?;
+    let velocities: Vec<f64> = (1..=10).map(|i| 0.25 * f64::from(i)).collect();
+    let taus: Vec<f64> = (0..10).map(|i| 0.02 * 1.8f64.powi(i)).collect();
+    let created = server.submit(&json!({"name": "1000 runs (synthetic results)",
+        "scene": tiny_scene(), "grid": {"v_inf": velocities, "tau": taus}, "realizations": 10}))?;
+    let id = created["id"].as_str().context("id")?.to_string();
+    ensure!(created["jobs"] == 1000, "{created}");
+    complete_synthetically(&server, 1000)?;
+    server.wait_sweep(&id, Duration::from_secs(60))?;
+
+    let browser = Browser::start(1280, 2600)?;
+    browser.goto(&format!("{}/#/sweep/{id}", server.url))?;
+    browser.wait_until(
+        "1000 runs plotted",
+        "document.getElementById('view').dataset.plottedRuns === '1000'",
+        Duration::from_secs(60),
+    )?;
+    let first_plot_ms = browser
+        .eval("performance.getEntriesByName('first-plot')[0].startTime")?
+        .as_f64()
+        .context("first-plot mark")?;
+    let all_plots_ms = browser
+        .eval("performance.getEntriesByName('plots-drawn')[0].startTime")?
+        .as_f64()
+        .context("plots-drawn mark")?;
+    for plot in ["plot-f0", "plot-fpost", "plot-tpeak"] {
+        let n = drawn_points(&browser, plot, "runs")?;
+        ensure!(n == 1000, "{plot}: {n} points drawn, expected 1000");
+    }
+    let fits = drawn_points(&browser, "plot-alpha", "fits")?;
+    ensure!(
+        fits == 10,
+        "alpha plot: {fits} points, expected one per tau"
+    );
+    browser.screenshot(&out.join("sweep-1000.png"))?;
+    let errors = console_errors(&browser)?;
+    ensure!(errors.is_empty(), "console errors: {errors:#?}");
+    let metrics = json!({"runs": 1000, "first_plot_ms": first_plot_ms,
+                         "all_plots_ms": all_plots_ms});
+    std::fs::write(
+        out.join("metrics-1000.json"),
+        serde_json::to_string_pretty(&metrics)?,
+    )?;
+    println!("1000 runs: first plot {first_plot_ms:.0} ms, all plots {all_plots_ms:.0} ms after navigation");
+    // Generous bound for a loaded 2-core machine; the figure itself is in the artefact.
+    ensure!(
+        all_plots_ms < 15_000.0,
+        "plots took {all_plots_ms} ms for 1000 runs"
+    );
+    Ok(())
+}
