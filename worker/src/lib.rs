@@ -507,13 +507,23 @@ async fn run_job(
                     let body = CompleteRequest {
                         token: job.token,
                         result: None,
+                        next: None,
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }
             }
         }
         Output::Uplift(result) => {
-            let body = serde_json::json!({ "token": job.token, "result": result });
+            // Serialised straight from the result, without a JSON value tree.
+            #[derive(Serialize)]
+            struct Body<'a> {
+                token: i64,
+                result: &'a dem::UpliftResult,
+            }
+            let body = Body {
+                token: job.token,
+                result: &result,
+            };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
     };
