@@ -6,7 +6,8 @@ use utoipa::OpenApi;
 use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
 
 /// The whole API. Endpoints that need the bearer token (when the server has one): every
-/// POST/PUT but `/api/sql`, and all of `/api/jobs` and `/api/packings`.
+/// POST/PUT but `/api/sql` and `/api/sweeps/estimate`, and all of `/api/jobs` and
+/// `/api/packings`.
 #[derive(OpenApi)]
 #[openapi(
     info(
