@@ -357,13 +357,13 @@ function sweepView(view, id) {
 }
 
 /** The key of a run's or fit's series: the values of the varied fields but `skip`. */
-function seriesOf(grid, skip) {
+function seriesOf(grid, skip, fallback) {
   const fields = Object.keys(grid).filter((f) => !skip.includes(f) && grid[f].length > 1);
   return {
     key: (row) => fields.map((f) => row[f]).join('|'),
     label: (row) => fields.length
       ? fields.map((f) => `${f === 'tau' ? 'τ' : f} = ${fmt(row[f])}${FIELD[f] && FIELD[f].unit !== '–' ? ' ' + FIELD[f].unit : ''}`).join(', ')
-      : 'all runs',
+      : (fallback || 'all runs'),
   };
 }
 
@@ -444,7 +444,7 @@ function drawPlots(state) {
   draw('plot-f0', perVelocityTraces(runs, byV, 'f0', true, fits), baseLayout(AXIS.v_inf, AXIS.f0));
 
   // alpha against tau (log-log), with the model for beta = 2 and the fitted beta.
-  const byTau = seriesOf(grid, ['v_inf', 'tau']);
+  const byTau = seriesOf(grid, ['v_inf', 'tau'], 'fitted α');
   const alphaTraces = [];
   const collapseTraces = [];
   const positive = fits.filter((f) => f.alpha !== null && f.alpha > 0);
