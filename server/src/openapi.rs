@@ -6,7 +6,8 @@ use utoipa::OpenApi;
 use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
 
 /// The whole API. Endpoints that need the bearer token (when the server has one): every
-/// POST/PUT but `/api/sql`, and all of `/api/jobs` and `/api/packings`.
+/// POST/PUT but `/api/sql` and `/api/sweeps/estimate`, and all of `/api/jobs` and
+/// `/api/packings`.
 #[derive(OpenApi)]
 #[openapi(
     info(
@@ -15,9 +16,13 @@ use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
     ),
     paths(
         sweeps::create,
+        sweeps::estimate,
         sweeps::list,
+        sweeps::list_events,
         sweeps::detail,
         sweeps::runs,
+        sweeps::runs_csv,
+        sweeps::failed,
         sweeps::fits,
         sweeps::events,
         sweeps::cancel,
