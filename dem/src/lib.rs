@@ -25,7 +25,7 @@ pub mod grains;
 pub mod health;
 pub mod neighbours;
 pub mod packing;
-mod par;
+pub mod par;
 pub mod scene;
 pub mod system;
 pub mod uplift;

@@ -16,38 +16,93 @@ where
     F: Fn(usize, &mut [A], &mut [B]) -> R + Sync + Send,
 {
     #[cfg(feature = "parallel")]
-    {
-        a.par_chunks_mut(chunk)
+    if parallel(a.len()) {
+        return a
+            .par_chunks_mut(chunk)
             .zip(b.par_chunks_mut(chunk))
             .enumerate()
             .map(|(k, (x, y))| f(k, x, y))
-            .collect()
+            .collect();
     }
-    #[cfg(not(feature = "parallel"))]
-    {
-        a.chunks_mut(chunk)
-            .zip(b.chunks_mut(chunk))
-            .enumerate()
-            .map(|(k, (x, y))| f(k, x, y))
-            .collect()
-    }
+    a.chunks_mut(chunk)
+        .zip(b.chunks_mut(chunk))
+        .enumerate()
+        .map(|(k, (x, y))| f(k, x, y))
+        .collect()
 }
 
-/// Maps `f` over owned items, results in item order.
-pub fn map_vec<T, R, F>(items: Vec<T>, f: F) -> Vec<R>
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Below this many items (grains) the helpers run on the calling thread by default: the work
+/// is too small to pay for waking the pool. The chunks are the same either way, and so are the
+/// results.
+pub const MIN_PARALLEL_ITEMS: usize = 4096;
+
+static MIN_PARALLEL: AtomicUsize = AtomicUsize::new(MIN_PARALLEL_ITEMS);
+
+/// Sets the size from which loops use the rayon pool (tuning, and tests that must exercise
+/// the parallel path on small systems). Results do not depend on it.
+pub fn set_min_parallel_items(items: usize) {
+    MIN_PARALLEL.store(items, Ordering::Relaxed);
+}
+
+#[cfg(feature = "parallel")]
+fn parallel(items: usize) -> bool {
+    items >= MIN_PARALLEL.load(Ordering::Relaxed)
+}
+
+/// Applies `f` to matching fixed-size chunks of four slices (chunk index, chunks) and returns
+/// the per-chunk results in chunk order.
+pub fn map_chunks4<A, B, C, D, R, F>(
+    a: &mut [A],
+    b: &mut [B],
+    c: &mut [C],
+    d: &mut [D],
+    chunk: usize,
+    f: F,
+) -> Vec<R>
+where
+    A: Send,
+    B: Send,
+    C: Send,
+    D: Send,
+    R: Send,
+    F: Fn(usize, &mut [A], &mut [B], &mut [C], &mut [D]) -> R + Sync + Send,
+{
+    #[cfg(feature = "parallel")]
+    if parallel(a.len()) {
+        return a
+            .par_chunks_mut(chunk)
+            .zip(b.par_chunks_mut(chunk))
+            .zip(c.par_chunks_mut(chunk))
+            .zip(d.par_chunks_mut(chunk))
+            .enumerate()
+            .map(|(k, (((w, x), y), z))| f(k, w, x, y, z))
+            .collect();
+    }
+    a.chunks_mut(chunk)
+        .zip(b.chunks_mut(chunk))
+        .zip(c.chunks_mut(chunk))
+        .zip(d.chunks_mut(chunk))
+        .enumerate()
+        .map(|(k, (((w, x), y), z))| f(k, w, x, y, z))
+        .collect()
+}
+
+/// Maps `f` over owned items, results in item order; `weight` is the number of grains they
+/// stand for (parallel from [`MIN_PARALLEL_ITEMS`] on, or as set).
+pub fn map_vec<T, R, F>(items: Vec<T>, weight: usize, f: F) -> Vec<R>
 where
     T: Send,
     R: Send,
     F: Fn(T) -> R + Sync + Send,
 {
     #[cfg(feature = "parallel")]
-    {
-        items.into_par_iter().map(f).collect()
+    if parallel(weight) {
+        return items.into_par_iter().map(f).collect();
     }
-    #[cfg(not(feature = "parallel"))]
-    {
-        items.into_iter().map(f).collect()
-    }
+    let _ = weight;
+    items.into_iter().map(f).collect()
 }
 
 /// Concatenates `f(i)` for i in 0..n, in index order.

@@ -298,27 +298,33 @@ impl System {
         let n = gr.n_free;
         let built = self.pairs.built_at();
         let fresh_list = built.len() == gr.len();
-        let mut moved = 0.0f64;
-        {
-            // Slices of exactly n free grains, so that indexing needs no bounds checks.
-            let (pos, vel, spin) = (&mut gr.pos[..n], &mut gr.vel[..n], &mut gr.spin[..n]);
-            let (accel, angular, half) =
-                (&self.accel[..n], &self.angular[..n], &mut self.half[..n]);
-            for k in 0..n {
-                let (a, alpha) = (accel[k], angular[k]);
-                let v_half = vel[k] + a * h;
-                let w_half = spin[k] + alpha * h;
-                half[k] = (v_half, w_half);
-                pos[k] += v_half * dt;
-                vel[k] = v_half + a * h;
-                spin[k] = w_half + alpha * h;
-            }
-            if fresh_list {
-                for (p, q) in pos.iter().zip(&built[..n]) {
-                    moved = moved.max((*p - *q).length_squared());
+        let (accel, angular) = (&self.accel[..n], &self.angular[..n]);
+        let moved = par::map_chunks4(
+            &mut gr.pos[..n],
+            &mut gr.vel[..n],
+            &mut gr.spin[..n],
+            &mut self.half[..n],
+            BLOCK,
+            |c, pos, vel, spin, half| {
+                let g0 = c * BLOCK;
+                let mut moved = 0.0f64;
+                for k in 0..pos.len() {
+                    let (a, alpha) = (accel[g0 + k], angular[g0 + k]);
+                    let v_half = vel[k] + a * h;
+                    let w_half = spin[k] + alpha * h;
+                    half[k] = (v_half, w_half);
+                    pos[k] += v_half * dt;
+                    vel[k] = v_half + a * h;
+                    spin[k] = w_half + alpha * h;
+                    if fresh_list {
+                        moved = moved.max((pos[k] - built[g0 + k]).length_squared());
+                    }
                 }
-            }
-        }
+                moved
+            },
+        )
+        .into_iter()
+        .fold(0.0f64, f64::max);
         // The plate moves exactly as prescribed; its half-step velocity is its mean velocity
         // over the step, so that stretches accumulate its true displacement.
         let plate_half = (plate.displacement - self.plate_state.displacement) / dt;
@@ -353,6 +359,7 @@ impl System {
     /// the second half kick with these accelerations.
     fn update_accelerations(&mut self) {
         let h = 0.5 * self.dt;
+        let kick = self.step > 0;
         let gr = &mut self.grains;
         let n = gr.n_free;
         let gravity = DVec2::new(0.0, self.gravity);
@@ -361,20 +368,29 @@ impl System {
         let (force, tangential, half) = (&self.force[..n], &self.tangential[..n], &self.half[..n]);
         let (inv_mass, inv_inertia, radius) =
             (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
-        let (vel, spin) = (&mut gr.vel[..n], &mut gr.spin[..n]);
-        let (accel, angular) = (&mut self.accel[..n], &mut self.angular[..n]);
-        for k in 0..n {
-            let a = force[k] * inv_mass[k] - drag * vel[k] - gravity;
-            let alpha = tangential[k] * radius[k] * inv_inertia[k] - spin_drag * spin[k];
-            accel[k] = a;
-            angular[k] = alpha;
-            if self.step > 0 {
-                // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
-                let (v_half, w_half) = half[k];
-                vel[k] = v_half + a * h;
-                spin[k] = w_half + alpha * h;
-            }
-        }
+        par::map_chunks4(
+            &mut gr.vel[..n],
+            &mut gr.spin[..n],
+            &mut self.accel[..n],
+            &mut self.angular[..n],
+            BLOCK,
+            |c, vel, spin, accel, angular| {
+                let g0 = c * BLOCK;
+                for k in 0..vel.len() {
+                    let g = g0 + k;
+                    let a = force[g] * inv_mass[g] - drag * vel[k] - gravity;
+                    let alpha = tangential[g] * radius[g] * inv_inertia[g] - spin_drag * spin[k];
+                    accel[k] = a;
+                    angular[k] = alpha;
+                    if kick {
+                        // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
+                        let (v_half, w_half) = half[g];
+                        vel[k] = v_half + a * h;
+                        spin[k] = w_half + alpha * h;
+                    }
+                }
+            },
+        );
     }
 
     /// Evaluates every pair force and sums the force and tangential force on each free grain.
@@ -417,7 +433,7 @@ impl System {
             });
             g0 = g1;
         }
-        let outputs = par::map_vec(tasks, |task| task.run(&kernel, first, n_free));
+        let outputs = par::map_vec(tasks, n_free, |task| task.run(&kernel, first, n_free));
         self.sums = outputs
             .iter()
             .fold(StepSums::default(), |a, o| a.combine(o.sums));

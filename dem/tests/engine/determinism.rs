@@ -28,6 +28,9 @@ fn run_on(threads: usize) -> (Vec<u8>, String) {
 
 #[test]
 fn results_are_bit_identical_across_thread_counts_and_runs() {
+    // Use the pool even for this small system (by default it stays serial below 4,096 grains);
+    // other tests running meanwhile are unaffected, since results never depend on it.
+    dem::par::set_min_parallel_items(0);
     let (p1, r1) = run_on(1);
     let (p2, r2) = run_on(2);
     let (p1b, r1b) = run_on(1);
