@@ -18,6 +18,7 @@
 
 pub mod analysis;
 pub mod bench;
+pub mod cli;
 pub mod contact;
 pub mod control;
 pub mod error;

@@ -71,23 +71,16 @@ fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
-            if matches!(
-                e.kind(),
-                clap::error::ErrorKind::DisplayHelp | clap::error::ErrorKind::DisplayVersion
-            ) {
-                print!("{e}");
-                return ExitCode::SUCCESS;
-            }
-            let text = e.to_string();
-            let line = text
-                .lines()
-                .find(|l| !l.trim().is_empty())
-                .unwrap_or("bad arguments");
-            eprintln!(
-                "dem: {} (see dem --help)",
-                line.trim_start_matches("error: ")
-            );
-            return ExitCode::from(2);
+            return match dem::cli::args_answer("dem", &e) {
+                dem::cli::ArgsAnswer::Print(text) => {
+                    print!("{text}");
+                    ExitCode::SUCCESS
+                }
+                dem::cli::ArgsAnswer::Fail(line) => {
+                    eprintln!("{line}");
+                    ExitCode::from(2)
+                }
+            };
         }
     };
     match run(cli) {
