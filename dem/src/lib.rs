@@ -28,6 +28,7 @@ pub mod neighbours;
 pub mod packing;
 pub mod par;
 pub mod scene;
+pub mod snapshot;
 pub mod system;
 pub mod uplift;
 

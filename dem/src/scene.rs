@@ -49,6 +49,26 @@ pub struct Scene {
     /// Interval between two samples of the F(t), delta_y(t) series [t_g]. `None` (default)
     /// samples about 1,000 points over the test; `0` records no series.
     pub sample_interval: Option<f64>,
+    /// Early stop after the peak [d]: the test ends once the plate has risen this far beyond
+    /// the displacement at which the largest drag so far was measured. `None` (default): off,
+    /// the test runs to `stop_displacement`. A test that stops early before delta_y = 8 d has
+    /// no F_post; one that finds a later, larger maximum goes on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_after_peak: Option<f64>,
+    /// Record the grains (position, velocity, spin) and the contact force network at t_peak,
+    /// as in the paper's Figs. 8 and 11. Default false: the snapshot costs a second run up to
+    /// the peak and a few hundred bytes per grain.
+    #[serde(skip_serializing_if = "is_false")]
+    pub snapshot_at_peak: bool,
+    /// Run even where `dt_fraction` exceeds the measured safe limit ([`Scene::safe_dt_fraction`], up to
+    /// the hard limit [`MAX_DT_FRACTION`]); the result then carries a warning. Default false:
+    /// such scenes are refused with the reason.
+    #[serde(skip_serializing_if = "is_false")]
+    pub allow_unsafe: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 impl Default for Scene {
@@ -69,6 +89,9 @@ impl Default for Scene {
             stop_displacement: 8.0,
             stop_time: None,
             sample_interval: None,
+            stop_after_peak: None,
+            snapshot_at_peak: false,
+            allow_unsafe: false,
         }
     }
 }
@@ -91,9 +114,50 @@ impl Default for Limits {
     }
 }
 
-/// The largest `dt_fraction` accepted: beyond it the explicit integrator of this contact law
-/// is not stable for the stiffest (smallest) pairs (see `docs` and the stability tests).
-pub const MAX_DT_FRACTION: f64 = 0.25;
+/// Hard cap on `dt_fraction`, even with `allow_unsafe`: beyond it every scene of the paper's
+/// range blows up within a few steps (measured: overlap > 0.35 d by step 20 at 0.7-1.0).
+pub const MAX_DT_FRACTION: f64 = 1.0;
+
+/// Margin between the measured onset of instability and the largest `dt_fraction` accepted
+/// without `allow_unsafe` [-].
+pub const SAFE_MARGIN: f64 = 0.8;
+
+/// Measured onset of instability of the time integration, as `dt_fraction`, against the
+/// restitution e_r, at polydispersity 0.3: the largest dt_fraction at which an uplift test
+/// (B = 10 d, H/B = 1, v_inf = 1, tau = 1, to 2 d) still closes its energy ledger to 1e-2;
+/// 0.025 more makes the closure jump to ~0.3-0.9 (example `stability_scan`). The dashpot is
+/// what limits it: the stronger the damping, the lower the limit.
+const STABILITY_ONSET: [(f64, f64); 8] = [
+    (0.15, 0.125),
+    (0.2, 0.15),
+    (0.3, 0.225),
+    (0.4, 0.275),
+    (0.5, 0.35),
+    (0.6, 0.425),
+    (0.7, 0.5),
+    (0.9, 0.6),
+];
+
+/// Onset of instability as dt_fraction for restitution `e_r` and polydispersity `p` [-]:
+/// the table [`STABILITY_ONSET`] interpolated linearly in e_r (flat beyond 0.9), times
+/// min(1, (1 - p) / 0.7) for the smaller grains of a wider size range (measured at p = 0.5:
+/// 0.25, predicted 0.25; at p = 0 the onset, 0.35, is that of p = 0.3).
+pub fn stability_limit(e_r: f64, p: f64) -> f64 {
+    let t = &STABILITY_ONSET;
+    let base = if e_r <= t[0].0 {
+        t[0].1
+    } else if e_r >= t[t.len() - 1].0 {
+        t[t.len() - 1].1
+    } else {
+        let k = t.iter().position(|&(e, _)| e > e_r).unwrap_or(t.len() - 1);
+        let ((e0, f0), (e1, f1)) = (t[k - 1], t[k]);
+        f0 + (f1 - f0) * (e_r - e0) / (e1 - e0)
+    };
+    base * ((1.0 - p) / 0.7).min(1.0)
+}
+
+/// Fraction of the neighbour skin that the fastest grain may cross in one step [-].
+pub const SKIN_STEP_FRACTION: f64 = 0.5;
 
 /// The largest polydispersity accepted: the smallest pair, of diameters 1 - p, collides in
 /// t_c sqrt((1-p)^2 / 2), and dt is set from the mean grain's t_c.
@@ -213,13 +277,46 @@ impl Scene {
         1.0 / self.v_inf
     }
 
-    /// Time step dt = dt_fraction * min(t_c, tau, t_p) [t_g].
+    /// Largest dt_fraction accepted without `allow_unsafe`: [`SAFE_MARGIN`] times the
+    /// measured [`stability_limit`] of this contact law [-].
+    pub fn safe_dt_fraction(&self) -> f64 {
+        SAFE_MARGIN * stability_limit(self.restitution, self.polydispersity)
+    }
+
+    /// Expected speed of the fastest grain [sqrt(g d)]: grains hit by the plate leave at up
+    /// to (1 + e_r) v_inf, plus 1 sqrt(g d) for grains falling back into the hole.
+    pub fn fastest_grain_speed(&self) -> f64 {
+        (1.0 + self.restitution) * self.v_inf + 1.0
+    }
+
+    /// Time step [t_g]: dt = dt_fraction * min(t_c, tau, t_p), and no larger than
+    /// SKIN_STEP_FRACTION * skin / v_max, so that the fastest grain crosses at most half the
+    /// neighbour skin per step (the list is checked every step; this keeps one rebuild enough).
     pub fn time_step(&self) -> f64 {
-        self.dt_fraction
+        let by_scales = self.dt_fraction
             * self
                 .collision_time()
                 .min(self.tau)
-                .min(self.displacement_time())
+                .min(self.displacement_time());
+        let by_skin = SKIN_STEP_FRACTION * crate::system::DEFAULT_SKIN / self.fastest_grain_speed();
+        by_scales.min(by_skin)
+    }
+
+    /// Warnings a valid scene carries into its result: a dt_fraction beyond the safe limit,
+    /// run because `allow_unsafe` is set. Empty for scenes within the limits.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut w = Vec::new();
+        let safe = self.safe_dt_fraction();
+        if self.dt_fraction > safe {
+            w.push(format!(
+                "dt_fraction {} exceeds the safe limit {safe:.3} (instability from ~{:.3}) for restitution {} and polydispersity {}; run because allow_unsafe is set: F0 and the energy ledger may be wrong",
+                self.dt_fraction,
+                stability_limit(self.restitution, self.polydispersity),
+                self.restitution,
+                self.polydispersity
+            ));
+        }
+        w
     }
 
     /// Elastic wave time to the surface t_w = (H/d) t_c [t_g].
@@ -362,7 +459,21 @@ impl Scene {
                 field: "dt_fraction",
                 value: self.dt_fraction,
                 allowed: format!(
-                    "(0, {MAX_DT_FRACTION}]: beyond {MAX_DT_FRACTION} the explicit integrator is unstable for this contact law"
+                    "(0, {MAX_DT_FRACTION}]: beyond {MAX_DT_FRACTION} the explicit integrator blows up within a few steps"
+                ),
+            });
+        }
+        let safe = self.safe_dt_fraction();
+        if self.dt_fraction > safe && !self.allow_unsafe {
+            return Err(E::OutOfRange {
+                field: "dt_fraction",
+                value: self.dt_fraction,
+                allowed: format!(
+                    "(0, {safe:.3}]: dt_fraction {} exceeds the stability limit ~{:.3} for this contact law (restitution {}, polydispersity {}); set allow_unsafe to run it anyway with a warning",
+                    self.dt_fraction,
+                    stability_limit(self.restitution, self.polydispersity),
+                    self.restitution,
+                    self.polydispersity
                 ),
             });
         }
@@ -374,6 +485,9 @@ impl Scene {
                 field: "stop_time",
                 why: "v_inf = 0 never reaches stop_displacement",
             });
+        }
+        if let Some(a) = self.stop_after_peak {
+            positive("stop_after_peak", a, 1e4)?;
         }
         if let Some(s) = self.sample_interval {
             range("sample_interval", s, 0.0, 1e6, "[0, 1e6] t_g")?;

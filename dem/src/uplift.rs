@@ -13,6 +13,7 @@ use crate::health::LedgerReport;
 use crate::neighbours::Domain;
 use crate::packing::Packing;
 use crate::scene::Scene;
+use crate::snapshot::Snapshot;
 use crate::system::{PlateState, System};
 
 /// Prescribed plate motion (Eq. Vinfi): v(t) = v_inf (1 - e^{-t/tau}),
@@ -164,7 +165,35 @@ pub struct UpliftResult {
     pub wall_s: f64,
     /// Samples of F and delta_y.
     pub series: Series,
+    /// Why the test ended (results stored before this field existed read as displacement).
+    #[serde(default)]
+    pub stop_reason: StopReason,
+    /// Warnings about the trustworthiness of this result (a scene run beyond the safe limits
+    /// with `allow_unsafe`, a poor energy ledger closure); empty when there is none.
+    #[serde(default)]
+    pub warnings: Vec<String>,
+    /// Grains and contact forces at t_peak, when the scene asked for them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub snapshot: Option<Snapshot>,
 }
+
+/// Why an uplift test ended.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    /// The plate reached `stop_displacement`.
+    #[default]
+    Displacement,
+    /// `stop_time` came first.
+    Time,
+    /// The early-stop rule `stop_after_peak` fired.
+    AfterPeak,
+}
+
+/// Energy ledger closure above which a result carries a warning [-]. Sound runs close to
+/// 1e-4-2e-4 at the default dt_fraction and to below 1e-2 up to the onset of instability,
+/// where the closure jumps to 0.3-0.9 (example `stability_scan`).
+pub const LEDGER_WARNING: f64 = 1e-2;
 
 /// Cuts the plate out of a packing: the free grains whose centres lie in the band one d thick
 /// at depth H below the measured surface, with |x - L/2| <= B/2. Returns the grains reordered
@@ -278,12 +307,9 @@ fn check_packing(packing: &Packing, scene: &Scene) -> Result<(), DemError> {
     Ok(())
 }
 
-/// Runs the uplift test of `scene` on its settled `packing`.
-///
-/// The scene must be valid ([`Scene::validate`]) and the packing prepared for it.
-pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResult, DemError> {
-    let started = Instant::now();
-    check_packing(packing, scene)?;
+/// The system of an uplift test at t = 0: the plate tagged, the contact history carried
+/// over from the packing, the escape ceiling set.
+fn initial_system(scene: &Scene, packing: &Packing) -> Result<(System, PlateGeometry), DemError> {
     let (grains, map, plate) = tag_plate(packing, scene)?;
     let history: Vec<(u32, u32, f64)> = packing
         .history
@@ -299,24 +325,40 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
         width: packing.width,
         height: None,
     };
-    let dt = scene.time_step();
     let mut sys = System::with_history(
         grains,
         domain,
         scene.packing_params().contact_law(),
-        dt,
+        scene.time_step(),
         1.0,
         &history,
     );
-    let motion = PlateMotion::new(scene.v_inf, scene.tau);
-    let duration = scene.duration();
-    let steps = (duration / dt).ceil() as u64;
     // Escapes: nothing should fly higher than a ballistic grain launched at twice the plate's
     // speed from the surface, plus the plate's travel and a generous margin.
     sys.health.ceiling = packing.stats.surface_height
         + scene.stop_displacement
         + 2.0 * (2.0 * scene.v_inf).powi(2)
         + 50.0;
+    Ok((sys, plate))
+}
+
+/// Runs the uplift test of `scene` on its settled `packing`.
+///
+/// The test ends at `stop_displacement`, at `stop_time`, or, when `stop_after_peak` is set,
+/// once the plate has risen that far past the largest drag so far. With `snapshot_at_peak`
+/// the test is replayed (bit-identically) up to the peak step to record the snapshot.
+/// The scene must be valid ([`Scene::validate`]) and the packing prepared for it.
+pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResult, DemError> {
+    let started = Instant::now();
+    check_packing(packing, scene)?;
+    let (mut sys, plate) = initial_system(scene, packing)?;
+    let motion = PlateMotion::new(scene.v_inf, scene.tau);
+    let dt = sys.dt;
+    let duration = scene.duration();
+    let steps = (duration / dt).ceil() as u64;
+    let by_time = scene
+        .stop_time
+        .is_some_and(|t| t < motion.time_at(scene.stop_displacement));
 
     let interval = match scene.sample_interval {
         Some(s) => s,
@@ -334,6 +376,7 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
         delta_y: 0.0,
         f: f_initial,
     };
+    let mut peak_step = 0u64;
     if interval > 0.0 {
         series.push(peak);
     }
@@ -341,9 +384,16 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
     let mut prev = peak;
     let mut max_overlap = sys.sums.max_overlap;
     let report_every = (steps / 100).max(1);
+    let mut stop_reason = if by_time {
+        StopReason::Time
+    } else {
+        StopReason::Displacement
+    };
+    let mut taken = 0u64;
     for n in 1..=steps {
         let t = n as f64 * dt;
         sys.advance(motion.state(t))?;
+        taken = n;
         let s = Sample {
             t,
             delta_y: sys.plate_state().displacement,
@@ -351,12 +401,20 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
         };
         if s.f > peak.f {
             peak = s;
+            peak_step = n;
         }
         post.add(prev.delta_y, prev.f, s.delta_y, s.f);
         prev = s;
         max_overlap = max_overlap.max(sys.sums.max_overlap);
-        if n % sample_every == 0 || (n == steps && interval > 0.0) {
+        let early = scene
+            .stop_after_peak
+            .is_some_and(|a| s.delta_y - peak.delta_y >= a);
+        if n % sample_every == 0 || ((n == steps || early) && interval > 0.0) {
             series.push(s);
+        }
+        if early {
+            stop_reason = StopReason::AfterPeak;
+            break;
         }
         if n % report_every == 0 {
             if ctl.cancelled() {
@@ -365,11 +423,23 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
             ctl.report(n as f64 / steps as f64);
         }
     }
+    let snapshot = if scene.snapshot_at_peak {
+        Some(replay_to(scene, packing, &motion, peak_step, ctl)?)
+    } else {
+        None
+    };
     ctl.report(1.0);
     let rho = packing.stats.bulk_density;
     let m_h = analysis::hydrostatic_mass(rho, plate.width, plate.depth);
     let n_gamma = analysis::n_gamma(plate.depth / plate.width);
     let ledger = sys.ledger.report(sys.total_energy());
+    let mut warnings = scene.warnings();
+    if ledger.closure > LEDGER_WARNING {
+        warnings.push(format!(
+            "energy ledger closure {:.1e} exceeds {LEDGER_WARNING:.0e}: the time step is too coarse for this scene (lower dt_fraction)",
+            ledger.closure
+        ));
+    }
     Ok(UpliftResult {
         f0: peak.f,
         t_peak: peak.t,
@@ -386,7 +456,7 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
         rho,
         plate,
         f_initial,
-        steps,
+        steps: taken,
         dt,
         grains: sys.grains.len(),
         list_builds: sys.pairs.builds,
@@ -394,5 +464,32 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
         ledger,
         wall_s: started.elapsed().as_secs_f64(),
         series,
+        stop_reason,
+        warnings,
+        snapshot,
     })
+}
+
+/// Replays the test from t = 0 for `steps` steps and records the snapshot there. The engine is
+/// deterministic, so this is the state the first run had at that step.
+fn replay_to(
+    scene: &Scene,
+    packing: &Packing,
+    motion: &PlateMotion,
+    steps: u64,
+    ctl: &Control,
+) -> Result<Snapshot, DemError> {
+    let (mut sys, _) = initial_system(scene, packing)?;
+    let dt = sys.dt;
+    for n in 1..=steps {
+        let t = n as f64 * dt;
+        sys.advance(motion.state(t))?;
+        if n % 1000 == 0 && ctl.cancelled() {
+            return Err(DemError::Cancelled { step: n, time: t });
+        }
+    }
+    let mut snap = Snapshot::of(&sys);
+    // The run's times are n dt (not a running sum of dt): t_peak is that of step `steps`.
+    snap.t = steps as f64 * dt;
+    Ok(snap)
 }

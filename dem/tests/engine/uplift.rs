@@ -103,6 +103,10 @@ fn extremes_of_the_paper_range_finish_cleanly() {
         serde_json::json!({"restitution": 0.3, "v_inf": 3.0, "stop_displacement": 2.0}),
         serde_json::json!({"restitution": 0.7, "v_inf": 3.0, "stop_displacement": 2.0}),
         serde_json::json!({"tau": 4.0, "v_inf": 0.1, "stop_displacement": 0.5}),
+        // The widest plate of the paper's table, shallow (B = 30 d, H/B = 1: 14,000 grains),
+        // with soft grains (E = 1e3, the paper's other stiffness) and the sharpest start.
+        serde_json::json!({"plate_width": 30.0, "youngs_modulus": 1000.0, "tau": 0.01,
+                           "v_inf": 5.0, "stop_displacement": 1.0}),
     ];
     for overrides in cases {
         let s = scene(overrides.clone());
@@ -175,4 +179,122 @@ fn an_unstable_run_fails_loudly_naming_quantity_step_and_time() {
             | dem::DemError::NonFinite { .. }
             | dem::DemError::Escaped { .. }
     ));
+}
+
+#[test]
+fn the_measured_stability_limit_separates_sound_runs_from_blown_ones() {
+    // At the safe limit (0.8 of the measured onset) the ledger closes to 1e-2; at 1.3 times
+    // the onset the run either fails loudly or its ledger no longer closes (closure > 0.1).
+    for e_r in [0.3, 0.7] {
+        let base = scene(serde_json::json!({"restitution": e_r, "v_inf": 3.0,
+                                            "stop_displacement": 2.0, "allow_unsafe": true}));
+        let p = packing_for(&base);
+        let onset = dem::scene::stability_limit(e_r, base.polydispersity);
+        let safe = Scene {
+            dt_fraction: base.safe_dt_fraction(),
+            ..base.clone()
+        };
+        let r = uplift::run(&safe, &p, &Control::none()).expect("safe run");
+        assert!(
+            r.ledger.closure < 1e-2,
+            "e_r {e_r} at dt_fraction {}: closure {:.2e}",
+            safe.dt_fraction,
+            r.ledger.closure
+        );
+        assert!(r.warnings.is_empty(), "{:?}", r.warnings);
+        let beyond = Scene {
+            dt_fraction: 1.3 * onset,
+            ..base
+        };
+        match uplift::run(&beyond, &p, &Control::none()) {
+            Ok(r) => {
+                assert!(
+                    r.ledger.closure > 0.1,
+                    "e_r {e_r} at dt_fraction {}: closure {:.2e} should have blown up",
+                    beyond.dt_fraction,
+                    r.ledger.closure
+                );
+                assert!(r.warnings.len() == 2, "{:?}", r.warnings);
+            }
+            Err(err) => assert!(err.to_string().starts_with("unstable:"), "{err}"),
+        }
+    }
+}
+
+#[test]
+fn early_stop_after_the_peak_keeps_f0_and_saves_the_rest() {
+    let full = run(&scene(
+        serde_json::json!({"v_inf": 2.0, "sample_interval": 0.0}),
+    ));
+    let early = run(&scene(
+        serde_json::json!({"v_inf": 2.0, "sample_interval": 0.0,
+                                              "stop_after_peak": 1.0}),
+    ));
+    assert_eq!(full.stop_reason, uplift::StopReason::Displacement);
+    assert_eq!(early.stop_reason, uplift::StopReason::AfterPeak);
+    assert!(full.f_post.is_some() && early.f_post.is_none());
+    // Same trajectory up to the stop (deterministic): the early F0 is the full run's maximum
+    // whenever that maximum came before the stop, and never more than it.
+    let stop_at = early.delta_y_peak + 1.0;
+    if full.delta_y_peak < stop_at {
+        assert_eq!(early.f0.to_bits(), full.f0.to_bits());
+        assert_eq!(early.t_peak, full.t_peak);
+    } else {
+        assert!(early.f0 <= full.f0);
+    }
+    // The stop comes one step after delta_y passes the peak's displacement + 1 d.
+    let travelled =
+        dem::uplift::PlateMotion::new(2.0, 1.0).displacement(early.steps as f64 * early.dt);
+    assert!(
+        travelled >= stop_at && travelled < stop_at + 2.0 * 2.0 * early.dt,
+        "{travelled}"
+    );
+    assert!(
+        (early.steps as f64) < 0.5 * full.steps as f64,
+        "early {} steps vs full {}",
+        early.steps,
+        full.steps
+    );
+}
+
+#[test]
+fn the_snapshot_at_the_peak_is_the_state_of_the_peak_step() {
+    let s = scene(serde_json::json!({"v_inf": 2.0, "stop_displacement": 1.5,
+                                     "snapshot_at_peak": true}));
+    let r = run(&s);
+    let snap = r.snapshot.as_ref().expect("snapshot asked for");
+    // The replay is bit-identical to the run: same time, same drag.
+    assert_eq!(snap.t, r.t_peak);
+    assert_eq!(snap.f.to_bits(), r.f0.to_bits());
+    assert_eq!(snap.len(), r.grains);
+    let plates = snap.grains.kind.iter().filter(|&&k| k == 2).count();
+    assert_eq!(plates, r.plate.grains);
+    // The drag recomputed from the contact network (vertical force of free grains on plate
+    // grains, positive downward) matches F0; the dashpots see v_{n+1} here rather than the
+    // predicted velocity of the step, a difference of order dt * da, well below 1 %.
+    let mut drag = 0.0;
+    for k in 0..snap.contacts.i.len() {
+        let (i, j) = (snap.contacts.i[k] as usize, snap.contacts.j[k] as usize);
+        if snap.grains.kind[j] != 2 || snap.grains.kind[i] != 0 {
+            continue;
+        }
+        let dx = snap.grains.x[j] - snap.grains.x[i];
+        let dx = dx - snap.width * (dx / snap.width).round();
+        let dy = snap.grains.y[j] - snap.grains.y[i];
+        let l = (dx * dx + dy * dy).sqrt();
+        let (nx, ny) = (dx / l, dy / l);
+        // Force on j (the plate) = f_n n - f_t t, t = (-n_y, n_x); its -y component is drag.
+        let fy = snap.contacts.f_n[k] * ny - snap.contacts.f_t[k] * nx;
+        drag -= fy;
+    }
+    assert!(
+        (drag - r.f0).abs() < 0.01 * r.f0,
+        "drag from the network {drag:.2} vs F0 {:.2}",
+        r.f0
+    );
+    let none = run(&scene(
+        serde_json::json!({"v_inf": 2.0, "stop_displacement": 1.5}),
+    ));
+    assert!(none.snapshot.is_none());
+    assert_eq!(none.f0.to_bits(), r.f0.to_bits());
 }

@@ -90,10 +90,77 @@ fn polydispersity_outside_its_range_is_refused() {
 }
 
 #[test]
-fn unstable_time_steps_are_refused() {
+fn unstable_time_steps_are_refused_with_the_limit_of_the_contact_law() {
+    // e_r = 0.5, p = 0.3: measured onset 0.35, safe limit 0.8 * 0.35 = 0.28.
     let err = check(|s| s.dt_fraction = 0.5, "dt_fraction");
-    assert!(err.to_string().contains("unstable"), "{err}");
+    let text = err.to_string();
+    assert!(text.contains("stability limit ~0.350"), "{text}");
+    assert!(text.contains("allow_unsafe"), "{text}");
+    let ok = Scene {
+        dt_fraction: 0.27,
+        ..Scene::default()
+    };
+    assert!(ok.validate(&Limits::default()).is_ok());
+    // A stiffer dashpot (e_r = 0.3) lowers the limit: 0.27 is refused there.
+    check(
+        |s| {
+            s.restitution = 0.3;
+            s.dt_fraction = 0.27;
+        },
+        "dt_fraction",
+    );
     check(|s| s.dt_fraction = 0.0, "dt_fraction");
+}
+
+#[test]
+fn allow_unsafe_runs_beyond_the_safe_limit_with_a_warning_but_not_beyond_the_hard_cap() {
+    let s = Scene {
+        dt_fraction: 0.5,
+        allow_unsafe: true,
+        ..Scene::default()
+    };
+    assert!(s.validate(&Limits::default()).is_ok());
+    let w = s.warnings();
+    assert_eq!(w.len(), 1, "{w:?}");
+    assert!(
+        w[0].contains("dt_fraction 0.5 exceeds the safe limit 0.280"),
+        "{w:?}"
+    );
+    assert!(Scene::default().warnings().is_empty());
+    check(
+        |s| {
+            s.allow_unsafe = true;
+            s.dt_fraction = 1.5;
+        },
+        "dt_fraction",
+    );
+}
+
+#[test]
+fn the_time_step_keeps_the_fastest_grain_within_half_the_skin() {
+    // v_inf = 100 with tau = 1: t_p = 0.01 = t_c, dt by the scales 5e-4; the fastest grain,
+    // (1 + e_r) v_inf + 1 = 151, would cross 0.0755 d, which is below 0.15 d: no cap.
+    let s = Scene {
+        v_inf: 100.0,
+        ..Scene::default()
+    };
+    assert!((s.time_step() - 5e-4).abs() < 1e-12);
+    assert!(s.fastest_grain_speed() * s.time_step() <= 0.5 * dem::system::DEFAULT_SKIN);
+    // Soft grains (E = 1e2, t_c = 0.1) at dt_fraction 0.25 and v_inf = 100: the scales give
+    // 0.25 * t_p = 2.5e-3, the skin rule 0.15 / 151 = 9.9e-4, which wins.
+    let soft = Scene {
+        youngs_modulus: 1e2,
+        dt_fraction: 0.25,
+        ..s
+    };
+    let dt = soft.time_step();
+    assert!((dt - 0.15 / 151.0).abs() < 1e-12, "{dt}");
+}
+
+#[test]
+fn an_early_stop_must_be_a_positive_displacement() {
+    check(|s| s.stop_after_peak = Some(0.0), "stop_after_peak");
+    check(|s| s.stop_after_peak = Some(f64::NAN), "stop_after_peak");
 }
 
 #[test]
