@@ -170,6 +170,9 @@ fn run(cli: Cli) -> Result<()> {
                     cancel: None,
                 };
                 let result = uplift::run(&scene, &packing, &ctl)?;
+                for w in &result.warnings {
+                    eprintln!("dem: warning: {w}");
+                }
                 if let Some(path) = out {
                     let text = serde_json::to_string_pretty(&result)?;
                     std::fs::write(&path, text)
@@ -178,6 +181,7 @@ fn run(cli: Cli) -> Result<()> {
                 let mut summary = serde_json::to_value(&result)?;
                 if let Some(obj) = summary.as_object_mut() {
                     obj.remove("series");
+                    obj.remove("snapshot");
                     obj.insert("packing".into(), serde_json::to_value(packing.stats)?);
                 }
                 let mut stdout = std::io::stdout().lock();
