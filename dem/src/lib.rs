@@ -38,7 +38,7 @@ pub mod uplift;
 pub use control::Control;
 pub use error::{DemError, PackingFormatError, SceneError};
 pub use packing::Packing;
-pub use scene::{Limits, PackingParams, Scene};
+pub use scene::{Limits, PackingParams, Preset, Scene};
 pub use system::System;
 pub use uplift::UpliftResult;
 

@@ -123,10 +123,11 @@ pub const MAX_DT_FRACTION: f64 = 1.0;
 pub const SAFE_MARGIN: f64 = 0.8;
 
 /// Measured onset of instability of the time integration, as `dt_fraction`, against the
-/// restitution e_r, at polydispersity 0.3: the largest dt_fraction at which an uplift test
-/// (B = 10 d, H/B = 1, v_inf = 1, tau = 1, to 2 d) still closes its energy ledger to 1e-2;
-/// 0.025 more makes the closure jump to ~0.3-0.9 (example `stability_scan`). The dashpot is
-/// what limits it: the stronger the damping, the lower the limit.
+/// restitution e_r, at polydispersity 0.3: the largest dt_fraction at which uplift tests
+/// (B = 10 d, H/B = 1, tau = 1, to 2 d, v_inf = 1 and 3) still close their energy ledger to
+/// 1e-2 (the smaller of the two); 0.025 more makes the closure jump to ~0.04-0.9 (examples
+/// `stability_scan` and `accuracy_study`, docs/accuracy.md). The dashpot is what limits it:
+/// the stronger the damping, the lower the limit.
 const STABILITY_ONSET: [(f64, f64); 8] = [
     (0.15, 0.125),
     (0.2, 0.15),
@@ -134,8 +135,8 @@ const STABILITY_ONSET: [(f64, f64); 8] = [
     (0.4, 0.275),
     (0.5, 0.35),
     (0.6, 0.425),
-    (0.7, 0.5),
-    (0.9, 0.6),
+    (0.7, 0.475),
+    (0.9, 0.575),
 ];
 
 /// Onset of instability as dt_fraction for restitution `e_r` and polydispersity `p` [-]:
@@ -154,6 +155,49 @@ pub fn stability_limit(e_r: f64, p: f64) -> f64 {
         f0 + (f1 - f0) * (e_r - e0) / (e1 - e0)
     };
     base * ((1.0 - p) / 0.7).min(1.0)
+}
+
+/// Named settings of the fidelity knobs; docs/accuracy.md measures what each gives up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// The paper's settings: dt_fraction 1/20, no early stop, 5 realisations.
+    Paper,
+    /// dt_fraction 1/10, early stop 1 d after the peak (no F_post), 3 realisations.
+    Draft,
+}
+
+impl Preset {
+    /// The preset called `name` ("paper" or "draft").
+    pub fn from_name(name: &str) -> Option<Preset> {
+        match name {
+            "paper" => Some(Preset::Paper),
+            "draft" => Some(Preset::Draft),
+            _ => None,
+        }
+    }
+
+    /// Sets this preset's knobs on `scene`; the physics (geometry, material, motion) stays.
+    pub fn apply(self, scene: &mut Scene) {
+        match self {
+            Preset::Paper => {
+                scene.dt_fraction = 0.05;
+                scene.stop_after_peak = None;
+            }
+            Preset::Draft => {
+                scene.dt_fraction = 0.1;
+                scene.stop_after_peak = Some(1.0);
+            }
+        }
+    }
+
+    /// Realisations per setting that the preset recommends [-].
+    pub fn realisations(self) -> u32 {
+        match self {
+            Preset::Paper => 5,
+            Preset::Draft => 3,
+        }
+    }
 }
 
 /// Fraction of the neighbour skin that the fastest grain may cross in one step [-].

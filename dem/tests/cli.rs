@@ -79,3 +79,38 @@ fn run_prints_the_contract_fields() {
     assert!(v["f_post"].is_null());
     assert!(v["f0"].as_f64().unwrap_or(0.0) > 0.0);
 }
+
+#[test]
+fn the_draft_preset_halves_the_time_step_and_stops_after_the_peak() {
+    // t_c = sqrt(1 / E) = 0.0316 t_g at E = 1e3; draft: dt = t_c / 10; early stop 1 d past
+    // the peak, well before the 3 d asked for.
+    let path = scene_file(
+        "draft.json",
+        r#"{"plate_width": 4, "width_ratio": 3, "stop_displacement": 3.0, "youngs_modulus": 1000,
+            "v_inf": 2.0}"#,
+    );
+    let out = dem()
+        .arg("run")
+        .arg(&path)
+        .args(["--quiet", "--preset", "draft"])
+        .output()
+        .expect("runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON result");
+    let dt = v["dt"].as_f64().unwrap_or(0.0);
+    assert!((dt - 0.1 * (1e-3f64).sqrt()).abs() < 1e-12, "dt {dt}");
+    assert_eq!(v["stop_reason"], "after_peak", "{v}");
+    assert!(v["f_post"].is_null());
+    let bad = dem()
+        .arg("run")
+        .arg(&path)
+        .args(["--preset", "sloppy"])
+        .output()
+        .expect("runs");
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("sloppy"));
+}

@@ -1,8 +1,8 @@
 //! The accuracy study of `docs/accuracy.md`: what each fidelity knob costs in error and what
 //! it saves in time, on the paper's B = 10 d systems with H/B = 1 and 2.
 //!
-//! Run (about 10 minutes on 2 cores; the raw results are cached, so a second run only
-//! re-renders):
+//! Run (about 10 minutes on 2 cores; the raw results are cached by scene, so a second run
+//! measures only what the cache lacks and re-renders):
 //!   cargo run --release -p dem --example accuracy_study -- --out docs/accuracy.md
 //! Options: `--cache FILE` (default docs/accuracy-runs.json), `--rerun` (ignore the cache).
 //!
@@ -139,7 +139,7 @@ fn run_all(jobs: &[(String, Scene)], packings: &BTreeMap<String, Packing>) -> Ve
             let r = uplift::run(s, p, &Control::none())
                 .unwrap_or_else(|e| panic!("uplift {} failed: {e}", key(s)));
             let n = counter.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-            if n % 20 == 0 || n == total {
+            if n.is_multiple_of(20) || n == total {
                 eprintln!(
                     "  {n}/{total} uplift tests ({:.0} s)",
                     started.elapsed().as_secs_f64()
@@ -167,8 +167,18 @@ fn run_all(jobs: &[(String, Scene)], packings: &BTreeMap<String, Packing>) -> Ve
         .collect()
 }
 
-fn measure() -> StudyData {
-    let jobs = plan::jobs();
+/// Measures what `previous` lacks: the uplift tests of the plan not in it, and the stability
+/// scan if it has none.
+fn measure(previous: StudyData) -> StudyData {
+    let have: std::collections::BTreeSet<String> =
+        previous.runs.iter().map(|r| key(&r.scene)).collect();
+    let jobs: Vec<(String, Scene)> = plan::jobs()
+        .into_iter()
+        .filter(|(_, s)| !have.contains(&key(s)))
+        .collect();
+    if jobs.is_empty() && !previous.stability.is_empty() {
+        return previous;
+    }
     let scenes: Vec<Scene> = jobs.iter().map(|(_, s)| s.clone()).collect();
     let t = Instant::now();
     let (packings, packing_records) = prepare_all(&scenes);
@@ -177,13 +187,20 @@ fn measure() -> StudyData {
         t.elapsed().as_secs_f64(),
         jobs.len()
     );
-    let runs = run_all(&jobs, &packings);
-    eprintln!("stability scan");
-    let stability = stability::scan();
+    let mut runs = previous.runs;
+    runs.extend(run_all(&jobs, &packings));
+    let mut packing_records_all = previous.packings;
+    packing_records_all.extend(packing_records);
+    let stability = if previous.stability.is_empty() {
+        eprintln!("stability scan");
+        stability::scan()
+    } else {
+        previous.stability
+    };
     StudyData {
         dem_version: dem::VERSION.to_string(),
         runs,
-        packings: packing_records,
+        packings: packing_records_all,
         stability,
     }
 }
@@ -213,7 +230,7 @@ fn main() {
             other => die(&format!("unknown argument {other}")),
         }
     }
-    let data = match std::fs::read(&cache) {
+    let previous = match std::fs::read(&cache) {
         Ok(bytes) if !rerun => {
             let d: StudyData = serde_json::from_slice(&bytes)
                 .unwrap_or_else(|e| die(&format!("{}: {e}", cache.display())));
@@ -227,15 +244,15 @@ fn main() {
             }
             d
         }
-        _ => {
-            let d = measure();
-            let json = serde_json::to_vec_pretty(&d).expect("study data serialises");
-            std::fs::write(&cache, json)
-                .unwrap_or_else(|e| die(&format!("{}: {e}", cache.display())));
-            eprintln!("raw results written to {}", cache.display());
-            d
-        }
+        _ => StudyData::default(),
     };
+    let before = (previous.runs.len(), previous.stability.len());
+    let data = measure(previous);
+    if (data.runs.len(), data.stability.len()) != before {
+        let json = serde_json::to_vec(&data).expect("study data serialises");
+        std::fs::write(&cache, json).unwrap_or_else(|e| die(&format!("{}: {e}", cache.display())));
+        eprintln!("raw results written to {}", cache.display());
+    }
     let text = render::markdown(&data);
     match out {
         Some(path) => {

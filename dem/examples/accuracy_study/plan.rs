@@ -14,10 +14,9 @@ pub const V_INF: [f64; 3] = [1.0, 2.0, 3.0];
 pub struct KnobPlan {
     /// Scene field name.
     pub field: &'static str,
-    /// Values; `None` is "off" for optional fields.
+    /// Values; `None` is "off" for optional fields. The finest (taken as exact) is the
+    /// smallest dt_fraction, the stiffest E, the widest domain, no early stop, the longest run.
     pub values: Vec<Option<f64>>,
-    /// The value taken as exact (the finest setting).
-    pub finest: Option<f64>,
 }
 
 /// The knobs of the study.
@@ -28,27 +27,22 @@ pub fn knobs() -> Vec<KnobPlan> {
             values: [1.0 / 80.0, 1.0 / 40.0, 1.0 / 20.0, 1.0 / 10.0, 1.0 / 5.0]
                 .map(Some)
                 .to_vec(),
-            finest: Some(1.0 / 80.0),
         },
         KnobPlan {
             field: "youngs_modulus",
             values: [1e3, 3e3, 1e4].map(Some).to_vec(),
-            finest: Some(1e4),
         },
         KnobPlan {
             field: "width_ratio",
             values: [4.0, 8.0, 12.0].map(Some).to_vec(),
-            finest: Some(12.0),
         },
         KnobPlan {
             field: "stop_after_peak",
             values: vec![None, Some(1.0)],
-            finest: None,
         },
         KnobPlan {
             field: "stop_displacement",
             values: vec![Some(2.0), Some(8.0)],
-            finest: Some(8.0),
         },
     ]
 }
@@ -80,8 +74,20 @@ pub fn with(scene: &Scene, field: &str, value: Option<f64>) -> Scene {
 pub fn extras() -> Vec<(String, Scene)> {
     let mut out = Vec::new();
     let b = base(1.0, 1, 1.0);
-    out.push((SYSTEMS[0].0.to_string(), Scene { sample_interval: None, ..b.clone() }));
-    out.push((SYSTEMS[0].0.to_string(), Scene { sample_interval: Some(0.001), ..b.clone() }));
+    out.push((
+        SYSTEMS[0].0.to_string(),
+        Scene {
+            sample_interval: None,
+            ..b.clone()
+        },
+    ));
+    out.push((
+        SYSTEMS[0].0.to_string(),
+        Scene {
+            sample_interval: Some(0.001),
+            ..b.clone()
+        },
+    ));
     for (name, depth) in SYSTEMS {
         out.push((
             name.to_string(),
@@ -92,6 +98,13 @@ pub fn extras() -> Vec<(String, Scene)> {
         ));
     }
     out
+}
+
+/// `scene` with the draft preset's knobs.
+pub fn draft(scene: &Scene) -> Scene {
+    let mut s = scene.clone();
+    dem::scene::Preset::Draft.apply(&mut s);
+    s
 }
 
 /// Every distinct scene of the study with its system's name.
@@ -117,6 +130,13 @@ pub fn jobs() -> Vec<(String, Scene)> {
     }
     for (name, s) in extras() {
         add(&name, s);
+    }
+    for (name, depth) in SYSTEMS {
+        for seed in SEEDS {
+            for v in V_INF {
+                add(name, draft(&base(depth, seed, v)));
+            }
+        }
     }
     // Costliest first, so that the parallel tail is short.
     out.sort_by(|a, b| {

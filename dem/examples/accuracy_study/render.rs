@@ -61,7 +61,11 @@ fn pct(m: &Option<Metric>, is_finest: bool) -> String {
     match m {
         None => "-".into(),
         Some(m) => {
-            let verdict = if m.within_noise { " (within noise)" } else { "" };
+            let verdict = if m.within_noise {
+                " (within noise)"
+            } else {
+                ""
+            };
             format!(
                 "{:+.2} % rms {:.2} % ± {:.2} %{verdict}",
                 100.0 * m.bias,
@@ -82,9 +86,14 @@ fn value_text(field: &str, v: Option<f64>) -> String {
 }
 
 fn study_table(out: &mut String, field: &str, st: &KnobStudy) {
+    let per = if field == "realisations" {
+        "setting"
+    } else {
+        "test"
+    };
     let _ = writeln!(
         out,
-        "| {field} | F0 | F_post | alpha | grain-steps / test | cost | wall s / test |"
+        "| {field} | F0 | F_post | alpha | grain-steps / {per} | cost | wall s / {per} |"
     );
     let _ = writeln!(out, "|---|---|---|---|---|---|---|");
     for p in &st.points {
@@ -126,6 +135,15 @@ fn reference_alpha(ix: &Index, depth: f64) -> (f64, f64, f64) {
     (m, sd / (alphas.len() as f64).sqrt(), fs)
 }
 
+/// The elasto-inertial model's alpha (beta = 2) for a system at stiffness E, with M_h from
+/// the measured F_s = N_gamma M_h g and the nominal depth H = (H/B) B [m sqrt(g/d)].
+fn model_alpha(f_s: f64, depth_ratio: f64, youngs_modulus: f64) -> f64 {
+    let h = depth_ratio * 10.0;
+    let m_h = f_s / dem::analysis::n_gamma(depth_ratio);
+    let t_w = h * (1.0 / youngs_modulus).sqrt();
+    dem::analysis::model_alpha(m_h, t_w, 1.0, 2.0)
+}
+
 fn mean(xs: impl Iterator<Item = f64>) -> f64 {
     let v: Vec<f64> = xs.collect();
     v.iter().sum::<f64>() / v.len().max(1) as f64
@@ -164,16 +182,29 @@ pub fn markdown(d: &StudyData) -> String {
         let (a, se, fs) = reference_alpha(&ix, depth);
         let _ = writeln!(
             out,
-            "Reference, {name}: F_s = {fs:.1} mg, alpha = {a:.0} ± {se:.0} m sqrt(g/d) (mean ± standard error over 5 realisations).\n"
+            "Reference, {name}: F_s = {fs:.1} mg, alpha = {a:.0} ± {se:.0} m sqrt(g/d) (mean ± standard error over 5 realisations); the elasto-inertial model (beta = 2) gives {:.0}.\n",
+            model_alpha(fs, depth, 1e4)
         );
     }
 
     let titles: BTreeMap<&str, &str> = [
-        ("dt_fraction", "Time step (dt_fraction of min(t_c, tau, t_p))"),
-        ("youngs_modulus", "Stiffness (E, mg/d^2; the paper uses 1e3 and 1e4)"),
+        (
+            "dt_fraction",
+            "Time step (dt_fraction of min(t_c, tau, t_p))",
+        ),
+        (
+            "youngs_modulus",
+            "Stiffness (E, mg/d^2; the paper uses 1e3 and 1e4)",
+        ),
         ("width_ratio", "Domain width (L/B)"),
-        ("stop_after_peak", "Early stop (1 d past the peak) against running to 8 d"),
-        ("stop_displacement", "Stop displacement (2 d: F0 only; 8 d: F_post too)"),
+        (
+            "stop_after_peak",
+            "Early stop (1 d past the peak) against running to 8 d",
+        ),
+        (
+            "stop_displacement",
+            "Stop displacement (2 d: F0 only; 8 d: F_post too)",
+        ),
     ]
     .into_iter()
     .collect();
@@ -188,6 +219,30 @@ pub fn markdown(d: &StudyData) -> String {
             let st = convergence::study(knob, &recs);
             let _ = writeln!(out, "{name}:\n");
             study_table(&mut out, k.field, &st);
+            if k.field == "youngs_modulus" {
+                let (_, _, fs) = reference_alpha(&ix, depth);
+                let reference = model_alpha(fs, depth, 1e4);
+                let parts: Vec<String> = k
+                    .values
+                    .iter()
+                    .flatten()
+                    .filter(|&&e| e != 1e4)
+                    .map(|&e| {
+                        format!(
+                            "{:+.1} % at E = {e:.0e}",
+                            100.0 * (model_alpha(fs, depth, e) / reference - 1.0)
+                        )
+                    })
+                    .collect();
+                let _ = writeln!(
+                    out,
+                    "The model predicts alpha to change by {} ({name}): softer grains lengthen the\n\
+                     elastic wave time t_w = (H/d) t_c, and alpha with it. E is a physical parameter of the\n\
+                     paper (Fig. 6 uses both 1e3 and 1e4), not a free fidelity knob: a softer E is a\n\
+                     cheaper, different material.\n",
+                    parts.join(", ")
+                );
+            }
             studies.insert((k.field, name), st);
         }
     }
@@ -215,7 +270,7 @@ pub fn markdown(d: &StudyData) -> String {
 
     savings(&mut out, d, &ix, &studies);
     stability(&mut out, d);
-    presets(&mut out, &studies);
+    presets(&mut out, &ix, &studies);
     out
 }
 
@@ -242,7 +297,8 @@ fn savings(
     let _ = writeln!(out, "## What running only what a scene requires saves\n");
     let early = relative_cost(studies, "stop_after_peak", 1.0);
     let f0_only = relative_cost(studies, "stop_displacement", 2.0);
-    let narrow = relative_cost(studies, "width_ratio", 4.0) / relative_cost(studies, "width_ratio", 8.0);
+    let narrow =
+        relative_cost(studies, "width_ratio", 4.0) / relative_cost(studies, "width_ratio", 8.0);
     let _ = writeln!(
         out,
         "- Early stop 1 d after the peak instead of running to 8 d: {:.0} % of the cost ({:.1}x fewer grain-steps); no F_post.",
@@ -274,7 +330,7 @@ fn savings(
     if let (Some(n), Some(df), Some(dn)) = (none, default, dense) {
         let _ = writeln!(
             out,
-            "- Series: none {:.2} s, default ({} samples) {:.2} s, every 0.001 t_g ({} samples) {:.2} s per test; the samples cost little in the engine (12 bytes each in SQLite), the saving is in storage and transfer.",
+            "- Series (H/B = 1, seed 1, v_inf = 1, one test each): none {:.2} s, default ({} samples) {:.2} s, every 0.001 t_g ({} samples) {:.2} s; the differences are within the machine's noise: the samples cost the engine nothing measurable, the saving is in storage and transfer (12 bytes a sample in SQLite).",
             n.wall_s, df.series_len, df.wall_s, dn.series_len, dn.wall_s
         );
     }
@@ -357,17 +413,24 @@ fn stability(out: &mut String, d: &StudyData) {
         let bad_f = bad.map_or(f64::INFINITY, |p| p.dt_fraction);
         let good = probes
             .iter()
-            .filter(|p| p.dt_fraction < bad_f && p.closure.is_some())
-            .last()
+            .rfind(|p| p.dt_fraction < bad_f && p.closure.is_some())
             .copied();
         let table = dem::scene::stability_limit(e, 0.3);
         let accepted = dem::scene::SAFE_MARGIN * table;
         let good_text = good.map_or("-".into(), |p| {
-            format!("{:.3} ({:.1e})", p.dt_fraction, p.closure.unwrap_or(f64::NAN))
+            format!(
+                "{:.3} ({:.1e})",
+                p.dt_fraction,
+                p.closure.unwrap_or(f64::NAN)
+            )
         });
         let bad_text = bad.map_or("none up to 1".into(), |p| match (&p.closure, &p.error) {
             (Some(c), _) => format!("{:.3} (closure {c:.2})", p.dt_fraction),
-            (None, Some(e)) => format!("{:.3} ({})", p.dt_fraction, e.split(';').next().unwrap_or(e)),
+            (None, Some(e)) => format!(
+                "{:.3} ({})",
+                p.dt_fraction,
+                e.split(';').next().unwrap_or(e)
+            ),
             _ => format!("{:.3}", p.dt_fraction),
         });
         let _ = writeln!(
@@ -378,20 +441,104 @@ fn stability(out: &mut String, d: &StudyData) {
     let _ = writeln!(out);
 }
 
-fn presets(out: &mut String, studies: &BTreeMap<(&str, &str), KnobStudy>) {
+/// The draft preset (seeds 1-3) against the paper's settings (seeds 1-5), measured: the
+/// draft's records carry knob value 0.1 and the paper's 0.05, so that the paper is the finest.
+fn preset_table(out: &mut String, ix: &Index) -> Vec<f64> {
+    let _ = writeln!(
+        out,
+        "Measured directly: the draft preset on seeds 1-3 against the paper's settings on\n\
+         seeds 1-5 (deviation of the means, noise from both spreads). Speed-up counts the\n\
+         grain-steps of a whole setting (all its realisations and velocities).\n"
+    );
+    let _ = writeln!(
+        out,
+        "| system | F0 | alpha | grain-steps per setting, paper | draft | speed-up | wall s per setting, paper | draft |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|---|");
+    let mut speedups = Vec::new();
+    for (name, depth) in SYSTEMS {
+        let mut recs = Vec::new();
+        let (mut gs_p, mut gs_d, mut w_p, mut w_d) = (0.0, 0.0, 0.0, 0.0);
+        for seed in SEEDS {
+            for v in V_INF {
+                let b = plan::base(depth, seed, v);
+                if let Some(r) = ix.get(&b) {
+                    recs.push(record(r, Some(0.05)));
+                    gs_p += r.steps as f64 * r.grains as f64;
+                    w_p += r.wall_s;
+                }
+                if seed <= 3 {
+                    if let Some(r) = ix.get(&plan::draft(&b)) {
+                        recs.push(record(r, Some(0.1)));
+                        gs_d += r.steps as f64 * r.grains as f64;
+                        w_d += r.wall_s;
+                    }
+                }
+            }
+        }
+        let st = convergence::study(Knob::DtFraction, &recs);
+        let Some(p) = st.points.iter().find(|p| p.value == Some(0.1)) else {
+            continue;
+        };
+        let speedup = gs_p / gs_d.max(1.0);
+        speedups.push(speedup);
+        let _ = writeln!(
+            out,
+            "| {name} | {} | {} | {gs_p:.2e} | {gs_d:.2e} | {speedup:.1}x | {w_p:.1} | {w_d:.1} |",
+            pct(&p.f0, false),
+            pct(&p.alpha, false)
+        );
+    }
+    let _ = writeln!(out);
+    speedups
+}
+
+fn presets(out: &mut String, ix: &Index, studies: &BTreeMap<(&str, &str), KnobStudy>) {
     let _ = writeln!(out, "## Presets\n");
-    let dt10 = relative_cost(studies, "dt_fraction", 0.1) / relative_cost(studies, "dt_fraction", 0.05);
+    let speedups = preset_table(out, ix);
+    let _ = writeln!(
+        out,
+        "`dem::Preset` sets these knobs (`dem run --preset draft`); the measured speed-up of\n\
+         draft over paper is {}.\n",
+        speedups
+            .iter()
+            .zip(SYSTEMS)
+            .map(|(s, (n, _))| format!("{s:.1}x on {n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    let dt10 =
+        relative_cost(studies, "dt_fraction", 0.1) / relative_cost(studies, "dt_fraction", 0.05);
     let early = relative_cost(studies, "stop_after_peak", 1.0);
+    let f0_bias: Vec<String> = SYSTEMS
+        .iter()
+        .filter_map(|(name, _)| {
+            let st = studies.get(&("stop_after_peak", *name))?;
+            let p = st.points.iter().find(|p| p.value == Some(1.0))?;
+            let m = p.f0.as_ref()?;
+            Some(format!(
+                "{:+.1} % ± {:.1} % on {name}",
+                100.0 * m.bias,
+                100.0 * m.noise
+            ))
+        })
+        .collect();
     let _ = writeln!(
         out,
         "- **paper**: dt_fraction 1/20, E = 1e4, L/B = 8, run to 8 d, 5 realisations: the\n\
          reference of every table above; F0, F_post and alpha as the paper measures them.\n\
          - **draft**: dt_fraction 1/10, early stop 1 d after the peak, 3 realisations, the rest\n\
          as paper: {:.1}x fewer grain-steps per test from the time step, {:.1}x from the early stop,\n\
-         5/3 from the realisations, about {:.0}x in all. It gives up F_post, and alpha to the\n\
-         spread of 3 rather than 5 realisations (see the tables for each part's error).\n",
+         5/3 from the realisations, about {:.0}x in all. It gives up F_post, misses the rare late\n\
+         maxima of F (F0 {}), and leaves alpha to the spread of 3 rather than 5 realisations (the\n\
+         realisations table gives that deviation). Each of its errors is within the realisation\n\
+         noise in the tables above.\n\
+         - Not in either preset: E (it changes the physics, see above), and L/B = 4 (a third of\n\
+         the cost of L/B = 12; within noise here, but the plate's failure wedge reaches further\n\
+         sideways at larger H/B).\n",
         1.0 / dt10,
         1.0 / early,
-        5.0 / 3.0 / dt10 / early
+        5.0 / 3.0 / dt10 / early,
+        f0_bias.join(", ")
     );
 }

@@ -90,23 +90,3 @@ pub fn scan() -> Vec<Probe> {
         })
         .collect()
 }
-
-/// The last dt_fraction of each restitution whose ledger still closed to 1e-2 (the onset).
-pub fn onsets(probes: &[Probe]) -> Vec<(f64, f64, f64)> {
-    RESTITUTIONS
-        .iter()
-        .map(|&e| {
-            let good = probes
-                .iter()
-                .filter(|p| p.restitution == e && p.closure.is_some_and(|c| c <= 1e-2))
-                .map(|p| p.dt_fraction)
-                .fold(0.0, f64::max);
-            let bad = probes
-                .iter()
-                .filter(|p| p.restitution == e && p.closure.is_none_or(|c| c > 1e-2))
-                .map(|p| p.dt_fraction)
-                .fold(f64::INFINITY, f64::min);
-            (e, good, bad)
-        })
-        .collect()
-}

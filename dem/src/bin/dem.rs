@@ -35,6 +35,11 @@ enum Command {
         /// No progress lines on standard error.
         #[arg(long)]
         quiet: bool,
+        /// Set the fidelity knobs of a preset over the scene's: `paper` (dt_fraction 1/20, no
+        /// early stop) or `draft` (dt_fraction 1/10, early stop 1 d after the peak, no F_post);
+        /// docs/accuracy.md measures what each gives up.
+        #[arg(long, value_parser = ["paper", "draft"])]
+        preset: Option<String>,
     },
     /// Prepare the settled packing of a scene and write it to a file.
     Prepare {
@@ -116,10 +121,18 @@ fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
 }
 
 fn read_scene(path: &Path) -> Result<Scene> {
+    read_scene_with(path, None)
+}
+
+/// Reads a scene, sets the knobs of `preset` over it, and validates the result.
+fn read_scene_with(path: &Path, preset: Option<dem::Preset>) -> Result<Scene> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let scene: Scene = serde_json::from_str(&text)
+    let mut scene: Scene = serde_json::from_str(&text)
         .with_context(|| format!("{}: invalid scene", path.display()))?;
+    if let Some(p) = preset {
+        p.apply(&mut scene);
+    }
     scene
         .validate(&Limits::default())
         .with_context(|| format!("{}: invalid scene", path.display()))?;
@@ -145,8 +158,10 @@ fn run(cli: Cli) -> Result<()> {
             packing: packing_file,
             threads,
             quiet,
+            preset,
         } => {
-            let scene = read_scene(&scene)?;
+            let preset = preset.as_deref().and_then(dem::Preset::from_name);
+            let scene = read_scene_with(&scene, preset)?;
             let pool = pool(threads)?;
             pool.install(|| -> Result<()> {
                 let packing = match packing_file {
