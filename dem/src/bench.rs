@@ -61,6 +61,83 @@ pub fn bench_packing(grains: usize) -> Result<Packing, DemError> {
     packing::prepare(&bench_params(grains, 4711), &Control::none())
 }
 
+/// `copies` side-by-side copies of a settled packing, as one packing `copies` times wider.
+///
+/// The packing is periodic in x, so the copies join without a seam: a grain near the right
+/// edge of copy c touches the grains near the left edge of copy c + 1 exactly as it touched
+/// those of its own copy across the periodic boundary. Contact history follows (a pair that
+/// straddled the boundary joins neighbouring copies). This builds the large systems of the
+/// cost-against-N measurements without settling them (170,000 grains would take hours).
+pub fn tiled(packing: &Packing, copies: usize) -> Packing {
+    let copies = copies.max(1);
+    let g = &packing.grains;
+    let w = packing.width;
+    let n_free = g.n_free;
+    let n_fixed = g.len() - n_free;
+    let mut free = Vec::with_capacity(n_free * copies);
+    let mut fixed = Vec::with_capacity(n_fixed * copies);
+    for c in 0..copies {
+        let shift = glam::DVec2::new(c as f64 * w, 0.0);
+        for k in 0..n_free {
+            free.push((g.pos[k] + shift, g.radius[k]));
+        }
+        for k in n_free..g.len() {
+            fixed.push((g.pos[k] + shift, g.radius[k], g.kind[k]));
+        }
+    }
+    let mut grains = crate::grains::Grains::new(&free, &fixed);
+    for c in 0..copies {
+        for k in 0..n_free {
+            grains.vel[c * n_free + k] = g.vel[k];
+            grains.spin[c * n_free + k] = g.spin[k];
+        }
+    }
+    let index = |k: usize, c: usize| -> u32 {
+        let c = c % copies;
+        if k < n_free {
+            (c * n_free + k) as u32
+        } else {
+            (copies * n_free + c * n_fixed + (k - n_free)) as u32
+        }
+    };
+    let mut history = Vec::with_capacity(packing.history.len() * copies);
+    for c in 0..copies {
+        for &(i, j, s) in &packing.history {
+            let (i, j) = (i as usize, j as usize);
+            let dx = g.pos[j].x - g.pos[i].x;
+            // j across the boundary to the right is, from copy c, in copy c - 1 (wrapped).
+            let cj = if dx > 0.5 * w {
+                c + copies - 1
+            } else if dx < -0.5 * w {
+                c + 1
+            } else {
+                c
+            };
+            let (a, b) = (index(i, c), index(j, cj));
+            history.push((a.min(b), a.max(b), s));
+        }
+    }
+    history.sort_by_key(|&(a, b, _)| (a, b));
+    let mut params = packing.params.clone();
+    params.plate_width *= copies as f64;
+    Packing {
+        params,
+        width: w * copies as f64,
+        grains,
+        history,
+        stats: packing.stats,
+    }
+}
+
+/// Peak resident set size of this process so far (VmHWM of /proc/self/status) [bytes];
+/// `None` where that file does not exist.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
 /// Steps the settled packing `steps` times at dt = t_c / 20 and times it.
 pub fn run(packing: &Packing, steps: u64, threads: usize) -> Result<BenchResult, DemError> {
     let domain = Domain {

@@ -69,6 +69,10 @@ enum Command {
         /// Reuse the settled packing in this file if it exists, else prepare and write it.
         #[arg(long)]
         packing: Option<PathBuf>,
+        /// Step this many side-by-side copies of the packing (a periodic packing tiles
+        /// without a seam): large systems without settling them.
+        #[arg(long, default_value_t = 1)]
+        tile: usize,
     },
 }
 
@@ -237,6 +241,7 @@ fn run(cli: Cli) -> Result<()> {
             steps,
             threads,
             packing: packing_file,
+            tile,
         } => {
             if grains < 100 {
                 return Err(anyhow!("--grains must be at least 100"));
@@ -255,6 +260,11 @@ fn run(cli: Cli) -> Result<()> {
                     std::fs::write(p, packing.to_bytes())
                         .with_context(|| format!("cannot write {}", p.display()))?;
                 }
+                let packing = if tile > 1 {
+                    dem::bench::tiled(&packing, tile)
+                } else {
+                    packing
+                };
                 let cpu0 = process_cpu_seconds();
                 let r = dem::bench::run(&packing, steps, threads)?;
                 Ok((r, cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a)))
@@ -269,6 +279,14 @@ fn run(cli: Cli) -> Result<()> {
                     let per_cpu = result.grains as f64 * result.steps as f64 / cpu;
                     obj.insert("grain_steps_per_cpu_s".into(), per_cpu.into());
                 }
+            }
+            if let (Some(obj), Some(rss)) = (line.as_object_mut(), dem::bench::peak_rss_bytes()) {
+                // Peak RSS of the whole process (packing, system, allocator) over the run.
+                obj.insert("peak_rss_bytes".into(), rss.into());
+                obj.insert(
+                    "rss_bytes_per_grain".into(),
+                    (rss as f64 / result.grains as f64).into(),
+                );
             }
             println!("{}", serde_json::to_string(&line)?);
             Ok(())

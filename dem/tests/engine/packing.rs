@@ -96,3 +96,35 @@ fn packing_bytes_round_trip_and_detect_corruption() {
     ));
     assert!(Packing::from_bytes(&bytes[..bytes.len() / 2]).is_err());
 }
+
+#[test]
+fn a_tiled_packing_joins_its_copies_without_a_seam() {
+    // The packing is periodic in x: three copies side by side must carry three times the
+    // contacts, each copy's grains the same forces as the original's (to rounding of the
+    // shifted positions), and stay at rest as the original does.
+    let p = packing_for(&scene(serde_json::json!({})));
+    let t = dem::bench::tiled(&p, 3);
+    assert_eq!(t.grains.len(), 3 * p.grains.len());
+    assert_eq!(t.history.len(), 3 * p.history.len());
+    let system = |pk: &Packing| {
+        System::with_history(
+            pk.grains.clone(),
+            Domain {
+                width: pk.width,
+                height: None,
+            },
+            pk.params.contact_law(),
+            5e-4,
+            1.0,
+            &pk.history,
+        )
+    };
+    let (one, three) = (system(&p), system(&t));
+    assert_eq!(three.sums.contacts, 3 * one.sums.contacts);
+    let total = |s: &System| -> f64 { s.contact_forces().iter().map(|c| c.2.length()).sum() };
+    let (f1, f3) = (total(&one), total(&three));
+    assert!(
+        (f3 - 3.0 * f1).abs() < 1e-9 * f3,
+        "sum of contact forces {f3} vs 3 x {f1}"
+    );
+}
