@@ -8,9 +8,14 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let depth_ratio: f64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(2.0);
     let seeds: u64 = args.get(2).and_then(|a| a.parse().ok()).unwrap_or(4);
-    println!("B = 10 d, H/B = {depth_ratio}: protocol, seed, settle time [t_g], steps, packing fraction, rho, plate grains, plate width, F0(v=3, tau=1)/F_s, F0(v=1)/F_s");
+    println!("B = 10 d, H/B = {depth_ratio}: protocol, seed, settle time [t_g], steps, packing fraction, rho, plate grains, plate width, F0(v=3, tau=1)/F_s, F0(v=1)/F_s, cost / 5 uplift tests (v=1, to 2 d)");
+    let v2 = Protocol {
+        fall_dt_fraction: dem::packing::PREPARATION_DT_FRACTION,
+        ..Protocol::default()
+    };
     for (name, protocol) in [
         ("straightforward", Protocol::straightforward()),
+        ("v2 (dt t_c/20)", v2),
         ("default", Protocol::default()),
     ] {
         for seed in 1..=seeds {
@@ -39,6 +44,11 @@ fn main() {
                     line += &format!(" {:3} {:6.2}", r.plate.grains, r.plate.width);
                 }
                 line += &format!(" {:6.3}", r.f0 / r.f_s);
+                if v == 1.0 {
+                    let budget = 5.0 * r.steps as f64 * r.grains as f64;
+                    let cost = p.stats.settle_steps as f64 * p.grains.len() as f64;
+                    line += &format!(" {:5.2}", cost / budget);
+                }
             }
             println!("{line}");
         }

@@ -18,8 +18,15 @@ use crate::neighbours::Domain;
 use crate::scene::PackingParams;
 use crate::system::{PlateState, System};
 
-/// Time step of the preparation as a fraction of t_c (the paper's 1/20) [-].
+/// Time step of the preparation's final relaxation as a fraction of t_c (the paper's 1/20,
+/// that of the uplift tests) [-].
 pub const PREPARATION_DT_FRACTION: f64 = 0.05;
+
+/// Time step of the fall and the quench as a fraction of t_c [-], at most the contact law's
+/// safe limit (`Scene::safe_dt_fraction`). While the drag brings the grains to rest only the
+/// end state matters, and that is a static balance of forces that does not depend on dt; the
+/// relaxation at [`PREPARATION_DT_FRACTION`] then settles the contacts at the uplift's dt.
+pub const FALL_DT_FRACTION: f64 = 0.125;
 
 /// How grains are first placed, loose and without contact.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -58,10 +65,13 @@ pub struct Protocol {
     pub max_time: f64,
     /// Relaxation without drag after settling [t_g].
     pub relax_time: f64,
+    /// Time step of the fall and quench as a fraction of t_c, capped by the contact law's safe
+    /// limit [-]; the relaxation runs at [`PREPARATION_DT_FRACTION`].
+    pub fall_dt_fraction: f64,
 }
 
 /// Name and version of the settling protocol, part of a packing's identity.
-pub const PREPARATION_PROTOCOL: &str = "rows-fall-quench-v2";
+pub const PREPARATION_PROTOCOL: &str = "rows-fall-quench-v3";
 
 impl Default for Protocol {
     fn default() -> Self {
@@ -74,6 +84,7 @@ impl Default for Protocol {
             ke_threshold: 1e-7,
             max_time: 600.0,
             relax_time: 1.0,
+            fall_dt_fraction: FALL_DT_FRACTION,
         }
     }
 }
@@ -88,6 +99,7 @@ impl Protocol {
             quench_below: 0.0,
             quench_rate: 1.0,
             quench_spin_rate: 0.0,
+            fall_dt_fraction: PREPARATION_DT_FRACTION,
             ..Protocol::default()
         }
     }
@@ -145,7 +157,7 @@ pub fn prepare_with(
         height: None,
     };
     let law = params.contact_law();
-    let dt = params.preparation_time_step();
+    let dt = params.fall_time_step(protocol.fall_dt_fraction);
     let mut sys = System::new(grains, domain, law, dt, 1.0);
     sys.drag_rate = Some(1.0 / protocol.terminal_velocity);
     let at_rest = PlateState {
@@ -187,6 +199,8 @@ pub fn prepare_with(
     }
     sys.drag_rate = None;
     sys.spin_drag_rate = None;
+    let dt = params.preparation_time_step();
+    sys.dt = dt;
     let relax_steps = (protocol.relax_time / dt).ceil() as u64;
     for _ in 0..relax_steps {
         sys.advance(at_rest)?;
