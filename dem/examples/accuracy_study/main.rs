@@ -81,6 +81,9 @@ pub struct StudyData {
     pub packings: Vec<PackingRecord>,
     /// The dt_fraction scan towards instability.
     pub stability: Vec<stability::Probe>,
+    /// The corners of the paper's parameter range.
+    #[serde(default)]
+    pub corners: Vec<stability::Corner>,
 }
 
 /// Canonical key of a scene (its JSON).
@@ -176,7 +179,7 @@ fn measure(previous: StudyData) -> StudyData {
         .into_iter()
         .filter(|(_, s)| !have.contains(&key(s)))
         .collect();
-    if jobs.is_empty() && !previous.stability.is_empty() {
+    if jobs.is_empty() && !previous.stability.is_empty() && !previous.corners.is_empty() {
         return previous;
     }
     let scenes: Vec<Scene> = jobs.iter().map(|(_, s)| s.clone()).collect();
@@ -197,11 +200,18 @@ fn measure(previous: StudyData) -> StudyData {
     } else {
         previous.stability
     };
+    let corners = if previous.corners.is_empty() {
+        eprintln!("corners of the parameter range");
+        stability::corners()
+    } else {
+        previous.corners
+    };
     StudyData {
         dem_version: dem::VERSION.to_string(),
         runs,
         packings: packing_records_all,
         stability,
+        corners,
     }
 }
 
@@ -246,9 +256,13 @@ fn main() {
         }
         _ => StudyData::default(),
     };
-    let before = (previous.runs.len(), previous.stability.len());
+    let before = (
+        previous.runs.len(),
+        previous.stability.len(),
+        previous.corners.len(),
+    );
     let data = measure(previous);
-    if (data.runs.len(), data.stability.len()) != before {
+    if (data.runs.len(), data.stability.len(), data.corners.len()) != before {
         let json = serde_json::to_vec(&data).expect("study data serialises");
         std::fs::write(&cache, json).unwrap_or_else(|e| die(&format!("{}: {e}", cache.display())));
         eprintln!("raw results written to {}", cache.display());

@@ -439,6 +439,27 @@ fn stability(out: &mut String, d: &StudyData) {
         );
     }
     let _ = writeln!(out);
+    let _ = writeln!(
+        out,
+        "### The corners of the paper's range\n\n\
+         Each at the default dt_fraction 1/20 (B = 10 d, H/B = 1 unless stated); the test\n\
+         `extremes_of_the_paper_range_finish_cleanly` asserts the overlap bound (a plate at v_inf\n\
+         compresses a contact by about v_inf t_c; twice that on the smallest grain, 0.7 d, plus\n\
+         0.02 of static load) and a ledger closure below 1e-3.\n"
+    );
+    let _ = writeln!(
+        out,
+        "| case | grains | steps | max overlap / d_min | bound | ledger closure | F0 / F_s |"
+    );
+    let _ = writeln!(out, "|---|---|---|---|---|---|---|");
+    for c in &d.corners {
+        let _ = writeln!(
+            out,
+            "| `{}` | {} | {} | {:.4} | {:.4} | {:.1e} | {:.2} |",
+            c.case, c.grains, c.steps, c.max_overlap, c.overlap_bound, c.closure, c.f0_over_f_s
+        );
+    }
+    let _ = writeln!(out);
 }
 
 /// The draft preset (seeds 1-3) against the paper's settings (seeds 1-5), measured: the

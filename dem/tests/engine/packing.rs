@@ -134,13 +134,18 @@ fn preparing_a_packing_costs_at_most_five_uplift_tests() {
     // Issue target: settling B = 10 d, H/B = 2 costs no more grain-steps than 5 uplift tests
     // of v_inf = 1 to 2 d (measured 0.63-0.82 over seeds 1-4; the straightforward settle
     // from a lattice costs 3), at the same packing fraction (0.80-0.81 for every protocol).
-    let s = scene(serde_json::json!({"depth_ratio": 2.0, "stop_displacement": 2.0,
-                                     "sample_interval": 0.0}));
+    let s = scene(
+        serde_json::json!({"depth_ratio": 2.0, "stop_displacement": 2.0,
+                                     "sample_interval": 0.0}),
+    );
     let p = packing_for(&s);
     let r = dem::uplift::run(&s, &p, &dem::Control::none()).expect("uplift runs");
     let settle = p.stats.settle_steps as f64 * p.grains.len() as f64;
     let budget = 5.0 * r.steps as f64 * r.grains as f64;
-    assert!(settle <= budget, "settling {settle:.3e} grain-steps, budget {budget:.3e}");
+    assert!(
+        settle <= budget,
+        "settling {settle:.3e} grain-steps, budget {budget:.3e}"
+    );
     assert!(
         (0.795..=0.815).contains(&p.stats.packing_fraction),
         "packing fraction {}",

@@ -102,6 +102,7 @@ fn extremes_of_the_paper_range_finish_cleanly() {
         serde_json::json!({"youngs_modulus": 1000.0, "v_inf": 5.0, "stop_displacement": 2.0}),
         serde_json::json!({"restitution": 0.3, "v_inf": 3.0, "stop_displacement": 2.0}),
         serde_json::json!({"restitution": 0.7, "v_inf": 3.0, "stop_displacement": 2.0}),
+        serde_json::json!({"restitution": 0.3, "tau": 0.01, "v_inf": 5.0, "stop_displacement": 1.0}),
         serde_json::json!({"tau": 4.0, "v_inf": 0.1, "stop_displacement": 0.5}),
         // The widest plate of the paper's table, shallow (B = 30 d, H/B = 1: 14,000 grains),
         // with soft grains (E = 1e3, the paper's other stiffness) and the sharpest start.
