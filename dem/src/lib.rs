@@ -12,6 +12,8 @@
 //!   packings serialise to versioned bytes ([`Packing::to_bytes`]).
 //! - [`uplift::run`] runs the test on a packing and returns an [`UpliftResult`].
 //! - [`System`] is the time stepper underneath (grains, Verlet list, contact law).
+//! - [`convergence`] compares finished runs across a numerical knob (dt, stiffness, ...) or
+//!   the number of realisations: deviation, noise and cost against the finest value.
 //!
 //! The crate does no I/O, no async and no logging: long computations take a [`Control`]
 //! with a progress callback and a cancel flag.
@@ -21,6 +23,7 @@ pub mod bench;
 pub mod cli;
 pub mod contact;
 pub mod control;
+pub mod convergence;
 pub mod error;
 pub mod grains;
 pub mod health;

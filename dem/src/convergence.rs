@@ -1,0 +1,920 @@
+//! Convergence studies: how far the measured F0, F_post and alpha move when a numerical knob
+//! (time step, stiffness, domain size, stop rule) or the number of realisations is traded
+//! for speed, against what that saves, and whether the difference stands out of the
+//! realisation noise.
+//!
+//! Pure computation over [`RunRecord`]s (one per finished uplift test); the service builds
+//! them from its `runs` view, an offline study from [`record`]. Nothing here runs the engine.
+//!
+//! # Definitions
+//! A *point* is a (group, v_inf) pair, where the group is the scene less the knob, v_inf and
+//! seed ([`group_of`]). At knob value k and point c, with n_k seeds:
+//! - m_k = mean F0 [mg], s_k = sample standard deviation (n - 1; 0 for a single seed);
+//! - against the finest value f of the knob ([`Knob::finest`]) at the same point:
+//!   dev_c = m_k / m_f - 1, noise_c = sqrt(s_k^2 / n_k + s_f^2 / n_f) / |m_f|;
+//! - over the points present at both: `deviation` = rms(dev_c), `bias` = mean(dev_c),
+//!   `noise` = rms(noise_c), `within_noise` = deviation <= 2 noise.
+//!
+//! F_post uses only the runs whose F_post exists (tests that reached delta_y = 8 d). alpha is
+//! compared per group: alpha = sum v (F0 - F_s) / sum v^2 over the group's runs with v > 0
+//! (the paper's fit with F_s fixed by each run's own formula value), its standard error the
+//! standard deviation of the per-seed alphas over sqrt(n_seeds).
+//!
+//! The finest value compared with itself has deviation 0 and, as its noise, the standard
+//! error of its own means (s_f / sqrt(n_f) / |m_f|, rms over the points): the band within
+//! which the other values' deviations cannot be told apart from the realisation scatter.
+//!
+//! Every deviation and noise is relative (dimensionless); costs are in steps, grain-steps
+//! and wall seconds.
+
+use std::cmp::Ordering;
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::scene::Scene;
+use crate::uplift::UpliftResult;
+
+/// One finished uplift test, as a convergence study needs it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunRecord {
+    /// Value of the studied knob in this run's scene (None: an optional field left unset,
+    /// such as `stop_after_peak` off). Unused by [`realisations_study`].
+    pub knob_value: Option<f64>,
+    /// The run's group: the scene less the knob, v_inf and seed ([`group_of`]). Runs of one
+    /// group and one knob value differ only by v_inf and seed.
+    pub group: String,
+    /// Final plate velocity v_inf [sqrt(g d)].
+    pub v_inf: f64,
+    /// Packing realisation seed [-].
+    pub seed: u64,
+    /// Peak drag F0 [mg].
+    pub f0: f64,
+    /// Mean drag over delta_y in [4 d, 8 d] [mg]; None when the test stopped before 8 d.
+    pub f_post: Option<f64>,
+    /// Quasi-static capacity F_s = N_gamma M_h g of this run [mg].
+    pub f_s: f64,
+    /// Time steps taken [-].
+    pub steps: u64,
+    /// Grains in the system [-].
+    pub grains: usize,
+    /// Wall time of the uplift test [s].
+    pub wall_s: f64,
+}
+
+/// A numerical knob of a scene: a field that trades accuracy for speed without changing the
+/// physics it stands for. Physical parameters (B, H/B, e_r, mu, v_inf, tau) are not knobs:
+/// changing them changes the answer, so no value of theirs is "finest". Young's modulus is a
+/// knob because the paper's grains stand for rigid ones (t_c << every other time scale).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Knob {
+    /// `dt_fraction` [-]: finest is the smallest.
+    DtFraction,
+    /// `youngs_modulus` [mg/d^2]: finest is the largest (stiffest, closest to rigid grains).
+    YoungsModulus,
+    /// `width_ratio` L/B [-]: finest is the largest (least interaction across the period).
+    WidthRatio,
+    /// `clearance_ratio` [-]: finest is the largest (farthest from the floor).
+    ClearanceRatio,
+    /// `stop_displacement` [d]: finest is the largest (the whole test).
+    StopDisplacement,
+    /// `stop_after_peak` [d]: finest is off (None) when present, else the largest.
+    StopAfterPeak,
+}
+
+impl Knob {
+    /// Every knob.
+    pub const ALL: [Knob; 6] = [
+        Knob::DtFraction,
+        Knob::YoungsModulus,
+        Knob::WidthRatio,
+        Knob::ClearanceRatio,
+        Knob::StopDisplacement,
+        Knob::StopAfterPeak,
+    ];
+
+    /// The knob of a scene field name (`"dt_fraction"`), or None for a field that is not one.
+    pub fn from_field(name: &str) -> Option<Knob> {
+        Knob::ALL.into_iter().find(|k| k.field() == name)
+    }
+
+    /// The scene field name of this knob.
+    pub fn field(&self) -> &'static str {
+        match self {
+            Knob::DtFraction => "dt_fraction",
+            Knob::YoungsModulus => "youngs_modulus",
+            Knob::WidthRatio => "width_ratio",
+            Knob::ClearanceRatio => "clearance_ratio",
+            Knob::StopDisplacement => "stop_displacement",
+            Knob::StopAfterPeak => "stop_after_peak",
+        }
+    }
+
+    /// The value of this knob in `scene` (None: `stop_after_peak` off).
+    pub fn value_of(&self, scene: &Scene) -> Option<f64> {
+        match self {
+            Knob::DtFraction => Some(scene.dt_fraction),
+            Knob::YoungsModulus => Some(scene.youngs_modulus),
+            Knob::WidthRatio => Some(scene.width_ratio),
+            Knob::ClearanceRatio => Some(scene.clearance_ratio),
+            Knob::StopDisplacement => Some(scene.stop_displacement),
+            Knob::StopAfterPeak => scene.stop_after_peak,
+        }
+    }
+
+    /// The most accurate of `values`: the reference the others are compared with. The
+    /// smallest `dt_fraction`; the largest `youngs_modulus`, `width_ratio`,
+    /// `clearance_ratio`, `stop_displacement`; for `stop_after_peak`, None (off) when one of
+    /// the values is None, else the largest. None values of the other knobs are ignored;
+    /// None when there is no value at all.
+    pub fn finest(&self, values: &[Option<f64>]) -> Option<f64> {
+        let set = values.iter().flatten().copied().filter(|v| !v.is_nan());
+        match self {
+            Knob::DtFraction => set.min_by(f64::total_cmp),
+            Knob::StopAfterPeak if values.iter().any(Option::is_none) => None,
+            _ => set.max_by(f64::total_cmp),
+        }
+    }
+}
+
+/// How far one knob value's measurements lie from the finest value's, relative to them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Metric {
+    /// rms over the compared points of dev_c = m_k / m_f - 1 [-].
+    pub deviation: f64,
+    /// mean over the compared points of dev_c [-]: the systematic part of the deviation.
+    pub bias: f64,
+    /// rms over the compared points of noise_c = sqrt(s_k^2/n_k + s_f^2/n_f) / |m_f| [-]: the
+    /// deviation expected from realisation scatter alone.
+    pub noise: f64,
+    /// deviation <= 2 noise: the knob value cannot be told from the finest at this number of
+    /// realisations (false when noise is 0 and deviation is not).
+    pub within_noise: bool,
+    /// Points (F0, F_post) or groups (alpha) compared [-].
+    pub points: usize,
+}
+
+/// What the runs at one knob value cost.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cost {
+    /// Mean time steps per run [-].
+    pub steps: f64,
+    /// Mean steps x grains per run [grain-steps].
+    pub grain_steps: f64,
+    /// Mean wall time per run [s].
+    pub wall_s: f64,
+    /// grain_steps relative to the finest value's [-] (1 for the finest).
+    pub relative: f64,
+}
+
+/// One value of a knob in a study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KnobPoint {
+    /// The knob's value (in the field's unit; None: an optional field left unset).
+    pub value: Option<f64>,
+    /// Whether this is the finest value (the reference).
+    pub is_finest: bool,
+    /// Runs at this value [-].
+    pub runs: usize,
+    /// Peak drag F0 against the finest; None when no point is shared with it.
+    pub f0: Option<Metric>,
+    /// F_post against the finest; None when no shared point has an F_post on both sides.
+    pub f_post: Option<Metric>,
+    /// alpha against the finest, per group; None when no group has runs with v_inf > 0 on
+    /// both sides.
+    pub alpha: Option<Metric>,
+    /// What the runs cost.
+    pub cost: Cost,
+}
+
+/// A convergence study of one knob: its values from first to last (None first, then
+/// ascending).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KnobStudy {
+    /// The knob's field name (`dt_fraction`, ...), or `realizations`.
+    pub knob: String,
+    /// The finest value (None: `stop_after_peak` off, or no runs).
+    pub finest: Option<f64>,
+    /// One entry per value.
+    pub points: Vec<KnobPoint>,
+}
+
+/// The group of a scene for a study of `knob` (None: the fit group): its canonical JSON
+/// with the knob's field, v_inf and seed left out.
+pub fn group_of(scene: &Scene, knob: Option<Knob>) -> String {
+    let mut value = serde_json::to_value(scene).unwrap_or_default();
+    if let Some(map) = value.as_object_mut() {
+        for field in ["v_inf", "seed"].into_iter().chain(knob.map(|k| k.field())) {
+            map.remove(field);
+        }
+    }
+    value.to_string()
+}
+
+/// The record of one finished test of `scene`, for a study of `knob` (None: a realisations
+/// study, no knob value).
+pub fn record(knob: Option<Knob>, scene: &Scene, result: &UpliftResult) -> RunRecord {
+    RunRecord {
+        knob_value: knob.and_then(|k| k.value_of(scene)),
+        group: group_of(scene, knob),
+        v_inf: scene.v_inf,
+        seed: scene.seed,
+        f0: result.f0,
+        f_post: result.f_post,
+        f_s: result.f_s,
+        steps: result.steps,
+        grains: result.grains,
+        wall_s: result.wall_s,
+    }
+}
+
+/// The realisation counts a service studies for `n` realisations: 1, 3, 5, ... below `n`,
+/// and `n` itself.
+pub fn realisation_counts(n: usize) -> Vec<usize> {
+    let mut counts: Vec<usize> = (1..n).step_by(2).collect();
+    if n > 0 {
+        counts.push(n);
+    }
+    counts
+}
+
+/// A float ordered by `total_cmp`, for map keys.
+#[derive(Clone, Copy, Debug)]
+struct Key(f64);
+
+impl PartialEq for Key {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other) == Ordering::Equal
+    }
+}
+impl Eq for Key {}
+impl PartialOrd for Key {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Key {
+    fn cmp(&self, other: &Self) -> Ordering {
+        self.0.total_cmp(&other.0)
+    }
+}
+
+/// A point: (group, v_inf).
+type Point<'a> = (&'a str, Key);
+
+/// Mean, sample standard deviation and count.
+#[derive(Clone, Copy, Debug)]
+struct Stats {
+    mean: f64,
+    sd: f64,
+    n: usize,
+}
+
+impl Stats {
+    fn of(xs: &[f64]) -> Option<Stats> {
+        if xs.is_empty() {
+            return None;
+        }
+        let n = xs.len();
+        let mean = xs.iter().sum::<f64>() / n as f64;
+        let sd = if n > 1 {
+            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
+        } else {
+            0.0
+        };
+        Some(Stats { mean, sd, n })
+    }
+
+    /// Standard error of the mean, s / sqrt(n).
+    fn se(&self) -> f64 {
+        self.sd / (self.n as f64).sqrt()
+    }
+}
+
+/// alpha = sum v (F0 - F_s) / sum v^2 over the runs with v_inf > 0 [m sqrt(g/d)]; None
+/// when there is none.
+fn alpha_of<'a>(runs: impl IntoIterator<Item = &'a RunRecord>) -> Option<f64> {
+    let (mut num, mut den) = (0.0, 0.0);
+    for r in runs {
+        if r.v_inf > 0.0 {
+            num += r.v_inf * (r.f0 - r.f_s);
+            den += r.v_inf * r.v_inf;
+        }
+    }
+    (den > 0.0).then(|| num / den)
+}
+
+/// alpha over `runs` and its standard error: the sample standard deviation of the per-seed
+/// alphas over sqrt(n_seeds) (0 for one seed).
+fn alpha_estimate(runs: &[&RunRecord]) -> Option<(f64, f64)> {
+    let alpha = alpha_of(runs.iter().copied())?;
+    let mut by_seed: BTreeMap<u64, Vec<&RunRecord>> = BTreeMap::new();
+    for r in runs {
+        by_seed.entry(r.seed).or_default().push(r);
+    }
+    let per_seed: Vec<f64> = by_seed
+        .values()
+        .filter_map(|rs| alpha_of(rs.iter().copied()))
+        .collect();
+    let se = Stats::of(&per_seed).map_or(0.0, |s| s.se());
+    Some((alpha, se))
+}
+
+/// Collects dev_c and noise_c over the points of one comparison.
+#[derive(Default)]
+struct Comparison {
+    devs: Vec<f64>,
+    noises: Vec<f64>,
+}
+
+impl Comparison {
+    /// Adds a point where the value is `value` ± `value_se` and the reference `reference` ±
+    /// `reference_se`. A reference of 0 (or not finite) has no relative deviation: skipped.
+    fn add(&mut self, value: f64, value_se: f64, reference: f64, reference_se: f64) {
+        if reference == 0.0 || !reference.is_finite() || !value.is_finite() {
+            return;
+        }
+        self.devs.push(value / reference - 1.0);
+        self.noises
+            .push((value_se * value_se + reference_se * reference_se).sqrt() / reference.abs());
+    }
+
+    fn metric(&self) -> Option<Metric> {
+        if self.devs.is_empty() {
+            return None;
+        }
+        let n = self.devs.len() as f64;
+        let rms = |xs: &[f64]| (xs.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
+        let deviation = rms(&self.devs);
+        let noise = rms(&self.noises);
+        Some(Metric {
+            deviation,
+            bias: self.devs.iter().sum::<f64>() / n,
+            noise,
+            within_noise: deviation <= 2.0 * noise,
+            points: self.devs.len(),
+        })
+    }
+}
+
+/// The runs of a set grouped by point.
+fn by_point<'a>(runs: &[&'a RunRecord]) -> BTreeMap<Point<'a>, Vec<&'a RunRecord>> {
+    let mut m: BTreeMap<Point<'a>, Vec<&'a RunRecord>> = BTreeMap::new();
+    for r in runs {
+        m.entry((r.group.as_str(), Key(r.v_inf)))
+            .or_default()
+            .push(r);
+    }
+    m
+}
+
+/// The runs of a set grouped by group.
+fn by_group<'a>(runs: &[&'a RunRecord]) -> BTreeMap<&'a str, Vec<&'a RunRecord>> {
+    let mut m: BTreeMap<&'a str, Vec<&'a RunRecord>> = BTreeMap::new();
+    for r in runs {
+        m.entry(r.group.as_str()).or_default().push(r);
+    }
+    m
+}
+
+fn f0s(runs: &[&RunRecord]) -> Vec<f64> {
+    runs.iter().map(|r| r.f0).collect()
+}
+
+fn f_posts(runs: &[&RunRecord]) -> Vec<f64> {
+    runs.iter().filter_map(|r| r.f_post).collect()
+}
+
+/// Mean steps, grain-steps and wall time per run.
+fn mean_cost(runs: &[&RunRecord]) -> (f64, f64, f64) {
+    if runs.is_empty() {
+        return (0.0, 0.0, 0.0);
+    }
+    let n = runs.len() as f64;
+    let sum = |f: &dyn Fn(&RunRecord) -> f64| runs.iter().map(|r| f(r)).sum::<f64>() / n;
+    (
+        sum(&|r| r.steps as f64),
+        sum(&|r| r.steps as f64 * r.grains as f64),
+        sum(&|r| r.wall_s),
+    )
+}
+
+fn relative(x: f64, reference: f64) -> f64 {
+    if reference > 0.0 {
+        x / reference
+    } else {
+        1.0
+    }
+}
+
+fn cmp_value(a: &Option<f64>, b: &Option<f64>) -> Ordering {
+    match (a, b) {
+        (None, None) => Ordering::Equal,
+        (None, Some(_)) => Ordering::Less,
+        (Some(_), None) => Ordering::Greater,
+        (Some(x), Some(y)) => x.total_cmp(y),
+    }
+}
+
+fn same_value(a: Option<f64>, b: Option<f64>) -> bool {
+    cmp_value(&a, &b) == Ordering::Equal
+}
+
+/// The convergence study of `knob` over `runs`: one [`KnobPoint`] per distinct knob value,
+/// each compared with the finest value point by point (F0, F_post) and group by group
+/// (alpha), with its cost relative to the finest. See the module doc for the formulas.
+pub fn study(knob: Knob, runs: &[RunRecord]) -> KnobStudy {
+    let mut values: Vec<Option<f64>> = runs.iter().map(|r| r.knob_value).collect();
+    values.sort_by(cmp_value);
+    values.dedup_by(|a, b| same_value(*a, *b));
+    let finest = knob.finest(&values);
+    let at = |v: Option<f64>| -> Vec<&RunRecord> {
+        runs.iter()
+            .filter(|r| same_value(r.knob_value, v))
+            .collect()
+    };
+    let reference = at(finest);
+    let ref_points = by_point(&reference);
+    let ref_groups = by_group(&reference);
+    let ref_cost = mean_cost(&reference).1;
+    let points = values
+        .iter()
+        .map(|&value| {
+            let here = at(value);
+            let is_finest = same_value(value, finest) && !reference.is_empty();
+            let (mut f0, mut f_post, mut alpha) = <(Comparison, Comparison, Comparison)>::default();
+            for (point, rs) in by_point(&here) {
+                let Some(ref_rs) = ref_points.get(&point) else {
+                    continue;
+                };
+                compare_stats(&mut f0, &f0s(&rs), &f0s(ref_rs), is_finest);
+                compare_stats(&mut f_post, &f_posts(&rs), &f_posts(ref_rs), is_finest);
+            }
+            for (group, rs) in by_group(&here) {
+                let Some(ref_rs) = ref_groups.get(group) else {
+                    continue;
+                };
+                if let (Some((a, a_se)), Some((a_f, a_f_se))) =
+                    (alpha_estimate(&rs), alpha_estimate(ref_rs))
+                {
+                    let a_se = if is_finest { 0.0 } else { a_se };
+                    alpha.add(a, a_se, a_f, a_f_se);
+                }
+            }
+            let (steps, grain_steps, wall_s) = mean_cost(&here);
+            KnobPoint {
+                value,
+                is_finest,
+                runs: here.len(),
+                f0: f0.metric(),
+                f_post: f_post.metric(),
+                alpha: alpha.metric(),
+                cost: Cost {
+                    steps,
+                    grain_steps,
+                    wall_s,
+                    relative: relative(grain_steps, ref_cost),
+                },
+            }
+        })
+        .collect();
+    KnobStudy {
+        knob: knob.field().to_string(),
+        finest,
+        points,
+    }
+}
+
+/// Adds one point's comparison of the means of `values` and `reference` (each with its
+/// standard error; the finest compared with itself counts its standard error once).
+fn compare_stats(c: &mut Comparison, values: &[f64], reference: &[f64], is_finest: bool) {
+    if let (Some(v), Some(f)) = (Stats::of(values), Stats::of(reference)) {
+        let v_se = if is_finest { 0.0 } else { v.se() };
+        c.add(v.mean, v_se, f.mean, f.se());
+    }
+}
+
+/// The distinct seeds of `runs`, ascending.
+fn seeds_of(runs: &[&RunRecord]) -> Vec<u64> {
+    let mut s: Vec<u64> = runs.iter().map(|r| r.seed).collect();
+    s.sort_unstable();
+    s.dedup();
+    s
+}
+
+/// The runs of the first `k` seeds (ascending) of `runs`.
+fn first_seeds<'a>(runs: &[&'a RunRecord], k: usize) -> Vec<&'a RunRecord> {
+    let seeds = seeds_of(runs);
+    let keep = &seeds[..k.min(seeds.len())];
+    runs.iter()
+        .copied()
+        .filter(|r| keep.binary_search(&r.seed).is_ok())
+        .collect()
+}
+
+/// The study of the number of realisations: for each count k of `counts` (capped at the
+/// largest number of seeds a point has; zero and repeats dropped), the mean over the first k
+/// seeds (in ascending order) of each point against the mean over all its seeds, and alpha
+/// over the first k seeds of each group against alpha over all. The noise of a point is the
+/// all-seed standard error s / sqrt(n) / |m| (the same for every k); cost relative = k / n,
+/// and the cost figures are per point (sums over the first k seeds' runs / points). The knob
+/// is `realizations`, the finest the largest count. `knob_value` is not used.
+pub fn realisations_study(runs: &[RunRecord], counts: &[usize]) -> KnobStudy {
+    let all: Vec<&RunRecord> = runs.iter().collect();
+    let points = by_point(&all);
+    let groups = by_group(&all);
+    let n_all = points
+        .values()
+        .map(|rs| seeds_of(rs).len())
+        .max()
+        .unwrap_or(0);
+    let mut ks: Vec<usize> = counts
+        .iter()
+        .map(|&k| k.min(n_all))
+        .filter(|&k| k > 0)
+        .collect();
+    ks.sort_unstable();
+    ks.dedup();
+    let study_points = ks
+        .iter()
+        .map(|&k| {
+            let is_finest = k == n_all;
+            let (mut f0, mut f_post, mut alpha) = <(Comparison, Comparison, Comparison)>::default();
+            let mut used = 0usize;
+            let (mut steps, mut grain_steps, mut wall_s) = (0.0, 0.0, 0.0);
+            for rs in points.values() {
+                let sub = first_seeds(rs, k);
+                used += sub.len();
+                for r in &sub {
+                    steps += r.steps as f64;
+                    grain_steps += r.steps as f64 * r.grains as f64;
+                    wall_s += r.wall_s;
+                }
+                for (c, values, reference) in [
+                    (&mut f0, f0s(&sub), f0s(rs)),
+                    (&mut f_post, f_posts(&sub), f_posts(rs)),
+                ] {
+                    if let (Some(v), Some(f)) = (Stats::of(&values), Stats::of(&reference)) {
+                        c.add(v.mean, 0.0, f.mean, f.se());
+                    }
+                }
+            }
+            for rs in groups.values() {
+                let sub = first_seeds(rs, k);
+                if let (Some(a), Some((a_all, se_all))) =
+                    (alpha_of(sub.iter().copied()), alpha_estimate(rs))
+                {
+                    alpha.add(a, 0.0, a_all, se_all);
+                }
+            }
+            let n_points = points.len().max(1) as f64;
+            KnobPoint {
+                value: Some(k as f64),
+                is_finest,
+                runs: used,
+                f0: f0.metric(),
+                f_post: f_post.metric(),
+                alpha: alpha.metric(),
+                cost: Cost {
+                    steps: steps / n_points,
+                    grain_steps: grain_steps / n_points,
+                    wall_s: wall_s / n_points,
+                    relative: relative(k as f64, n_all as f64),
+                },
+            }
+        })
+        .collect();
+    KnobStudy {
+        knob: "realizations".to_string(),
+        finest: (n_all > 0).then_some(n_all as f64),
+        points: study_points,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(knob: Option<f64>, v: f64, seed: u64, f0: f64) -> RunRecord {
+        RunRecord {
+            knob_value: knob,
+            group: "g".into(),
+            v_inf: v,
+            seed,
+            f0,
+            f_post: None,
+            f_s: 100.0,
+            steps: 1000,
+            grains: 100,
+            wall_s: 0.5,
+        }
+    }
+
+    fn close(a: f64, b: f64, what: &str) {
+        assert!(
+            (a - b).abs() <= 1e-9 * b.abs().max(1.0),
+            "{what}: {a} != {b}"
+        );
+    }
+
+    #[test]
+    fn knobs_name_their_fields_and_pick_the_finest_value() {
+        for k in Knob::ALL {
+            assert_eq!(Knob::from_field(k.field()), Some(k));
+            let json = serde_json::to_string(&k).unwrap();
+            assert_eq!(json, format!("\"{}\"", k.field()));
+        }
+        assert_eq!(Knob::from_field("v_inf"), None);
+        assert_eq!(Knob::from_field("plate_width"), None);
+        let vs = [Some(0.1), Some(0.05), Some(0.2)];
+        assert_eq!(Knob::DtFraction.finest(&vs), Some(0.05));
+        assert_eq!(Knob::YoungsModulus.finest(&vs), Some(0.2));
+        assert_eq!(Knob::WidthRatio.finest(&vs), Some(0.2));
+        assert_eq!(Knob::ClearanceRatio.finest(&vs), Some(0.2));
+        assert_eq!(Knob::StopDisplacement.finest(&vs), Some(0.2));
+        assert_eq!(Knob::StopAfterPeak.finest(&vs), Some(0.2));
+        assert_eq!(
+            Knob::StopAfterPeak.finest(&[Some(1.0), None, Some(0.5)]),
+            None
+        );
+        assert_eq!(Knob::DtFraction.finest(&[]), None);
+        let scene = Scene {
+            stop_after_peak: Some(1.5),
+            ..Scene::default()
+        };
+        assert_eq!(Knob::StopAfterPeak.value_of(&scene), Some(1.5));
+        assert_eq!(Knob::DtFraction.value_of(&scene), Some(0.05));
+    }
+
+    #[test]
+    fn groups_leave_out_the_knob_v_inf_and_seed() {
+        let a = Scene::default();
+        let b = Scene {
+            dt_fraction: 0.1,
+            v_inf: 2.0,
+            seed: 7,
+            ..Scene::default()
+        };
+        let c = Scene {
+            tau: 0.5,
+            ..b.clone()
+        };
+        let knob = Some(Knob::DtFraction);
+        assert_eq!(group_of(&a, knob), group_of(&b, knob));
+        assert_ne!(
+            group_of(&a, knob),
+            group_of(&c, knob),
+            "tau separates groups"
+        );
+        assert_ne!(
+            group_of(&a, None),
+            group_of(&b, None),
+            "dt_fraction is kept"
+        );
+        assert!(!group_of(&a, knob).contains("dt_fraction"));
+        assert!(!group_of(&a, knob).contains("v_inf"));
+    }
+
+    #[test]
+    fn realisation_counts_are_odd_and_end_at_n() {
+        assert_eq!(realisation_counts(1), vec![1]);
+        assert_eq!(realisation_counts(2), vec![1, 2]);
+        assert_eq!(realisation_counts(5), vec![1, 3, 5]);
+        assert_eq!(realisation_counts(6), vec![1, 3, 5, 6]);
+        assert!(realisation_counts(0).is_empty());
+    }
+
+    /// Finest dt 0.05: F0 at v = 1 over seeds 1, 2 is 200, 210 (mean 205, s = 7.0711);
+    /// dt 0.1: 220, 230 (mean 225, s = 7.0711), and half the steps.
+    fn two_values() -> Vec<RunRecord> {
+        let mut runs = vec![
+            run(Some(0.05), 1.0, 1, 200.0),
+            run(Some(0.05), 1.0, 2, 210.0),
+            run(Some(0.1), 1.0, 1, 220.0),
+            run(Some(0.1), 1.0, 2, 230.0),
+        ];
+        for r in &mut runs[2..] {
+            r.steps = 500;
+            r.wall_s = 0.25;
+        }
+        runs
+    }
+
+    #[test]
+    fn deviation_noise_and_cost_of_one_point_by_hand() {
+        let s = study(Knob::DtFraction, &two_values());
+        assert_eq!(s.knob, "dt_fraction");
+        assert_eq!(s.finest, Some(0.05));
+        assert_eq!(s.points.len(), 2);
+        let (fine, coarse) = (&s.points[0], &s.points[1]);
+        assert!(fine.is_finest && !coarse.is_finest);
+        assert_eq!((fine.runs, coarse.runs), (2, 2));
+
+        // Finest: deviation 0, noise its own standard error 7.0711 / sqrt(2) / 205.
+        let m = fine.f0.as_ref().unwrap();
+        close(m.deviation, 0.0, "finest deviation");
+        close(m.noise, 5.0 / 205.0, "finest noise");
+        assert!(m.within_noise);
+        close(fine.cost.relative, 1.0, "finest relative cost");
+        close(fine.cost.grain_steps, 1000.0 * 100.0, "grain-steps");
+
+        // dt 0.1: dev = 225/205 - 1; noise = sqrt(50/2 + 50/2) / 205 = 5 sqrt(2) / 205.
+        let m = coarse.f0.as_ref().unwrap();
+        let dev = 225.0 / 205.0 - 1.0;
+        close(m.deviation, dev, "deviation");
+        close(m.bias, dev, "bias");
+        close(m.noise, 50f64.sqrt() / 205.0, "noise");
+        assert_eq!(m.points, 1);
+        // 0.0976 > 2 x 0.0345: outside the noise.
+        assert!(!m.within_noise);
+        close(coarse.cost.relative, 0.5, "relative cost");
+        close(coarse.cost.steps, 500.0, "steps");
+        close(coarse.cost.wall_s, 0.25, "wall");
+        // No run reached 8 d.
+        assert!(coarse.f_post.is_none());
+    }
+
+    #[test]
+    fn a_small_deviation_is_within_the_noise_and_zero_noise_is_strict() {
+        // Means 205 and 207 with s = 7.07 each: dev 0.0098 < 2 x 0.0345.
+        let mut runs = two_values();
+        runs[2].f0 = 202.0;
+        runs[3].f0 = 212.0;
+        let s = study(Knob::DtFraction, &runs);
+        let m = s.points[1].f0.as_ref().unwrap();
+        close(m.deviation, 207.0 / 205.0 - 1.0, "deviation");
+        assert!(m.within_noise, "{m:?}");
+
+        // One seed each: no scatter, noise 0, so any deviation is outside it.
+        let runs = vec![
+            run(Some(0.05), 1.0, 1, 200.0),
+            run(Some(0.1), 1.0, 1, 201.0),
+        ];
+        let s = study(Knob::DtFraction, &runs);
+        let m = s.points[1].f0.as_ref().unwrap();
+        close(m.noise, 0.0, "noise");
+        close(m.deviation, 0.005, "deviation");
+        assert!(!m.within_noise);
+        let m = s.points[0].f0.as_ref().unwrap();
+        assert!(m.within_noise, "the finest, deviation 0 and noise 0");
+    }
+
+    #[test]
+    fn deviation_is_rms_and_bias_the_mean_over_points() {
+        // Two velocities, one seed: devs +0.1 at v = 1 and -0.2 at v = 2.
+        let runs = vec![
+            run(Some(0.05), 1.0, 1, 200.0),
+            run(Some(0.05), 2.0, 1, 300.0),
+            run(Some(0.1), 1.0, 1, 220.0),
+            run(Some(0.1), 2.0, 1, 240.0),
+            // A point only the coarse value has is not compared.
+            run(Some(0.1), 3.0, 1, 999.0),
+        ];
+        let s = study(Knob::DtFraction, &runs);
+        let m = s.points[1].f0.as_ref().unwrap();
+        assert_eq!(m.points, 2);
+        close(m.deviation, ((0.01 + 0.04) / 2.0f64).sqrt(), "rms");
+        close(m.bias, -0.05, "bias");
+        assert_eq!(s.points[1].runs, 3);
+    }
+
+    #[test]
+    fn f_post_compares_only_runs_that_have_it() {
+        let mut runs = two_values();
+        runs[0].f_post = Some(50.0);
+        runs[1].f_post = Some(70.0); // finest mean 60, s = 14.142
+        runs[2].f_post = Some(66.0); // coarse: one run with F_post
+        let s = study(Knob::DtFraction, &runs);
+        let m = s.points[1].f_post.as_ref().unwrap();
+        close(m.deviation, 0.1, "deviation");
+        // sqrt(0 / 1 + 200 / 2) / 60.
+        close(m.noise, 10.0 / 60.0, "noise");
+        assert!(m.within_noise);
+    }
+
+    #[test]
+    fn alpha_is_the_fixed_intercept_slope_with_per_seed_noise() {
+        // F_s = 100. Finest, seed 1: v = 1 -> 400, v = 2 -> 700 (alpha 300 exactly);
+        // seed 2: 420, 740: alpha = (1*320 + 2*640) / 5 = 320. Pooled: (300*5 + 320*5)/10 = 310.
+        // v = 0 runs do not enter the fit.
+        let mut runs = vec![
+            run(Some(0.05), 1.0, 1, 400.0),
+            run(Some(0.05), 2.0, 1, 700.0),
+            run(Some(0.05), 1.0, 2, 420.0),
+            run(Some(0.05), 2.0, 2, 740.0),
+            run(Some(0.05), 0.0, 1, 5000.0),
+            // Coarse: alpha 350 for both seeds.
+            run(Some(0.1), 1.0, 1, 450.0),
+            run(Some(0.1), 2.0, 1, 800.0),
+            run(Some(0.1), 1.0, 2, 450.0),
+            run(Some(0.1), 2.0, 2, 800.0),
+        ];
+        // The fit uses each run's own F_s: F0 - F_s is still 350 x v.
+        runs[5].f0 = 500.0;
+        runs[5].f_s = 150.0;
+        let s = study(Knob::DtFraction, &runs);
+        let fine = s.points[0].alpha.as_ref().unwrap();
+        // Per-seed alphas 300, 320: s = 14.142, se = 10, relative to 310.
+        close(fine.deviation, 0.0, "finest");
+        close(fine.noise, 10.0 / 310.0, "finest noise");
+        let m = s.points[1].alpha.as_ref().unwrap();
+        close(m.deviation, 350.0 / 310.0 - 1.0, "alpha deviation");
+        // Coarse per-seed alphas agree: se 0; noise = 10 / 310.
+        close(m.noise, 10.0 / 310.0, "alpha noise");
+        assert_eq!(m.points, 1);
+        assert!(!m.within_noise, "0.129 > 2 x 0.032");
+    }
+
+    #[test]
+    fn groups_are_compared_apart() {
+        let mut runs = two_values();
+        let mut other = two_values();
+        for r in &mut other {
+            r.group = "h".into();
+            r.f0 *= 2.0;
+        }
+        runs.extend(other);
+        let s = study(Knob::DtFraction, &runs);
+        let m = s.points[1].f0.as_ref().unwrap();
+        assert_eq!(m.points, 2);
+        // The same relative deviation in both groups.
+        close(m.deviation, 225.0 / 205.0 - 1.0, "deviation");
+        assert_eq!(s.points[1].alpha.as_ref().unwrap().points, 2);
+    }
+
+    #[test]
+    fn stop_after_peak_off_is_the_finest_and_listed_first() {
+        let runs = vec![
+            run(Some(1.0), 1.0, 1, 190.0),
+            run(None, 1.0, 1, 200.0),
+            run(Some(0.5), 1.0, 1, 180.0),
+        ];
+        let s = study(Knob::StopAfterPeak, &runs);
+        assert_eq!(s.finest, None);
+        let values: Vec<Option<f64>> = s.points.iter().map(|p| p.value).collect();
+        assert_eq!(values, vec![None, Some(0.5), Some(1.0)]);
+        assert!(s.points[0].is_finest);
+        close(
+            s.points[1].f0.as_ref().unwrap().bias,
+            -0.1,
+            "0.5 d after the peak",
+        );
+        // The study reads back from its JSON (None as null).
+        let json = serde_json::to_string(&s).unwrap();
+        assert!(json.contains(r#""value":null"#), "{json}");
+        let back: KnobStudy = serde_json::from_str(&json).unwrap();
+        assert_eq!(back.finest, None);
+        let values: Vec<Option<f64>> = back.points.iter().map(|p| p.value).collect();
+        assert_eq!(values, vec![None, Some(0.5), Some(1.0)]);
+        assert!(back.points[0].is_finest);
+    }
+
+    #[test]
+    fn realisations_compare_the_first_seeds_with_all() {
+        // One point, seeds 1..=4: F0 = 200, 210, 230, 240 (mean 220, s = 18.257).
+        let runs: Vec<RunRecord> = [200.0, 210.0, 230.0, 240.0]
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| run(None, 1.0, 4 - i as u64, f))
+            .collect();
+        // Seeds sorted ascending: seed 1 has F0 240, seed 2 230, seed 3 210, seed 4 200.
+        let s = realisations_study(&runs, &[1, 3, 5]);
+        assert_eq!(s.knob, "realizations");
+        assert_eq!(s.finest, Some(4.0));
+        let ks: Vec<Option<f64>> = s.points.iter().map(|p| p.value).collect();
+        assert_eq!(ks, vec![Some(1.0), Some(3.0), Some(4.0)], "5 capped at 4");
+        let sd = (((20.0f64).powi(2) * 2.0 + 10.0f64.powi(2) * 2.0) / 3.0).sqrt();
+        let noise = sd / 2.0 / 220.0;
+        let one = s.points[0].f0.as_ref().unwrap();
+        close(one.deviation, 240.0 / 220.0 - 1.0, "k = 1");
+        close(one.noise, noise, "all-seed standard error");
+        assert!(!one.within_noise);
+        let three = s.points[1].f0.as_ref().unwrap();
+        close(
+            three.bias,
+            (240.0 + 230.0 + 210.0) / 3.0 / 220.0 - 1.0,
+            "k = 3",
+        );
+        assert!(three.within_noise);
+        let all = &s.points[2];
+        assert!(all.is_finest);
+        close(all.f0.as_ref().unwrap().deviation, 0.0, "k = n");
+        close(s.points[0].cost.relative, 0.25, "1 of 4");
+        close(s.points[1].cost.relative, 0.75, "3 of 4");
+        close(s.points[1].cost.steps, 3000.0, "steps per point");
+        assert_eq!(s.points[1].runs, 3);
+        // alpha: v = 1 only, alpha = F0 - 100 per seed.
+        let a = s.points[0].alpha.as_ref().unwrap();
+        close(a.deviation, 140.0 / 120.0 - 1.0, "alpha k = 1");
+        close(a.noise, sd / 2.0 / 120.0, "alpha noise");
+    }
+
+    #[test]
+    fn empty_runs_give_empty_studies() {
+        let s = study(Knob::DtFraction, &[]);
+        assert!(s.points.is_empty() && s.finest.is_none());
+        let s = realisations_study(&[], &[1, 3]);
+        assert!(s.points.is_empty() && s.finest.is_none());
+    }
+}
