@@ -490,21 +490,41 @@ pub fn decode_series(bytes: &[u8]) -> dem::uplift::Series {
 /// An uplift result ready to store: what can be computed off the writer thread is.
 struct PreparedResult {
     result: UpliftResult,
-    /// The result as JSON, series left out.
+    /// The result as JSON, series and snapshot left out.
     summary: String,
     series: Vec<u8>,
+    /// `stop_reason` as its JSON name (displacement, time, after_peak).
+    stop_reason: String,
+    /// The warnings as a JSON array, None when there is none.
+    warnings: Option<String>,
+    /// The snapshot at t_peak as JSON, when the scene asked for one.
+    snapshot: Option<String>,
 }
 
 impl PreparedResult {
     fn new(mut result: UpliftResult) -> Self {
         let series = encode_series(&result.series);
         let samples = std::mem::take(&mut result.series);
+        // The snapshot (hundreds of KB) has a column of its own, like the series.
+        let snapshot = result
+            .snapshot
+            .take()
+            .map(|s| serde_json::to_string(&s).unwrap_or_default());
         let summary = serde_json::to_string(&result).unwrap_or_default();
         result.series = samples;
+        let stop_reason = serde_json::to_value(result.stop_reason)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default();
+        let warnings = (!result.warnings.is_empty())
+            .then(|| serde_json::to_string(&result.warnings).unwrap_or_default());
         PreparedResult {
             result,
             summary,
             series,
+            stop_reason,
+            warnings,
+            snapshot,
         }
     }
 }
@@ -680,9 +700,9 @@ fn insert_result(
             friction, polydispersity, v_inf, tau, dt_fraction, seed, stop_displacement,
             f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma, t_w, rho, plate_grains,
             plate_mass, f_initial, steps, dt, grains, max_overlap, wall_s, result, series_len,
-            series, finished_ms)
+            series, finished_ms, stop_after_peak, stop_reason, warnings, snapshot)
          SELECT ?, ?, ?, ?,  ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
-                ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?
+                ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,  ?, ?, ?, ?
          WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ? AND token = ? AND kind = 'uplift'
                        AND state IN ('leased', 'queued'))",
         )?
@@ -725,6 +745,10 @@ fn insert_result(
             r.series.len() as i64,
             p.series,
             now_ms(),
+            s.stop_after_peak,
+            p.stop_reason,
+            p.warnings,
+            p.snapshot,
             id,
             token,
         ])?;

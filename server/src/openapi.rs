@@ -34,6 +34,7 @@ use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
         packings::upload,
         runs::result,
         runs::series,
+        runs::snapshot,
         sql::query,
         meta::healthz,
         meta::openapi

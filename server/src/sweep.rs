@@ -30,8 +30,10 @@ pub struct SweepDefinition {
     #[schema(value_type = Object)]
     pub scene: Map<String, Value>,
     /// Scene fields to vary, each with the list of its values: `{"v_inf": [0.5, 1, 2]}`.
+    /// `null` leaves an optional field unset (`{"stop_after_peak": [null, 1, 0.5]}`: off,
+    /// then 1 d and 0.5 d after the peak); for a required field it is refused.
     #[schema(value_type = Object)]
-    pub grid: BTreeMap<String, Vec<f64>>,
+    pub grid: BTreeMap<String, Vec<Option<f64>>>,
     /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...). Default 1.
     #[serde(default = "one")]
     pub realizations: u32,
@@ -127,7 +129,7 @@ fn packing_grain_steps(scene: &Scene) -> f64 {
     scene.packing_params().estimated_grain_steps()
 }
 
-fn scene_error(e: dem::SceneError, grid: &BTreeMap<String, Vec<f64>>) -> ApiError {
+fn scene_error(e: dem::SceneError, grid: &BTreeMap<String, Vec<Option<f64>>>) -> ApiError {
     let field = e.field();
     let prefix = if grid.contains_key(field) {
         "grid"
@@ -196,9 +198,10 @@ pub fn expand(
         }
         for (i, v) in values.iter().enumerate() {
             if values[..i].contains(v) {
+                let shown = v.map_or("null".to_string(), |x| x.to_string());
                 return Err(ApiError::invalid(
                     format!("{path}[{i}]"),
-                    format!("duplicate value {v}"),
+                    format!("duplicate value {shown}"),
                 ));
             }
         }
@@ -227,7 +230,7 @@ pub fn expand(
         ));
     }
 
-    let fields: Vec<(&String, &Vec<f64>)> = def.grid.iter().collect();
+    let fields: Vec<(&String, &Vec<Option<f64>>)> = def.grid.iter().collect();
     let points: usize = fields.iter().map(|(_, v)| v.len()).product();
     let mut packings: Vec<PackingSpec> = Vec::new();
     let mut packing_index: HashMap<String, usize> = HashMap::new();
@@ -300,6 +303,53 @@ mod tests {
         assert_eq!(&seeds[..4], &[7, 8, 7, 8]);
         let distinct: std::collections::HashSet<_> = e.uplifts.iter().map(|u| &u.hash).collect();
         assert_eq!(distinct.len(), 12);
+    }
+
+    #[test]
+    fn null_grid_values_leave_optional_fields_unset() {
+        let d = def(r#"{"scene": {"plate_width": 4, "width_ratio": 3},
+                       "grid": {"stop_after_peak": [null, 1.0, 0.5]}}"#);
+        let e = expand(&d, &Limits::default(), 1000).expect("valid sweep");
+        let stops: Vec<Option<f64>> = e
+            .uplifts
+            .iter()
+            .map(|u| {
+                serde_json::from_str::<Scene>(&u.scene_json)
+                    .unwrap()
+                    .stop_after_peak
+            })
+            .collect();
+        assert_eq!(stops, vec![None, Some(1.0), Some(0.5)]);
+        assert_eq!(
+            e.packings.len(),
+            1,
+            "the stop rule does not change the packing"
+        );
+        let field = |json: &str| match expand(&def(json), &Limits::default(), 100) {
+            Err(ApiError::Invalid { field, .. }) | Err(ApiError::BadRequest { field, .. }) => field,
+            other => panic!("expected an error for {json}, got {other:?}"),
+        };
+        assert_eq!(field(r#"{"grid": {"v_inf": [1, null]}}"#), "grid.v_inf[1]");
+        assert_eq!(
+            field(r#"{"grid": {"stop_after_peak": [null, null]}}"#),
+            "grid.stop_after_peak[1]"
+        );
+    }
+
+    #[test]
+    fn an_unsafe_dt_fraction_needs_allow_unsafe() {
+        let refused = |json: &str| match expand(&def(json), &Limits::default(), 100) {
+            Err(ApiError::Invalid { field, message }) => (field, message),
+            other => panic!("expected a 422 for {json}, got {other:?}"),
+        };
+        let (field, message) = refused(r#"{"grid": {"dt_fraction": [0.05, 0.5]}}"#);
+        assert_eq!(field, "grid.dt_fraction[1]");
+        assert!(message.contains("stability limit"), "{message}");
+        let (field, _) = refused(r#"{"scene": {"dt_fraction": 0.3}, "grid": {"v_inf": [1]}}"#);
+        assert_eq!(field, "scene.dt_fraction");
+        let ok = def(r#"{"scene": {"dt_fraction": 0.3, "allow_unsafe": true},
+                        "grid": {"v_inf": [1]}}"#);
+        assert!(expand(&ok, &Limits::default(), 100).is_ok());
     }
 
     #[test]

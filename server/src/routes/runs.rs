@@ -1,6 +1,9 @@
-//! `/api/runs/{id}`: one finished uplift test in full, and its F(delta_y) series.
+//! `/api/runs/{id}`: one finished uplift test in full, its F(delta_y) series and, when its
+//! scene asked for one, its snapshot at t_peak.
 
 use axum::extract::{Path, State};
+use axum::http::header;
+use axum::response::IntoResponse;
 use axum::routing::get;
 use axum::{Json, Router};
 use serde::Serialize;
@@ -15,6 +18,7 @@ pub fn router() -> Router<AppState> {
     Router::new()
         .route("/api/runs/{id}", get(result))
         .route("/api/runs/{id}/series", get(series))
+        .route("/api/runs/{id}/snapshot", get(snapshot))
 }
 
 #[utoipa::path(get, path = "/api/runs/{id}", params(("id" = i64, Path, description = "run id (= job id)")),
@@ -67,4 +71,30 @@ pub async fn series(
         delta_y: s.delta_y,
         f: s.f,
     }))
+}
+
+#[utoipa::path(get, path = "/api/runs/{id}/snapshot", params(("id" = i64, Path, description = "run id (= job id)")),
+    responses((status = 200, description = "the dem::snapshot::Snapshot at t_peak: {t, delta_y, f, width, grains: {x, y, radius, vx, vy, spin, kind}, contacts: {i, j, f_n, f_t}}, one entry per grain (contact) in each column", body = Object),
+              (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// The grains and the contact force network of a run at t_peak, recorded when its scene set
+/// `snapshot_at_peak` (404 naming `id` for a run without one, or no such run).
+pub async fn snapshot(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    let id = super::job_id(&raw)?;
+    let (text,): (Option<String>,) =
+        sqlx::query_as("SELECT snapshot FROM results WHERE job_id = ?")
+            .bind(id)
+            .fetch_optional(&state.db.reader)
+            .await?
+            .ok_or_else(|| ApiError::not_found("id", format!("no finished run {id}")))?;
+    let text = text.ok_or_else(|| {
+        ApiError::not_found(
+            "id",
+            format!("run {id} has no snapshot (its scene did not set snapshot_at_peak)"),
+        )
+    })?;
+    // Stored as the JSON the worker computed: served as it is, without a parse.
+    Ok(([(header::CONTENT_TYPE, "application/json")], text))
 }

@@ -495,6 +495,29 @@ pub struct Run {
     pub series_len: i64,
     pub worker: Option<String>,
     pub finished_ms: i64,
+    /// Early stop after the peak [d]; null: off.
+    pub stop_after_peak: Option<f64>,
+    /// Why the test ended: displacement, time or after_peak (null for results stored
+    /// before it was recorded).
+    pub stop_reason: Option<String>,
+    /// The result's warnings (a dt_fraction beyond the safe limit run with allow_unsafe, a
+    /// poor energy ledger closure); empty when none. In SQL: a JSON array, NULL when none.
+    #[serde(serialize_with = "warnings_list")]
+    #[schema(value_type = Vec<String>)]
+    pub warnings: Option<String>,
+    /// steps x grains [grain-steps].
+    pub grain_steps: i64,
+    /// Whether `GET /api/runs/{run_id}/snapshot` has the run's snapshot at t_peak.
+    pub has_snapshot: bool,
+}
+
+/// The `warnings` column (a JSON array or NULL) as a list.
+fn warnings_list<S: serde::Serializer>(text: &Option<String>, s: S) -> Result<S::Ok, S::Error> {
+    let list: Vec<String> = text
+        .as_deref()
+        .and_then(|t| serde_json::from_str(t).ok())
+        .unwrap_or_default();
+    serde::Serialize::serialize(&list, s)
 }
 
 #[utoipa::path(get, path = "/api/sweeps/{id}/runs", params(("id" = String, Path, description = "sweep id (UUID)")),
@@ -515,7 +538,7 @@ async fn run_rows(state: &AppState, id: &str) -> ApiResult<Vec<Run>> {
                 youngs_modulus, restitution, friction, polydispersity, v_inf, tau, dt_fraction,
                 seed, stop_displacement, f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma,
                 t_w, rho, steps, dt, grains, max_overlap, wall_s, series_len, worker,
-                finished_ms
+                finished_ms, stop_after_peak, stop_reason, warnings, grain_steps, has_snapshot
          FROM runs WHERE sweep_id = ? ORDER BY point, realization",
     )
     .bind(id)
@@ -558,6 +581,11 @@ pub const CSV_COLUMNS: &[&str] = &[
     "series_len",
     "worker",
     "finished_ms",
+    "stop_after_peak",
+    "stop_reason",
+    "warnings",
+    "grain_steps",
+    "has_snapshot",
 ];
 
 /// One CSV field: numbers as JSON writes them (shortest round trip), null as empty, text
@@ -569,6 +597,9 @@ fn csv_field(v: &serde_json::Value) -> String {
             format!("\"{}\"", t.replace('"', "\"\""))
         }
         serde_json::Value::String(t) => t.clone(),
+        // The warnings: empty when none, else the JSON array (quoted: it holds quotes).
+        serde_json::Value::Array(items) if items.is_empty() => String::new(),
+        serde_json::Value::Array(_) => csv_field(&serde_json::Value::String(v.to_string())),
         other => other.to_string(),
     }
 }
