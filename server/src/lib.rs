@@ -4,7 +4,8 @@
 //! uplift jobs (see [`sweep`]), stores everything in SQLite ([`db`], migrations in
 //! `migrations/`), and hands jobs to pull workers under leases with fencing tokens
 //! ([`jobs`]). Results land in the `runs` view and the `fits` table ([`fits`]); the SQL
-//! console ([`sql`]) lets users query them read-only.
+//! console ([`sql`]) lets users query them read-only; [`convergence`] compares a sweep's
+//! runs across the numerical knobs it varies.
 //!
 //! Main types: [`Config`], [`AppState`], [`app`] (the router, for tests), [`start`] (bind,
 //! migrate, spawn the background tasks, serve).
@@ -24,6 +25,7 @@ use tower_http::compression::CompressionLayer;
 use tower_http::trace::TraceLayer;
 
 pub mod auth;
+pub mod convergence;
 pub mod db;
 pub mod error;
 pub mod extract;

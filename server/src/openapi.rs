@@ -24,6 +24,7 @@ use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
         sweeps::runs_csv,
         sweeps::failed,
         sweeps::fits,
+        sweeps::convergence,
         sweeps::events,
         sweeps::cancel,
         jobs::claim,

@@ -1,4 +1,5 @@
-//! `/api/sweeps`: submit, list, inspect, watch and cancel sweeps.
+//! `/api/sweeps`: submit, list, inspect, watch and cancel sweeps; their runs, fits and
+//! convergence studies.
 
 use std::convert::Infallible;
 use std::time::Duration;
@@ -35,6 +36,7 @@ pub fn router(state: &AppState) -> Router<AppState> {
         .route("/api/sweeps/{id}/runs.csv", get(runs_csv))
         .route("/api/sweeps/{id}/failed", get(failed))
         .route("/api/sweeps/{id}/fits", get(fits))
+        .route("/api/sweeps/{id}/convergence", get(convergence))
         .route("/api/sweeps/{id}/events", get(events))
         .merge(protected)
 }
@@ -693,6 +695,43 @@ pub async fn fits(
     let id = super::sweep_id(&raw)?;
     sweep_row(&state, &id).await?;
     Ok(Json(crate::fits::refresh(&state.db, &id).await?))
+}
+
+/// The convergence studies of a sweep.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Convergence {
+    pub sweep_id: String,
+    /// One `dem::convergence::KnobStudy` per grid field that is a numerical knob
+    /// (dt_fraction, youngs_modulus, width_ratio, clearance_ratio, stop_displacement,
+    /// stop_after_peak) with two values or more, in the grid's order, then one for
+    /// `realizations` when the sweep has two or more: `{knob, finest, points: [{value,
+    /// is_finest, runs, f0, f_post, alpha, cost}]}`, where f0, f_post and alpha are `{deviation,
+    /// bias, noise, within_noise, points}` (relative to the finest value; null when nothing
+    /// compares) and cost is `{steps, grain_steps, wall_s, relative}`. Empty when the sweep
+    /// varies no knob and has one realisation.
+    #[schema(value_type = Vec<Object>)]
+    pub knobs: Vec<dem::convergence::KnobStudy>,
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/convergence", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = Convergence), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// How far F0, F_post and alpha move with each numerical knob the sweep varies (and with
+/// the number of realisations), against what the coarser values save: deviation, bias and
+/// realisation noise relative to the finest value, and the cost relative to it. Computed
+/// from the finished runs (so it grows while the sweep runs).
+pub async fn convergence(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<Convergence>> {
+    let id = super::sweep_id(&raw)?;
+    let (_, definition, ..) = sweep_row(&state, &id).await?;
+    let definition: SweepDefinition =
+        serde_json::from_str(&definition).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let knobs = crate::convergence::studies(&state.db, &id, &definition).await?;
+    Ok(Json(Convergence {
+        sweep_id: id,
+        knobs,
+    }))
 }
 
 #[utoipa::path(get, path = "/api/sweeps/{id}/events", params(("id" = String, Path, description = "sweep id (UUID)")),

@@ -3,6 +3,7 @@
 
 mod auth;
 mod bad_input;
+mod convergence;
 mod crashes;
 mod leases;
 mod sql;

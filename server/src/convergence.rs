@@ -1,0 +1,182 @@
+//! Convergence studies of a sweep (`GET /api/sweeps/{id}/convergence`), computed by
+//! `dem::convergence` from the sweep's finished runs.
+//!
+//! One study per grid field that is a [`Knob`] with at least two values: each run's group is
+//! its scene less that knob, v_inf and seed (so the other grid fields separate groups), and
+//! its knob value comes from its scene. Then, when the sweep has two realisations or more, a
+//! `realizations` study over the fit groups with the counts 1, 3, 5, ... and n.
+
+use dem::convergence::{self, Knob, KnobStudy, RunRecord};
+use dem::Scene;
+
+use crate::db::Db;
+use crate::error::{ApiError, ApiResult};
+use crate::sweep::SweepDefinition;
+
+/// The knobs a sweep varies: its grid fields that are knobs with two values or more, in
+/// the grid's (sorted) order.
+pub fn knobs_of(def: &SweepDefinition) -> Vec<Knob> {
+    def.grid
+        .iter()
+        .filter(|(_, values)| values.len() >= 2)
+        .filter_map(|(field, _)| Knob::from_field(field))
+        .collect()
+}
+
+/// One finished run: its scene (the job's payload), fit group and measurements.
+type Row = (
+    String,
+    String,
+    f64,
+    i64,
+    f64,
+    Option<f64>,
+    f64,
+    i64,
+    i64,
+    f64,
+);
+
+/// The studies of a sweep over its finished runs (empty when it varies no knob and has one
+/// realisation).
+pub async fn studies(db: &Db, sweep_id: &str, def: &SweepDefinition) -> ApiResult<Vec<KnobStudy>> {
+    let knobs = knobs_of(def);
+    let realizations = def.realizations as usize;
+    if knobs.is_empty() && realizations < 2 {
+        return Ok(Vec::new());
+    }
+    let rows: Vec<Row> = sqlx::query_as(
+        "SELECT j.payload, r.group_key, r.v_inf, r.seed, r.f0, r.f_post, r.f_s, r.steps,
+                r.grains, r.wall_s
+         FROM runs r JOIN jobs j ON j.id = r.run_id
+         WHERE r.sweep_id = ? ORDER BY r.run_id",
+    )
+    .bind(sweep_id)
+    .fetch_all(&db.reader)
+    .await?;
+    tokio::task::spawn_blocking(move || compute(&knobs, realizations, &rows))
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?
+}
+
+/// The studies from the rows (the work of [`studies`], off the async threads).
+fn compute(knobs: &[Knob], realizations: usize, rows: &[Row]) -> ApiResult<Vec<KnobStudy>> {
+    let mut scenes = Vec::with_capacity(rows.len());
+    for (payload, ..) in rows {
+        let scene: Scene = serde_json::from_str(payload)
+            .map_err(|e| ApiError::Internal(format!("a run's scene: {e}")))?;
+        scenes.push(scene);
+    }
+    let records = |knob: Option<Knob>| -> Vec<RunRecord> {
+        rows.iter()
+            .zip(&scenes)
+            .map(|(row, scene)| {
+                let (_, group_key, v_inf, seed, f0, f_post, f_s, steps, grains, wall_s) = row;
+                RunRecord {
+                    knob_value: knob.and_then(|k| k.value_of(scene)),
+                    group: match knob {
+                        Some(k) => convergence::group_of(scene, Some(k)),
+                        None => group_key.clone(),
+                    },
+                    v_inf: *v_inf,
+                    seed: (*seed).max(0) as u64,
+                    f0: *f0,
+                    f_post: *f_post,
+                    f_s: *f_s,
+                    steps: (*steps).max(0) as u64,
+                    grains: (*grains).max(0) as usize,
+                    wall_s: *wall_s,
+                }
+            })
+            .collect()
+    };
+    let mut out: Vec<KnobStudy> = knobs
+        .iter()
+        .map(|&k| convergence::study(k, &records(Some(k))))
+        .collect();
+    if realizations >= 2 {
+        out.push(convergence::realisations_study(
+            &records(None),
+            &convergence::realisation_counts(realizations),
+        ));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn knobs_are_the_grid_fields_with_two_values_that_are_knobs() {
+        let def: SweepDefinition = serde_json::from_str(
+            r#"{"grid": {"v_inf": [1, 2], "dt_fraction": [0.05, 0.1],
+                         "youngs_modulus": [1e4], "stop_after_peak": [null, 1]}}"#,
+        )
+        .expect("definition");
+        assert_eq!(
+            knobs_of(&def),
+            vec![Knob::DtFraction, Knob::StopAfterPeak],
+            "v_inf is physics, one modulus is no study"
+        );
+    }
+
+    fn row(scene: &Scene, f0: f64, steps: i64) -> Row {
+        (
+            serde_json::to_string(scene).unwrap(),
+            crate::sweep::group_key(scene),
+            scene.v_inf,
+            scene.seed as i64,
+            f0,
+            None,
+            100.0,
+            steps,
+            50,
+            0.1,
+        )
+    }
+
+    #[test]
+    fn other_grid_fields_separate_the_groups_of_a_knob() {
+        let mut rows = Vec::new();
+        for (tau, dt, seed, f0, steps) in [
+            (1.0, 0.05, 1, 200.0, 100),
+            (1.0, 0.05, 2, 210.0, 100),
+            (1.0, 0.1, 1, 220.0, 50),
+            (1.0, 0.1, 2, 230.0, 50),
+            (0.5, 0.05, 1, 400.0, 100),
+            (0.5, 0.05, 2, 410.0, 100),
+            (0.5, 0.1, 1, 440.0, 50),
+            (0.5, 0.1, 2, 450.0, 50),
+        ] {
+            let scene = Scene {
+                tau,
+                dt_fraction: dt,
+                seed,
+                ..Scene::default()
+            };
+            rows.push(row(&scene, f0, steps));
+        }
+        let out = compute(&[Knob::DtFraction], 2, &rows).expect("studies");
+        assert_eq!(out.len(), 2);
+        let dt = &out[0];
+        assert_eq!(dt.knob, "dt_fraction");
+        assert_eq!(dt.finest, Some(0.05));
+        let coarse = &dt.points[1];
+        let f0 = coarse.f0.as_ref().expect("F0 metric");
+        assert_eq!(f0.points, 2, "one point per tau");
+        assert!((coarse.cost.relative - 0.5).abs() < 1e-12);
+        // tau = 1: 225/205 - 1; tau = 0.5: 445/405 - 1.
+        let bias = (225.0 / 205.0 + 445.0 / 405.0) / 2.0 - 1.0;
+        assert!((f0.bias - bias).abs() < 1e-12, "{f0:?}");
+        let r = &out[1];
+        assert_eq!(r.knob, "realizations");
+        let counts: Vec<Option<f64>> = r.points.iter().map(|p| p.value).collect();
+        assert_eq!(counts, vec![Some(1.0), Some(2.0)]);
+        assert_eq!(
+            r.points[0].f0.as_ref().map(|m| m.points),
+            Some(4),
+            "(tau, dt) groups"
+        );
+    }
+}
