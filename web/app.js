@@ -90,7 +90,10 @@ const SCENE_FIELDS = [
   { name: 'tau', label: 'Acceleration time τ', unit: 't_g', def: 1 },
   { name: 'dt_fraction', label: 'Time step fraction', unit: '–', def: 0.05 },
   { name: 'stop_displacement', label: 'Stop displacement', unit: 'd', def: 8 },
+  { name: 'stop_after_peak', label: 'Stop after the peak', unit: 'd', def: 'off', optional: true },
   { name: 'seed', label: 'Seed (first realisation)', unit: '–', def: 1, noGrid: true },
+  { name: 'allow_unsafe', label: 'Allow an unsafe time step', unit: '–', def: false, flag: true },
+  { name: 'snapshot_at_peak', label: 'Snapshot at the peak', unit: '–', def: false, flag: true },
 ];
 const FIELD = Object.fromEntries(SCENE_FIELDS.map((f) => [f.name, f]));
 
@@ -235,7 +238,7 @@ function sweepView(view, id) {
     el('h3', {}, title), note ? el('p', { class: 'muted' }, note) : null,
     el('div', { class: 'plot', id: pid, 'data-plot': pid }));
   plots.append(
-    plotCard('plot-f0', 'Peak force F₀ against v∞', 'Dots: runs (click one for its trace). Squares: mean ± std over realisations. Line: F_s + α v∞; diamond: F_s.'),
+    plotCard('plot-f0', 'Peak force F₀ against v∞', 'Dots: runs (click one for its trace; × = a run with warnings). Squares: mean ± std over realisations. Line: F_s + α v∞; diamond: F_s.'),
     plotCard('plot-alpha', 'α against τ', 'Fitted α ± spread over realisations; lines: model (M_h/t_w)/(τ/(β t_w)+1), β = 2 solid, fitted β dashed.'),
     plotCard('plot-collapse', 'Collapse: α t_w/M_h against τ/t_w', 'Every group of the sweep; lines: 1/(x/β + 1) for β = 2 and the fitted β (paper Fig. 6c).'),
     plotCard('plot-fpost', 'F_post against v∞', 'Mean force over δ_y = 4–8 d (paper Fig. 10); runs stopped before 8 d have none.'),
@@ -243,7 +246,8 @@ function sweepView(view, id) {
     plotCard('plot-trace', 'F(δ_y) of one run', 'Pick a run in a plot or in the table.'));
   const tableWrap = el('div', { class: 'table-wrap', id: 'runs-table' });
   const failedBox = el('div', { id: 'failed' });
-  view.append(head, plots,
+  const convBox = el('section', { id: 'convergence', hidden: true });
+  view.append(head, plots, convBox,
     el('h2', {}, 'Runs ', el('a', { href: `/api/sweeps/${id}/runs.csv`, download: '', id: 'csv-link', style: 'font-size:.85rem;font-weight:400' }, 'download CSV')),
     tableWrap,
     el('h2', {}, 'Failed jobs'), failedBox);
@@ -254,7 +258,7 @@ function sweepView(view, id) {
   const renderHead = () => {
     const d = state.detail;
     const p = d.progress;
-    const grid = Object.entries(d.definition.grid).map(([k, v]) => `${k} ∈ {${v.map((x) => fmt(x)).join(', ')}}`).join('; ');
+    const grid = Object.entries(d.definition.grid).map(([k, v]) => `${k} ∈ {${v.map((x) => (x === null ? 'off' : fmt(x))).join(', ')}}`).join('; ');
     const cancel = p.state === 'active'
       ? el('button', { class: 'danger', id: 'cancel', onclick: onCancel }, 'Cancel sweep') : null;
     head.replaceChildren(
@@ -291,8 +295,9 @@ function sweepView(view, id) {
   };
 
   const refreshData = async () => {
-    const [runs, fits, failed] = await Promise.all([
-      api(`/api/sweeps/${id}/runs`), api(`/api/sweeps/${id}/fits`), api(`/api/sweeps/${id}/failed`)]);
+    const [runs, fits, failed, conv] = await Promise.all([
+      api(`/api/sweeps/${id}/runs`), api(`/api/sweeps/${id}/fits`), api(`/api/sweeps/${id}/failed`),
+      api(`/api/sweeps/${id}/convergence`)]);
     if (!alive) return;
     state.runs = runs.status === 200 ? runs.body : [];
     state.fits = fits.status === 200 ? fits.body : [];
@@ -300,6 +305,7 @@ function sweepView(view, id) {
     drawPlots(state);
     renderTable(state, tableWrap, pick);
     renderFailed(state, failedBox);
+    showConvergence(convBox, conv.status === 200 ? conv.body.knobs : [], () => alive);
     if (state.picked === null && state.runs.length) pick(state.runs[0].run_id);
   };
 
@@ -388,8 +394,9 @@ function perVelocityTraces(runs, series, yKey, withFit, fits) {
     traces.push({
       x: ok.map((r) => r.v_inf), y: ok.map((r) => r[yKey]), customdata: ok.map((r) => r.run_id),
       type: 'scatter', mode: 'markers', name: `${label}: runs`, meta: 'runs', legendgroup: k, showlegend: false,
-      marker: { color, size: 6, opacity: 0.45 },
-      hovertemplate: `run %{customdata}<br>v∞ %{x}<br>${yKey} %{y:.4g}<extra>${label}</extra>`,
+      marker: { color, size: 6, opacity: 0.45, symbol: ok.map((r) => (warned(r) ? 'x' : 'circle')) },
+      text: ok.map((r) => (warned(r) ? `<br>⚠ ${r.warnings.length} warning(s)` : '')),
+      hovertemplate: `run %{customdata}<br>v∞ %{x}<br>${yKey} %{y:.4g}%{text}<extra>${label}</extra>`,
     });
     const byV = groupBy(ok, (r) => r.v_inf);
     const vs = [...byV.keys()].sort((a, b) => a - b);
@@ -533,14 +540,18 @@ const TABLE_COLUMNS = [
   ['run_id', 'run'], ['point', 'point'], ['realization', 'r'], ['v_inf', 'v∞ [√(gd)]'], ['tau', 'τ [t_g]'],
   ['plate_width', 'B [d]'], ['depth_ratio', 'H/B'], ['seed', 'seed'], ['f0', 'F₀ [mg]'], ['t_peak', 't_peak [t_g]'],
   ['f_post', 'F_post [mg]'], ['f_s', 'F_s [mg]'], ['m_h', 'M_h [m]'], ['t_w', 't_w [t_g]'], ['grains', 'grains'],
-  ['steps', 'steps'], ['wall_s', 'wall [s]'], ['worker', 'worker'],
+  ['steps', 'steps'], ['wall_s', 'wall [s]'], ['stop_reason', 'stop'], ['warnings', '⚠'], ['worker', 'worker'],
 ];
+
+/** Whether a run carries warnings (an unsafe time step, a poor energy ledger closure). */
+function warned(r) { return Array.isArray(r.warnings) && r.warnings.length > 0; }
 
 function renderTable(state, wrap, pick) {
   const key = state.sortKey;
   const dir = state.sortDir;
+  const value = (r) => (key === 'warnings' ? (r.warnings || []).length : r[key]);
   const rows = [...state.runs].sort((a, b) => {
-    const x = a[key], y = b[key];
+    const x = value(a), y = value(b);
     if (x === y) return a.run_id - b.run_id;
     if (x === null || x === undefined) return 1;
     if (y === null || y === undefined) return -1;
@@ -548,8 +559,17 @@ function renderTable(state, wrap, pick) {
   });
   const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;' }[c]));
   const head = TABLE_COLUMNS.map(([k, t]) => `<th data-key="${k}" class="${k === 'worker' ? 'text ' : ''}${k === key ? (dir > 0 ? 'sorted-asc' : 'sorted-desc') : ''}">${esc(t)}</th>`).join('');
-  const body = rows.map((r) => `<tr data-run="${r.run_id}"${r.run_id === state.picked ? ' class="picked"' : ''}>${
-    TABLE_COLUMNS.map(([k]) => `<td${k === 'worker' ? ' class="text"' : ''}>${esc(fmt(r[k]))}</td>`).join('')}</tr>`).join('');
+  const cell = (r, k) => {
+    if (k === 'warnings') {
+      return warned(r) ? `<td class="warn" title="${esc(r.warnings.join('\n'))}">⚠ ${r.warnings.length}</td>` : '<td></td>';
+    }
+    return `<td${k === 'worker' ? ' class="text"' : ''}>${esc(k === 'stop_reason' ? (r[k] || '–').replace('_', ' ') : fmt(r[k]))}</td>`;
+  };
+  const body = rows.map((r) => {
+    const cls = [r.run_id === state.picked ? 'picked' : '', warned(r) ? 'warned' : ''].filter(Boolean).join(' ');
+    return `<tr data-run="${r.run_id}"${cls ? ` class="${cls}"` : ''}${warned(r) ? ' data-warned=""' : ''}>${
+      TABLE_COLUMNS.map(([k]) => cell(r, k)).join('')}</tr>`;
+  }).join('');
   wrap.innerHTML = rows.length
     ? `<table><thead><tr>${head}</tr></thead><tbody>${body}</tbody></table>`
     : '<p class="muted" style="padding:.5rem">No finished run yet.</p>';
@@ -577,6 +597,32 @@ function renderFailed(state, box) {
 }
 
 // ---------------------------------------------------------------------------------------
+// The convergence panel (drawn by /static/convergence.js, loaded the first time a sweep has
+// a study, so the list and the other sweeps do not pay for it)
+
+let convergenceScript = null;
+function loadConvergence() {
+  if (!convergenceScript) {
+    convergenceScript = new Promise((resolve, reject) => {
+      const s = el('script', { src: '/static/convergence.js' });
+      s.onload = resolve;
+      s.onerror = () => { convergenceScript = null; reject(new Error('convergence.js did not load')); };
+      document.head.append(s);
+    });
+  }
+  return convergenceScript;
+}
+
+/** Shows the studies of GET /api/sweeps/{id}/convergence in `box` (hidden when none). */
+async function showConvergence(box, knobs, alive) {
+  if (!knobs || !knobs.length) { box.hidden = true; box.replaceChildren(); return; }
+  try { await loadConvergence(); } catch (e) { box.hidden = false; box.replaceChildren(el('p', { class: 'estimate error' }, e.message)); return; }
+  if (!alive()) return;
+  box.hidden = false;
+  renderConvergence(box, knobs);
+}
+
+// ---------------------------------------------------------------------------------------
 // View: submit a sweep
 
 function submitView(view) {
@@ -592,8 +638,15 @@ function submitView(view) {
     el('span', { class: 'head' }, 'grid values (comma separated)'));
   const example = { v_inf: '0.5, 1, 2', tau: '0.1, 1' };
   for (const f of SCENE_FIELDS) {
+    if (f.flag) {
+      const box = el('input', { id: `f-scene-${f.name}`, 'data-path': `scene.${f.name}`, type: 'checkbox' });
+      const err = el('p', { class: 'field-error', hidden: true });
+      gridEl.append(el('label', { for: box.id }, f.label, el('small', {}, f.name)), el('span', {}, box), el('span', {}), err);
+      rows.push({ f, base: box, gridInput: null, err });
+      continue;
+    }
     const base = el('input', { id: `f-scene-${f.name}`, 'data-path': `scene.${f.name}`, inputmode: 'decimal', placeholder: String(f.def) });
-    const gridInput = el('input', { id: `f-grid-${f.name}`, 'data-path': `grid.${f.name}`, inputmode: 'decimal', disabled: f.noGrid, placeholder: f.noGrid ? 'set by realisations' : '', value: example[f.name] || '' });
+    const gridInput = el('input', { id: `f-grid-${f.name}`, 'data-path': `grid.${f.name}`, inputmode: 'decimal', disabled: f.noGrid, placeholder: f.noGrid ? 'set by realisations' : (f.optional ? 'e.g. off, 1, 0.5' : ''), value: example[f.name] || '' });
     const err = el('p', { class: 'field-error', hidden: true });
     gridEl.append(el('label', { for: base.id }, `${f.label} [${f.unit}]`, el('small', {}, f.name)), base, gridInput, err);
     rows.push({ f, base, gridInput, err });
@@ -616,17 +669,23 @@ function submitView(view) {
   /** The definition, or {error, input} for what cannot be read as numbers. */
   const readForm = () => {
     const def = { name: name.value.trim(), scene: {}, grid: {}, realizations: Number(realizations.value || 1) };
+    // 'off' (or 'null') leaves an optional field unset.
+    const off = (t) => /^(off|null)$/i.test(t);
     for (const { f, base, gridInput } of rows) {
+      if (f.flag) {
+        if (base.checked) def.scene[f.name] = true;
+        continue;
+      }
       const v = base.value.trim();
-      if (v !== '') {
+      if (v !== '' && !(f.optional && off(v))) {
         const x = Number(v);
         if (!Number.isFinite(x)) return { error: `not a number: ${v}`, input: base };
         def.scene[f.name] = x;
       }
       const g = gridInput.value.trim();
       if (g !== '') {
-        const xs = g.split(/[\s,;]+/).filter((s) => s !== '').map(Number);
-        const bad = xs.findIndex((x) => !Number.isFinite(x));
+        const xs = g.split(/[\s,;]+/).filter((s) => s !== '').map((t) => (f.optional && off(t) ? null : Number(t)));
+        const bad = xs.findIndex((x) => x !== null && !Number.isFinite(x));
         if (bad >= 0) return { error: `value ${bad + 1} is not a number`, input: gridInput };
         def.grid[f.name] = xs;
       }
@@ -646,9 +705,9 @@ function submitView(view) {
     const m = /^(scene|grid)\.([a-z_]+)/.exec(field || '');
     if (m) {
       const row = rows.find((r) => r.f.name === m[2]);
-      if (row) { target = row.err; bad = m[1] === 'scene' ? row.base : row.gridInput; }
+      if (row) { target = row.err; bad = m[1] === 'scene' || !row.gridInput ? row.base : row.gridInput; }
     } else if (field === 'name') { target = nameErr; bad = name; } else if (field === 'realizations') { target = realErr; bad = realizations; }
-    if (input) { const row = rows.find((r) => r.base === input || r.gridInput === input); if (row) target = row.err; }
+    if (input) { const row = rows.find((r) => r.base === input || (r.gridInput && r.gridInput === input)); if (row) target = row.err; }
     target.hidden = false;
     target.dataset.field = field || '';
     target.textContent = field ? `${field}: ${message}` : message;

@@ -138,6 +138,13 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
         shown == json!(1),
         "the done filter shows one sweep, got {shown}"
     );
+    // A dt_fraction sweep, its coarse step beyond the safe limit (run with allow_unsafe): it
+    // runs once the running sweep is cancelled, on the finished sweep's packings.
+    let mut unsafe_scene = tiny_scene();
+    unsafe_scene["allow_unsafe"] = json!(true);
+    let convergence = server.submit(&json!({"name": "dt convergence", "scene": unsafe_scene,
+        "grid": {"dt_fraction": [0.05, 0.3]}, "realizations": 2}))?;
+    let convergence_id = convergence["id"].as_str().context("id")?.to_string();
 
     // The running sweep's page, then cancel it with its button.
     browser.resize(1280, 1400)?;
@@ -236,6 +243,76 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
         .send()?
         .text()?;
     ensure!(csv.lines().count() == 13, "CSV: header + 12 lines:\n{csv}");
+
+    // The dt_fraction sweep: the convergence panel, a plot and a table per study, every
+    // point the endpoint has drawn once per metric; the runs with warnings marked.
+    server.wait_sweep(&convergence_id, Duration::from_secs(60))?;
+    let studies = server
+        .get(&format!("/api/sweeps/{convergence_id}/convergence"))?
+        .body;
+    let studies = studies["knobs"].as_array().context("knobs")?.clone();
+    ensure!(
+        studies.len() == 2 && studies[0]["knob"] == "dt_fraction",
+        "dt_fraction and realizations studies: {studies:?}"
+    );
+    browser.resize(1280, 3200)?;
+    browser.goto(&format!("{}/#/sweep/{convergence_id}", server.url))?;
+    browser.wait_until(
+        "the convergence panel",
+        "document.getElementById('convergence').dataset.knobs === '2'",
+        Duration::from_secs(20),
+    )?;
+    for study in &studies {
+        let knob = study["knob"].as_str().context("knob")?;
+        let points = study["points"].as_array().context("points")?;
+        let expected: usize = points
+            .iter()
+            .map(|p| {
+                ["f0", "f_post", "alpha"]
+                    .iter()
+                    .filter(|m| !p[**m].is_null())
+                    .count()
+            })
+            .sum();
+        let drawn = drawn_points(&browser, &format!("plot-conv-{knob}"), "convergence")?;
+        ensure!(
+            drawn == expected as i64,
+            "{knob}: {drawn} points drawn, expected {expected}"
+        );
+        let rows = browser.execute(
+            "return document.querySelectorAll(`table[data-study=\"${arguments[0]}\"] tbody tr`).length;",
+            json!([knob]),
+        )?;
+        ensure!(
+            rows == json!(points.len()),
+            "{knob}: {rows} table rows, expected {}",
+            points.len()
+        );
+    }
+    let dt_points = studies[0]["points"].as_array().context("points")?.len();
+    ensure!(dt_points == 2, "two dt_fraction values, got {dt_points}");
+    let runs = server
+        .get(&format!("/api/sweeps/{convergence_id}/runs"))?
+        .body;
+    let warned = runs
+        .as_array()
+        .context("runs")?
+        .iter()
+        .filter(|r| r["warnings"].as_array().is_some_and(|w| !w.is_empty()))
+        .count() as i64;
+    ensure!(warned >= 2, "the two dt 0.3 runs carry warnings: {runs}");
+    let marked = browser.eval("document.querySelectorAll('#runs-table tr[data-warned]').length")?;
+    ensure!(
+        marked == json!(warned),
+        "{marked} runs marked, {warned} with warnings"
+    );
+    let tooltip =
+        browser.eval("document.querySelector('#runs-table tr[data-warned] td.warn').title")?;
+    ensure!(
+        tooltip.as_str().is_some_and(|t| t.contains("allow_unsafe")),
+        "the marker's tooltip holds the warning: {tooltip}"
+    );
+    browser.screenshot(&out.join("sweep-convergence.png"))?;
 
     // The form: the server's estimate, then its field error for an invalid grid value.
     browser.resize(1280, 1500)?;
