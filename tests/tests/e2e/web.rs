@@ -1,5 +1,5 @@
-//! The page in a real browser (headless chromium through chromedriver): a finished sweep and
-//! a running one on the real server and worker. Screenshots of each view, the page weight
+//! The page in a real browser (headless chromium through chromedriver): finished sweeps (one
+//! with a convergence study of dt_fraction) and a running one on the real server and worker. Screenshots of each view, the page weight
 //! and the time to the first plot land in `target/web-artefacts/`.
 
 use std::path::PathBuf;
@@ -66,7 +66,15 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     let finished = server.submit(&json!({"name": "finished tiny sweep", "scene": scene,
         "grid": {"v_inf": [0.5, 1.0, 2.0], "tau": [0.3, 1.0]}, "realizations": 2}))?;
     let finished_id = finished["id"].as_str().context("id")?.to_string();
+    // A dt_fraction sweep, its coarse step beyond the safe limit (run with allow_unsafe), on
+    // the same packings.
+    let mut unsafe_scene = tiny_scene();
+    unsafe_scene["allow_unsafe"] = json!(true);
+    let convergence = server.submit(&json!({"name": "dt convergence", "scene": unsafe_scene,
+        "grid": {"dt_fraction": [0.05, 0.3]}, "realizations": 2}))?;
+    let convergence_id = convergence["id"].as_str().context("id")?.to_string();
     server.wait_sweep(&finished_id, Duration::from_secs(120))?;
+    server.wait_sweep(&convergence_id, Duration::from_secs(60))?;
     let runs = server.get(&format!("/api/sweeps/{finished_id}/runs"))?.body;
     let runs = runs.as_array().context("runs")?.clone();
     ensure!(runs.len() == 12, "12 runs, got {}", runs.len());
@@ -85,8 +93,8 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     // The list: both sweeps, live, with a progress bar that advances without a reload.
     browser.goto(&format!("{}/", server.url))?;
     browser.wait_until(
-        "the finished sweep listed",
-        "document.querySelectorAll('[data-sweep]').length === 1",
+        "the finished sweeps listed",
+        "document.querySelectorAll('[data-sweep]').length === 2",
         Duration::from_secs(20),
     )?;
     let weight = browser.eval(
@@ -135,16 +143,9 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     )?;
     let shown = browser.eval("document.querySelectorAll('[data-sweep]').length")?;
     ensure!(
-        shown == json!(1),
-        "the done filter shows one sweep, got {shown}"
+        shown == json!(2),
+        "the done filter shows the two finished sweeps, got {shown}"
     );
-    // A dt_fraction sweep, its coarse step beyond the safe limit (run with allow_unsafe): it
-    // runs once the running sweep is cancelled, on the finished sweep's packings.
-    let mut unsafe_scene = tiny_scene();
-    unsafe_scene["allow_unsafe"] = json!(true);
-    let convergence = server.submit(&json!({"name": "dt convergence", "scene": unsafe_scene,
-        "grid": {"dt_fraction": [0.05, 0.3]}, "realizations": 2}))?;
-    let convergence_id = convergence["id"].as_str().context("id")?.to_string();
 
     // The running sweep's page, then cancel it with its button.
     browser.resize(1280, 1400)?;
@@ -246,7 +247,6 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
 
     // The dt_fraction sweep: the convergence panel, a plot and a table per study, every
     // point the endpoint has drawn once per metric; the runs with warnings marked.
-    server.wait_sweep(&convergence_id, Duration::from_secs(60))?;
     let studies = server
         .get(&format!("/api/sweeps/{convergence_id}/convergence"))?
         .body;
