@@ -24,6 +24,7 @@ use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
         sweeps::runs_csv,
         sweeps::failed,
         sweeps::fits,
+        sweeps::convergence,
         sweeps::events,
         sweeps::cancel,
         jobs::claim,
@@ -34,6 +35,7 @@ use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
         packings::upload,
         runs::result,
         runs::series,
+        runs::snapshot,
         sql::query,
         meta::healthz,
         meta::openapi

@@ -1,4 +1,5 @@
-//! `/api/sweeps`: submit, list, inspect, watch and cancel sweeps.
+//! `/api/sweeps`: submit, list, inspect, watch and cancel sweeps; their runs, fits and
+//! convergence studies.
 
 use std::convert::Infallible;
 use std::time::Duration;
@@ -35,6 +36,7 @@ pub fn router(state: &AppState) -> Router<AppState> {
         .route("/api/sweeps/{id}/runs.csv", get(runs_csv))
         .route("/api/sweeps/{id}/failed", get(failed))
         .route("/api/sweeps/{id}/fits", get(fits))
+        .route("/api/sweeps/{id}/convergence", get(convergence))
         .route("/api/sweeps/{id}/events", get(events))
         .merge(protected)
 }
@@ -495,6 +497,29 @@ pub struct Run {
     pub series_len: i64,
     pub worker: Option<String>,
     pub finished_ms: i64,
+    /// Early stop after the peak [d]; null: off.
+    pub stop_after_peak: Option<f64>,
+    /// Why the test ended: displacement, time or after_peak (null for results stored
+    /// before it was recorded).
+    pub stop_reason: Option<String>,
+    /// The result's warnings (a dt_fraction beyond the safe limit run with allow_unsafe, a
+    /// poor energy ledger closure); empty when none. In SQL: a JSON array, NULL when none.
+    #[serde(serialize_with = "warnings_list")]
+    #[schema(value_type = Vec<String>)]
+    pub warnings: Option<String>,
+    /// steps x grains [grain-steps].
+    pub grain_steps: i64,
+    /// Whether `GET /api/runs/{run_id}/snapshot` has the run's snapshot at t_peak.
+    pub has_snapshot: bool,
+}
+
+/// The `warnings` column (a JSON array or NULL) as a list.
+fn warnings_list<S: serde::Serializer>(text: &Option<String>, s: S) -> Result<S::Ok, S::Error> {
+    let list: Vec<String> = text
+        .as_deref()
+        .and_then(|t| serde_json::from_str(t).ok())
+        .unwrap_or_default();
+    serde::Serialize::serialize(&list, s)
 }
 
 #[utoipa::path(get, path = "/api/sweeps/{id}/runs", params(("id" = String, Path, description = "sweep id (UUID)")),
@@ -515,7 +540,7 @@ async fn run_rows(state: &AppState, id: &str) -> ApiResult<Vec<Run>> {
                 youngs_modulus, restitution, friction, polydispersity, v_inf, tau, dt_fraction,
                 seed, stop_displacement, f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma,
                 t_w, rho, steps, dt, grains, max_overlap, wall_s, series_len, worker,
-                finished_ms
+                finished_ms, stop_after_peak, stop_reason, warnings, grain_steps, has_snapshot
          FROM runs WHERE sweep_id = ? ORDER BY point, realization",
     )
     .bind(id)
@@ -558,6 +583,11 @@ pub const CSV_COLUMNS: &[&str] = &[
     "series_len",
     "worker",
     "finished_ms",
+    "stop_after_peak",
+    "stop_reason",
+    "warnings",
+    "grain_steps",
+    "has_snapshot",
 ];
 
 /// One CSV field: numbers as JSON writes them (shortest round trip), null as empty, text
@@ -569,6 +599,9 @@ fn csv_field(v: &serde_json::Value) -> String {
             format!("\"{}\"", t.replace('"', "\"\""))
         }
         serde_json::Value::String(t) => t.clone(),
+        // The warnings: empty when none, else the JSON array (quoted: it holds quotes).
+        serde_json::Value::Array(items) if items.is_empty() => String::new(),
+        serde_json::Value::Array(_) => csv_field(&serde_json::Value::String(v.to_string())),
         other => other.to_string(),
     }
 }
@@ -662,6 +695,43 @@ pub async fn fits(
     let id = super::sweep_id(&raw)?;
     sweep_row(&state, &id).await?;
     Ok(Json(crate::fits::refresh(&state.db, &id).await?))
+}
+
+/// The convergence studies of a sweep.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct Convergence {
+    pub sweep_id: String,
+    /// One `dem::convergence::KnobStudy` per grid field that is a numerical knob
+    /// (dt_fraction, youngs_modulus, width_ratio, clearance_ratio, stop_displacement,
+    /// stop_after_peak) with two values or more, in the grid's order, then one for
+    /// `realizations` when the sweep has two or more: `{knob, finest, points: [{value,
+    /// is_finest, runs, f0, f_post, alpha, cost}]}`, where f0, f_post and alpha are `{deviation,
+    /// bias, noise, within_noise, points}` (relative to the finest value; null when nothing
+    /// compares) and cost is `{steps, grain_steps, wall_s, relative}`. Empty when the sweep
+    /// varies no knob and has one realisation.
+    #[schema(value_type = Vec<Object>)]
+    pub knobs: Vec<dem::convergence::KnobStudy>,
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/convergence", params(("id" = String, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = Convergence), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// How far F0, F_post and alpha move with each numerical knob the sweep varies (and with
+/// the number of realisations), against what the coarser values save: deviation, bias and
+/// realisation noise relative to the finest value, and the cost relative to it. Computed
+/// from the finished runs (so it grows while the sweep runs).
+pub async fn convergence(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<Convergence>> {
+    let id = super::sweep_id(&raw)?;
+    let (_, definition, ..) = sweep_row(&state, &id).await?;
+    let definition: SweepDefinition =
+        serde_json::from_str(&definition).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let knobs = crate::convergence::studies(&state.db, &id, &definition).await?;
+    Ok(Json(Convergence {
+        sweep_id: id,
+        knobs,
+    }))
 }
 
 #[utoipa::path(get, path = "/api/sweeps/{id}/events", params(("id" = String, Path, description = "sweep id (UUID)")),

@@ -1,5 +1,5 @@
-//! The page in a real browser (headless chromium through chromedriver): a finished sweep and
-//! a running one on the real server and worker. Screenshots of each view, the page weight
+//! The page in a real browser (headless chromium through chromedriver): finished sweeps (one
+//! with a convergence study of dt_fraction) and a running one on the real server and worker. Screenshots of each view, the page weight
 //! and the time to the first plot land in `target/web-artefacts/`.
 
 use std::path::PathBuf;
@@ -66,7 +66,15 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     let finished = server.submit(&json!({"name": "finished tiny sweep", "scene": scene,
         "grid": {"v_inf": [0.5, 1.0, 2.0], "tau": [0.3, 1.0]}, "realizations": 2}))?;
     let finished_id = finished["id"].as_str().context("id")?.to_string();
+    // A dt_fraction sweep, its coarse step beyond the safe limit (run with allow_unsafe), on
+    // the same packings.
+    let mut unsafe_scene = tiny_scene();
+    unsafe_scene["allow_unsafe"] = json!(true);
+    let convergence = server.submit(&json!({"name": "dt convergence", "scene": unsafe_scene,
+        "grid": {"dt_fraction": [0.05, 0.3]}, "realizations": 2}))?;
+    let convergence_id = convergence["id"].as_str().context("id")?.to_string();
     server.wait_sweep(&finished_id, Duration::from_secs(120))?;
+    server.wait_sweep(&convergence_id, Duration::from_secs(60))?;
     let runs = server.get(&format!("/api/sweeps/{finished_id}/runs"))?.body;
     let runs = runs.as_array().context("runs")?.clone();
     ensure!(runs.len() == 12, "12 runs, got {}", runs.len());
@@ -85,8 +93,8 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     // The list: both sweeps, live, with a progress bar that advances without a reload.
     browser.goto(&format!("{}/", server.url))?;
     browser.wait_until(
-        "the finished sweep listed",
-        "document.querySelectorAll('[data-sweep]').length === 1",
+        "the finished sweeps listed",
+        "document.querySelectorAll('[data-sweep]').length === 2",
         Duration::from_secs(20),
     )?;
     let weight = browser.eval(
@@ -135,8 +143,8 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     )?;
     let shown = browser.eval("document.querySelectorAll('[data-sweep]').length")?;
     ensure!(
-        shown == json!(1),
-        "the done filter shows one sweep, got {shown}"
+        shown == json!(2),
+        "the done filter shows the two finished sweeps, got {shown}"
     );
 
     // The running sweep's page, then cancel it with its button.
@@ -236,6 +244,75 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
         .send()?
         .text()?;
     ensure!(csv.lines().count() == 13, "CSV: header + 12 lines:\n{csv}");
+
+    // The dt_fraction sweep: the convergence panel, a plot and a table per study, every
+    // point the endpoint has drawn once per metric; the runs with warnings marked.
+    let studies = server
+        .get(&format!("/api/sweeps/{convergence_id}/convergence"))?
+        .body;
+    let studies = studies["knobs"].as_array().context("knobs")?.clone();
+    ensure!(
+        studies.len() == 2 && studies[0]["knob"] == "dt_fraction",
+        "dt_fraction and realizations studies: {studies:?}"
+    );
+    browser.resize(1280, 3200)?;
+    browser.goto(&format!("{}/#/sweep/{convergence_id}", server.url))?;
+    browser.wait_until(
+        "the convergence panel",
+        "document.getElementById('convergence').dataset.knobs === '2'",
+        Duration::from_secs(20),
+    )?;
+    for study in &studies {
+        let knob = study["knob"].as_str().context("knob")?;
+        let points = study["points"].as_array().context("points")?;
+        let expected: usize = points
+            .iter()
+            .map(|p| {
+                ["f0", "f_post", "alpha"]
+                    .iter()
+                    .filter(|m| !p[**m].is_null())
+                    .count()
+            })
+            .sum();
+        let drawn = drawn_points(&browser, &format!("plot-conv-{knob}"), "convergence")?;
+        ensure!(
+            drawn == expected as i64,
+            "{knob}: {drawn} points drawn, expected {expected}"
+        );
+        let rows = browser.execute(
+            "return document.querySelectorAll(`table[data-study=\"${arguments[0]}\"] tbody tr`).length;",
+            json!([knob]),
+        )?;
+        ensure!(
+            rows == json!(points.len()),
+            "{knob}: {rows} table rows, expected {}",
+            points.len()
+        );
+    }
+    let dt_points = studies[0]["points"].as_array().context("points")?.len();
+    ensure!(dt_points == 2, "two dt_fraction values, got {dt_points}");
+    let runs = server
+        .get(&format!("/api/sweeps/{convergence_id}/runs"))?
+        .body;
+    let warned = runs
+        .as_array()
+        .context("runs")?
+        .iter()
+        .filter(|r| r["warnings"].as_array().is_some_and(|w| !w.is_empty()))
+        .count() as i64;
+    ensure!(warned >= 2, "the two dt 0.3 runs carry warnings: {runs}");
+    let marked = browser.eval("document.querySelectorAll('#runs-table tr[data-warned]').length")?;
+    ensure!(
+        marked == json!(warned),
+        "{marked} runs marked, {warned} with warnings"
+    );
+    let tooltip =
+        browser.eval("document.querySelector('#runs-table tr[data-warned] td.warn').title")?;
+    ensure!(
+        tooltip.as_str().is_some_and(|t| t.contains("allow_unsafe")),
+        "the marker's tooltip holds the warning: {tooltip}"
+    );
+    browser.screenshot(&out.join("sweep-convergence.png"))?;
 
     // The form: the server's estimate, then its field error for an invalid grid value.
     browser.resize(1280, 1500)?;
