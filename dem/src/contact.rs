@@ -124,7 +124,14 @@ pub fn tangential_force(
 ) -> (f64, f64, f64) {
     let trial = xi + slip_rate * dt;
     let cap = mu_over_k_t * f_n;
-    let stretch = trial.clamp(-cap, cap);
+    // trial.clamp(-cap, cap) without its check that -cap <= cap (cap = mu f_n / k_t >= 0).
+    let mut stretch = trial;
+    if stretch < -cap {
+        stretch = -cap;
+    }
+    if stretch > cap {
+        stretch = cap;
+    }
     // Energy lost when the stretch is cut back to the Coulomb cap: the work the grains did on
     // the spring, trapezoidal as velocity Verlet applies forces, (xi + xi')/2 * (trial - xi)
     // times k_t, minus the energy it stored, k_t (xi'^2 - xi^2)/2. Zero while sticking.

@@ -57,23 +57,32 @@ impl Domain {
     }
 }
 
-/// One listed pair and its contact history.
+/// One listed pair, the constants of its contact law, and its contact history.
+///
+/// Everything that is fixed between two rebuilds (periodic image, sum of radii, damping) is
+/// computed once at the rebuild, so that the force loop's test of a pair that does not touch
+/// reads only `j`, `offset`, `reach2` and `stretch`, which lead the struct.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pair {
-    /// First grain (the smaller index; always a free grain).
-    pub i: u32,
     /// Second grain.
     pub j: u32,
-    /// Normal damping gamma_n = 2 zeta sqrt(k_n m*) of this pair [m sqrt(g/d)].
-    pub gamma_n: f64,
+    /// First grain (the smaller index; always a free grain).
+    pub i: u32,
+    /// Offset of the periodic image of j seen from i [d]: the separation is
+    /// pos[j] - pos[i] + offset. Fixed between rebuilds, because positions are wrapped back
+    /// into the box only at rebuilds.
+    pub offset: DVec2,
+    /// Squared contact distance (R_i + R_j)^2 [d^2]: the grains overlap when their squared
+    /// distance is below it.
+    pub reach2: f64,
     /// Stored tangential stretch xi [d]; zero when the grains are not in contact.
     pub stretch: f64,
-    /// x offset of the periodic image of j seen from i [d]: the separation is
-    /// pos[j] - pos[i] + (offset_x, shift_y H). Fixed between rebuilds, because positions are
-    /// wrapped back into the box only at rebuilds.
-    pub offset_x: f64,
-    /// Periodic image in y, in periods (test boxes only; 0 for the uplift scene).
-    pub shift_y: i8,
+    /// Contact distance R_i + R_j [d].
+    pub rsum: f64,
+    /// Normal damping gamma_n = 2 zeta sqrt(k_n m*) of this pair [m sqrt(g/d)].
+    pub gamma_n: f64,
+    /// Smaller diameter of the pair, 2 min(R_i, R_j) [d] (the overlap check's scale).
+    pub d_min: f64,
     /// Whether j is a plate grain (its force on i enters the drag F).
     pub plate: bool,
 }
@@ -81,13 +90,8 @@ pub struct Pair {
 impl Pair {
     /// Separation pos[j] - pos[i] across the periodic image of this pair [d].
     #[inline(always)]
-    pub fn separation(&self, pi: DVec2, pj: DVec2, height: f64) -> DVec2 {
-        let mut d = pj - pi;
-        d.x += self.offset_x;
-        if self.shift_y != 0 {
-            d.y += self.shift_y as f64 * height;
-        }
-        d
+    pub fn separation(&self, pi: DVec2, pj: DVec2) -> DVec2 {
+        (pj - pi) + self.offset
     }
 }
 
@@ -163,13 +167,20 @@ impl PairList {
             };
             let (iu, ju) = (i as usize, j as usize);
             let shift = domain.image(grains.pos[iu], grains.pos[ju]);
+            let (ri, rj) = (grains.radius[iu], grains.radius[ju]);
+            let rsum = ri + rj;
             new.push(Pair {
-                i,
                 j,
-                gamma_n: gamma(iu, ju),
+                i,
+                offset: DVec2::new(
+                    shift.0 as f64 * domain.width,
+                    shift.1 as f64 * domain.height.unwrap_or(0.0),
+                ),
+                reach2: rsum * rsum,
                 stretch,
-                offset_x: shift.0 as f64 * domain.width,
-                shift_y: shift.1,
+                rsum,
+                gamma_n: gamma(iu, ju),
+                d_min: 2.0 * ri.min(rj),
                 plate: grains.kind[ju] == crate::grains::Kind::Plate,
             });
         }

@@ -234,7 +234,7 @@ impl System {
             .iter()
             .filter_map(|p| {
                 let (i, j) = (p.i as usize, p.j as usize);
-                let d = p.separation(g.pos[i], g.pos[j], self.domain.height.unwrap_or(0.0));
+                let d = p.separation(g.pos[i], g.pos[j]);
                 let dist = d.length();
                 let overlap = g.radius[i] + g.radius[j] - dist;
                 if overlap <= 0.0 {
@@ -253,13 +253,12 @@ impl System {
     /// Elastic energy stored in the contacts, sum of 1/2 k_n delta^2 + 1/2 k_t xi^2 [m g d].
     pub fn elastic_energy(&self) -> f64 {
         let g = &self.grains;
-        let h = self.domain.height.unwrap_or(0.0);
         self.pairs
             .pairs
             .iter()
             .map(|p| {
                 let (i, j) = (p.i as usize, p.j as usize);
-                let d = p.separation(g.pos[i], g.pos[j], h);
+                let d = p.separation(g.pos[i], g.pos[j]);
                 let overlap = (g.radius[i] + g.radius[j] - d.length()).max(0.0);
                 0.5 * (self.law.k_n * overlap * overlap + self.law.k_t * p.stretch * p.stretch)
             })
@@ -404,7 +403,7 @@ impl System {
     /// on the pair list, so results are bit-identical on any number of threads.
     fn evaluate_forces(&mut self) {
         let n_free = self.grains.n_free;
-        let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
+        let kernel = Kernel::new(&self.grains, &self.half, &self.law, self.dt);
         let first = &self.pairs.first;
         // Cut pairs and per-grain arrays into the blocks' disjoint slices.
         let mut tasks = Vec::with_capacity(n_free.div_ceil(BLOCK));
@@ -567,17 +566,20 @@ impl BlockTask<'_> {
         let base = first[g0] as usize;
         let mut s = StepSums::default();
         let mut foreign = Vec::new();
-        for (k, g) in (g0..g1).enumerate() {
+        let ranges = first[g0..=g1].windows(2);
+        let outputs = self.force.iter_mut().zip(self.tangential.iter_mut());
+        for ((g, range), (force, tangential)) in (g0..g1).zip(ranges).zip(outputs) {
             let side = kernel.side(g);
-            let (a, b) = (first[g] as usize - base, first[g + 1] as usize - base);
+            let (a, b) = (range[0] as usize - base, range[1] as usize - base);
             let (mut f_i, mut t_i) = (DVec2::ZERO, 0.0);
             for pair in &mut self.pairs[a..b] {
                 if let Some((on_i, f_t)) = kernel.contact(&side, pair, &mut s) {
                     f_i += on_i;
                     t_i += f_t;
                     let j = pair.j as usize;
-                    if j < g1 {
-                        let e = &mut self.second[j - g0];
+                    // j > g >= g0, so the wrapped difference is below the block's length
+                    // exactly when j is in this block.
+                    if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
                         e.0 -= on_i;
                         e.1 += f_t;
                     } else if j < n_free {
@@ -585,21 +587,19 @@ impl BlockTask<'_> {
                     }
                 }
             }
-            self.force[k] = f_i;
-            self.tangential[k] = t_i;
+            *force = f_i;
+            *tangential = t_i;
         }
         BlockOut { sums: s, foreign }
     }
 }
 
-/// What the contact law reads: grain state, box periods, law and step.
+/// What the contact law reads: grain state, law and step.
 struct Kernel<'a> {
     pos: &'a [DVec2],
     vel: &'a [DVec2],
     half: &'a [(DVec2, f64)],
     radius: &'a [f64],
-    /// Period in y [d] (0 when y is not periodic; shifts are then 0).
-    height: f64,
     law: ContactLaw,
     dt: f64,
 }
@@ -610,18 +610,12 @@ struct Side {
     pos: DVec2,
     vel: DVec2,
     half_v: DVec2,
-    half_w: f64,
-    radius: f64,
+    /// Half-step rim speed omega R of the grain [sqrt(g d)].
+    half_rim: f64,
 }
 
 impl<'a> Kernel<'a> {
-    fn new(
-        grains: &'a Grains,
-        half: &'a [(DVec2, f64)],
-        domain: &Domain,
-        law: &ContactLaw,
-        dt: f64,
-    ) -> Self {
+    fn new(grains: &'a Grains, half: &'a [(DVec2, f64)], law: &ContactLaw, dt: f64) -> Self {
         assert!(
             grains.vel.len() == grains.len()
                 && grains.radius.len() == grains.len()
@@ -633,7 +627,6 @@ impl<'a> Kernel<'a> {
             vel: &grains.vel,
             half,
             radius: &grains.radius,
-            height: domain.height.unwrap_or(0.0),
             law: *law,
             dt,
         }
@@ -643,12 +636,12 @@ impl<'a> Kernel<'a> {
     #[inline(always)]
     fn side(&self, i: usize) -> Side {
         let (half_v, half_w) = self.half[i];
+        let radius = self.radius[i];
         Side {
             pos: self.pos[i],
             vel: self.vel[i],
             half_v,
-            half_w,
-            radius: self.radius[i],
+            half_rim: half_w * radius,
         }
     }
 
@@ -658,6 +651,9 @@ impl<'a> Kernel<'a> {
     /// dashpot uses the predicted velocities at the new time (`vel`); the tangential stretch
     /// accumulates the relative tangential displacement over the step, i.e. the half-step
     /// velocities (`half`) times dt, as positions do.
+    ///
+    /// A pair that does not touch costs a squared distance against the pair's stored
+    /// (R_i + R_j)^2 and a look at its stretch; only touching pairs read j's velocities.
     #[inline(always)]
     fn contact(&self, a: &Side, pair: &mut Pair, s: &mut StepSums) -> Option<(DVec2, f64)> {
         let j = pair.j as usize;
@@ -665,12 +661,11 @@ impl<'a> Kernel<'a> {
         // SAFETY: a PairList only holds indices of existing grains (j < grains.len(), as
         // built from the grains), and `Kernel::new` asserts that every array read here has
         // grains.len() entries.
-        let (pj, rj) = unsafe { (*self.pos.get_unchecked(j), *self.radius.get_unchecked(j)) };
-        let d = pair.separation(a.pos, pj, self.height);
+        let pj = unsafe { *self.pos.get_unchecked(j) };
+        let d = pair.separation(a.pos, pj);
         let dist2 = d.length_squared();
-        let rsum = a.radius + rj;
         let law = &self.law;
-        if dist2 >= rsum * rsum {
+        if dist2 >= pair.reach2 {
             if pair.stretch != 0.0 {
                 // The contact opened: its tangential spring energy is released (lost).
                 s.dissipated_tangential += 0.5 * law.k_t * pair.stretch * pair.stretch;
@@ -679,13 +674,19 @@ impl<'a> Kernel<'a> {
             return None;
         }
         // SAFETY: as above.
-        let (vj, (hvj, hwj)) = unsafe { (*self.vel.get_unchecked(j), *self.half.get_unchecked(j)) };
+        let (vj, (hvj, hwj), rj) = unsafe {
+            (
+                *self.vel.get_unchecked(j),
+                *self.half.get_unchecked(j),
+                *self.radius.get_unchecked(j),
+            )
+        };
         let dist = dist2.sqrt();
         let n = d * (1.0 / dist);
-        let overlap = rsum - dist;
+        let overlap = pair.rsum - dist;
         let t = DVec2::new(-n.y, n.x);
         let approach = (a.vel - vj).dot(n);
-        let slip = (a.half_v - hvj).dot(t) + a.half_w * a.radius + hwj * rj;
+        let slip = (a.half_v - hvj).dot(t) + a.half_rim + hwj * rj;
         let f_n = normal_force(law.k_n, pair.gamma_n, overlap, approach);
         let (f_t, stretch, slid) =
             tangential_force(law.k_t, law.mu_over_k_t, f_n, pair.stretch, slip, self.dt);
@@ -701,9 +702,8 @@ impl<'a> Kernel<'a> {
         s.dissipated_normal += (f_n - law.k_n * overlap) * approach * self.dt;
         s.dissipated_tangential += slid;
         // Overlap relative to the smaller diameter; the division only when it is a new maximum.
-        let d_min = 2.0 * a.radius.min(rj);
-        if overlap > s.max_overlap * d_min {
-            s.max_overlap = overlap / d_min;
+        if overlap > s.max_overlap * pair.d_min {
+            s.max_overlap = overlap / pair.d_min;
         }
         Some((on_i, f_t))
     }
