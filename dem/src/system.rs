@@ -101,8 +101,14 @@ pub struct System {
     force: Vec<DVec2>,
     /// Sum of the tangential forces on each free grain [mg]; the torque is R times it.
     tangential: Vec<f64>,
-    /// Forces received as the second grain of pairs of the grain's own block [mg].
+    /// Force and tangential force received as the second grain of pairs of the grain's own
+    /// block [mg].
     second: Vec<(DVec2, f64)>,
+    /// Force and tangential force received from pairs of earlier blocks [mg]; zero but at
+    /// `listed_grains`.
+    listed: Vec<(DVec2, f64)>,
+    /// The grains with a non-zero entry in `listed`.
+    listed_grains: Vec<u32>,
     /// Acceleration of each free grain from the last force evaluation [g].
     accel: Vec<DVec2>,
     /// Angular acceleration of each free grain [g/d].
@@ -142,6 +148,8 @@ impl System {
             plate_at_build: 0.0,
             force: vec![DVec2::ZERO; n_free],
             second: vec![(DVec2::ZERO, 0.0); n_free],
+            listed: vec![(DVec2::ZERO, 0.0); n_free],
+            listed_grains: Vec::new(),
             tangential: vec![0.0; n_free],
             accel: vec![DVec2::ZERO; n_free],
             angular: vec![0.0; n_free],
@@ -305,18 +313,20 @@ impl System {
             &mut self.half[..n],
             BLOCK,
             |c, pos, vel, spin, half| {
-                let g0 = c * BLOCK;
+                let (g0, g1) = (c * BLOCK, c * BLOCK + pos.len());
+                let (accel, angular) = (&accel[g0..g1], &angular[g0..g1]);
+                let built = if fresh_list { &built[g0..g1] } else { &[] };
                 let mut moved = 0.0f64;
                 for k in 0..pos.len() {
-                    let (a, alpha) = (accel[g0 + k], angular[g0 + k]);
+                    let (a, alpha) = (accel[k], angular[k]);
                     let v_half = vel[k] + a * h;
                     let w_half = spin[k] + alpha * h;
                     half[k] = (v_half, w_half);
                     pos[k] += v_half * dt;
                     vel[k] = v_half + a * h;
                     spin[k] = w_half + alpha * h;
-                    if fresh_list {
-                        moved = moved.max((pos[k] - built[g0 + k]).length_squared());
+                    if let Some(&b) = built.get(k) {
+                        moved = moved.max((pos[k] - b).length_squared());
                     }
                 }
                 moved
@@ -356,6 +366,9 @@ impl System {
     /// a = F/m - (xi/m) v - g y and alpha = R sum f_t / I - rate omega for the free grains,
     /// with the (predicted) velocities of the force evaluation; then, once stepping has begun,
     /// the second half kick with these accelerations.
+    ///
+    /// The force on a grain is summed here from the parts [`System::evaluate_forces`] left:
+    /// its firsts + (its own block's seconds + the listed forces from earlier blocks).
     fn update_accelerations(&mut self) {
         let h = 0.5 * self.dt;
         let kick = self.step > 0;
@@ -364,7 +377,8 @@ impl System {
         let gravity = DVec2::new(0.0, self.gravity);
         let drag = self.drag_rate.unwrap_or(0.0);
         let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
-        let (force, tangential, half) = (&self.force[..n], &self.tangential[..n], &self.half[..n]);
+        let (force, tangential) = (&self.force[..n], &self.tangential[..n]);
+        let (second, listed, half) = (&self.second[..n], &self.listed[..n], &self.half[..n]);
         let (inv_mass, inv_inertia, radius) =
             (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
         par::map_chunks4(
@@ -374,16 +388,23 @@ impl System {
             &mut self.angular[..n],
             BLOCK,
             |c, vel, spin, accel, angular| {
-                let g0 = c * BLOCK;
+                let (g0, g1) = (c * BLOCK, c * BLOCK + vel.len());
+                let (force, tangential) = (&force[g0..g1], &tangential[g0..g1]);
+                let (second, listed, half) = (&second[g0..g1], &listed[g0..g1], &half[g0..g1]);
+                let (inv_mass, inv_inertia, radius) =
+                    (&inv_mass[g0..g1], &inv_inertia[g0..g1], &radius[g0..g1]);
                 for k in 0..vel.len() {
-                    let g = g0 + k;
-                    let a = force[g] * inv_mass[g] - drag * vel[k] - gravity;
-                    let alpha = tangential[g] * radius[g] * inv_inertia[g] - spin_drag * spin[k];
+                    let ((sf, st), (lf, lt)) = (second[k], listed[k]);
+                    // (own seconds + listed) + firsts; IEEE addition commutes exactly.
+                    let f = force[k] + (sf + lf);
+                    let t = tangential[k] + (st + lt);
+                    let a = f * inv_mass[k] - drag * vel[k] - gravity;
+                    let alpha = t * radius[k] * inv_inertia[k] - spin_drag * spin[k];
                     accel[k] = a;
                     angular[k] = alpha;
                     if kick {
                         // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
-                        let (v_half, w_half) = half[g];
+                        let (v_half, w_half) = half[k];
                         vel[k] = v_half + a * h;
                         spin[k] = w_half + alpha * h;
                     }
@@ -397,10 +418,11 @@ impl System {
     /// Free grains are cut into fixed blocks of [`BLOCK`] grains, and a block owns the pairs
     /// whose first grain it holds (pairs are sorted by first grain). Blocks run in parallel:
     /// each sums the force on its first grains in a register, adds the force on second grains
-    /// of its own block to `second`, and lists the forces on grains of later blocks. Then each
-    /// grain's force is, in this fixed order: its own block's seconds, the listed forces from
-    /// earlier blocks (block by block, each in pair order), its firsts. The order depends only
-    /// on the pair list, so results are bit-identical on any number of threads.
+    /// of its own block to `second`, and lists the forces on grains of later blocks, which are
+    /// summed into `listed`. [`System::update_accelerations`] then adds each grain's parts in
+    /// this fixed order: its own block's seconds, the listed forces from earlier blocks (block
+    /// by block, each in pair order), its firsts. The order depends only on the pair list, so
+    /// results are bit-identical on any number of threads.
     fn evaluate_forces(&mut self) {
         let n_free = self.grains.n_free;
         let kernel = Kernel::new(&self.grains, &self.half, &self.law, self.dt);
@@ -456,33 +478,20 @@ impl System {
                 out
             })
             .collect();
-        let second = &self.second;
-        let partials = &partials;
-        par::map_chunks2(
-            &mut self.force[..n_free],
-            &mut self.tangential[..n_free],
-            BLOCK,
-            |c, fs, ts| {
-                let g0 = c * BLOCK;
-                let g1 = g0 + fs.len();
-                let mut extra = vec![(DVec2::ZERO, 0.0); if c > 0 { fs.len() } else { 0 }];
-                for list in &partials[..c] {
-                    let lo = list.partition_point(|e| (e.0 as usize) < g0);
-                    for &(j, pf, pt) in list[lo..].iter().take_while(|e| (e.0 as usize) < g1) {
-                        let e = &mut extra[j as usize - g0];
-                        e.0 += pf;
-                        e.1 += pt;
-                    }
-                }
-                for (k, (f, t)) in fs.iter_mut().zip(ts.iter_mut()).enumerate() {
-                    let (sf, st) = second[g0 + k];
-                    let (ef, et) = extra.get(k).copied().unwrap_or((DVec2::ZERO, 0.0));
-                    // (own seconds + listed) + firsts; IEEE addition commutes exactly.
-                    *f += sf + ef;
-                    *t += st + et;
-                }
-            },
-        );
+        // Sum them per grain, source block by source block, into `listed`, which is zero
+        // except at the grains listed in the last evaluation (cleared first).
+        for &j in &self.listed_grains {
+            self.listed[j as usize] = (DVec2::ZERO, 0.0);
+        }
+        self.listed_grains.clear();
+        for list in &partials {
+            for &(j, pf, pt) in list {
+                let e = &mut self.listed[j as usize];
+                e.0 += pf;
+                e.1 += pt;
+                self.listed_grains.push(j);
+            }
+        }
     }
 
     /// Health checks after a step: finite state, overlap, escapes.
