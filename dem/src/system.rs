@@ -599,6 +599,8 @@ impl BlockTask<'_> {
             *force = f_i;
             *tangential = t_i;
         }
+        // `Kernel::contact` counted the unloaded contacts in `loaded`.
+        s.loaded = s.contacts - s.loaded;
         BlockOut { sums: s, foreign }
     }
 }
@@ -705,7 +707,11 @@ impl<'a> Kernel<'a> {
             s.plate_force += on_i.y;
         }
         s.contacts += 1;
-        s.loaded += (f_n > 0.0) as usize;
+        if f_n <= 0.0 {
+            // Counted the other way round (loaded = contacts - unloaded at the block's end):
+            // one increment per contact instead of two.
+            s.loaded += 1;
+        }
         // Dashpot power (f_n - k delta) delta_dot: gamma delta_dot^2 unclipped, and the spring
         // energy dropped by the clip otherwise; both are >= 0.
         s.dissipated_normal += (f_n - law.k_n * overlap) * approach * self.dt;
