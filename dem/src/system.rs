@@ -113,8 +113,8 @@ pub struct System {
     accel: Vec<DVec2>,
     /// Angular acceleration of each free grain [g/d].
     angular: Vec<f64>,
-    /// Half-step velocities and spins of every grain during a step.
-    half: Vec<(DVec2, f64)>,
+    /// What the force loop reads of every grain besides its position.
+    motion: Vec<Motion>,
 }
 
 impl System {
@@ -153,8 +153,17 @@ impl System {
             tangential: vec![0.0; n_free],
             accel: vec![DVec2::ZERO; n_free],
             angular: vec![0.0; n_free],
-            half: vec![(DVec2::ZERO, 0.0); n],
+            motion: Vec::new(),
         };
+        s.motion = (0..n)
+            .map(|g| Motion {
+                vel: s.grains.vel[g],
+                half_v: DVec2::ZERO,
+                half_w: 0.0,
+                spin: s.grains.spin[g],
+                radius: s.grains.radius[g],
+            })
+            .collect();
         s.wrap_positions();
         s.rebuild_pairs();
         s.evaluate_forces();
@@ -214,6 +223,11 @@ impl System {
 
     fn rebuild_pairs(&mut self) {
         self.wrap_positions();
+        // Radii enter the pair constants, so a rebuild is where a change of radius takes
+        // effect; the force loop's copy follows here too.
+        for (m, &r) in self.motion.iter_mut().zip(&self.grains.radius) {
+            m.radius = r;
+        }
         let grains = &self.grains;
         let law = self.law;
         self.pairs.rebuild(grains, &self.domain, |i, j| {
@@ -306,25 +320,29 @@ impl System {
         let built = self.pairs.built_at();
         let fresh_list = built.len() == gr.len();
         let (accel, angular) = (&self.accel[..n], &self.angular[..n]);
-        let moved = par::map_chunks4(
+        let (vel, spin) = (&gr.vel[..n], &gr.spin[..n]);
+        let moved = par::map_chunks2(
             &mut gr.pos[..n],
-            &mut gr.vel[..n],
-            &mut gr.spin[..n],
-            &mut self.half[..n],
+            &mut self.motion[..n],
             BLOCK,
-            |c, pos, vel, spin, half| {
+            |c, pos, motion| {
                 let (g0, g1) = (c * BLOCK, c * BLOCK + pos.len());
                 let (accel, angular) = (&accel[g0..g1], &angular[g0..g1]);
+                let (vel, spin) = (&vel[g0..g1], &spin[g0..g1]);
                 let built = if fresh_list { &built[g0..g1] } else { &[] };
                 let mut moved = 0.0f64;
                 for k in 0..pos.len() {
                     let (a, alpha) = (accel[k], angular[k]);
                     let v_half = vel[k] + a * h;
                     let w_half = spin[k] + alpha * h;
-                    half[k] = (v_half, w_half);
                     pos[k] += v_half * dt;
-                    vel[k] = v_half + a * h;
-                    spin[k] = w_half + alpha * h;
+                    // The grain's velocities stay v_n until the second half kick writes
+                    // v_{n+1}; the force loop reads the predicted ones here.
+                    let m = &mut motion[k];
+                    m.half_v = v_half;
+                    m.half_w = w_half;
+                    m.vel = v_half + a * h;
+                    m.spin = w_half + alpha * h;
                     if let Some(&b) = built.get(k) {
                         moved = moved.max((pos[k] - b).length_squared());
                     }
@@ -340,7 +358,10 @@ impl System {
         for &(k, y0) in &self.plate {
             gr.pos[k].y = y0 + plate.displacement;
             gr.vel[k] = DVec2::new(0.0, plate.velocity);
-            self.half[k] = (DVec2::new(0.0, plate_half), 0.0);
+            let m = &mut self.motion[k];
+            m.vel = gr.vel[k];
+            m.half_v = DVec2::new(0.0, plate_half);
+            m.half_w = 0.0;
         }
         self.plate_state = plate;
         self.time += dt;
@@ -378,7 +399,7 @@ impl System {
         let drag = self.drag_rate.unwrap_or(0.0);
         let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
         let (force, tangential) = (&self.force[..n], &self.tangential[..n]);
-        let (second, listed, half) = (&self.second[..n], &self.listed[..n], &self.half[..n]);
+        let (second, listed, motion) = (&self.second[..n], &self.listed[..n], &self.motion[..n]);
         let (inv_mass, inv_inertia, radius) =
             (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
         par::map_chunks4(
@@ -390,7 +411,8 @@ impl System {
             |c, vel, spin, accel, angular| {
                 let (g0, g1) = (c * BLOCK, c * BLOCK + vel.len());
                 let (force, tangential) = (&force[g0..g1], &tangential[g0..g1]);
-                let (second, listed, half) = (&second[g0..g1], &listed[g0..g1], &half[g0..g1]);
+                let (second, listed) = (&second[g0..g1], &listed[g0..g1]);
+                let motion = &motion[g0..g1];
                 let (inv_mass, inv_inertia, radius) =
                     (&inv_mass[g0..g1], &inv_inertia[g0..g1], &radius[g0..g1]);
                 for k in 0..vel.len() {
@@ -398,15 +420,16 @@ impl System {
                     // (own seconds + listed) + firsts; IEEE addition commutes exactly.
                     let f = force[k] + (sf + lf);
                     let t = tangential[k] + (st + lt);
-                    let a = f * inv_mass[k] - drag * vel[k] - gravity;
-                    let alpha = t * radius[k] * inv_inertia[k] - spin_drag * spin[k];
+                    // Drag acts on the velocities of the force evaluation.
+                    let m = &motion[k];
+                    let a = f * inv_mass[k] - drag * m.vel - gravity;
+                    let alpha = t * radius[k] * inv_inertia[k] - spin_drag * m.spin;
                     accel[k] = a;
                     angular[k] = alpha;
                     if kick {
                         // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
-                        let (v_half, w_half) = half[k];
-                        vel[k] = v_half + a * h;
-                        spin[k] = w_half + alpha * h;
+                        vel[k] = m.half_v + a * h;
+                        spin[k] = m.half_w + alpha * h;
                     }
                 }
             },
@@ -425,7 +448,7 @@ impl System {
     /// results are bit-identical on any number of threads.
     fn evaluate_forces(&mut self) {
         let n_free = self.grains.n_free;
-        let kernel = Kernel::new(&self.grains, &self.half, &self.law, self.dt);
+        let kernel = Kernel::new(&self.grains, &self.motion, &self.law, self.dt);
         let first = &self.pairs.first;
         // Cut pairs and per-grain arrays into the blocks' disjoint slices.
         let mut tasks = Vec::with_capacity(n_free.div_ceil(BLOCK));
@@ -605,12 +628,27 @@ impl BlockTask<'_> {
     }
 }
 
+/// What the force loop reads of a grain besides its position, in one cache line: the
+/// velocities of the force evaluation and the radius.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct Motion {
+    /// Predicted velocity v~_{n+1} [sqrt(g d)] (dashpots and drag).
+    vel: DVec2,
+    /// Half-step velocity v_{n+1/2} [sqrt(g d)] (tangential stretch, second half kick).
+    half_v: DVec2,
+    /// Half-step spin omega_{n+1/2} [sqrt(g/d)].
+    half_w: f64,
+    /// Predicted spin omega~_{n+1} [sqrt(g/d)] (spin drag).
+    spin: f64,
+    /// Radius [d].
+    radius: f64,
+}
+
 /// What the contact law reads: grain state, law and step.
 struct Kernel<'a> {
     pos: &'a [DVec2],
-    vel: &'a [DVec2],
-    half: &'a [(DVec2, f64)],
-    radius: &'a [f64],
+    motion: &'a [Motion],
     law: ContactLaw,
     dt: f64,
 }
@@ -626,18 +664,11 @@ struct Side {
 }
 
 impl<'a> Kernel<'a> {
-    fn new(grains: &'a Grains, half: &'a [(DVec2, f64)], law: &ContactLaw, dt: f64) -> Self {
-        assert!(
-            grains.vel.len() == grains.len()
-                && grains.radius.len() == grains.len()
-                && half.len() == grains.len(),
-            "grain arrays out of step"
-        );
+    fn new(grains: &'a Grains, motion: &'a [Motion], law: &ContactLaw, dt: f64) -> Self {
+        assert!(motion.len() == grains.len(), "grain arrays out of step");
         Kernel {
             pos: &grains.pos,
-            vel: &grains.vel,
-            half,
-            radius: &grains.radius,
+            motion,
             law: *law,
             dt,
         }
@@ -646,13 +677,12 @@ impl<'a> Kernel<'a> {
     /// The first grain's state.
     #[inline(always)]
     fn side(&self, i: usize) -> Side {
-        let (half_v, half_w) = self.half[i];
-        let radius = self.radius[i];
+        let m = &self.motion[i];
         Side {
             pos: self.pos[i],
-            vel: self.vel[i],
-            half_v,
-            half_rim: half_w * radius,
+            vel: m.vel,
+            half_v: m.half_v,
+            half_rim: m.half_w * m.radius,
         }
     }
 
@@ -661,7 +691,7 @@ impl<'a> Kernel<'a> {
     /// Returns the force on grain i and the tangential force when the grains overlap. The
     /// dashpot uses the predicted velocities at the new time (`vel`); the tangential stretch
     /// accumulates the relative tangential displacement over the step, i.e. the half-step
-    /// velocities (`half`) times dt, as positions do.
+    /// velocities (`half_v`, `half_w`) times dt, as positions do.
     ///
     /// A pair that does not touch costs a squared distance against the pair's stored
     /// (R_i + R_j)^2 and a look at its stretch; only touching pairs read j's velocities.
@@ -685,13 +715,8 @@ impl<'a> Kernel<'a> {
             return None;
         }
         // SAFETY: as above.
-        let (vj, (hvj, hwj), rj) = unsafe {
-            (
-                *self.vel.get_unchecked(j),
-                *self.half.get_unchecked(j),
-                *self.radius.get_unchecked(j),
-            )
-        };
+        let m = unsafe { self.motion.get_unchecked(j) };
+        let (vj, hvj, hwj, rj) = (m.vel, m.half_v, m.half_w, m.radius);
         let dist = dist2.sqrt();
         let n = d * (1.0 / dist);
         let overlap = pair.rsum - dist;
