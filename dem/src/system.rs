@@ -325,26 +325,30 @@ impl System {
             &mut gr.pos[..n],
             &mut self.motion[..n],
             BLOCK,
-            |c, pos, motion| {
+            move |c, pos, motion| {
                 let (g0, g1) = (c * BLOCK, c * BLOCK + pos.len());
-                let (accel, angular) = (&accel[g0..g1], &angular[g0..g1]);
-                let (vel, spin) = (&vel[g0..g1], &spin[g0..g1]);
-                let built = if fresh_list { &built[g0..g1] } else { &[] };
+                let rows = pos.iter_mut().zip(motion.iter_mut());
+                let kicks = accel[g0..g1].iter().zip(&angular[g0..g1]);
+                let state = vel[g0..g1].iter().zip(&spin[g0..g1]);
                 let mut moved = 0.0f64;
-                for k in 0..pos.len() {
-                    let (a, alpha) = (accel[k], angular[k]);
-                    let v_half = vel[k] + a * h;
-                    let w_half = spin[k] + alpha * h;
-                    pos[k] += v_half * dt;
+                for ((p, m), ((&a, &alpha), (&v, &w))) in rows.zip(kicks.zip(state)) {
+                    let v_half = v + a * h;
+                    let w_half = w + alpha * h;
+                    *p += v_half * dt;
                     // The grain's velocities stay v_n until the second half kick writes
                     // v_{n+1}; the force loop reads the predicted ones here.
-                    let m = &mut motion[k];
                     m.half_v = v_half;
                     m.half_w = w_half;
                     m.vel = v_half + a * h;
                     m.spin = w_half + alpha * h;
-                    if let Some(&b) = built.get(k) {
-                        moved = moved.max((pos[k] - b).length_squared());
+                }
+                if fresh_list {
+                    for (p, b) in pos.iter().zip(&built[g0..g1]) {
+                        // As f64::max, which ignores a NaN.
+                        let d2 = (*p - *b).length_squared();
+                        if d2 > moved {
+                            moved = d2;
+                        }
                     }
                 }
                 moved
@@ -408,28 +412,29 @@ impl System {
             &mut self.accel[..n],
             &mut self.angular[..n],
             BLOCK,
-            |c, vel, spin, accel, angular| {
+            move |c, vel, spin, accel, angular| {
                 let (g0, g1) = (c * BLOCK, c * BLOCK + vel.len());
-                let (force, tangential) = (&force[g0..g1], &tangential[g0..g1]);
-                let (second, listed) = (&second[g0..g1], &listed[g0..g1]);
-                let motion = &motion[g0..g1];
-                let (inv_mass, inv_inertia, radius) =
-                    (&inv_mass[g0..g1], &inv_inertia[g0..g1], &radius[g0..g1]);
-                for k in 0..vel.len() {
-                    let ((sf, st), (lf, lt)) = (second[k], listed[k]);
+                let rows = vel.iter_mut().zip(spin.iter_mut());
+                let rows = rows.zip(accel.iter_mut().zip(angular.iter_mut()));
+                let firsts = force[g0..g1].iter().zip(&tangential[g0..g1]);
+                let others = second[g0..g1].iter().zip(&listed[g0..g1]);
+                let props = inv_mass[g0..g1].iter().zip(&inv_inertia[g0..g1]);
+                let props = props.zip(&radius[g0..g1]).zip(&motion[g0..g1]);
+                let parts = rows.zip(firsts.zip(others)).zip(props);
+                for ((((v, w), (acc, ang)), ((f, t), (s, l))), (((im, ii), r), m)) in parts {
+                    let ((sf, st), (lf, lt)) = (*s, *l);
                     // (own seconds + listed) + firsts; IEEE addition commutes exactly.
-                    let f = force[k] + (sf + lf);
-                    let t = tangential[k] + (st + lt);
+                    let f = *f + (sf + lf);
+                    let t = *t + (st + lt);
                     // Drag acts on the velocities of the force evaluation.
-                    let m = &motion[k];
-                    let a = f * inv_mass[k] - drag * m.vel - gravity;
-                    let alpha = t * radius[k] * inv_inertia[k] - spin_drag * m.spin;
-                    accel[k] = a;
-                    angular[k] = alpha;
+                    let a = f * *im - drag * m.vel - gravity;
+                    let alpha = t * *r * *ii - spin_drag * m.spin;
+                    *acc = a;
+                    *ang = alpha;
                     if kick {
                         // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
-                        vel[k] = m.half_v + a * h;
-                        spin[k] = m.half_w + alpha * h;
+                        *v = m.half_v + a * h;
+                        *w = m.half_w + alpha * h;
                     }
                 }
             },
