@@ -1,11 +1,11 @@
 //! A system of grains and its time stepping: the force loop over the Verlet list and the
 //! velocity-Verlet integrator (kick, drift, forces, kick).
 //!
-//! The force loop runs over fixed-size chunks of the pair list. On one thread each pair's force
-//! is added straight to its two grains; on several threads each chunk stores its pair forces
-//! (in parallel) and each free grain then gathers them. Either way a grain sums its pair
-//! forces in pair order, and chunk sums (plate force, energies) are combined in chunk order,
-//! so results are bit-identical on any pool.
+//! The force loop runs over fixed blocks of free grains and the pairs whose first grain they
+//! hold (see [`System::evaluate_forces`]). Each touching pair adds its force to its two grains
+//! in pair order; forces on grains of later blocks are listed and summed after the blocks.
+//! The order of every sum depends only on the pair list, and block sums (plate force,
+//! energies) are combined in block order, so results are bit-identical on any pool.
 
 use glam::DVec2;
 
@@ -97,10 +97,9 @@ pub struct System {
     plate_state: PlateState,
     /// Plate displacement at the last list build [d].
     plate_at_build: f64,
-    /// Contact force on each free grain [mg].
-    force: Vec<DVec2>,
-    /// Sum of the tangential forces on each free grain [mg]; the torque is R times it.
-    tangential: Vec<f64>,
+    /// Contact force and sum of the tangential forces on each free grain as the first grain
+    /// of its pairs [mg]; the torque is R times the tangential sum.
+    firsts: Vec<(DVec2, f64)>,
     /// Force and tangential force received as the second grain of pairs of the grain's own
     /// block [mg].
     second: Vec<(DVec2, f64)>,
@@ -146,11 +145,10 @@ impl System {
                 velocity: 0.0,
             },
             plate_at_build: 0.0,
-            force: vec![DVec2::ZERO; n_free],
+            firsts: vec![(DVec2::ZERO, 0.0); n_free],
             second: vec![(DVec2::ZERO, 0.0); n_free],
             listed: vec![(DVec2::ZERO, 0.0); n_free],
             listed_grains: Vec::new(),
-            tangential: vec![0.0; n_free],
             accel: vec![DVec2::ZERO; n_free],
             angular: vec![0.0; n_free],
             motion: Vec::new(),
@@ -402,7 +400,7 @@ impl System {
         let gravity = DVec2::new(0.0, self.gravity);
         let drag = self.drag_rate.unwrap_or(0.0);
         let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
-        let (force, tangential) = (&self.force[..n], &self.tangential[..n]);
+        let firsts = &self.firsts[..n];
         let (second, listed, motion) = (&self.second[..n], &self.listed[..n], &self.motion[..n]);
         let (inv_mass, inv_inertia, radius) =
             (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
@@ -416,16 +414,15 @@ impl System {
                 let (g0, g1) = (c * BLOCK, c * BLOCK + vel.len());
                 let rows = vel.iter_mut().zip(spin.iter_mut());
                 let rows = rows.zip(accel.iter_mut().zip(angular.iter_mut()));
-                let firsts = force[g0..g1].iter().zip(&tangential[g0..g1]);
                 let others = second[g0..g1].iter().zip(&listed[g0..g1]);
                 let props = inv_mass[g0..g1].iter().zip(&inv_inertia[g0..g1]);
                 let props = props.zip(&radius[g0..g1]).zip(&motion[g0..g1]);
-                let parts = rows.zip(firsts.zip(others)).zip(props);
-                for ((((v, w), (acc, ang)), ((f, t), (s, l))), (((im, ii), r), m)) in parts {
-                    let ((sf, st), (lf, lt)) = (*s, *l);
+                let parts = rows.zip(firsts[g0..g1].iter().zip(others)).zip(props);
+                for ((((v, w), (acc, ang)), (fi, (s, l))), (((im, ii), r), m)) in parts {
+                    let ((f, t), (sf, st), (lf, lt)) = (*fi, *s, *l);
                     // (own seconds + listed) + firsts; IEEE addition commutes exactly.
-                    let f = *f + (sf + lf);
-                    let t = *t + (st + lt);
+                    let f = f + (sf + lf);
+                    let t = t + (st + lt);
                     // Drag acts on the velocities of the force evaluation.
                     let a = f * *im - drag * m.vel - gravity;
                     let alpha = t * *r * *ii - spin_drag * m.spin;
@@ -445,12 +442,12 @@ impl System {
     ///
     /// Free grains are cut into fixed blocks of [`BLOCK`] grains, and a block owns the pairs
     /// whose first grain it holds (pairs are sorted by first grain). Blocks run in parallel:
-    /// each sums the force on its first grains in a register, adds the force on second grains
-    /// of its own block to `second`, and lists the forces on grains of later blocks, which are
-    /// summed into `listed`. [`System::update_accelerations`] then adds each grain's parts in
-    /// this fixed order: its own block's seconds, the listed forces from earlier blocks (block
-    /// by block, each in pair order), its firsts. The order depends only on the pair list, so
-    /// results are bit-identical on any number of threads.
+    /// each adds the force on its first grains to `firsts` and on second grains of its own
+    /// block to `second`, both in pair order, and lists the forces on grains of later blocks,
+    /// which are summed into `listed`. [`System::update_accelerations`] then adds each grain's
+    /// parts in this fixed order: its own block's seconds, the listed forces from earlier
+    /// blocks (block by block, each in pair order), its firsts. The order depends only on the
+    /// pair list, so results are bit-identical on any number of threads.
     fn evaluate_forces(&mut self) {
         let n_free = self.grains.n_free;
         let kernel = Kernel::new(&self.grains, &self.motion, &self.law, self.dt);
@@ -458,8 +455,7 @@ impl System {
         // Cut pairs and per-grain arrays into the blocks' disjoint slices.
         let mut tasks = Vec::with_capacity(n_free.div_ceil(BLOCK));
         let mut pairs: &mut [Pair] = &mut self.pairs.pairs;
-        let mut force: &mut [DVec2] = &mut self.force[..n_free];
-        let mut tangential: &mut [f64] = &mut self.tangential[..n_free];
+        let mut firsts: &mut [(DVec2, f64)] = &mut self.firsts[..n_free];
         let mut second: &mut [(DVec2, f64)] = &mut self.second[..n_free];
         let mut g0 = 0;
         while g0 < n_free {
@@ -467,22 +463,19 @@ impl System {
             let np = (first[g1] - first[g0]) as usize;
             let (p, rest) = std::mem::take(&mut pairs).split_at_mut(np);
             pairs = rest;
-            let (f, rest) = std::mem::take(&mut force).split_at_mut(g1 - g0);
-            force = rest;
-            let (t, rest) = std::mem::take(&mut tangential).split_at_mut(g1 - g0);
-            tangential = rest;
+            let (f, rest) = std::mem::take(&mut firsts).split_at_mut(g1 - g0);
+            firsts = rest;
             let (sc, rest) = std::mem::take(&mut second).split_at_mut(g1 - g0);
             second = rest;
             tasks.push(BlockTask {
                 g0,
                 pairs: p,
-                force: f,
-                tangential: t,
+                firsts: f,
                 second: sc,
             });
             g0 = g1;
         }
-        let outputs = par::map_vec(tasks, n_free, |task| task.run(&kernel, first, n_free));
+        let outputs = par::map_vec(tasks, n_free, |task| task.run(&kernel, n_free));
         self.sums = outputs
             .iter()
             .fold(StepSums::default(), |a, o| a.combine(o.sums));
@@ -581,10 +574,8 @@ impl System {
 struct BlockTask<'a> {
     g0: usize,
     pairs: &'a mut [Pair],
-    /// Force on the block's grains as first grains [mg].
-    force: &'a mut [DVec2],
-    /// Tangential force on the block's grains as first grains [mg].
-    tangential: &'a mut [f64],
+    /// Force and tangential force on the block's grains as first grains [mg].
+    firsts: &'a mut [(DVec2, f64)],
     /// Force and tangential force on the block's grains as second grains of its own pairs.
     second: &'a mut [(DVec2, f64)],
 }
@@ -597,35 +588,30 @@ struct BlockOut {
 }
 
 impl BlockTask<'_> {
-    fn run(self, kernel: &Kernel, first: &[u32], n_free: usize) -> BlockOut {
-        let (g0, g1) = (self.g0, self.g0 + self.force.len());
+    /// Runs the block's pairs in list order. Each touching pair adds its force to its first
+    /// grain's entry in `firsts`, which starts at zero, so a grain's firsts are summed in
+    /// pair order as a register sum over its pairs would be, without a loop per grain.
+    fn run(self, kernel: &Kernel, n_free: usize) -> BlockOut {
+        let g0 = self.g0;
+        self.firsts.fill((DVec2::ZERO, 0.0));
         self.second.fill((DVec2::ZERO, 0.0));
-        let base = first[g0] as usize;
         let mut s = StepSums::default();
         let mut foreign = Vec::new();
-        let ranges = first[g0..=g1].windows(2);
-        let outputs = self.force.iter_mut().zip(self.tangential.iter_mut());
-        for ((g, range), (force, tangential)) in (g0..g1).zip(ranges).zip(outputs) {
-            let side = kernel.side(g);
-            let (a, b) = (range[0] as usize - base, range[1] as usize - base);
-            let (mut f_i, mut t_i) = (DVec2::ZERO, 0.0);
-            for pair in &mut self.pairs[a..b] {
-                if let Some((on_i, f_t)) = kernel.contact(&side, pair, &mut s) {
-                    f_i += on_i;
-                    t_i += f_t;
-                    let j = pair.j as usize;
-                    // j > g >= g0, so the wrapped difference is below the block's length
-                    // exactly when j is in this block.
-                    if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
-                        e.0 -= on_i;
-                        e.1 += f_t;
-                    } else if j < n_free {
-                        foreign.push((j as u32, on_i, f_t));
-                    }
+        for pair in self.pairs.iter_mut() {
+            if let Some((on_i, f_t)) = kernel.contact(pair, &mut s) {
+                let e = &mut self.firsts[pair.i as usize - g0];
+                e.0 += on_i;
+                e.1 += f_t;
+                let j = pair.j as usize;
+                // j > i >= g0, so the wrapped difference is below the block's length exactly
+                // when j is in this block.
+                if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
+                    e.0 -= on_i;
+                    e.1 += f_t;
+                } else if j < n_free {
+                    foreign.push((j as u32, on_i, f_t));
                 }
             }
-            *force = f_i;
-            *tangential = t_i;
         }
         // `Kernel::contact` counted the unloaded contacts in `loaded`.
         s.loaded = s.contacts - s.loaded;
@@ -658,16 +644,6 @@ struct Kernel<'a> {
     dt: f64,
 }
 
-/// The state of a pair's first grain, loaded once for all its pairs.
-#[derive(Clone, Copy)]
-struct Side {
-    pos: DVec2,
-    vel: DVec2,
-    half_v: DVec2,
-    /// Half-step rim speed omega R of the grain [sqrt(g d)].
-    half_rim: f64,
-}
-
 impl<'a> Kernel<'a> {
     fn new(grains: &'a Grains, motion: &'a [Motion], law: &ContactLaw, dt: f64) -> Self {
         assert!(motion.len() == grains.len(), "grain arrays out of step");
@@ -676,18 +652,6 @@ impl<'a> Kernel<'a> {
             motion,
             law: *law,
             dt,
-        }
-    }
-
-    /// The first grain's state.
-    #[inline(always)]
-    fn side(&self, i: usize) -> Side {
-        let m = &self.motion[i];
-        Side {
-            pos: self.pos[i],
-            vel: m.vel,
-            half_v: m.half_v,
-            half_rim: m.half_w * m.radius,
         }
     }
 
@@ -701,14 +665,14 @@ impl<'a> Kernel<'a> {
     /// A pair that does not touch costs a squared distance against the pair's stored
     /// (R_i + R_j)^2 and a look at its stretch; only touching pairs read j's velocities.
     #[inline(always)]
-    fn contact(&self, a: &Side, pair: &mut Pair, s: &mut StepSums) -> Option<(DVec2, f64)> {
-        let j = pair.j as usize;
-        debug_assert!(j < self.pos.len());
-        // SAFETY: a PairList only holds indices of existing grains (j < grains.len(), as
+    fn contact(&self, pair: &mut Pair, s: &mut StepSums) -> Option<(DVec2, f64)> {
+        let (i, j) = (pair.i as usize, pair.j as usize);
+        debug_assert!(i < self.pos.len() && j < self.pos.len());
+        // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
         // built from the grains), and `Kernel::new` asserts that every array read here has
         // grains.len() entries.
-        let pj = unsafe { *self.pos.get_unchecked(j) };
-        let d = pair.separation(a.pos, pj);
+        let (pi, pj) = unsafe { (*self.pos.get_unchecked(i), *self.pos.get_unchecked(j)) };
+        let d = pair.separation(pi, pj);
         let dist2 = d.length_squared();
         let law = &self.law;
         if dist2 >= pair.reach2 {
@@ -720,14 +684,14 @@ impl<'a> Kernel<'a> {
             return None;
         }
         // SAFETY: as above.
-        let m = unsafe { self.motion.get_unchecked(j) };
-        let (vj, hvj, hwj, rj) = (m.vel, m.half_v, m.half_w, m.radius);
+        let (a, b) = unsafe { (self.motion.get_unchecked(i), self.motion.get_unchecked(j)) };
+        let (vj, hvj, hwj, rj) = (b.vel, b.half_v, b.half_w, b.radius);
         let dist = dist2.sqrt();
         let n = d * (1.0 / dist);
         let overlap = pair.rsum - dist;
         let t = DVec2::new(-n.y, n.x);
         let approach = (a.vel - vj).dot(n);
-        let slip = (a.half_v - hvj).dot(t) + a.half_rim + hwj * rj;
+        let slip = (a.half_v - hvj).dot(t) + a.half_w * a.radius + hwj * rj;
         let f_n = normal_force(law.k_n, pair.gamma_n, overlap, approach);
         let (f_t, stretch, slid) =
             tangential_force(law.k_t, law.mu_over_k_t, f_n, pair.stretch, slip, self.dt);
