@@ -103,10 +103,10 @@ pub struct System {
     /// Force and tangential force received as the second grain of pairs of the grain's own
     /// block [mg].
     second: Vec<(DVec2, f64)>,
-    /// Force and tangential force received from pairs of earlier blocks [mg]; zero but at
-    /// `listed_grains`.
+    /// Force and tangential force received from pairs of earlier blocks [mg]; zero outside
+    /// [`System::evaluate_forces`], which adds it to `second`.
     listed: Vec<(DVec2, f64)>,
-    /// The grains with a non-zero entry in `listed`.
+    /// The grains that received forces from earlier blocks (with repeats).
     listed_grains: Vec<u32>,
     /// Acceleration of each free grain from the last force evaluation [g].
     accel: Vec<DVec2>,
@@ -401,7 +401,7 @@ impl System {
         let drag = self.drag_rate.unwrap_or(0.0);
         let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
         let firsts = &self.firsts[..n];
-        let (second, listed, motion) = (&self.second[..n], &self.listed[..n], &self.motion[..n]);
+        let (second, motion) = (&self.second[..n], &self.motion[..n]);
         let (inv_mass, inv_inertia, radius) =
             (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
         par::map_chunks4(
@@ -414,15 +414,17 @@ impl System {
                 let (g0, g1) = (c * BLOCK, c * BLOCK + vel.len());
                 let rows = vel.iter_mut().zip(spin.iter_mut());
                 let rows = rows.zip(accel.iter_mut().zip(angular.iter_mut()));
-                let others = second[g0..g1].iter().zip(&listed[g0..g1]);
+
                 let props = inv_mass[g0..g1].iter().zip(&inv_inertia[g0..g1]);
                 let props = props.zip(&radius[g0..g1]).zip(&motion[g0..g1]);
-                let parts = rows.zip(firsts[g0..g1].iter().zip(others)).zip(props);
-                for ((((v, w), (acc, ang)), (fi, (s, l))), (((im, ii), r), m)) in parts {
-                    let ((f, t), (sf, st), (lf, lt)) = (*fi, *s, *l);
+                let parts = rows
+                    .zip(firsts[g0..g1].iter().zip(&second[g0..g1]))
+                    .zip(props);
+                for ((((v, w), (acc, ang)), (fi, s)), (((im, ii), r), m)) in parts {
+                    let ((f, t), (sf, st)) = (*fi, *s);
                     // (own seconds + listed) + firsts; IEEE addition commutes exactly.
-                    let f = f + (sf + lf);
-                    let t = t + (st + lt);
+                    let f = f + sf;
+                    let t = t + st;
                     // Drag acts on the velocities of the force evaluation.
                     let a = f * *im - drag * m.vel - gravity;
                     let alpha = t * *r * *ii - spin_drag * m.spin;
@@ -499,11 +501,8 @@ impl System {
                 out
             })
             .collect();
-        // Sum them per grain, source block by source block, into `listed`, which is zero
-        // except at the grains listed in the last evaluation (cleared first).
-        for &j in &self.listed_grains {
-            self.listed[j as usize] = (DVec2::ZERO, 0.0);
-        }
+        // Sum them per grain, source block by source block, in `listed` (zero between
+        // evaluations), then add each grain's sum to its own block's seconds.
         self.listed_grains.clear();
         for list in &partials {
             for &(j, pf, pt) in list {
@@ -512,6 +511,12 @@ impl System {
                 e.1 += pt;
                 self.listed_grains.push(j);
             }
+        }
+        for &j in &self.listed_grains {
+            let (lf, lt) = std::mem::take(&mut self.listed[j as usize]);
+            let e = &mut self.second[j as usize];
+            e.0 += lf;
+            e.1 += lt;
         }
     }
 
