@@ -103,11 +103,12 @@ pub struct System {
     /// Force and tangential force received as the second grain of pairs of the grain's own
     /// block [mg].
     second: Vec<(DVec2, f64)>,
+    /// Force and tangential force received from the pairs of one earlier block [mg]; zero
+    /// outside [`System::evaluate_forces`].
+    partial: Vec<(DVec2, f64)>,
     /// Force and tangential force received from pairs of earlier blocks [mg]; zero outside
     /// [`System::evaluate_forces`], which adds it to `second`.
     listed: Vec<(DVec2, f64)>,
-    /// The grains that received forces from earlier blocks (with repeats).
-    listed_grains: Vec<u32>,
     /// Acceleration of each free grain from the last force evaluation [g].
     accel: Vec<DVec2>,
     /// Angular acceleration of each free grain [g/d].
@@ -148,7 +149,7 @@ impl System {
             firsts: vec![(DVec2::ZERO, 0.0); n_free],
             second: vec![(DVec2::ZERO, 0.0); n_free],
             listed: vec![(DVec2::ZERO, 0.0); n_free],
-            listed_grains: Vec::new(),
+            partial: vec![(DVec2::ZERO, 0.0); n_free],
             accel: vec![DVec2::ZERO; n_free],
             angular: vec![0.0; n_free],
             motion: Vec::new(),
@@ -481,42 +482,30 @@ impl System {
         self.sums = outputs
             .iter()
             .fold(StepSums::default(), |a, o| a.combine(o.sums));
-        // Listed forces on later blocks, per source block: sorted by grain (stable, so pair
-        // order is kept within a grain) and summed per grain: the force on j is -on_i.
-        let partials: Vec<Vec<(u32, DVec2, f64)>> = outputs
-            .into_iter()
-            .map(|o| {
-                let mut listed = o.foreign;
-                listed.sort_by_key(|&(j, _, _)| j);
-                let mut out: Vec<(u32, DVec2, f64)> = Vec::with_capacity(listed.len());
-                for (j, on_i, f_t) in listed {
-                    match out.last_mut() {
-                        Some(last) if last.0 == j => {
-                            last.1 -= on_i;
-                            last.2 += f_t;
-                        }
-                        _ => out.push((j, DVec2::ZERO - on_i, 0.0 + f_t)),
-                    }
-                }
-                out
-            })
-            .collect();
-        // Sum them per grain, source block by source block, in `listed` (zero between
-        // evaluations), then add each grain's sum to its own block's seconds.
-        self.listed_grains.clear();
-        for list in &partials {
-            for &(j, pf, pt) in list {
+        // Listed forces on later blocks: summed per grain in `partial` for each source block
+        // in pair order (the force on j is -on_i), each block's sums added to `listed` block
+        // by block, and `listed` then added to the seconds. `partial` and `listed` start
+        // zero and are left zero; a grain listed twice adds a zero the second time.
+        for o in &outputs {
+            for &(j, on_i, f_t) in &o.foreign {
+                let e = &mut self.partial[j as usize];
+                e.0 -= on_i;
+                e.1 += f_t;
+            }
+            for &(j, _, _) in &o.foreign {
+                let (pf, pt) = std::mem::take(&mut self.partial[j as usize]);
                 let e = &mut self.listed[j as usize];
                 e.0 += pf;
                 e.1 += pt;
-                self.listed_grains.push(j);
             }
         }
-        for &j in &self.listed_grains {
-            let (lf, lt) = std::mem::take(&mut self.listed[j as usize]);
-            let e = &mut self.second[j as usize];
-            e.0 += lf;
-            e.1 += lt;
+        for o in &outputs {
+            for &(j, _, _) in &o.foreign {
+                let (lf, lt) = std::mem::take(&mut self.listed[j as usize]);
+                let e = &mut self.second[j as usize];
+                e.0 += lf;
+                e.1 += lt;
+            }
         }
     }
 
