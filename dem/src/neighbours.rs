@@ -59,9 +59,10 @@ impl Domain {
 
 /// One listed pair, the constants of its contact law, and its contact history.
 ///
-/// Everything that is fixed between two rebuilds (periodic image, sum of radii, damping) is
-/// computed once at the rebuild, so that the force loop's test of a pair that does not touch
-/// reads only `j`, `offset`, `reach2` and `stretch`, which lead the struct.
+/// What is fixed between two rebuilds and costly to recompute (periodic image, squared
+/// contact distance, damping) is computed once at the rebuild, so that the force loop's test
+/// of a pair that does not touch reads only `i`, `j`, `offset`, `reach2` and `stretch`, and
+/// neither grain's radius. 48 bytes: at large N the force loop streams the list from memory.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pair {
     /// Second grain.
@@ -77,15 +78,12 @@ pub struct Pair {
     pub reach2: f64,
     /// Stored tangential stretch xi [d]; zero when the grains are not in contact.
     pub stretch: f64,
-    /// Contact distance R_i + R_j [d].
-    pub rsum: f64,
     /// Normal damping gamma_n = 2 zeta sqrt(k_n m*) of this pair [m sqrt(g/d)].
     pub gamma_n: f64,
-    /// Smaller diameter of the pair, 2 min(R_i, R_j) [d] (the overlap check's scale).
-    pub d_min: f64,
-    /// Whether j is a plate grain (its force on i enters the drag F).
-    pub plate: bool,
 }
+
+// The force loop streams the pair list; keep a pair at 48 bytes.
+const _: () = assert!(std::mem::size_of::<Pair>() == 48);
 
 impl Pair {
     /// Separation pos[j] - pos[i] across the periodic image of this pair [d].
@@ -178,10 +176,7 @@ impl PairList {
                 ),
                 reach2: rsum * rsum,
                 stretch,
-                rsum,
                 gamma_n: gamma(iu, ju),
-                d_min: 2.0 * ri.min(rj),
-                plate: grains.kind[ju] == crate::grains::Kind::Plate,
             });
         }
         self.pairs = new;

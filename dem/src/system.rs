@@ -604,6 +604,9 @@ impl BlockTask<'_> {
                     e.1 += f_t;
                 } else if j < n_free {
                     foreign.push((j as u32, on_i, f_t));
+                } else if kernel.kind[j] == Kind::Plate {
+                    // The plate force F sums the plate pairs in pair order.
+                    s.plate_force += on_i.y;
                 }
             }
         }
@@ -633,6 +636,7 @@ struct Motion {
 /// What the contact law reads: grain state, law and step.
 struct Kernel<'a> {
     pos: &'a [DVec2],
+    kind: &'a [Kind],
     motion: &'a [Motion],
     law: ContactLaw,
     dt: f64,
@@ -643,6 +647,7 @@ impl<'a> Kernel<'a> {
         assert!(motion.len() == grains.len(), "grain arrays out of step");
         Kernel {
             pos: &grains.pos,
+            kind: &grains.kind,
             motion,
             law: *law,
             dt,
@@ -682,7 +687,7 @@ impl<'a> Kernel<'a> {
         let (vj, hvj, hwj, rj) = (b.vel, b.half_v, b.half_w, b.radius);
         let dist = dist2.sqrt();
         let n = d * (1.0 / dist);
-        let overlap = pair.rsum - dist;
+        let overlap = (a.radius + rj) - dist;
         let t = DVec2::new(-n.y, n.x);
         let approach = (a.vel - vj).dot(n);
         let slip = (a.half_v - hvj).dot(t) + a.half_w * a.radius + hwj * rj;
@@ -691,9 +696,6 @@ impl<'a> Kernel<'a> {
             tangential_force(law.k_t, law.mu_over_k_t, f_n, pair.stretch, slip, self.dt);
         pair.stretch = stretch;
         let on_i = -f_n * n + f_t * t;
-        if pair.plate {
-            s.plate_force += on_i.y;
-        }
         s.contacts += 1;
         if f_n <= 0.0 {
             // Counted the other way round (loaded = contacts - unloaded at the block's end):
@@ -705,8 +707,10 @@ impl<'a> Kernel<'a> {
         s.dissipated_normal += (f_n - law.k_n * overlap) * approach * self.dt;
         s.dissipated_tangential += slid;
         // Overlap relative to the smaller diameter; the division only when it is a new maximum.
-        if overlap > s.max_overlap * pair.d_min {
-            s.max_overlap = overlap / pair.d_min;
+        // 2 min(R_i, R_j), as f64::min but for its NaN handling.
+        let d_min = 2.0 * if rj < a.radius { rj } else { a.radius };
+        if overlap > s.max_overlap * d_min {
+            s.max_overlap = overlap / d_min;
         }
         Some((on_i, f_t))
     }
