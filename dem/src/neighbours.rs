@@ -57,37 +57,39 @@ impl Domain {
     }
 }
 
-/// One listed pair and its contact history.
+/// One listed pair, the constants of its contact law, and its contact history.
+///
+/// What is fixed between two rebuilds and costly to recompute (periodic image, squared
+/// contact distance, damping) is computed once at the rebuild, so that the force loop's test
+/// of a pair that does not touch reads only `i`, `j`, `offset`, `reach2` and `stretch`, and
+/// neither grain's radius. 48 bytes: at large N the force loop streams the list from memory.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pair {
-    /// First grain (the smaller index; always a free grain).
-    pub i: u32,
     /// Second grain.
     pub j: u32,
-    /// Normal damping gamma_n = 2 zeta sqrt(k_n m*) of this pair [m sqrt(g/d)].
-    pub gamma_n: f64,
+    /// First grain (the smaller index; always a free grain).
+    pub i: u32,
+    /// Offset of the periodic image of j seen from i [d]: the separation is
+    /// pos[j] - pos[i] + offset. Fixed between rebuilds, because positions are wrapped back
+    /// into the box only at rebuilds.
+    pub offset: DVec2,
+    /// Squared contact distance (R_i + R_j)^2 [d^2]: the grains overlap when their squared
+    /// distance is below it.
+    pub reach2: f64,
     /// Stored tangential stretch xi [d]; zero when the grains are not in contact.
     pub stretch: f64,
-    /// x offset of the periodic image of j seen from i [d]: the separation is
-    /// pos[j] - pos[i] + (offset_x, shift_y H). Fixed between rebuilds, because positions are
-    /// wrapped back into the box only at rebuilds.
-    pub offset_x: f64,
-    /// Periodic image in y, in periods (test boxes only; 0 for the uplift scene).
-    pub shift_y: i8,
-    /// Whether j is a plate grain (its force on i enters the drag F).
-    pub plate: bool,
+    /// Normal damping gamma_n = 2 zeta sqrt(k_n m*) of this pair [m sqrt(g/d)].
+    pub gamma_n: f64,
 }
+
+// The force loop streams the pair list; keep a pair at 48 bytes.
+const _: () = assert!(std::mem::size_of::<Pair>() == 48);
 
 impl Pair {
     /// Separation pos[j] - pos[i] across the periodic image of this pair [d].
     #[inline(always)]
-    pub fn separation(&self, pi: DVec2, pj: DVec2, height: f64) -> DVec2 {
-        let mut d = pj - pi;
-        d.x += self.offset_x;
-        if self.shift_y != 0 {
-            d.y += self.shift_y as f64 * height;
-        }
-        d
+    pub fn separation(&self, pi: DVec2, pj: DVec2) -> DVec2 {
+        (pj - pi) + self.offset
     }
 }
 
@@ -163,14 +165,18 @@ impl PairList {
             };
             let (iu, ju) = (i as usize, j as usize);
             let shift = domain.image(grains.pos[iu], grains.pos[ju]);
+            let (ri, rj) = (grains.radius[iu], grains.radius[ju]);
+            let rsum = ri + rj;
             new.push(Pair {
-                i,
                 j,
-                gamma_n: gamma(iu, ju),
+                i,
+                offset: DVec2::new(
+                    shift.0 as f64 * domain.width,
+                    shift.1 as f64 * domain.height.unwrap_or(0.0),
+                ),
+                reach2: rsum * rsum,
                 stretch,
-                offset_x: shift.0 as f64 * domain.width,
-                shift_y: shift.1,
-                plate: grains.kind[ju] == crate::grains::Kind::Plate,
+                gamma_n: gamma(iu, ju),
             });
         }
         self.pairs = new;

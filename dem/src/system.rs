@@ -1,11 +1,11 @@
 //! A system of grains and its time stepping: the force loop over the Verlet list and the
 //! velocity-Verlet integrator (kick, drift, forces, kick).
 //!
-//! The force loop runs over fixed-size chunks of the pair list. On one thread each pair's force
-//! is added straight to its two grains; on several threads each chunk stores its pair forces
-//! (in parallel) and each free grain then gathers them. Either way a grain sums its pair
-//! forces in pair order, and chunk sums (plate force, energies) are combined in chunk order,
-//! so results are bit-identical on any pool.
+//! The force loop runs over fixed blocks of free grains and the pairs whose first grain they
+//! hold (see [`System::evaluate_forces`]). Each touching pair adds its force to its two grains
+//! in pair order; forces on grains of later blocks are listed and summed after the blocks.
+//! The order of every sum depends only on the pair list, and block sums (plate force,
+//! energies) are combined in block order, so results are bit-identical on any pool.
 
 use glam::DVec2;
 
@@ -97,18 +97,24 @@ pub struct System {
     plate_state: PlateState,
     /// Plate displacement at the last list build [d].
     plate_at_build: f64,
-    /// Contact force on each free grain [mg].
-    force: Vec<DVec2>,
-    /// Sum of the tangential forces on each free grain [mg]; the torque is R times it.
-    tangential: Vec<f64>,
-    /// Forces received as the second grain of pairs of the grain's own block [mg].
+    /// Contact force and sum of the tangential forces on each free grain as the first grain
+    /// of its pairs [mg]; the torque is R times the tangential sum.
+    firsts: Vec<(DVec2, f64)>,
+    /// Force and tangential force received as the second grain of pairs of the grain's own
+    /// block [mg].
     second: Vec<(DVec2, f64)>,
+    /// Force and tangential force received from the pairs of one earlier block [mg]; zero
+    /// outside [`System::evaluate_forces`].
+    partial: Vec<(DVec2, f64)>,
+    /// Force and tangential force received from pairs of earlier blocks [mg]; zero outside
+    /// [`System::evaluate_forces`], which adds it to `second`.
+    listed: Vec<(DVec2, f64)>,
     /// Acceleration of each free grain from the last force evaluation [g].
     accel: Vec<DVec2>,
     /// Angular acceleration of each free grain [g/d].
     angular: Vec<f64>,
-    /// Half-step velocities and spins of every grain during a step.
-    half: Vec<(DVec2, f64)>,
+    /// What the force loop reads of every grain besides its position.
+    motion: Vec<Motion>,
 }
 
 impl System {
@@ -140,13 +146,23 @@ impl System {
                 velocity: 0.0,
             },
             plate_at_build: 0.0,
-            force: vec![DVec2::ZERO; n_free],
+            firsts: vec![(DVec2::ZERO, 0.0); n_free],
             second: vec![(DVec2::ZERO, 0.0); n_free],
-            tangential: vec![0.0; n_free],
+            listed: vec![(DVec2::ZERO, 0.0); n_free],
+            partial: vec![(DVec2::ZERO, 0.0); n_free],
             accel: vec![DVec2::ZERO; n_free],
             angular: vec![0.0; n_free],
-            half: vec![(DVec2::ZERO, 0.0); n],
+            motion: Vec::new(),
         };
+        s.motion = (0..n)
+            .map(|g| Motion {
+                vel: s.grains.vel[g],
+                half_v: DVec2::ZERO,
+                half_w: 0.0,
+                spin: s.grains.spin[g],
+                radius: s.grains.radius[g],
+            })
+            .collect();
         s.wrap_positions();
         s.rebuild_pairs();
         s.evaluate_forces();
@@ -206,6 +222,11 @@ impl System {
 
     fn rebuild_pairs(&mut self) {
         self.wrap_positions();
+        // Radii enter the pair constants, so a rebuild is where a change of radius takes
+        // effect; the force loop's copy follows here too.
+        for (m, &r) in self.motion.iter_mut().zip(&self.grains.radius) {
+            m.radius = r;
+        }
         let grains = &self.grains;
         let law = self.law;
         self.pairs.rebuild(grains, &self.domain, |i, j| {
@@ -234,7 +255,7 @@ impl System {
             .iter()
             .filter_map(|p| {
                 let (i, j) = (p.i as usize, p.j as usize);
-                let d = p.separation(g.pos[i], g.pos[j], self.domain.height.unwrap_or(0.0));
+                let d = p.separation(g.pos[i], g.pos[j]);
                 let dist = d.length();
                 let overlap = g.radius[i] + g.radius[j] - dist;
                 if overlap <= 0.0 {
@@ -253,13 +274,12 @@ impl System {
     /// Elastic energy stored in the contacts, sum of 1/2 k_n delta^2 + 1/2 k_t xi^2 [m g d].
     pub fn elastic_energy(&self) -> f64 {
         let g = &self.grains;
-        let h = self.domain.height.unwrap_or(0.0);
         self.pairs
             .pairs
             .iter()
             .map(|p| {
                 let (i, j) = (p.i as usize, p.j as usize);
-                let d = p.separation(g.pos[i], g.pos[j], h);
+                let d = p.separation(g.pos[i], g.pos[j]);
                 let overlap = (g.radius[i] + g.radius[j] - d.length()).max(0.0);
                 0.5 * (self.law.k_n * overlap * overlap + self.law.k_t * p.stretch * p.stretch)
             })
@@ -299,25 +319,35 @@ impl System {
         let built = self.pairs.built_at();
         let fresh_list = built.len() == gr.len();
         let (accel, angular) = (&self.accel[..n], &self.angular[..n]);
-        let moved = par::map_chunks4(
+        let (vel, spin) = (&gr.vel[..n], &gr.spin[..n]);
+        let moved = par::map_chunks2(
             &mut gr.pos[..n],
-            &mut gr.vel[..n],
-            &mut gr.spin[..n],
-            &mut self.half[..n],
+            &mut self.motion[..n],
             BLOCK,
-            |c, pos, vel, spin, half| {
-                let g0 = c * BLOCK;
+            move |c, pos, motion| {
+                let (g0, g1) = (c * BLOCK, c * BLOCK + pos.len());
+                let rows = pos.iter_mut().zip(motion.iter_mut());
+                let kicks = accel[g0..g1].iter().zip(&angular[g0..g1]);
+                let state = vel[g0..g1].iter().zip(&spin[g0..g1]);
                 let mut moved = 0.0f64;
-                for k in 0..pos.len() {
-                    let (a, alpha) = (accel[g0 + k], angular[g0 + k]);
-                    let v_half = vel[k] + a * h;
-                    let w_half = spin[k] + alpha * h;
-                    half[k] = (v_half, w_half);
-                    pos[k] += v_half * dt;
-                    vel[k] = v_half + a * h;
-                    spin[k] = w_half + alpha * h;
-                    if fresh_list {
-                        moved = moved.max((pos[k] - built[g0 + k]).length_squared());
+                for ((p, m), ((&a, &alpha), (&v, &w))) in rows.zip(kicks.zip(state)) {
+                    let v_half = v + a * h;
+                    let w_half = w + alpha * h;
+                    *p += v_half * dt;
+                    // The grain's velocities stay v_n until the second half kick writes
+                    // v_{n+1}; the force loop reads the predicted ones here.
+                    m.half_v = v_half;
+                    m.half_w = w_half;
+                    m.vel = v_half + a * h;
+                    m.spin = w_half + alpha * h;
+                }
+                if fresh_list {
+                    for (p, b) in pos.iter().zip(&built[g0..g1]) {
+                        // As f64::max, which ignores a NaN.
+                        let d2 = (*p - *b).length_squared();
+                        if d2 > moved {
+                            moved = d2;
+                        }
                     }
                 }
                 moved
@@ -331,7 +361,10 @@ impl System {
         for &(k, y0) in &self.plate {
             gr.pos[k].y = y0 + plate.displacement;
             gr.vel[k] = DVec2::new(0.0, plate.velocity);
-            self.half[k] = (DVec2::new(0.0, plate_half), 0.0);
+            let m = &mut self.motion[k];
+            m.vel = gr.vel[k];
+            m.half_v = DVec2::new(0.0, plate_half);
+            m.half_w = 0.0;
         }
         self.plate_state = plate;
         self.time += dt;
@@ -357,6 +390,9 @@ impl System {
     /// a = F/m - (xi/m) v - g y and alpha = R sum f_t / I - rate omega for the free grains,
     /// with the (predicted) velocities of the force evaluation; then, once stepping has begun,
     /// the second half kick with these accelerations.
+    ///
+    /// The force on a grain is summed here from the parts [`System::evaluate_forces`] left:
+    /// its firsts + (its own block's seconds + the listed forces from earlier blocks).
     fn update_accelerations(&mut self) {
         let h = 0.5 * self.dt;
         let kick = self.step > 0;
@@ -365,7 +401,8 @@ impl System {
         let gravity = DVec2::new(0.0, self.gravity);
         let drag = self.drag_rate.unwrap_or(0.0);
         let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
-        let (force, tangential, half) = (&self.force[..n], &self.tangential[..n], &self.half[..n]);
+        let firsts = &self.firsts[..n];
+        let (second, motion) = (&self.second[..n], &self.motion[..n]);
         let (inv_mass, inv_inertia, radius) =
             (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
         par::map_chunks4(
@@ -374,19 +411,30 @@ impl System {
             &mut self.accel[..n],
             &mut self.angular[..n],
             BLOCK,
-            |c, vel, spin, accel, angular| {
-                let g0 = c * BLOCK;
-                for k in 0..vel.len() {
-                    let g = g0 + k;
-                    let a = force[g] * inv_mass[g] - drag * vel[k] - gravity;
-                    let alpha = tangential[g] * radius[g] * inv_inertia[g] - spin_drag * spin[k];
-                    accel[k] = a;
-                    angular[k] = alpha;
+            move |c, vel, spin, accel, angular| {
+                let (g0, g1) = (c * BLOCK, c * BLOCK + vel.len());
+                let rows = vel.iter_mut().zip(spin.iter_mut());
+                let rows = rows.zip(accel.iter_mut().zip(angular.iter_mut()));
+
+                let props = inv_mass[g0..g1].iter().zip(&inv_inertia[g0..g1]);
+                let props = props.zip(&radius[g0..g1]).zip(&motion[g0..g1]);
+                let parts = rows
+                    .zip(firsts[g0..g1].iter().zip(&second[g0..g1]))
+                    .zip(props);
+                for ((((v, w), (acc, ang)), (fi, s)), (((im, ii), r), m)) in parts {
+                    let ((f, t), (sf, st)) = (*fi, *s);
+                    // (own seconds + listed) + firsts; IEEE addition commutes exactly.
+                    let f = f + sf;
+                    let t = t + st;
+                    // Drag acts on the velocities of the force evaluation.
+                    let a = f * *im - drag * m.vel - gravity;
+                    let alpha = t * *r * *ii - spin_drag * m.spin;
+                    *acc = a;
+                    *ang = alpha;
                     if kick {
                         // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
-                        let (v_half, w_half) = half[g];
-                        vel[k] = v_half + a * h;
-                        spin[k] = w_half + alpha * h;
+                        *v = m.half_v + a * h;
+                        *w = m.half_w + alpha * h;
                     }
                 }
             },
@@ -397,20 +445,20 @@ impl System {
     ///
     /// Free grains are cut into fixed blocks of [`BLOCK`] grains, and a block owns the pairs
     /// whose first grain it holds (pairs are sorted by first grain). Blocks run in parallel:
-    /// each sums the force on its first grains in a register, adds the force on second grains
-    /// of its own block to `second`, and lists the forces on grains of later blocks. Then each
-    /// grain's force is, in this fixed order: its own block's seconds, the listed forces from
-    /// earlier blocks (block by block, each in pair order), its firsts. The order depends only
-    /// on the pair list, so results are bit-identical on any number of threads.
+    /// each adds the force on its first grains to `firsts` and on second grains of its own
+    /// block to `second`, both in pair order, and lists the forces on grains of later blocks,
+    /// which are summed into `listed`. [`System::update_accelerations`] then adds each grain's
+    /// parts in this fixed order: its own block's seconds, the listed forces from earlier
+    /// blocks (block by block, each in pair order), its firsts. The order depends only on the
+    /// pair list, so results are bit-identical on any number of threads.
     fn evaluate_forces(&mut self) {
         let n_free = self.grains.n_free;
-        let kernel = Kernel::new(&self.grains, &self.half, &self.domain, &self.law, self.dt);
+        let kernel = Kernel::new(&self.grains, &self.motion, &self.law, self.dt);
         let first = &self.pairs.first;
         // Cut pairs and per-grain arrays into the blocks' disjoint slices.
         let mut tasks = Vec::with_capacity(n_free.div_ceil(BLOCK));
         let mut pairs: &mut [Pair] = &mut self.pairs.pairs;
-        let mut force: &mut [DVec2] = &mut self.force[..n_free];
-        let mut tangential: &mut [f64] = &mut self.tangential[..n_free];
+        let mut firsts: &mut [(DVec2, f64)] = &mut self.firsts[..n_free];
         let mut second: &mut [(DVec2, f64)] = &mut self.second[..n_free];
         let mut g0 = 0;
         while g0 < n_free {
@@ -418,72 +466,47 @@ impl System {
             let np = (first[g1] - first[g0]) as usize;
             let (p, rest) = std::mem::take(&mut pairs).split_at_mut(np);
             pairs = rest;
-            let (f, rest) = std::mem::take(&mut force).split_at_mut(g1 - g0);
-            force = rest;
-            let (t, rest) = std::mem::take(&mut tangential).split_at_mut(g1 - g0);
-            tangential = rest;
+            let (f, rest) = std::mem::take(&mut firsts).split_at_mut(g1 - g0);
+            firsts = rest;
             let (sc, rest) = std::mem::take(&mut second).split_at_mut(g1 - g0);
             second = rest;
             tasks.push(BlockTask {
                 g0,
                 pairs: p,
-                force: f,
-                tangential: t,
+                firsts: f,
                 second: sc,
             });
             g0 = g1;
         }
-        let outputs = par::map_vec(tasks, n_free, |task| task.run(&kernel, first, n_free));
+        let outputs = par::map_vec(tasks, n_free, |task| task.run(&kernel, n_free));
         self.sums = outputs
             .iter()
             .fold(StepSums::default(), |a, o| a.combine(o.sums));
-        // Listed forces on later blocks, per source block: sorted by grain (stable, so pair
-        // order is kept within a grain) and summed per grain: the force on j is -on_i.
-        let partials: Vec<Vec<(u32, DVec2, f64)>> = outputs
-            .into_iter()
-            .map(|o| {
-                let mut listed = o.foreign;
-                listed.sort_by_key(|&(j, _, _)| j);
-                let mut out: Vec<(u32, DVec2, f64)> = Vec::with_capacity(listed.len());
-                for (j, on_i, f_t) in listed {
-                    match out.last_mut() {
-                        Some(last) if last.0 == j => {
-                            last.1 -= on_i;
-                            last.2 += f_t;
-                        }
-                        _ => out.push((j, DVec2::ZERO - on_i, 0.0 + f_t)),
-                    }
-                }
-                out
-            })
-            .collect();
-        let second = &self.second;
-        let partials = &partials;
-        par::map_chunks2(
-            &mut self.force[..n_free],
-            &mut self.tangential[..n_free],
-            BLOCK,
-            |c, fs, ts| {
-                let g0 = c * BLOCK;
-                let g1 = g0 + fs.len();
-                let mut extra = vec![(DVec2::ZERO, 0.0); if c > 0 { fs.len() } else { 0 }];
-                for list in &partials[..c] {
-                    let lo = list.partition_point(|e| (e.0 as usize) < g0);
-                    for &(j, pf, pt) in list[lo..].iter().take_while(|e| (e.0 as usize) < g1) {
-                        let e = &mut extra[j as usize - g0];
-                        e.0 += pf;
-                        e.1 += pt;
-                    }
-                }
-                for (k, (f, t)) in fs.iter_mut().zip(ts.iter_mut()).enumerate() {
-                    let (sf, st) = second[g0 + k];
-                    let (ef, et) = extra.get(k).copied().unwrap_or((DVec2::ZERO, 0.0));
-                    // (own seconds + listed) + firsts; IEEE addition commutes exactly.
-                    *f += sf + ef;
-                    *t += st + et;
-                }
-            },
-        );
+        // Listed forces on later blocks: summed per grain in `partial` for each source block
+        // in pair order (the force on j is -on_i), each block's sums added to `listed` block
+        // by block, and `listed` then added to the seconds. `partial` and `listed` start
+        // zero and are left zero; a grain listed twice adds a zero the second time.
+        for o in &outputs {
+            for &(j, on_i, f_t) in &o.foreign {
+                let e = &mut self.partial[j as usize];
+                e.0 -= on_i;
+                e.1 += f_t;
+            }
+            for &(j, _, _) in &o.foreign {
+                let (pf, pt) = std::mem::take(&mut self.partial[j as usize]);
+                let e = &mut self.listed[j as usize];
+                e.0 += pf;
+                e.1 += pt;
+            }
+        }
+        for o in &outputs {
+            for &(j, _, _) in &o.foreign {
+                let (lf, lt) = std::mem::take(&mut self.listed[j as usize]);
+                let e = &mut self.second[j as usize];
+                e.0 += lf;
+                e.1 += lt;
+            }
+        }
     }
 
     /// Health checks after a step: finite state, overlap, escapes.
@@ -545,10 +568,8 @@ impl System {
 struct BlockTask<'a> {
     g0: usize,
     pairs: &'a mut [Pair],
-    /// Force on the block's grains as first grains [mg].
-    force: &'a mut [DVec2],
-    /// Tangential force on the block's grains as first grains [mg].
-    tangential: &'a mut [f64],
+    /// Force and tangential force on the block's grains as first grains [mg].
+    firsts: &'a mut [(DVec2, f64)],
     /// Force and tangential force on the block's grains as second grains of its own pairs.
     second: &'a mut [(DVec2, f64)],
 }
@@ -561,94 +582,75 @@ struct BlockOut {
 }
 
 impl BlockTask<'_> {
-    fn run(self, kernel: &Kernel, first: &[u32], n_free: usize) -> BlockOut {
-        let (g0, g1) = (self.g0, self.g0 + self.force.len());
+    /// Runs the block's pairs in list order. Each touching pair adds its force to its first
+    /// grain's entry in `firsts`, which starts at zero, so a grain's firsts are summed in
+    /// pair order as a register sum over its pairs would be, without a loop per grain.
+    fn run(self, kernel: &Kernel, n_free: usize) -> BlockOut {
+        let g0 = self.g0;
+        self.firsts.fill((DVec2::ZERO, 0.0));
         self.second.fill((DVec2::ZERO, 0.0));
-        let base = first[g0] as usize;
         let mut s = StepSums::default();
         let mut foreign = Vec::new();
-        for (k, g) in (g0..g1).enumerate() {
-            let side = kernel.side(g);
-            let (a, b) = (first[g] as usize - base, first[g + 1] as usize - base);
-            let (mut f_i, mut t_i) = (DVec2::ZERO, 0.0);
-            for pair in &mut self.pairs[a..b] {
-                if let Some((on_i, f_t)) = kernel.contact(&side, pair, &mut s) {
-                    f_i += on_i;
-                    t_i += f_t;
-                    let j = pair.j as usize;
-                    if j < g1 {
-                        let e = &mut self.second[j - g0];
-                        e.0 -= on_i;
-                        e.1 += f_t;
-                    } else if j < n_free {
-                        foreign.push((j as u32, on_i, f_t));
-                    }
+        for pair in self.pairs.iter_mut() {
+            if let Some((on_i, f_t)) = kernel.contact(pair, &mut s) {
+                let e = &mut self.firsts[pair.i as usize - g0];
+                e.0 += on_i;
+                e.1 += f_t;
+                let j = pair.j as usize;
+                // j > i >= g0, so the wrapped difference is below the block's length exactly
+                // when j is in this block.
+                if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
+                    e.0 -= on_i;
+                    e.1 += f_t;
+                } else if j < n_free {
+                    foreign.push((j as u32, on_i, f_t));
+                } else if kernel.kind[j] == Kind::Plate {
+                    // The plate force F sums the plate pairs in pair order.
+                    s.plate_force += on_i.y;
                 }
             }
-            self.force[k] = f_i;
-            self.tangential[k] = t_i;
         }
+        // `Kernel::contact` counted the unloaded contacts in `loaded`.
+        s.loaded = s.contacts - s.loaded;
         BlockOut { sums: s, foreign }
     }
 }
 
-/// What the contact law reads: grain state, box periods, law and step.
+/// What the force loop reads of a grain besides its position, in one cache line: the
+/// velocities of the force evaluation and the radius.
+#[derive(Clone, Copy, Debug, Default)]
+#[repr(C, align(64))]
+struct Motion {
+    /// Predicted velocity v~_{n+1} [sqrt(g d)] (dashpots and drag).
+    vel: DVec2,
+    /// Half-step velocity v_{n+1/2} [sqrt(g d)] (tangential stretch, second half kick).
+    half_v: DVec2,
+    /// Half-step spin omega_{n+1/2} [sqrt(g/d)].
+    half_w: f64,
+    /// Predicted spin omega~_{n+1} [sqrt(g/d)] (spin drag).
+    spin: f64,
+    /// Radius [d].
+    radius: f64,
+}
+
+/// What the contact law reads: grain state, law and step.
 struct Kernel<'a> {
     pos: &'a [DVec2],
-    vel: &'a [DVec2],
-    half: &'a [(DVec2, f64)],
-    radius: &'a [f64],
-    /// Period in y [d] (0 when y is not periodic; shifts are then 0).
-    height: f64,
+    kind: &'a [Kind],
+    motion: &'a [Motion],
     law: ContactLaw,
     dt: f64,
 }
 
-/// The state of a pair's first grain, loaded once for all its pairs.
-#[derive(Clone, Copy)]
-struct Side {
-    pos: DVec2,
-    vel: DVec2,
-    half_v: DVec2,
-    half_w: f64,
-    radius: f64,
-}
-
 impl<'a> Kernel<'a> {
-    fn new(
-        grains: &'a Grains,
-        half: &'a [(DVec2, f64)],
-        domain: &Domain,
-        law: &ContactLaw,
-        dt: f64,
-    ) -> Self {
-        assert!(
-            grains.vel.len() == grains.len()
-                && grains.radius.len() == grains.len()
-                && half.len() == grains.len(),
-            "grain arrays out of step"
-        );
+    fn new(grains: &'a Grains, motion: &'a [Motion], law: &ContactLaw, dt: f64) -> Self {
+        assert!(motion.len() == grains.len(), "grain arrays out of step");
         Kernel {
             pos: &grains.pos,
-            vel: &grains.vel,
-            half,
-            radius: &grains.radius,
-            height: domain.height.unwrap_or(0.0),
+            kind: &grains.kind,
+            motion,
             law: *law,
             dt,
-        }
-    }
-
-    /// The first grain's state.
-    #[inline(always)]
-    fn side(&self, i: usize) -> Side {
-        let (half_v, half_w) = self.half[i];
-        Side {
-            pos: self.pos[i],
-            vel: self.vel[i],
-            half_v,
-            half_w,
-            radius: self.radius[i],
         }
     }
 
@@ -657,20 +659,22 @@ impl<'a> Kernel<'a> {
     /// Returns the force on grain i and the tangential force when the grains overlap. The
     /// dashpot uses the predicted velocities at the new time (`vel`); the tangential stretch
     /// accumulates the relative tangential displacement over the step, i.e. the half-step
-    /// velocities (`half`) times dt, as positions do.
+    /// velocities (`half_v`, `half_w`) times dt, as positions do.
+    ///
+    /// A pair that does not touch costs a squared distance against the pair's stored
+    /// (R_i + R_j)^2 and a look at its stretch; only touching pairs read j's velocities.
     #[inline(always)]
-    fn contact(&self, a: &Side, pair: &mut Pair, s: &mut StepSums) -> Option<(DVec2, f64)> {
-        let j = pair.j as usize;
-        debug_assert!(j < self.pos.len());
-        // SAFETY: a PairList only holds indices of existing grains (j < grains.len(), as
+    fn contact(&self, pair: &mut Pair, s: &mut StepSums) -> Option<(DVec2, f64)> {
+        let (i, j) = (pair.i as usize, pair.j as usize);
+        debug_assert!(i < self.pos.len() && j < self.pos.len());
+        // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
         // built from the grains), and `Kernel::new` asserts that every array read here has
         // grains.len() entries.
-        let (pj, rj) = unsafe { (*self.pos.get_unchecked(j), *self.radius.get_unchecked(j)) };
-        let d = pair.separation(a.pos, pj, self.height);
+        let (pi, pj) = unsafe { (*self.pos.get_unchecked(i), *self.pos.get_unchecked(j)) };
+        let d = pair.separation(pi, pj);
         let dist2 = d.length_squared();
-        let rsum = a.radius + rj;
         let law = &self.law;
-        if dist2 >= rsum * rsum {
+        if dist2 >= pair.reach2 {
             if pair.stretch != 0.0 {
                 // The contact opened: its tangential spring energy is released (lost).
                 s.dissipated_tangential += 0.5 * law.k_t * pair.stretch * pair.stretch;
@@ -679,10 +683,11 @@ impl<'a> Kernel<'a> {
             return None;
         }
         // SAFETY: as above.
-        let (vj, (hvj, hwj)) = unsafe { (*self.vel.get_unchecked(j), *self.half.get_unchecked(j)) };
+        let (a, b) = unsafe { (self.motion.get_unchecked(i), self.motion.get_unchecked(j)) };
+        let (vj, hvj, hwj, rj) = (b.vel, b.half_v, b.half_w, b.radius);
         let dist = dist2.sqrt();
         let n = d * (1.0 / dist);
-        let overlap = rsum - dist;
+        let overlap = (a.radius + rj) - dist;
         let t = DVec2::new(-n.y, n.x);
         let approach = (a.vel - vj).dot(n);
         let slip = (a.half_v - hvj).dot(t) + a.half_w * a.radius + hwj * rj;
@@ -691,17 +696,19 @@ impl<'a> Kernel<'a> {
             tangential_force(law.k_t, law.mu_over_k_t, f_n, pair.stretch, slip, self.dt);
         pair.stretch = stretch;
         let on_i = -f_n * n + f_t * t;
-        if pair.plate {
-            s.plate_force += on_i.y;
-        }
         s.contacts += 1;
-        s.loaded += (f_n > 0.0) as usize;
+        if f_n <= 0.0 {
+            // Counted the other way round (loaded = contacts - unloaded at the block's end):
+            // one increment per contact instead of two.
+            s.loaded += 1;
+        }
         // Dashpot power (f_n - k delta) delta_dot: gamma delta_dot^2 unclipped, and the spring
         // energy dropped by the clip otherwise; both are >= 0.
         s.dissipated_normal += (f_n - law.k_n * overlap) * approach * self.dt;
         s.dissipated_tangential += slid;
         // Overlap relative to the smaller diameter; the division only when it is a new maximum.
-        let d_min = 2.0 * a.radius.min(rj);
+        // 2 min(R_i, R_j), as f64::min but for its NaN handling.
+        let d_min = 2.0 * if rj < a.radius { rj } else { a.radius };
         if overlap > s.max_overlap * d_min {
             s.max_overlap = overlap / d_min;
         }
