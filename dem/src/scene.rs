@@ -125,13 +125,13 @@ pub const SAFE_MARGIN: f64 = 0.8;
 /// Measured onset of instability of the time integration, as `dt_fraction`, against the
 /// restitution e_r, at polydispersity 0.3: the largest dt_fraction at which uplift tests
 /// (B = 10 d, H/B = 1, tau = 1, to 2 d, v_inf = 1 and 3) still close their energy ledger to
-/// 1e-2 (the smaller of the two); 0.025 more makes the closure jump to ~0.04-0.9 (examples
+/// 1e-2 (the smallest over the scans and packings measured); 0.025 more makes the closure jump to ~0.04-0.9 (examples
 /// `stability_scan` and `accuracy_study`, docs/accuracy.md). The dashpot is what limits it:
 /// the stronger the damping, the lower the limit.
 const STABILITY_ONSET: [(f64, f64); 8] = [
     (0.15, 0.125),
     (0.2, 0.15),
-    (0.3, 0.225),
+    (0.3, 0.2),
     (0.4, 0.275),
     (0.5, 0.35),
     (0.6, 0.425),
