@@ -115,6 +115,12 @@ pub struct System {
     angular: Vec<f64>,
     /// What the force loop reads of every grain besides its position.
     motion: Vec<Motion>,
+    /// One buffer per block for the batched contact law (kept between steps, so that no
+    /// step zeroes them).
+    batches: Vec<Batch>,
+    /// Runs the contact law one pair at a time even where the batched (AVX2) law exists;
+    /// both give bit-identical results, which a test checks.
+    pub(crate) scalar_law: bool,
 }
 
 impl System {
@@ -153,6 +159,8 @@ impl System {
             accel: vec![DVec2::ZERO; n_free],
             angular: vec![0.0; n_free],
             motion: Vec::new(),
+            batches: vec![Batch::default(); n_free.div_ceil(BLOCK)],
+            scalar_law: false,
         };
         s.motion = (0..n)
             .map(|g| Motion {
@@ -453,13 +461,20 @@ impl System {
     /// pair list, so results are bit-identical on any number of threads.
     fn evaluate_forces(&mut self) {
         let n_free = self.grains.n_free;
-        let kernel = Kernel::new(&self.grains, &self.motion, &self.law, self.dt);
+        let kernel = Kernel::new(
+            &self.grains,
+            &self.motion,
+            &self.law,
+            self.dt,
+            self.scalar_law,
+        );
         let first = &self.pairs.first;
         // Cut pairs and per-grain arrays into the blocks' disjoint slices.
         let mut tasks = Vec::with_capacity(n_free.div_ceil(BLOCK));
         let mut pairs: &mut [Pair] = &mut self.pairs.pairs;
         let mut firsts: &mut [(DVec2, f64)] = &mut self.firsts[..n_free];
         let mut second: &mut [(DVec2, f64)] = &mut self.second[..n_free];
+        let mut batches = self.batches.iter_mut();
         let mut g0 = 0;
         while g0 < n_free {
             let g1 = (g0 + BLOCK).min(n_free);
@@ -473,6 +488,7 @@ impl System {
             tasks.push(BlockTask {
                 g0,
                 pairs: p,
+                batch: batches.next().expect("one batch per block"),
                 firsts: f,
                 second: sc,
             });
@@ -568,6 +584,8 @@ impl System {
 struct BlockTask<'a> {
     g0: usize,
     pairs: &'a mut [Pair],
+    /// The block's buffer for the batched law.
+    batch: &'a mut Batch,
     /// Force and tangential force on the block's grains as first grains [mg].
     firsts: &'a mut [(DVec2, f64)],
     /// Force and tangential force on the block's grains as second grains of its own pairs.
@@ -585,39 +603,405 @@ impl BlockTask<'_> {
     /// Runs the block's pairs in list order. Each touching pair adds its force to its first
     /// grain's entry in `firsts`, which starts at zero, so a grain's firsts are summed in
     /// pair order as a register sum over its pairs would be, without a loop per grain.
+    ///
+    /// With AVX2 the touching pairs are gathered into a [`Batch`] and the law runs over 4 of
+    /// them at a time ([`law4`]); the forces are then added pair by pair in pair order, so
+    /// every sum is the scalar loop's, bit for bit.
     fn run(self, kernel: &Kernel, n_free: usize) -> BlockOut {
-        let g0 = self.g0;
         self.firsts.fill((DVec2::ZERO, 0.0));
         self.second.fill((DVec2::ZERO, 0.0));
-        let mut s = StepSums::default();
         let mut foreign = Vec::new();
-        for pair in self.pairs.iter_mut() {
-            if let Some((on_i, f_t)) = kernel.contact(pair, &mut s) {
-                let e = &mut self.firsts[pair.i as usize - g0];
-                e.0 += on_i;
-                e.1 += f_t;
-                let j = pair.j as usize;
-                // j > i >= g0, so the wrapped difference is below the block's length exactly
-                // when j is in this block.
-                if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
-                    e.0 -= on_i;
-                    e.1 += f_t;
-                } else if j < n_free {
-                    foreign.push((j as u32, on_i, f_t));
-                } else if kernel.kind[j] == Kind::Plate {
-                    // The plate force F sums the plate pairs in pair order.
-                    s.plate_force += on_i.y;
-                }
-            }
+        let mut s = StepSums::default();
+        let mut acc = Sums {
+            g0: self.g0,
+            n_free,
+            firsts: self.firsts,
+            second: self.second,
+            foreign: &mut foreign,
+            s: &mut s,
+        };
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        if !kernel.scalar {
+            run_batched(kernel, self.pairs, self.batch, &mut acc);
+        } else {
+            run_scalar(kernel, self.pairs, &mut acc);
         }
-        // `Kernel::contact` counted the unloaded contacts in `loaded`.
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+        {
+            let _ = self.batch;
+            run_scalar(kernel, self.pairs, &mut acc);
+        }
+        // The law counted the unloaded contacts in `loaded`.
         s.loaded = s.contacts - s.loaded;
         BlockOut { sums: s, foreign }
     }
 }
 
+/// The running sums of one block: its force slices, its listed forces and its [`StepSums`].
+struct Sums<'a> {
+    g0: usize,
+    n_free: usize,
+    firsts: &'a mut [(DVec2, f64)],
+    second: &'a mut [(DVec2, f64)],
+    foreign: &'a mut Vec<(u32, DVec2, f64)>,
+    s: &'a mut StepSums,
+}
+
+impl Sums<'_> {
+    /// Adds the force on i [mg] and the tangential force [mg] of touching pair (i, j) to
+    /// i's firsts and to j's seconds, foreign list or the plate force.
+    #[inline(always)]
+    fn add(&mut self, i: u32, j: u32, on_i: DVec2, f_t: f64, kernel: &Kernel) {
+        let g0 = self.g0;
+        let e = &mut self.firsts[i as usize - g0];
+        e.0 += on_i;
+        e.1 += f_t;
+        let j = j as usize;
+        // j > i >= g0, so the wrapped difference is below the block's length exactly when j
+        // is in this block.
+        if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
+            e.0 -= on_i;
+            e.1 += f_t;
+        } else if j < self.n_free {
+            self.foreign.push((j as u32, on_i, f_t));
+        } else if kernel.kind[j] == Kind::Plate {
+            // The plate force F sums the plate pairs in pair order.
+            self.s.plate_force += on_i.y;
+        }
+    }
+}
+
+/// The block's pairs in list order, the law one pair at a time ([`Kernel::contact`]).
+fn run_scalar(kernel: &Kernel, pairs: &mut [Pair], acc: &mut Sums) {
+    for pair in pairs.iter_mut() {
+        if let Some((on_i, f_t)) = kernel.contact(pair, acc.s) {
+            acc.add(pair.i, pair.j, on_i, f_t, kernel);
+        }
+    }
+}
+
+/// Touching pairs gathered before the batched law runs over them [-].
+const BATCH: usize = 64;
+// `run_batched` masks batch positions with BATCH - 1.
+const _: () = assert!(BATCH.is_power_of_two() && BATCH.is_multiple_of(4));
+
+/// One block's buffer for the batched law: the touching pairs in pair order, with what the
+/// squared-distance test already read or computed for them.
+#[derive(Clone, Debug)]
+struct Batch {
+    /// Separation pos[j] - pos[i] + offset [d].
+    d: [[f64; 2]; BATCH],
+    /// Index of the pair in the block's pairs.
+    idx: [u32; BATCH],
+    /// First grain.
+    i: [u32; BATCH],
+    /// Second grain.
+    j: [u32; BATCH],
+}
+
+impl Default for Batch {
+    fn default() -> Self {
+        Batch {
+            d: [[0.0; 2]; BATCH],
+            idx: [0; BATCH],
+            i: [0; BATCH],
+            j: [0; BATCH],
+        }
+    }
+}
+
+/// The block's pairs in list order with the law batched: the squared-distance test per pair,
+/// touching pairs collected into `batch`, and [`flush`] whenever it is full, before an opened
+/// contact adds its released energy (so that `dissipated_tangential` keeps pair order), and
+/// at the end.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut Sums) {
+    let law = &kernel.law;
+    let mut n = 0;
+    for k in 0..pairs.len() {
+        let pair = &pairs[k];
+        let (i, j) = (pair.i as usize, pair.j as usize);
+        debug_assert!(i < kernel.pos.len() && j < kernel.pos.len());
+        // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
+        // built from the grains), and `Kernel::new` asserts that `pos` has grains.len()
+        // entries.
+        let (pi, pj) = unsafe { (*kernel.pos.get_unchecked(i), *kernel.pos.get_unchecked(j)) };
+        let d = pair.separation(pi, pj);
+        if d.length_squared() >= pair.reach2 {
+            let xi = pair.stretch;
+            if xi != 0.0 {
+                flush(kernel, pairs, batch, n, acc);
+                n = 0;
+                // The contact opened: its tangential spring energy is released (lost).
+                acc.s.dissipated_tangential += 0.5 * law.k_t * xi * xi;
+                pairs[k].stretch = 0.0;
+            }
+        } else {
+            // n < BATCH here; the mask only spares the bounds checks.
+            let e = n & (BATCH - 1);
+            batch.d[e] = d.to_array();
+            batch.idx[e] = k as u32;
+            batch.i[e] = i as u32;
+            batch.j[e] = j as u32;
+            n += 1;
+            if n == BATCH {
+                flush(kernel, pairs, batch, n, acc);
+                n = 0;
+            }
+        }
+    }
+    flush(kernel, pairs, batch, n, acc);
+}
+
+/// Runs the law over the first `n` pairs of `batch` 4 at a time, the last group padded with
+/// copies of the last pair (whose results are dropped), and adds the results in batch order.
+///
+/// Not inlined: it runs once per [`BATCH`] contacts, and inlined at its three call sites it
+/// would crowd the registers of the pair loop.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(never)]
+fn flush(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, n: usize, acc: &mut Sums) {
+    if n == 0 {
+        return;
+    }
+    let padded = n.next_multiple_of(4);
+    let (d, k, i, j) = (
+        batch.d[n - 1],
+        batch.idx[n - 1],
+        batch.i[n - 1],
+        batch.j[n - 1],
+    );
+    for e in n..padded {
+        (batch.d[e], batch.idx[e], batch.i[e], batch.j[e]) = (d, k, i, j);
+    }
+    acc.s.contacts += n;
+    // Dissipation sums, (normal, tangential) side by side; each lane adds its pair's terms.
+    let mut dd = [acc.s.dissipated_normal, acc.s.dissipated_tangential];
+    // A local copy of the references, which the compiler keeps in registers (through `acc`
+    // they would be reloaded after every store of a force).
+    let mut local = Sums {
+        g0: acc.g0,
+        n_free: acc.n_free,
+        firsts: &mut *acc.firsts,
+        second: &mut *acc.second,
+        foreign: &mut *acc.foreign,
+        s: &mut *acc.s,
+    };
+    // Full groups first (all 4 lanes used, which the compiler then knows), the padded one
+    // last.
+    let full = n - n % 4;
+    for g in (0..full).step_by(4) {
+        // SAFETY: g + 4 <= full <= BATCH; every batch entry below n was pushed by
+        // `run_batched` for a pair of `pairs`, with that pair's grains; AVX2 is enabled at
+        // compile time (this function only exists under cfg(target_feature = "avx2")).
+        unsafe { law4(kernel, pairs, batch, g, 4, &mut local, &mut dd) };
+    }
+    if full < n {
+        // SAFETY: as above, with full + 4 = padded <= BATCH and the entries from n to padded
+        // copies of entry n - 1.
+        unsafe { law4(kernel, pairs, batch, full, n - full, &mut local, &mut dd) };
+    }
+    [acc.s.dissipated_normal, acc.s.dissipated_tangential] = dd;
+}
+
+/// The contact law of [`Kernel::contact`] on the 4 touching pairs at batch slots g..g + 4,
+/// one per AVX2 lane, with the scalar code's operations in its order (no fused multiply-add;
+/// min, max and the clamps as the compare-and-selects the scalar code means), so that each
+/// lane's results are the scalar law's bit for bit; then, lane by lane for the first `valid`
+/// lanes (pair order), the new stretch and every sum as [`Kernel::contact`] and
+/// [`Sums::add`] make them.
+///
+/// # Safety
+/// g + 4 <= BATCH, and the batch slots g..g + 4 hold a pair index of `pairs` with that pair's
+/// grains i, j, which are below the length of `kernel.pos` and `kernel.motion` (as for
+/// [`Kernel::contact`]). The AVX/AVX2 intrinsics called here without a block of their own
+/// need only the target feature, which the cfg gate guarantees at compile time.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+unsafe fn law4(
+    kernel: &Kernel,
+    pairs: &mut [Pair],
+    batch: &Batch,
+    g: usize,
+    valid: usize,
+    acc: &mut Sums,
+    dd: &mut [f64; 2],
+) {
+    use std::arch::x86_64::*;
+    use std::mem::offset_of;
+
+    /// (a_l, b_l) for lanes l = 0..4 -> (a_0..a_3, b_0..b_3).
+    ///
+    /// # Safety
+    /// Needs AVX, enabled at compile time (see `law4`).
+    #[inline(always)]
+    unsafe fn columns2(x: [__m128d; 4]) -> (__m256d, __m256d) {
+        let lo = _mm256_set_m128d(x[2], x[0]);
+        let hi = _mm256_set_m128d(x[3], x[1]);
+        (_mm256_unpacklo_pd(lo, hi), _mm256_unpackhi_pd(lo, hi))
+    }
+    /// (a_0..a_3, b_0..b_3) -> (a_l, b_l) for lanes l = 0..4 (the inverse of `columns2`).
+    ///
+    /// # Safety
+    /// Needs AVX, enabled at compile time (see `law4`).
+    #[inline(always)]
+    unsafe fn rows2(a: __m256d, b: __m256d) -> [__m128d; 4] {
+        let (lo, hi) = (_mm256_unpacklo_pd(a, b), _mm256_unpackhi_pd(a, b));
+        [
+            _mm256_castpd256_pd128(lo),
+            _mm256_castpd256_pd128(hi),
+            _mm256_extractf128_pd(lo, 1),
+            _mm256_extractf128_pd(hi, 1),
+        ]
+    }
+    /// (a_l, b_l, c_l, d_l) for lanes l = 0..4 -> the four columns.
+    ///
+    /// # Safety
+    /// Needs AVX, enabled at compile time (see `law4`).
+    #[inline(always)]
+    unsafe fn columns4(r: [__m256d; 4]) -> [__m256d; 4] {
+        let t0 = _mm256_unpacklo_pd(r[0], r[1]);
+        let t1 = _mm256_unpackhi_pd(r[0], r[1]);
+        let t2 = _mm256_unpacklo_pd(r[2], r[3]);
+        let t3 = _mm256_unpackhi_pd(r[2], r[3]);
+        [
+            _mm256_permute2f128_pd(t0, t2, 0x20),
+            _mm256_permute2f128_pd(t1, t3, 0x20),
+            _mm256_permute2f128_pd(t0, t2, 0x31),
+            _mm256_permute2f128_pd(t1, t3, 0x31),
+        ]
+    }
+
+    const HALF_W: usize = offset_of!(Motion, half_w) / 8;
+    const STRETCH: usize = offset_of!(Pair, stretch);
+    const MOTION: usize = std::mem::size_of::<Motion>() / 8;
+    const _: () = assert!(offset_of!(Motion, radius) == offset_of!(Motion, half_w) + 8);
+    const _: () = assert!(offset_of!(Motion, half_v) == offset_of!(Motion, vel) + 16);
+    const _: () = assert!(offset_of!(Motion, vel) == 0);
+    const _: () = assert!(offset_of!(Pair, gamma_n) == offset_of!(Pair, stretch) + 8);
+    let motion = kernel.motion.as_ptr() as *const f64;
+    let base = pairs.as_mut_ptr();
+    let mut sep = [_mm_setzero_pd(); 4];
+    let mut rel = [_mm256_setzero_pd(); 4];
+    let mut own = [_mm_setzero_pd(); 4];
+    let mut other = [_mm_setzero_pd(); 4];
+    let mut hist = [_mm_setzero_pd(); 4];
+    let mut pair = [base; 4];
+    let mut ij = [(0u32, 0u32); 4];
+    for l in 0..4 {
+        let e = g + l;
+        // SAFETY (the function's contract): slot e exists, its pair index is in `pairs` and
+        // its i, j index `motion`; Motion is repr(C) with vel, half_v (4 f64) at offset 0
+        // and half_w, radius adjacent, and Pair has gamma_n right after stretch (asserted
+        // above); the pointers derive from the slices' own pointers.
+        unsafe {
+            let (i, j) = (*batch.i.get_unchecked(e), *batch.j.get_unchecked(e));
+            ij[l] = (i, j);
+            pair[l] = base.add(*batch.idx.get_unchecked(e) as usize);
+            sep[l] = _mm_loadu_pd(batch.d.get_unchecked(e).as_ptr());
+            // (vel, half_v) of i minus those of j.
+            let mi = motion.add(MOTION * i as usize);
+            let mj = motion.add(MOTION * j as usize);
+            rel[l] = _mm256_sub_pd(_mm256_loadu_pd(mi), _mm256_loadu_pd(mj));
+            own[l] = _mm_loadu_pd(mi.add(HALF_W));
+            other[l] = _mm_loadu_pd(mj.add(HALF_W));
+            hist[l] = _mm_loadu_pd((pair[l] as *const u8).add(STRETCH) as *const f64);
+        }
+    }
+    let (dx, dy) = columns2(sep);
+    let [dvx, dvy, dhx, dhy] = columns4(rel);
+    let (hwi, ri) = columns2(own);
+    let (hwj, rj) = columns2(other);
+    let (xi, gamma) = columns2(hist);
+
+    let law = &kernel.law;
+    let sign = _mm256_set1_pd(-0.0);
+    let zero = _mm256_setzero_pd();
+    let k_n = _mm256_set1_pd(law.k_n);
+    let dt = _mm256_set1_pd(kernel.dt);
+    let dist2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy));
+    let dist = _mm256_sqrt_pd(dist2);
+    let inv = _mm256_div_pd(_mm256_set1_pd(1.0), dist);
+    let (nx, ny) = (_mm256_mul_pd(dx, inv), _mm256_mul_pd(dy, inv));
+    let overlap = _mm256_sub_pd(_mm256_add_pd(ri, rj), dist);
+    // t = (-n.y, n.x)
+    let (tx, ty) = (_mm256_xor_pd(ny, sign), nx);
+    let approach = _mm256_add_pd(_mm256_mul_pd(dvx, nx), _mm256_mul_pd(dvy, ny));
+    let slip = _mm256_add_pd(_mm256_mul_pd(dhx, tx), _mm256_mul_pd(dhy, ty));
+    let slip = _mm256_add_pd(slip, _mm256_mul_pd(hwi, ri));
+    let slip = _mm256_add_pd(slip, _mm256_mul_pd(hwj, rj));
+    // normal_force: max(k_n delta + gamma_n delta_dot, 0); MAXPD(x, 0) = x > 0 ? x : 0 (0 for
+    // a NaN, as f64::max).
+    let spring = _mm256_mul_pd(k_n, overlap);
+    let f_n = _mm256_max_pd(_mm256_add_pd(spring, _mm256_mul_pd(gamma, approach)), zero);
+    // tangential_force. MAXPD(a, b) = a > b ? a : b is `if s < -cap { s = -cap }`, and
+    // MINPD(a, b) = a < b ? a : b is `if s > cap { s = cap }`, exact for signed zeros and NaN.
+    let trial = _mm256_add_pd(xi, _mm256_mul_pd(slip, dt));
+    let cap = _mm256_mul_pd(_mm256_set1_pd(law.mu_over_k_t), f_n);
+    let stretch = _mm256_max_pd(_mm256_xor_pd(cap, sign), trial);
+    let stretch = _mm256_min_pd(cap, stretch);
+    let slid = _mm256_mul_pd(
+        _mm256_mul_pd(_mm256_set1_pd(0.5 * law.k_t), _mm256_add_pd(xi, stretch)),
+        _mm256_sub_pd(trial, stretch),
+    );
+    let f_t = _mm256_mul_pd(_mm256_set1_pd(-law.k_t), stretch);
+    // on_i = -f_n n + f_t t
+    let neg_fn = _mm256_xor_pd(f_n, sign);
+    let on_x = _mm256_add_pd(_mm256_mul_pd(neg_fn, nx), _mm256_mul_pd(f_t, tx));
+    let on_y = _mm256_add_pd(_mm256_mul_pd(neg_fn, ny), _mm256_mul_pd(f_t, ty));
+    let damped = _mm256_mul_pd(_mm256_mul_pd(_mm256_sub_pd(f_n, spring), approach), dt);
+
+    let lanes = if valid >= 4 { 0xf } else { (1i32 << valid) - 1 };
+    let s = &mut acc.s;
+    let unloaded = _mm256_movemask_pd(_mm256_cmp_pd(f_n, zero, _CMP_LE_OQ)) & lanes;
+    s.loaded += unloaded.count_ones() as usize;
+    // Largest overlap over the smaller diameter 2 min(R_i, R_j) (as `if rj < ri { rj } else
+    // { ri }`): while no lane passes the scalar test against the running maximum, the
+    // sequential updates would change nothing; otherwise they run lane by lane.
+    let d_min = _mm256_mul_pd(_mm256_set1_pd(2.0), _mm256_min_pd(rj, ri));
+    let above = _mm256_cmp_pd(
+        overlap,
+        _mm256_mul_pd(_mm256_set1_pd(s.max_overlap), d_min),
+        _CMP_GT_OQ,
+    );
+    if _mm256_movemask_pd(above) & lanes != 0 {
+        let (mut ov, mut dm) = ([0.0; 4], [0.0; 4]);
+        // SAFETY: 4 f64 each, into arrays of 4.
+        unsafe {
+            _mm256_storeu_pd(ov.as_mut_ptr(), overlap);
+            _mm256_storeu_pd(dm.as_mut_ptr(), d_min);
+        }
+        for l in 0..valid.min(4) {
+            if ov[l] > s.max_overlap * dm[l] {
+                s.max_overlap = ov[l] / dm[l];
+            }
+        }
+    }
+    // SAFETY (here and for the store at the end): two f64 from and to an array of two.
+    let mut sums = _mm_loadu_pd(dd.as_ptr());
+    let energy = rows2(damped, slid);
+    let force = rows2(on_x, on_y);
+    let tangential = rows2(f_t, stretch);
+    for l in 0..4 {
+        if l >= valid {
+            break;
+        }
+        sums = _mm_add_pd(sums, energy[l]);
+        let (i, j) = ij[l];
+        // SAFETY: pair[l] points to a pair of `pairs` (the function's contract); a DVec2 is
+        // two f64 (repr(C)).
+        let on_i = unsafe {
+            _mm_storeh_pd(&mut (*pair[l]).stretch, tangential[l]);
+            std::mem::transmute::<__m128d, DVec2>(force[l])
+        };
+        acc.add(i, j, on_i, _mm_cvtsd_f64(tangential[l]), kernel);
+    }
+    _mm_storeu_pd(dd.as_mut_ptr(), sums);
+}
+
 /// What the force loop reads of a grain besides its position, in one cache line: the
-/// velocities of the force evaluation and the radius.
+/// velocities of the force evaluation and the radius. The batched law loads `vel` and
+/// `half_v` as four consecutive f64 and `half_w` with `radius` as two.
 #[derive(Clone, Copy, Debug, Default)]
 #[repr(C, align(64))]
 struct Motion {
@@ -627,10 +1011,10 @@ struct Motion {
     half_v: DVec2,
     /// Half-step spin omega_{n+1/2} [sqrt(g/d)].
     half_w: f64,
+    /// Radius [d]; next to `half_w`, so that the batched law loads both with one load.
+    radius: f64,
     /// Predicted spin omega~_{n+1} [sqrt(g/d)] (spin drag).
     spin: f64,
-    /// Radius [d].
-    radius: f64,
 }
 
 /// What the contact law reads: grain state, law and step.
@@ -640,10 +1024,18 @@ struct Kernel<'a> {
     motion: &'a [Motion],
     law: ContactLaw,
     dt: f64,
+    /// Run the law one pair at a time even where the batched law exists.
+    scalar: bool,
 }
 
 impl<'a> Kernel<'a> {
-    fn new(grains: &'a Grains, motion: &'a [Motion], law: &ContactLaw, dt: f64) -> Self {
+    fn new(
+        grains: &'a Grains,
+        motion: &'a [Motion],
+        law: &ContactLaw,
+        dt: f64,
+        scalar: bool,
+    ) -> Self {
         assert!(motion.len() == grains.len(), "grain arrays out of step");
         Kernel {
             pos: &grains.pos,
@@ -651,6 +1043,7 @@ impl<'a> Kernel<'a> {
             motion,
             law: *law,
             dt,
+            scalar,
         }
     }
 
@@ -713,5 +1106,85 @@ impl<'a> Kernel<'a> {
             s.max_overlap = overlap / d_min;
         }
         Some((on_i, f_t))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The batched law and the one-pair-at-a-time law give bit-identical states and sums,
+    /// with contacts opening, closing, sliding, and crossing the periodic boundaries.
+    #[test]
+    fn batched_law_matches_scalar_law_bit_for_bit() {
+        let mut seed = 12345u64;
+        let mut rand = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // 3,000 free grains (3 blocks), jittered lattice, slightly overlapping, over a
+        // floor and a plate row.
+        let (nx, ny) = (60, 50);
+        let mut free = Vec::new();
+        for y in 0..ny {
+            for x in 0..nx {
+                let p = DVec2::new(x as f64 + 0.1 * rand(), 1.0 + y as f64 + 0.1 * rand());
+                free.push((p, 0.45 + 0.1 * rand()));
+            }
+        }
+        let mut fixed = Vec::new();
+        for x in 0..nx {
+            fixed.push((DVec2::new(x as f64, 0.0), 0.5, Kind::Floor));
+            fixed.push((DVec2::new(x as f64, ny as f64 + 0.9), 0.5, Kind::Plate));
+        }
+        let mut grains = Grains::new(&free, &fixed);
+        for v in grains.vel.iter_mut().take(grains.n_free) {
+            *v = DVec2::new(rand() - 0.5, rand() - 0.5) * 4.0;
+        }
+        let domain = Domain {
+            width: nx as f64,
+            height: None,
+        };
+        let law = ContactLaw::new(2.0e4, 0.5, 0.5);
+        let dt = 0.05 * (1.0 / law.k_n).sqrt();
+        let mut batched = System::new(grains, domain, law, dt, 1.0);
+        let mut scalar = batched.clone();
+        scalar.scalar_law = true;
+        scalar.evaluate_forces();
+        batched.evaluate_forces();
+        let mut contacts = 0;
+        for step in 0..300 {
+            let plate = PlateState {
+                displacement: 1e-4 * step as f64,
+                velocity: 1e-4 / dt,
+            };
+            batched.advance(plate).unwrap();
+            scalar.advance(plate).unwrap();
+            assert_eq!(batched.sums, scalar.sums, "step {step}");
+            contacts += batched.sums.contacts;
+        }
+        assert!(contacts > 300 * 3000, "too few contacts: {contacts}");
+        let bits = |s: &System| {
+            let g = &s.grains;
+            let mut b: Vec<u64> = Vec::new();
+            for k in 0..g.len() {
+                b.extend(
+                    [g.pos[k].x, g.pos[k].y, g.vel[k].x, g.vel[k].y, g.spin[k]].map(f64::to_bits),
+                );
+            }
+            b.extend(s.pairs.pairs.iter().map(|p| p.stretch.to_bits()));
+            b.extend(
+                [
+                    s.ledger.dissipated_normal,
+                    s.ledger.dissipated_tangential,
+                    s.ledger.work_plate,
+                ]
+                .map(f64::to_bits),
+            );
+            b
+        };
+        assert!(bits(&batched) == bits(&scalar), "states differ");
     }
 }
