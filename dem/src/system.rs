@@ -689,8 +689,10 @@ const _: () = assert!(BATCH.is_power_of_two() && BATCH.is_multiple_of(4));
 /// squared-distance test already read or computed for them.
 #[derive(Clone, Debug)]
 struct Batch {
-    /// Separation pos[j] - pos[i] + offset [d].
-    d: [[f64; 2]; BATCH],
+    /// Separation pos[j] - pos[i] + offset, x [d].
+    dx: [f64; BATCH],
+    /// Separation, y [d].
+    dy: [f64; BATCH],
     /// Index of the pair in the block's pairs.
     idx: [u32; BATCH],
     /// First grain.
@@ -702,7 +704,8 @@ struct Batch {
 impl Default for Batch {
     fn default() -> Self {
         Batch {
-            d: [[0.0; 2]; BATCH],
+            dx: [0.0; BATCH],
+            dy: [0.0; BATCH],
             idx: [0; BATCH],
             i: [0; BATCH],
             j: [0; BATCH],
@@ -739,7 +742,7 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
         } else {
             // n < BATCH here; the mask only spares the bounds checks.
             let e = n & (BATCH - 1);
-            batch.d[e] = d.to_array();
+            (batch.dx[e], batch.dy[e]) = (d.x, d.y);
             batch.idx[e] = k as u32;
             batch.i[e] = i as u32;
             batch.j[e] = j as u32;
@@ -765,14 +768,10 @@ fn flush(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, n: usize, acc: 
         return;
     }
     let padded = n.next_multiple_of(4);
-    let (d, k, i, j) = (
-        batch.d[n - 1],
-        batch.idx[n - 1],
-        batch.i[n - 1],
-        batch.j[n - 1],
-    );
+    let last = n - 1;
     for e in n..padded {
-        (batch.d[e], batch.idx[e], batch.i[e], batch.j[e]) = (d, k, i, j);
+        (batch.dx[e], batch.dy[e]) = (batch.dx[last], batch.dy[last]);
+        (batch.idx[e], batch.i[e], batch.j[e]) = (batch.idx[last], batch.i[last], batch.j[last]);
     }
     acc.s.contacts += n;
     // Dissipation sums, (normal, tangential) side by side; each lane adds its pair's terms.
@@ -881,7 +880,6 @@ unsafe fn law4(
     const _: () = assert!(offset_of!(Pair, gamma_n) == offset_of!(Pair, stretch) + 8);
     let motion = kernel.motion.as_ptr() as *const f64;
     let base = pairs.as_mut_ptr();
-    let mut sep = [_mm_setzero_pd(); 4];
     let mut rel = [_mm256_setzero_pd(); 4];
     let mut own = [_mm_setzero_pd(); 4];
     let mut other = [_mm_setzero_pd(); 4];
@@ -898,7 +896,6 @@ unsafe fn law4(
             let (i, j) = (*batch.i.get_unchecked(e), *batch.j.get_unchecked(e));
             ij[l] = (i, j);
             pair[l] = base.add(*batch.idx.get_unchecked(e) as usize);
-            sep[l] = _mm_loadu_pd(batch.d.get_unchecked(e).as_ptr());
             // (vel, half_v) of i minus those of j.
             let mi = motion.add(MOTION * i as usize);
             let mj = motion.add(MOTION * j as usize);
@@ -908,7 +905,9 @@ unsafe fn law4(
             hist[l] = _mm_loadu_pd((pair[l] as *const u8).add(STRETCH) as *const f64);
         }
     }
-    let (dx, dy) = columns2(sep);
+    // SAFETY: g + 4 <= BATCH (the function's contract).
+    let dx = _mm256_loadu_pd(batch.dx.as_ptr().add(g));
+    let dy = _mm256_loadu_pd(batch.dy.as_ptr().add(g));
     let [dvx, dvy, dhx, dhy] = columns4(rel);
     let (hwi, ri) = columns2(own);
     let (hwj, rj) = columns2(other);
