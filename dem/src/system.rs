@@ -746,6 +746,12 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
             batch.idx[e] = k as u32;
             batch.i[e] = i as u32;
             batch.j[e] = j as u32;
+            // SAFETY: j < motion.len() (as for `pos` above); a prefetch never faults and
+            // changes nothing but the cache; SSE is part of x86_64.
+            unsafe {
+                use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+                _mm_prefetch::<_MM_HINT_T0>(kernel.motion.as_ptr().add(j) as *const i8);
+            }
             n += 1;
             if n == BATCH {
                 flush(kernel, pairs, batch, n, acc);
