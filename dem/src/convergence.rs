@@ -276,14 +276,12 @@ impl Stats {
         if xs.is_empty() {
             return None;
         }
-        let n = xs.len();
-        let mean = xs.iter().sum::<f64>() / n as f64;
-        let sd = if n > 1 {
-            (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt()
-        } else {
-            0.0
-        };
-        Some(Stats { mean, sd, n })
+        let (mean, sd) = crate::analysis::mean_std(xs);
+        Some(Stats {
+            mean,
+            sd,
+            n: xs.len(),
+        })
     }
 
     /// Standard error of the mean, s / sqrt(n).
@@ -295,19 +293,17 @@ impl Stats {
 /// alpha = sum v (F0 - F_s) / sum v^2 over the runs with v_inf > 0 [m sqrt(g/d)]; None
 /// when there is none.
 fn alpha_of<'a>(runs: impl IntoIterator<Item = &'a RunRecord>) -> Option<f64> {
-    let (mut num, mut den) = (0.0, 0.0);
-    for r in runs {
-        if r.v_inf > 0.0 {
-            num += r.v_inf * (r.f0 - r.f_s);
-            den += r.v_inf * r.v_inf;
-        }
-    }
-    (den > 0.0).then(|| num / den)
+    let (vs, excess): (Vec<f64>, Vec<f64>) = runs
+        .into_iter()
+        .filter(|r| r.v_inf > 0.0)
+        .map(|r| (r.v_inf, r.f0 - r.f_s))
+        .unzip();
+    crate::analysis::fit_slope_fixed_intercept(&vs, &excess, 0.0).map(|fit| fit.slope)
 }
 
 /// alpha over `runs` and its standard error: the sample standard deviation of the per-seed
-/// alphas over sqrt(n_seeds) (0 for one seed).
-fn alpha_estimate(runs: &[&RunRecord]) -> Option<(f64, f64)> {
+/// alphas over sqrt(n_seeds) (0 for one seed) [m sqrt(g/d)].
+pub fn alpha_estimate(runs: &[&RunRecord]) -> Option<(f64, f64)> {
     let alpha = alpha_of(runs.iter().copied())?;
     let mut by_seed: BTreeMap<u64, Vec<&RunRecord>> = BTreeMap::new();
     for r in runs {

@@ -200,6 +200,12 @@ impl Preset {
     }
 }
 
+/// Largest dt_fraction accepted without `allow_unsafe` for restitution `e_r` and
+/// polydispersity `p`: [`SAFE_MARGIN`] times the measured [`stability_limit`] [-].
+pub fn safe_dt_fraction(e_r: f64, p: f64) -> f64 {
+    SAFE_MARGIN * stability_limit(e_r, p)
+}
+
 /// Fraction of the neighbour skin that the fastest grain may cross in one step [-].
 pub const SKIN_STEP_FRACTION: f64 = 0.5;
 
@@ -273,7 +279,7 @@ impl PackingParams {
     /// Time step of the fall and quench: `fraction` of t_c, at most the contact law's safe
     /// fraction ([`Scene::safe_dt_fraction`]) [t_g].
     pub fn fall_time_step(&self, fraction: f64) -> f64 {
-        let safe = SAFE_MARGIN * stability_limit(self.restitution, self.polydispersity);
+        let safe = safe_dt_fraction(self.restitution, self.polydispersity);
         fraction.min(safe) * (1.0 / self.youngs_modulus).sqrt()
     }
 
@@ -330,10 +336,10 @@ impl Scene {
         1.0 / self.v_inf
     }
 
-    /// Largest dt_fraction accepted without `allow_unsafe`: [`SAFE_MARGIN`] times the
-    /// measured [`stability_limit`] of this contact law [-].
+    /// Largest dt_fraction accepted without `allow_unsafe` for this contact law
+    /// ([`safe_dt_fraction`]) [-].
     pub fn safe_dt_fraction(&self) -> f64 {
-        SAFE_MARGIN * stability_limit(self.restitution, self.polydispersity)
+        safe_dt_fraction(self.restitution, self.polydispersity)
     }
 
     /// Expected speed of the fastest grain [sqrt(g d)]: grains hit by the plate leave at up

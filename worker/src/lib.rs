@@ -556,54 +556,52 @@ async fn compute(
         JobKind::Packing => {
             let params: PackingParams =
                 serde_json::from_value(job.payload.clone()).map_err(|e| format!("payload: {e}"))?;
-            let (pool, watch) = (pool.clone(), watch.clone());
-            let (out, dem_s) = tokio::task::spawn_blocking(move || {
-                let t = Instant::now();
-                let out = pool.install(|| {
-                    let report = |f: f64| watch.progress.store(f.to_bits(), Ordering::Relaxed);
-                    let ctl = Control {
-                        progress: Some(&report),
-                        cancel: Some(&watch.cancel),
-                    };
-                    packing::prepare(&params, &ctl)
-                });
-                let dem_s = t.elapsed().as_secs_f64();
-                (
-                    out.map(|p| {
-                        let bytes = p.to_bytes();
-                        (p, bytes)
-                    }),
-                    dem_s,
-                )
-            })
-            .await
-            .map_err(|e| format!("worker thread: {e}"))?;
-            let (packing, bytes) = out.map_err(describe)?;
-            Ok((Output::Packing(Arc::new(packing), bytes), dem_s))
+            let (out, dem_s) =
+                on_pool(pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
+            let packing = Arc::new(out.map_err(describe)?);
+            // Serialising is the worker's work, not dem's: off the timed part, still off the
+            // async threads.
+            let to_encode = packing.clone();
+            let bytes = tokio::task::spawn_blocking(move || to_encode.to_bytes())
+                .await
+                .map_err(|e| format!("worker thread: {e}"))?;
+            Ok((Output::Packing(packing, bytes), dem_s))
         }
         JobKind::Uplift => {
             let scene: Scene =
                 serde_json::from_value(job.payload.clone()).map_err(|e| format!("payload: {e}"))?;
             let packing = packing_for(shared, &job.packing_hash).await?;
-            let (pool, watch) = (pool.clone(), watch.clone());
-            let (out, dem_s) = tokio::task::spawn_blocking(move || {
-                let t = Instant::now();
-                let out = pool.install(|| {
-                    let report = |f: f64| watch.progress.store(f.to_bits(), Ordering::Relaxed);
-                    let ctl = Control {
-                        progress: Some(&report),
-                        cancel: Some(&watch.cancel),
-                    };
-                    uplift::run(&scene, &packing, &ctl)
-                });
-                (out, t.elapsed().as_secs_f64())
-            })
-            .await
-            .map_err(|e| format!("worker thread: {e}"))?;
+            let (out, dem_s) =
+                on_pool(pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;
             let result = out.map_err(describe)?;
             Ok((Output::Uplift(Box::new(result)), dem_s))
         }
     }
+}
+
+/// Runs `work` on the job's rayon pool from a blocking thread, with a [`Control`] that reports
+/// progress into `watch` and honours its cancel flag; returns what `work` returned and the
+/// seconds it took [s].
+async fn on_pool<T: Send + 'static>(
+    pool: &Arc<rayon::ThreadPool>,
+    watch: &Arc<JobWatch>,
+    work: impl FnOnce(&Control) -> T + Send + 'static,
+) -> Result<(T, f64), String> {
+    let (pool, watch) = (pool.clone(), watch.clone());
+    tokio::task::spawn_blocking(move || {
+        let t = Instant::now();
+        let out = pool.install(|| {
+            let report = |f: f64| watch.progress.store(f.to_bits(), Ordering::Relaxed);
+            let ctl = Control {
+                progress: Some(&report),
+                cancel: Some(&watch.cancel),
+            };
+            work(&ctl)
+        });
+        (out, t.elapsed().as_secs_f64())
+    })
+    .await
+    .map_err(|e| format!("worker thread: {e}"))
 }
 
 fn describe(e: DemError) -> String {

@@ -112,27 +112,18 @@ fn study_table(out: &mut String, field: &str, st: &KnobStudy) {
     let _ = writeln!(out);
 }
 
-/// alpha fitted over the reference scenes of a system (F_s fixed), mean and standard error
-/// over seeds [m sqrt(g/d)].
+/// alpha fitted over the reference scenes of a system (F_s fixed), with its standard error
+/// over seeds, and the mean F_s [m sqrt(g/d), mg].
 fn reference_alpha(ix: &Index, depth: f64) -> (f64, f64, f64) {
-    let mut alphas = Vec::new();
-    let mut f_s = Vec::new();
-    for seed in SEEDS {
-        let (mut num, mut den) = (0.0, 0.0);
-        for v in V_INF {
-            if let Some(r) = ix.get(&plan::base(depth, seed, v)) {
-                num += v * (r.f0 - r.f_s);
-                den += v * v;
-                f_s.push(r.f_s);
-            }
-        }
-        if den > 0.0 {
-            alphas.push(num / den);
-        }
-    }
-    let (m, sd) = dem::analysis::mean_std(&alphas);
-    let (fs, _) = dem::analysis::mean_std(&f_s);
-    (m, sd / (alphas.len() as f64).sqrt(), fs)
+    let recs: Vec<RunRecord> = SEEDS
+        .iter()
+        .flat_map(|&seed| V_INF.iter().map(move |&v| plan::base(depth, seed, v)))
+        .filter_map(|s| ix.get(&s))
+        .map(|r| record(r, None))
+        .collect();
+    let refs: Vec<&RunRecord> = recs.iter().collect();
+    let (alpha, se) = convergence::alpha_estimate(&refs).unwrap_or((f64::NAN, f64::NAN));
+    (alpha, se, mean(recs.iter().map(|r| r.f_s)))
 }
 
 /// The elasto-inertial model's alpha (beta = 2) for a system at stiffness E, with M_h from
@@ -416,7 +407,7 @@ fn stability(out: &mut String, d: &StudyData) {
             .rfind(|p| p.dt_fraction < bad_f && p.closure.is_some())
             .copied();
         let table = dem::scene::stability_limit(e, 0.3);
-        let accepted = dem::scene::SAFE_MARGIN * table;
+        let accepted = dem::scene::safe_dt_fraction(e, 0.3);
         let good_text = good.map_or("-".into(), |p| {
             format!(
                 "{:.3} ({:.1e})",
