@@ -689,26 +689,17 @@ const _: () = assert!(BATCH.is_power_of_two() && BATCH.is_multiple_of(4));
 /// squared-distance test already read or computed for them.
 #[derive(Clone, Debug)]
 struct Batch {
-    /// Separation pos[j] - pos[i] + offset, x [d].
-    dx: [f64; BATCH],
-    /// Separation, y [d].
-    dy: [f64; BATCH],
+    /// Separation pos[j] - pos[i] + offset [d].
+    d: [DVec2; BATCH],
     /// Index of the pair in the block's pairs.
     idx: [u32; BATCH],
-    /// First grain.
-    i: [u32; BATCH],
-    /// Second grain.
-    j: [u32; BATCH],
 }
 
 impl Default for Batch {
     fn default() -> Self {
         Batch {
-            dx: [0.0; BATCH],
-            dy: [0.0; BATCH],
+            d: [DVec2::ZERO; BATCH],
             idx: [0; BATCH],
-            i: [0; BATCH],
-            j: [0; BATCH],
         }
     }
 }
@@ -730,33 +721,44 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
         // entries.
         let (pi, pj) = unsafe { (*kernel.pos.get_unchecked(i), *kernel.pos.get_unchecked(j)) };
         let d = pair.separation(pi, pj);
-        if d.length_squared() >= pair.reach2 {
-            let xi = pair.stretch;
-            if xi != 0.0 {
-                flush(kernel, pairs, batch, n, acc);
-                n = 0;
-                // The contact opened: its tangential spring energy is released (lost).
-                acc.s.dissipated_tangential += 0.5 * law.k_t * xi * xi;
-                pairs[k].stretch = 0.0;
-            }
-        } else {
-            // n < BATCH here; the mask only spares the bounds checks.
-            let e = n & (BATCH - 1);
-            (batch.dx[e], batch.dy[e]) = (d.x, d.y);
-            batch.idx[e] = k as u32;
-            batch.i[e] = i as u32;
-            batch.j[e] = j as u32;
-            // SAFETY: j < motion.len() (as for `pos` above); a prefetch never faults and
-            // changes nothing but the cache; SSE is part of x86_64.
-            unsafe {
-                use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-                _mm_prefetch::<_MM_HINT_T0>(kernel.motion.as_ptr().add(j) as *const i8);
-            }
-            n += 1;
-            if n == BATCH {
-                flush(kernel, pairs, batch, n, acc);
-                n = 0;
-            }
+        let xi = pair.stretch;
+        // Both tests in one compare, so that the compiler cannot split the rare branch below
+        // into two data-dependent ones. NGE_UQ(a, b) is !(a >= b): bit 0 is
+        // !(d2 >= reach2), touching, as the scalar law tests it (a NaN distance goes to the
+        // law); bit 1 is !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
+        // SAFETY: SSE2 is part of x86_64.
+        let tests = unsafe {
+            use std::arch::x86_64::*;
+            _mm_movemask_pd(_mm_cmp_pd::<_CMP_NGE_UQ>(
+                _mm_set_pd(0.0, d.length_squared()),
+                _mm_set_pd(xi.abs(), pair.reach2),
+            ))
+        };
+        // Every pair is written to slot n and only a touching one advances n: no branch on
+        // the distance test, which a flowing packing makes hard to predict. n < BATCH here;
+        // the mask only spares the bounds checks.
+        let e = n & (BATCH - 1);
+        batch.d[e] = d;
+        batch.idx[e] = k as u32;
+        // SAFETY: j < motion.len() (as for `pos` above); a prefetch never faults and
+        // changes nothing but the cache; SSE is part of x86_64.
+        unsafe {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            _mm_prefetch::<_MM_HINT_T0>(kernel.motion.as_ptr().add(j) as *const i8);
+        }
+        n += (tests & 1) as usize;
+        // One rarely taken branch for the rare event: a contact that opened (apart, with a
+        // stretch left from the last step).
+        if tests == 2 {
+            flush(kernel, pairs, batch, n, acc);
+            n = 0;
+            // The contact opened: its tangential spring energy is released (lost).
+            acc.s.dissipated_tangential += 0.5 * law.k_t * xi * xi;
+            pairs[k].stretch = 0.0;
+        }
+        if n == BATCH {
+            flush(kernel, pairs, batch, n, acc);
+            n = 0;
         }
     }
     flush(kernel, pairs, batch, n, acc);
@@ -776,8 +778,7 @@ fn flush(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, n: usize, acc: 
     let padded = n.next_multiple_of(4);
     let last = n - 1;
     for e in n..padded {
-        (batch.dx[e], batch.dy[e]) = (batch.dx[last], batch.dy[last]);
-        (batch.idx[e], batch.i[e], batch.j[e]) = (batch.idx[last], batch.i[last], batch.j[last]);
+        (batch.d[e], batch.idx[e]) = (batch.d[last], batch.idx[last]);
     }
     acc.s.contacts += n;
     // Dissipation sums, (normal, tangential) side by side; each lane adds its pair's terms.
@@ -890,6 +891,7 @@ unsafe fn law4(
     let mut own = [_mm_setzero_pd(); 4];
     let mut other = [_mm_setzero_pd(); 4];
     let mut hist = [_mm_setzero_pd(); 4];
+    let mut sep = [_mm_setzero_pd(); 4];
     let mut pair = [base; 4];
     let mut ij = [(0u32, 0u32); 4];
     for l in 0..4 {
@@ -899,9 +901,10 @@ unsafe fn law4(
         // and half_w, radius adjacent, and Pair has gamma_n right after stretch (asserted
         // above); the pointers derive from the slices' own pointers.
         unsafe {
-            let (i, j) = (*batch.i.get_unchecked(e), *batch.j.get_unchecked(e));
-            ij[l] = (i, j);
             pair[l] = base.add(*batch.idx.get_unchecked(e) as usize);
+            let (i, j) = ((*pair[l]).i, (*pair[l]).j);
+            ij[l] = (i, j);
+            sep[l] = _mm_loadu_pd(batch.d.as_ptr().add(e) as *const f64);
             // (vel, half_v) of i minus those of j.
             let mi = motion.add(MOTION * i as usize);
             let mj = motion.add(MOTION * j as usize);
@@ -912,8 +915,7 @@ unsafe fn law4(
         }
     }
     // SAFETY: g + 4 <= BATCH (the function's contract).
-    let dx = _mm256_loadu_pd(batch.dx.as_ptr().add(g));
-    let dy = _mm256_loadu_pd(batch.dy.as_ptr().add(g));
+    let (dx, dy) = columns2(sep);
     let [dvx, dvy, dhx, dhy] = columns4(rel);
     let (hwi, ri) = columns2(own);
     let (hwj, rj) = columns2(other);
