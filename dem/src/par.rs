@@ -89,6 +89,17 @@ where
         .collect()
 }
 
+/// How many tasks a loop over `items` grains should be cut into to use the pool: its thread
+/// count when the loop runs in parallel, else 1.
+pub fn tasks(items: usize) -> usize {
+    #[cfg(feature = "parallel")]
+    if parallel(items) {
+        return rayon::current_num_threads();
+    }
+    let _ = items;
+    1
+}
+
 /// Maps `f` over owned items, results in item order; `weight` is the number of grains they
 /// stand for (parallel from [`MIN_PARALLEL_ITEMS`] on, or as set).
 pub fn map_vec<T, R, F>(items: Vec<T>, weight: usize, f: F) -> Vec<R>

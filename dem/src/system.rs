@@ -118,6 +118,18 @@ pub struct System {
     /// One buffer per block for the batched contact law (kept between steps, so that no
     /// step zeroes them).
     batches: Vec<Batch>,
+    /// Per block: the forces it lists on grains of later blocks (kept to reuse the memory).
+    foreign: Vec<Vec<Listed>>,
+    /// Per free grain: whether a block of another chunk lists a force on it.
+    is_deferred: Vec<bool>,
+    /// The free grains so marked, ascending.
+    deferred: Vec<u32>,
+    /// Per block: whether it holds such grains.
+    block_deferred: Vec<bool>,
+    /// Per block: scratch list of its grains with listed forces (kept to reuse the memory).
+    pending: Vec<Vec<u32>>,
+    /// (list builds, chunks, free grains) that `is_deferred` was found for.
+    deferred_for: Option<(u64, usize, usize)>,
     /// Runs the contact law one pair at a time even where the batched (AVX2) law exists;
     /// both give bit-identical results, which a test checks.
     pub(crate) scalar_law: bool,
@@ -160,6 +172,12 @@ impl System {
             angular: vec![0.0; n_free],
             motion: Vec::new(),
             batches: vec![Batch::default(); n_free.div_ceil(BLOCK)],
+            foreign: vec![Vec::new(); n_free.div_ceil(BLOCK)],
+            is_deferred: Vec::new(),
+            deferred: Vec::new(),
+            block_deferred: Vec::new(),
+            pending: vec![Vec::new(); n_free.div_ceil(BLOCK)],
+            deferred_for: None,
             scalar_law: false,
         };
         s.motion = (0..n)
@@ -173,8 +191,7 @@ impl System {
             .collect();
         s.wrap_positions();
         s.rebuild_pairs();
-        s.evaluate_forces();
-        s.update_accelerations();
+        s.forces();
         s.ledger.reset(s.total_energy());
         s
     }
@@ -200,8 +217,7 @@ impl System {
                 p.stretch = saved[k].2;
             }
         }
-        s.evaluate_forces();
-        s.update_accelerations();
+        s.forces();
         s.ledger.reset(s.total_energy());
         s
     }
@@ -383,8 +399,7 @@ impl System {
             self.rebuild_pairs();
         }
         let previous_plate_force = self.sums.plate_force;
-        self.evaluate_forces();
-        self.update_accelerations();
+        self.forces();
         // Work done by the plate over this step, trapezoidal in its displacement (consistent
         // with velocity Verlet): (F_n + F_{n+1}) / 2 * (delta_{n+1} - delta_n). F on the plate is
         // downward, so the plate pushes the grains up with F.
@@ -395,134 +410,174 @@ impl System {
         self.check()
     }
 
-    /// a = F/m - (xi/m) v - g y and alpha = R sum f_t / I - rate omega for the free grains,
-    /// with the (predicted) velocities of the force evaluation; then, once stepping has begun,
-    /// the second half kick with these accelerations.
-    ///
-    /// The force on a grain is summed here from the parts [`System::evaluate_forces`] left:
-    /// its firsts + (its own block's seconds + the listed forces from earlier blocks).
-    fn update_accelerations(&mut self) {
-        let h = 0.5 * self.dt;
-        let kick = self.step > 0;
-        let gr = &mut self.grains;
-        let n = gr.n_free;
-        let gravity = DVec2::new(0.0, self.gravity);
-        let drag = self.drag_rate.unwrap_or(0.0);
-        let spin_drag = self.spin_drag_rate.unwrap_or(0.0);
-        let firsts = &self.firsts[..n];
-        let (second, motion) = (&self.second[..n], &self.motion[..n]);
-        let (inv_mass, inv_inertia, radius) =
-            (&gr.inv_mass[..n], &gr.inv_inertia[..n], &gr.radius[..n]);
-        par::map_chunks4(
-            &mut gr.vel[..n],
-            &mut gr.spin[..n],
-            &mut self.accel[..n],
-            &mut self.angular[..n],
-            BLOCK,
-            move |c, vel, spin, accel, angular| {
-                let (g0, g1) = (c * BLOCK, c * BLOCK + vel.len());
-                let rows = vel.iter_mut().zip(spin.iter_mut());
-                let rows = rows.zip(accel.iter_mut().zip(angular.iter_mut()));
-
-                let props = inv_mass[g0..g1].iter().zip(&inv_inertia[g0..g1]);
-                let props = props.zip(&radius[g0..g1]).zip(&motion[g0..g1]);
-                let parts = rows
-                    .zip(firsts[g0..g1].iter().zip(&second[g0..g1]))
-                    .zip(props);
-                for ((((v, w), (acc, ang)), (fi, s)), (((im, ii), r), m)) in parts {
-                    let ((f, t), (sf, st)) = (*fi, *s);
-                    // (own seconds + listed) + firsts; IEEE addition commutes exactly.
-                    let f = f + sf;
-                    let t = t + st;
-                    // Drag acts on the velocities of the force evaluation.
-                    let a = f * *im - drag * m.vel - gravity;
-                    let alpha = t * *r * *ii - spin_drag * m.spin;
-                    *acc = a;
-                    *ang = alpha;
-                    if kick {
-                        // Second half kick: v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
-                        *v = m.half_v + a * h;
-                        *w = m.half_w + alpha * h;
-                    }
-                }
-            },
-        );
-    }
-
-    /// Evaluates every pair force and sums the force and tangential force on each free grain.
+    /// Evaluates every pair force, sums the force and tangential force on each free grain and
+    /// turns them into accelerations: a = F/m - (xi/m) v - g y and alpha = R sum f_t / I -
+    /// rate omega, with the (predicted) velocities of the force evaluation; then, once
+    /// stepping has begun, the second half kick v_{n+1} = v_{n+1/2} + (dt/2) a_{n+1}.
     ///
     /// Free grains are cut into fixed blocks of [`BLOCK`] grains, and a block owns the pairs
-    /// whose first grain it holds (pairs are sorted by first grain). Blocks run in parallel:
-    /// each adds the force on its first grains to `firsts` and on second grains of its own
-    /// block to `second`, both in pair order, and lists the forces on grains of later blocks,
-    /// which are summed into `listed`. [`System::update_accelerations`] then adds each grain's
-    /// parts in this fixed order: its own block's seconds, the listed forces from earlier
-    /// blocks (block by block, each in pair order), its firsts. The order depends only on the
-    /// pair list, so results are bit-identical on any number of threads.
-    fn evaluate_forces(&mut self) {
+    /// whose first grain it holds (pairs are sorted by first grain). Each block adds the force
+    /// on its first grains to `firsts` and on second grains of its own block to `second`, both
+    /// in pair order, and lists the forces on grains of later blocks; those are summed per
+    /// grain, source block by source block, each in pair order, into `listed`. A grain's
+    /// force is then its firsts + (its own block's seconds + listed). The order depends only
+    /// on the pair list, so results are bit-identical on any number of threads.
+    ///
+    /// The blocks are dealt out to threads as contiguous chunks, each run in block order. A
+    /// grain's forces are complete once its own block and every block that lists a force on
+    /// it have run, so a chunk finishes the grains of a block right after the block, while
+    /// they are still in cache, unless a block of another chunk lists a force on them: those
+    /// (`deferred`) are finished after every chunk has run. Either way a grain's sums and its
+    /// kick are the same operations in the same order.
+    fn forces(&mut self) {
         let n_free = self.grains.n_free;
-        let kernel = Kernel::new(
-            &self.grains,
-            &self.motion,
-            &self.law,
-            self.dt,
-            self.scalar_law,
-        );
+        let n_blocks = n_free.div_ceil(BLOCK);
+        let chunks = par::tasks(n_free).clamp(1, n_blocks.max(1));
+        self.find_deferred(chunks);
+        let bounds = chunk_bounds(n_blocks, chunks);
+        let Grains {
+            pos,
+            vel: vel_all,
+            spin: spin_all,
+            radius,
+            inv_mass,
+            inv_inertia,
+            kind,
+            ..
+        } = &mut self.grains;
+        let kick = Kick {
+            h: 0.5 * self.dt,
+            kick: self.step > 0,
+            gravity: DVec2::new(0.0, self.gravity),
+            drag: self.drag_rate.unwrap_or(0.0),
+            spin_drag: self.spin_drag_rate.unwrap_or(0.0),
+            inv_mass,
+            inv_inertia,
+            radius,
+            motion: &self.motion,
+        };
+        assert!(self.motion.len() == pos.len(), "grain arrays out of step");
+        let kernel = Kernel {
+            pos,
+            kind,
+            motion: &self.motion,
+            law: self.law,
+            dt: self.dt,
+            scalar: self.scalar_law,
+        };
         let first = &self.pairs.first;
-        // Cut pairs and per-grain arrays into the blocks' disjoint slices.
-        let mut tasks = Vec::with_capacity(n_free.div_ceil(BLOCK));
+        let (deferred, has_deferred) = (&self.is_deferred[..], &self.block_deferred[..]);
+        // Cut pairs and per-grain arrays into the chunks' disjoint slices.
+        let mut tasks = Vec::with_capacity(chunks);
         let mut pairs: &mut [Pair] = &mut self.pairs.pairs;
-        let mut firsts: &mut [(DVec2, f64)] = &mut self.firsts[..n_free];
-        let mut second: &mut [(DVec2, f64)] = &mut self.second[..n_free];
-        let mut batches = self.batches.iter_mut();
-        let mut g0 = 0;
-        while g0 < n_free {
-            let g1 = (g0 + BLOCK).min(n_free);
-            let np = (first[g1] - first[g0]) as usize;
-            let (p, rest) = std::mem::take(&mut pairs).split_at_mut(np);
-            pairs = rest;
-            let (f, rest) = std::mem::take(&mut firsts).split_at_mut(g1 - g0);
-            firsts = rest;
-            let (sc, rest) = std::mem::take(&mut second).split_at_mut(g1 - g0);
-            second = rest;
-            tasks.push(BlockTask {
+        let mut batches: &mut [Batch] = &mut self.batches;
+        let mut foreign: &mut [Vec<Listed>] = &mut self.foreign;
+        let mut pending: &mut [Vec<u32>] = &mut self.pending;
+        let mut parts = [
+            &mut self.firsts[..n_free],
+            &mut self.second[..n_free],
+            &mut self.listed[..n_free],
+            &mut self.partial[..n_free],
+        ];
+        let mut vel: &mut [DVec2] = &mut vel_all[..n_free];
+        let mut spin: &mut [f64] = &mut spin_all[..n_free];
+        let mut accel: &mut [DVec2] = &mut self.accel[..n_free];
+        let mut angular: &mut [f64] = &mut self.angular[..n_free];
+        for c in 0..chunks {
+            let (b0, b1) = (bounds[c], bounds[c + 1]);
+            let (g0, g1) = (b0 * BLOCK, (b1 * BLOCK).min(n_free));
+            let [f, sc, l, pt] = parts.each_mut().map(|s| take(s, g1 - g0));
+            tasks.push(ChunkTask {
+                b0,
                 g0,
-                pairs: p,
-                batch: batches.next().expect("one batch per block"),
+                pairs: take(&mut pairs, (first[g1] - first[g0]) as usize),
+                batches: take(&mut batches, b1 - b0),
+                foreign: take(&mut foreign, b1 - b0),
+                pending: take(&mut pending, b1 - b0),
                 firsts: f,
                 second: sc,
+                listed: l,
+                partial: pt,
+                vel: take(&mut vel, g1 - g0),
+                spin: take(&mut spin, g1 - g0),
+                accel: take(&mut accel, g1 - g0),
+                angular: take(&mut angular, g1 - g0),
             });
-            g0 = g1;
         }
-        let outputs = par::map_vec(tasks, n_free, |task| task.run(&kernel, n_free));
-        self.sums = outputs
+        let sums = par::map_vec(tasks, n_free, |task| {
+            task.run(&kernel, &kick, first, (deferred, has_deferred), n_free)
+        });
+        self.sums = sums
             .iter()
-            .fold(StepSums::default(), |a, o| a.combine(o.sums));
-        // Listed forces on later blocks: summed per grain in `partial` for each source block
-        // in pair order (the force on j is -on_i), each block's sums added to `listed` block
-        // by block, and `listed` then added to the seconds. `partial` and `listed` start
-        // zero and are left zero; a grain listed twice adds a zero the second time.
-        for o in &outputs {
-            for &(j, on_i, f_t) in &o.foreign {
-                let e = &mut self.partial[j as usize];
-                e.0 -= on_i;
-                e.1 += f_t;
+            .flatten()
+            .fold(StepSums::default(), |a, &o| a.combine(o));
+        // The deferred grains: their listed forces, from every source block in block order,
+        // then their kicks.
+        if self.deferred.is_empty() {
+            return;
+        }
+        for list in &self.foreign {
+            for &(j, on_i, f_t) in list {
+                if deferred[j as usize] {
+                    let e = &mut self.partial[j as usize];
+                    e.0 -= on_i;
+                    e.1 += f_t;
+                }
             }
-            for &(j, _, _) in &o.foreign {
-                let (pf, pt) = std::mem::take(&mut self.partial[j as usize]);
-                let e = &mut self.listed[j as usize];
-                e.0 += pf;
-                e.1 += pt;
+            for &(j, _, _) in list {
+                if deferred[j as usize] {
+                    let (pf, pt) = std::mem::take(&mut self.partial[j as usize]);
+                    let e = &mut self.listed[j as usize];
+                    e.0 += pf;
+                    e.1 += pt;
+                }
             }
         }
-        for o in &outputs {
-            for &(j, _, _) in &o.foreign {
-                let (lf, lt) = std::mem::take(&mut self.listed[j as usize]);
-                let e = &mut self.second[j as usize];
-                e.0 += lf;
-                e.1 += lt;
+        for &g in &self.deferred {
+            let g = g as usize;
+            let listed = std::mem::take(&mut self.listed[g]);
+            let force = total(self.firsts[g], self.second[g], listed);
+            kick.apply(
+                g,
+                force,
+                &mut vel_all[g],
+                &mut spin_all[g],
+                &mut self.accel[g],
+                &mut self.angular[g],
+            );
+        }
+    }
+
+    /// Marks the free grains on which a block of another chunk lists a force, for `chunks`
+    /// chunks of blocks; kept until the list is rebuilt or the number of chunks changes.
+    fn find_deferred(&mut self, chunks: usize) {
+        let n_free = self.grains.n_free;
+        let key = (self.pairs.builds, chunks, n_free);
+        if self.deferred_for == Some(key) {
+            return;
+        }
+        let bounds = chunk_bounds(n_free.div_ceil(BLOCK), chunks);
+        let mut chunk_of = Vec::with_capacity(n_free.div_ceil(BLOCK));
+        for c in 0..chunks {
+            chunk_of.extend(std::iter::repeat_n(c, bounds[c + 1] - bounds[c]));
+        }
+        self.is_deferred.clear();
+        self.is_deferred.resize(n_free, false);
+        for p in &self.pairs.pairs {
+            let (i, j) = (p.i as usize, p.j as usize);
+            if j < n_free && chunk_of[i / BLOCK] != chunk_of[j / BLOCK] {
+                self.is_deferred[j] = true;
             }
         }
+        self.deferred.clear();
+        self.deferred
+            .extend((0..n_free as u32).filter(|&g| self.is_deferred[g as usize]));
+        self.block_deferred.clear();
+        self.block_deferred.resize(n_free.div_ceil(BLOCK), false);
+        for &g in &self.deferred {
+            self.block_deferred[g as usize / BLOCK] = true;
+        }
+        self.deferred_for = Some(key);
     }
 
     /// Health checks after a step: finite state, overlap, escapes.
@@ -580,6 +635,229 @@ impl System {
     }
 }
 
+/// A force a block lists on a grain of a later block: (j, force on the pair's first grain
+/// [mg], tangential force [mg]).
+type Listed = (u32, DVec2, f64);
+
+/// The first `n` items of `s`, which keeps the rest.
+fn take<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
+    let (a, rest) = std::mem::take(s).split_at_mut(n);
+    *s = rest;
+    a
+}
+
+/// Block starts of `chunks` contiguous chunks of `blocks` blocks (chunks + 1 entries).
+fn chunk_bounds(blocks: usize, chunks: usize) -> Vec<usize> {
+    (0..=chunks).map(|c| c * blocks / chunks).collect()
+}
+
+/// The force on a grain from its parts: firsts + (own block's seconds + listed) [mg], and
+/// the tangential forces alike.
+#[inline(always)]
+fn total(first: (DVec2, f64), second: (DVec2, f64), listed: (DVec2, f64)) -> (DVec2, f64) {
+    let (sf, st) = (second.0 + listed.0, second.1 + listed.1);
+    // IEEE addition commutes exactly.
+    (first.0 + sf, first.1 + st)
+}
+
+/// What turns a free grain's force into its accelerations and second half kick.
+struct Kick<'a> {
+    /// dt / 2 [t_g].
+    h: f64,
+    /// Whether stepping has begun (the initial evaluation sets accelerations only).
+    kick: bool,
+    /// (0, g) [g].
+    gravity: DVec2,
+    /// Linear drag rate [1/t_g].
+    drag: f64,
+    /// Spin drag rate [1/t_g].
+    spin_drag: f64,
+    inv_mass: &'a [f64],
+    inv_inertia: &'a [f64],
+    radius: &'a [f64],
+    motion: &'a [Motion],
+}
+
+impl Kick<'_> {
+    /// a = F/m - drag v~ - g y, alpha = R sum f_t / I - spin_drag omega~, and, once stepping
+    /// has begun, v_{n+1} = v_{n+1/2} + (dt/2) a and omega_{n+1} = omega_{n+1/2} + (dt/2)
+    /// alpha, for free grain g with force and tangential force `force` [mg].
+    #[inline(always)]
+    fn apply(
+        &self,
+        g: usize,
+        force: (DVec2, f64),
+        v: &mut DVec2,
+        w: &mut f64,
+        acc: &mut DVec2,
+        ang: &mut f64,
+    ) {
+        let props = (self.inv_mass[g], self.inv_inertia[g], self.radius[g]);
+        self.grain(force, props, &self.motion[g], (v, w, acc, ang));
+    }
+
+    /// [`Kick::apply`] for one grain with its (1/m, 1/I, R) and its motion record.
+    #[inline(always)]
+    fn grain(
+        &self,
+        (f, t): (DVec2, f64),
+        (im, ii, r): (f64, f64, f64),
+        m: &Motion,
+        (v, w, acc, ang): (&mut DVec2, &mut f64, &mut DVec2, &mut f64),
+    ) {
+        // Drag acts on the velocities of the force evaluation.
+        let a = f * im - self.drag * m.vel - self.gravity;
+        let alpha = t * r * ii - self.spin_drag * m.spin;
+        *acc = a;
+        *ang = alpha;
+        if self.kick {
+            *v = m.half_v + a * self.h;
+            *w = m.half_w + alpha * self.h;
+        }
+    }
+
+    /// [`Kick::apply`] for grains g0.. of a block, whose forces are firsts + seconds (their
+    /// listed forces already added to the seconds); with `CHECK`, not for those `skip` marks.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn block<const CHECK: bool>(
+        &self,
+        g0: usize,
+        firsts: &[(DVec2, f64)],
+        second: &[(DVec2, f64)],
+        skip: &[bool],
+        vel: &mut [DVec2],
+        spin: &mut [f64],
+        accel: &mut [DVec2],
+        angular: &mut [f64],
+    ) {
+        // Every slice cut to the same length, so that the loop needs no bounds checks.
+        let n = firsts.len();
+        let (second, skip) = (&second[..n], &skip[g0..g0 + n]);
+        let (vel, spin, accel, angular) = (
+            &mut vel[..n],
+            &mut spin[..n],
+            &mut accel[..n],
+            &mut angular[..n],
+        );
+        let (im, ii) = (&self.inv_mass[g0..g0 + n], &self.inv_inertia[g0..g0 + n]);
+        let (r, motion) = (&self.radius[g0..g0 + n], &self.motion[g0..g0 + n]);
+        for k in 0..n {
+            if CHECK && skip[k] {
+                continue;
+            }
+            let ((f, t), (sf, st)) = (firsts[k], second[k]);
+            self.grain(
+                (f + sf, t + st),
+                (im[k], ii[k], r[k]),
+                &motion[k],
+                (&mut vel[k], &mut spin[k], &mut accel[k], &mut angular[k]),
+            );
+        }
+    }
+}
+
+/// A contiguous chunk of blocks, run in block order on one thread, with its grains' slices
+/// (grains g0.. of blocks b0..).
+struct ChunkTask<'a> {
+    b0: usize,
+    g0: usize,
+    pairs: &'a mut [Pair],
+    batches: &'a mut [Batch],
+    foreign: &'a mut [Vec<Listed>],
+    /// Per block: the grains of it on which earlier blocks of the chunk listed forces.
+    pending: &'a mut [Vec<u32>],
+    firsts: &'a mut [(DVec2, f64)],
+    second: &'a mut [(DVec2, f64)],
+    listed: &'a mut [(DVec2, f64)],
+    partial: &'a mut [(DVec2, f64)],
+    vel: &'a mut [DVec2],
+    spin: &'a mut [f64],
+    accel: &'a mut [DVec2],
+    angular: &'a mut [f64],
+}
+
+impl ChunkTask<'_> {
+    /// Runs the chunk's blocks in order; after each, sums the forces it lists on grains of
+    /// this chunk that no other chunk lists forces on, and finishes its own such grains.
+    /// Returns the blocks' sums in block order.
+    fn run(
+        self,
+        kernel: &Kernel,
+        kick: &Kick,
+        first: &[u32],
+        (deferred, has_deferred): (&[bool], &[bool]),
+        n_free: usize,
+    ) -> Vec<StepSums> {
+        let g0 = self.g0;
+        let mut pairs = self.pairs;
+        let mut out = Vec::with_capacity(self.batches.len());
+        for (k, (batch, foreign)) in self
+            .batches
+            .iter_mut()
+            .zip(self.foreign.iter_mut())
+            .enumerate()
+        {
+            let bg0 = (self.b0 + k) * BLOCK;
+            let bg1 = (bg0 + BLOCK).min(n_free);
+            let np = (first[bg1] - first[bg0]) as usize;
+            let (p, rest) = std::mem::take(&mut pairs).split_at_mut(np);
+            pairs = rest;
+            let (l0, l1) = (bg0 - g0, bg1 - g0);
+            foreign.clear();
+            let sums = BlockTask {
+                g0: bg0,
+                pairs: p,
+                batch,
+                firsts: &mut self.firsts[l0..l1],
+                second: &mut self.second[l0..l1],
+                foreign,
+            }
+            .run(kernel, n_free);
+            out.push(sums);
+            // Its listed forces on this chunk's own (not deferred) grains, as the deferred
+            // ones are summed at the end: per grain in pair order, then into `listed`.
+            for &(j, on_i, f_t) in foreign.iter() {
+                let j = j as usize;
+                if !deferred[j] {
+                    let e = &mut self.partial[j - g0];
+                    e.0 -= on_i;
+                    e.1 += f_t;
+                }
+            }
+            for &(j, _, _) in foreign.iter() {
+                let g = j as usize;
+                if !deferred[g] {
+                    let (pf, pt) = std::mem::take(&mut self.partial[g - g0]);
+                    let e = &mut self.listed[g - g0];
+                    e.0 += pf;
+                    e.1 += pt;
+                    self.pending[g / BLOCK - self.b0].push(j);
+                }
+            }
+            // Every block that lists a force on this block's own grains has run: their
+            // listed forces join their seconds (a grain listed twice adds a zero the second
+            // time), and they are finished.
+            for j in self.pending[k].drain(..) {
+                let l = j as usize - g0;
+                let (lf, lt) = std::mem::take(&mut self.listed[l]);
+                let e = &mut self.second[l];
+                e.0 += lf;
+                e.1 += lt;
+            }
+            let (f, sc) = (&self.firsts[l0..l1], &self.second[l0..l1]);
+            let (v, w) = (&mut self.vel[l0..l1], &mut self.spin[l0..l1]);
+            let (a, al) = (&mut self.accel[l0..l1], &mut self.angular[l0..l1]);
+            if has_deferred[self.b0 + k] {
+                kick.block::<true>(bg0, f, sc, deferred, v, w, a, al);
+            } else {
+                kick.block::<false>(bg0, f, sc, deferred, v, w, a, al);
+            }
+        }
+        out
+    }
+}
+
 /// One block of the force loop: its first grains g0.., their pairs, and its output slices.
 struct BlockTask<'a> {
     g0: usize,
@@ -590,13 +868,8 @@ struct BlockTask<'a> {
     firsts: &'a mut [(DVec2, f64)],
     /// Force and tangential force on the block's grains as second grains of its own pairs.
     second: &'a mut [(DVec2, f64)],
-}
-
-/// What a block hands back: its sums and the forces it exerts on grains of later blocks.
-struct BlockOut {
-    sums: StepSums,
-    /// (j, force on the pair's first grain, tangential force), in pair order.
-    foreign: Vec<(u32, DVec2, f64)>,
+    /// The forces it lists on grains of later blocks, in pair order (empty on entry).
+    foreign: &'a mut Vec<Listed>,
 }
 
 impl BlockTask<'_> {
@@ -607,17 +880,16 @@ impl BlockTask<'_> {
     /// With AVX2 the touching pairs are gathered into a [`Batch`] and the law runs over 4 of
     /// them at a time ([`law4`]); the forces are then added pair by pair in pair order, so
     /// every sum is the scalar loop's, bit for bit.
-    fn run(self, kernel: &Kernel, n_free: usize) -> BlockOut {
+    fn run(self, kernel: &Kernel, n_free: usize) -> StepSums {
         self.firsts.fill((DVec2::ZERO, 0.0));
         self.second.fill((DVec2::ZERO, 0.0));
-        let mut foreign = Vec::new();
         let mut s = StepSums::default();
         let mut acc = Sums {
             g0: self.g0,
             n_free,
             firsts: self.firsts,
             second: self.second,
-            foreign: &mut foreign,
+            foreign: self.foreign,
             s: &mut s,
         };
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
@@ -633,7 +905,7 @@ impl BlockTask<'_> {
         }
         // The law counted the unloaded contacts in `loaded`.
         s.loaded = s.contacts - s.loaded;
-        BlockOut { sums: s, foreign }
+        s
     }
 }
 
@@ -643,7 +915,7 @@ struct Sums<'a> {
     n_free: usize,
     firsts: &'a mut [(DVec2, f64)],
     second: &'a mut [(DVec2, f64)],
-    foreign: &'a mut Vec<(u32, DVec2, f64)>,
+    foreign: &'a mut Vec<Listed>,
     s: &'a mut StepSums,
 }
 
@@ -1035,25 +1307,7 @@ struct Kernel<'a> {
     scalar: bool,
 }
 
-impl<'a> Kernel<'a> {
-    fn new(
-        grains: &'a Grains,
-        motion: &'a [Motion],
-        law: &ContactLaw,
-        dt: f64,
-        scalar: bool,
-    ) -> Self {
-        assert!(motion.len() == grains.len(), "grain arrays out of step");
-        Kernel {
-            pos: &grains.pos,
-            kind: &grains.kind,
-            motion,
-            law: *law,
-            dt,
-            scalar,
-        }
-    }
-
+impl Kernel<'_> {
     /// The contact law on one listed pair: detection, normal and tangential forces, history.
     ///
     /// Returns the force on grain i and the tangential force when the grains overlap. The
@@ -1120,10 +1374,10 @@ impl<'a> Kernel<'a> {
 mod tests {
     use super::*;
 
-    /// The batched law and the one-pair-at-a-time law give bit-identical states and sums,
-    /// with contacts opening, closing, sliding, and crossing the periodic boundaries.
-    #[test]
-    fn batched_law_matches_scalar_law_bit_for_bit() {
+    /// 3,000 free grains (3 blocks), jittered lattice, slightly overlapping, over a floor and
+    /// a plate row, with random velocities of up to 2 sqrt(g d): contacts open, close, slide
+    /// and cross the periodic boundaries.
+    fn jostled_system() -> System {
         let mut seed = 12345u64;
         let mut rand = move || {
             seed = seed
@@ -1131,8 +1385,6 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             (seed >> 11) as f64 / (1u64 << 53) as f64
         };
-        // 3,000 free grains (3 blocks), jittered lattice, slightly overlapping, over a
-        // floor and a plate row.
         let (nx, ny) = (60, 50);
         let mut free = Vec::new();
         for y in 0..ny {
@@ -1156,42 +1408,92 @@ mod tests {
         };
         let law = ContactLaw::new(2.0e4, 0.5, 0.5);
         let dt = 0.05 * (1.0 / law.k_n).sqrt();
-        let mut batched = System::new(grains, domain, law, dt, 1.0);
+        System::new(grains, domain, law, dt, 1.0)
+    }
+
+    /// Plate state of step `step` of the jostling tests: rising at 1e-4 d per step.
+    fn rising(step: usize, dt: f64) -> PlateState {
+        PlateState {
+            displacement: 1e-4 * step as f64,
+            velocity: 1e-4 / dt,
+        }
+    }
+
+    /// Every bit of the state: positions, velocities, spins, stretches and the ledger.
+    fn bits(s: &System) -> Vec<u64> {
+        let g = &s.grains;
+        let mut b: Vec<u64> = Vec::new();
+        for k in 0..g.len() {
+            b.extend([g.pos[k].x, g.pos[k].y, g.vel[k].x, g.vel[k].y, g.spin[k]].map(f64::to_bits));
+        }
+        b.extend(s.pairs.pairs.iter().map(|p| p.stretch.to_bits()));
+        b.extend(
+            [
+                s.ledger.dissipated_normal,
+                s.ledger.dissipated_tangential,
+                s.ledger.work_plate,
+            ]
+            .map(f64::to_bits),
+        );
+        b
+    }
+
+    /// The batched law and the one-pair-at-a-time law give bit-identical states and sums.
+    #[test]
+    fn batched_law_matches_scalar_law_bit_for_bit() {
+        let mut batched = jostled_system();
+        let dt = batched.dt;
         let mut scalar = batched.clone();
         scalar.scalar_law = true;
-        scalar.evaluate_forces();
-        batched.evaluate_forces();
+        scalar.forces();
+        batched.forces();
         let mut contacts = 0;
         for step in 0..300 {
-            let plate = PlateState {
-                displacement: 1e-4 * step as f64,
-                velocity: 1e-4 / dt,
-            };
-            batched.advance(plate).unwrap();
-            scalar.advance(plate).unwrap();
+            batched.advance(rising(step, dt)).unwrap();
+            scalar.advance(rising(step, dt)).unwrap();
             assert_eq!(batched.sums, scalar.sums, "step {step}");
             contacts += batched.sums.contacts;
         }
         assert!(contacts > 300 * 3000, "too few contacts: {contacts}");
-        let bits = |s: &System| {
-            let g = &s.grains;
-            let mut b: Vec<u64> = Vec::new();
-            for k in 0..g.len() {
-                b.extend(
-                    [g.pos[k].x, g.pos[k].y, g.vel[k].x, g.vel[k].y, g.spin[k]].map(f64::to_bits),
+        assert!(bits(&batched) == bits(&scalar), "states differ");
+    }
+
+    /// Cut into 1, 2 or 3 chunks of blocks (1, 2 or 3 threads), with grains finished inside
+    /// their chunk or after every chunk has run, the force loop gives bit-identical states.
+    #[test]
+    fn chunked_force_loop_is_bit_identical_on_any_number_of_threads() {
+        // Use the pool for this 3,000-grain system; results never depend on it.
+        par::set_min_parallel_items(0);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            pool.install(|| {
+                let mut s = jostled_system();
+                let dt = s.dt;
+                let mut sums = Vec::new();
+                for step in 0..200 {
+                    s.advance(rising(step, dt)).unwrap();
+                    sums.push(s.sums);
+                }
+                (bits(&s), sums, s.deferred.len())
+            })
+        };
+        let (one, sums1, deferred1) = run(1);
+        assert_eq!(deferred1, 0, "one chunk defers no grain");
+        for threads in [2, 3] {
+            let (b, sums, deferred) = run(threads);
+            if cfg!(feature = "parallel") {
+                // Grains near the chunk boundaries (a row of the lattice, 60 grains each)
+                // are finished after the chunks.
+                assert!(
+                    deferred >= 60,
+                    "{threads} threads: {deferred} deferred grains"
                 );
             }
-            b.extend(s.pairs.pairs.iter().map(|p| p.stretch.to_bits()));
-            b.extend(
-                [
-                    s.ledger.dissipated_normal,
-                    s.ledger.dissipated_tangential,
-                    s.ledger.work_plate,
-                ]
-                .map(f64::to_bits),
-            );
-            b
-        };
-        assert!(bits(&batched) == bits(&scalar), "states differ");
+            assert_eq!(sums, sums1, "{threads} threads: step sums differ");
+            assert!(b == one, "{threads} threads: states differ");
+        }
     }
 }
