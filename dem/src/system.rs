@@ -2,10 +2,11 @@
 //! velocity-Verlet integrator (kick, drift, forces, kick).
 //!
 //! The force loop runs over fixed blocks of free grains and the pairs whose first grain they
-//! hold (see [`System::evaluate_forces`]). Each touching pair adds its force to its two grains
-//! in pair order; forces on grains of later blocks are listed and summed after the blocks.
-//! The order of every sum depends only on the pair list, and block sums (plate force,
-//! energies) are combined in block order, so results are bit-identical on any pool.
+//! hold (see [`System::forces`]). Each touching pair adds its force to its two grains in pair
+//! order; forces on grains of later blocks are listed and summed block by block. Threads run
+//! contiguous chunks of blocks and kick a block's grains right after it. The order of every
+//! sum depends only on the pair list, and block sums (plate force, energies) are combined in
+//! block order, so results are bit-identical on any pool.
 
 use glam::DVec2;
 
@@ -98,16 +99,17 @@ pub struct System {
     /// Plate displacement at the last list build [d].
     plate_at_build: f64,
     /// Contact force and sum of the tangential forces on each free grain as the first grain
-    /// of its pairs [mg]; the torque is R times the tangential sum.
+    /// of its pairs [mg]; the torque is R times the tangential sum. Zero outside
+    /// [`System::forces`], whose kick leaves it so.
     firsts: Vec<(DVec2, f64)>,
     /// Force and tangential force received as the second grain of pairs of the grain's own
-    /// block [mg].
+    /// block [mg]; zero outside [`System::forces`], as `firsts`.
     second: Vec<(DVec2, f64)>,
     /// Force and tangential force received from the pairs of one earlier block [mg]; zero
-    /// outside [`System::evaluate_forces`].
+    /// outside [`System::forces`].
     partial: Vec<(DVec2, f64)>,
     /// Force and tangential force received from pairs of earlier blocks [mg]; zero outside
-    /// [`System::evaluate_forces`], which adds it to `second`.
+    /// [`System::forces`], which adds it to `second`.
     listed: Vec<(DVec2, f64)>,
     /// Acceleration of each free grain from the last force evaluation [g].
     accel: Vec<DVec2>,
@@ -536,7 +538,8 @@ impl System {
         for &g in &self.deferred {
             let g = g as usize;
             let listed = std::mem::take(&mut self.listed[g]);
-            let force = total(self.firsts[g], self.second[g], listed);
+            let (first, second) = (&mut self.firsts[g], &mut self.second[g]);
+            let force = total(std::mem::take(first), std::mem::take(second), listed);
             kick.apply(
                 g,
                 force,
@@ -717,14 +720,15 @@ impl Kick<'_> {
     }
 
     /// [`Kick::apply`] for grains g0.. of a block, whose forces are firsts + seconds (their
-    /// listed forces already added to the seconds); with `CHECK`, not for those `skip` marks.
+    /// listed forces already added to the seconds), which it leaves zero; with `CHECK`, not
+    /// for those `skip` marks.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn block<const CHECK: bool>(
         &self,
         g0: usize,
-        firsts: &[(DVec2, f64)],
-        second: &[(DVec2, f64)],
+        firsts: &mut [(DVec2, f64)],
+        second: &mut [(DVec2, f64)],
         skip: &[bool],
         vel: &mut [DVec2],
         spin: &mut [f64],
@@ -733,7 +737,7 @@ impl Kick<'_> {
     ) {
         // Every slice cut to the same length, so that the loop needs no bounds checks.
         let n = firsts.len();
-        let (second, skip) = (&second[..n], &skip[g0..g0 + n]);
+        let (second, skip) = (&mut second[..n], &skip[g0..g0 + n]);
         let (vel, spin, accel, angular) = (
             &mut vel[..n],
             &mut spin[..n],
@@ -746,7 +750,9 @@ impl Kick<'_> {
             if CHECK && skip[k] {
                 continue;
             }
-            let ((f, t), (sf, st)) = (firsts[k], second[k]);
+            // Left zero for the next evaluation.
+            let (f, t) = std::mem::take(&mut firsts[k]);
+            let (sf, st) = std::mem::take(&mut second[k]);
             self.grain(
                 (f + sf, t + st),
                 (im[k], ii[k], r[k]),
@@ -845,7 +851,7 @@ impl ChunkTask<'_> {
                 e.0 += lf;
                 e.1 += lt;
             }
-            let (f, sc) = (&self.firsts[l0..l1], &self.second[l0..l1]);
+            let (f, sc) = (&mut self.firsts[l0..l1], &mut self.second[l0..l1]);
             let (v, w) = (&mut self.vel[l0..l1], &mut self.spin[l0..l1]);
             let (a, al) = (&mut self.accel[l0..l1], &mut self.angular[l0..l1]);
             if has_deferred[self.b0 + k] {
@@ -864,9 +870,10 @@ struct BlockTask<'a> {
     pairs: &'a mut [Pair],
     /// The block's buffer for the batched law.
     batch: &'a mut Batch,
-    /// Force and tangential force on the block's grains as first grains [mg].
+    /// Force and tangential force on the block's grains as first grains [mg] (zero on entry).
     firsts: &'a mut [(DVec2, f64)],
-    /// Force and tangential force on the block's grains as second grains of its own pairs.
+    /// Force and tangential force on the block's grains as second grains of its own pairs
+    /// (zero on entry).
     second: &'a mut [(DVec2, f64)],
     /// The forces it lists on grains of later blocks, in pair order (empty on entry).
     foreign: &'a mut Vec<Listed>,
@@ -881,8 +888,7 @@ impl BlockTask<'_> {
     /// them at a time ([`law4`]); the forces are then added pair by pair in pair order, so
     /// every sum is the scalar loop's, bit for bit.
     fn run(self, kernel: &Kernel, n_free: usize) -> StepSums {
-        self.firsts.fill((DVec2::ZERO, 0.0));
-        self.second.fill((DVec2::ZERO, 0.0));
+        // `firsts` and `second` are zero on entry: the kick that read them left them so.
         let mut s = StepSums::default();
         let mut acc = Sums {
             g0: self.g0,
