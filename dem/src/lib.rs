@@ -33,6 +33,8 @@ pub mod par;
 pub mod scene;
 pub mod snapshot;
 pub mod system;
+#[cfg(feature = "parallel")]
+mod team;
 pub mod uplift;
 
 pub use control::Control;

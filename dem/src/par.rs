@@ -100,6 +100,40 @@ pub fn tasks(items: usize) -> usize {
     1
 }
 
+/// Runs task k on thread k of this thread's [`crate::team`], every call the same, so that
+/// data a thread touched in one call is still in its core's cache in the next; results in
+/// task order. With no pool (or a loop below the parallel size, see [`tasks`]) the tasks run
+/// in order on this thread.
+pub fn on_each<T, R, F>(tasks: Vec<T>, items: usize, f: F) -> Vec<R>
+where
+    T: Send,
+    R: Send,
+    F: Fn(T) -> R + Sync + Send,
+{
+    #[cfg(feature = "parallel")]
+    if parallel(items) && tasks.len() > 1 {
+        use std::sync::Mutex;
+        let n = tasks.len();
+        let slots: Vec<Mutex<Option<T>>> = tasks.into_iter().map(|t| Mutex::new(Some(t))).collect();
+        let results: Vec<Mutex<Option<R>>> = (0..n).map(|_| Mutex::new(None)).collect();
+        fn lock<X>(m: &Mutex<X>) -> std::sync::MutexGuard<'_, X> {
+            m.lock().unwrap_or_else(|e| e.into_inner())
+        }
+        crate::team::run(n, &|k| {
+            if let Some(task) = lock(&slots[k]).take() {
+                *lock(&results[k]) = Some(f(task));
+            }
+        });
+        return results
+            .into_iter()
+            .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
+            .map(|r| r.expect("every task ran"))
+            .collect();
+    }
+    let _ = items;
+    tasks.into_iter().map(f).collect()
+}
+
 /// Maps `f` over owned items, results in item order; `weight` is the number of grains they
 /// stand for (parallel from [`MIN_PARALLEL_ITEMS`] on, or as set).
 pub fn map_vec<T, R, F>(items: Vec<T>, weight: usize, f: F) -> Vec<R>

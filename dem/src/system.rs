@@ -130,8 +130,13 @@ pub struct System {
     block_deferred: Vec<bool>,
     /// Per block: scratch list of its grains with listed forces (kept to reuse the memory).
     pending: Vec<Vec<u32>>,
-    /// (list builds, chunks, free grains) that `is_deferred` was found for.
-    deferred_for: Option<(u64, usize, usize)>,
+    /// Block starts of the chunks (chunks + 1 entries).
+    bounds: Vec<usize>,
+    /// (list builds, chunks, whether contact counts were known) that `is_deferred` and
+    /// `bounds` were found for.
+    deferred_for: Option<(u64, usize, bool)>,
+    /// Contacts per block at the last force evaluation.
+    block_contacts: Vec<usize>,
     /// Runs the contact law one pair at a time even where the batched (AVX2) law exists;
     /// both give bit-identical results, which a test checks.
     pub(crate) scalar_law: bool,
@@ -179,7 +184,9 @@ impl System {
             deferred: Vec::new(),
             block_deferred: Vec::new(),
             pending: vec![Vec::new(); n_free.div_ceil(BLOCK)],
+            bounds: Vec::new(),
             deferred_for: None,
+            block_contacts: Vec::new(),
             scalar_law: false,
         };
         s.motion = (0..n)
@@ -346,12 +353,27 @@ impl System {
         let fresh_list = built.len() == gr.len();
         let (accel, angular) = (&self.accel[..n], &self.angular[..n]);
         let (vel, spin) = (&gr.vel[..n], &gr.spin[..n]);
-        let moved = par::map_chunks2(
-            &mut gr.pos[..n],
-            &mut self.motion[..n],
-            BLOCK,
-            move |c, pos, motion| {
-                let (g0, g1) = (c * BLOCK, c * BLOCK + pos.len());
+        // The force loop's chunks (as of the last evaluation), each on the thread that runs
+        // its forces.
+        let n_blocks = n.div_ceil(BLOCK);
+        let chunks = par::tasks(n).clamp(1, n_blocks.max(1));
+        let mut tasks = Vec::with_capacity(chunks);
+        {
+            let (mut pos, mut motion) = (&mut gr.pos[..n], &mut self.motion[..n]);
+            for c in 0..chunks {
+                let (b0, b1) = match self.bounds.len() == chunks + 1 {
+                    true => (self.bounds[c], self.bounds[c + 1]),
+                    false => (c * n_blocks / chunks, (c + 1) * n_blocks / chunks),
+                };
+                let (g0, g1) = (b0 * BLOCK, (b1 * BLOCK).min(n));
+                tasks.push((g0, take(&mut pos, g1 - g0), take(&mut motion, g1 - g0)));
+            }
+        }
+        let moved = par::on_each(
+            tasks,
+            n,
+            move |(g0, pos, motion): (usize, &mut [DVec2], &mut [Motion])| {
+                let g1 = g0 + pos.len();
                 let rows = pos.iter_mut().zip(motion.iter_mut());
                 let kicks = accel[g0..g1].iter().zip(&angular[g0..g1]);
                 let state = vel[g0..g1].iter().zip(&spin[g0..g1]);
@@ -436,7 +458,7 @@ impl System {
         let n_blocks = n_free.div_ceil(BLOCK);
         let chunks = par::tasks(n_free).clamp(1, n_blocks.max(1));
         self.find_deferred(chunks);
-        let bounds = chunk_bounds(n_blocks, chunks);
+        let bounds = self.bounds.clone();
         let Grains {
             pos,
             vel: vel_all,
@@ -506,13 +528,16 @@ impl System {
                 angular: take(&mut angular, g1 - g0),
             });
         }
-        let sums = par::map_vec(tasks, n_free, |task| {
+        let sums = par::on_each(tasks, n_free, |task| {
             task.run(&kernel, &kick, first, (deferred, has_deferred), n_free)
         });
         self.sums = sums
             .iter()
             .flatten()
             .fold(StepSums::default(), |a, &o| a.combine(o));
+        self.block_contacts.clear();
+        self.block_contacts
+            .extend(sums.iter().flatten().map(|s| s.contacts));
         // The deferred grains: their listed forces, from every source block in block order,
         // then their kicks.
         if self.deferred.is_empty() {
@@ -555,11 +580,32 @@ impl System {
     /// chunks of blocks; kept until the list is rebuilt or the number of chunks changes.
     fn find_deferred(&mut self, chunks: usize) {
         let n_free = self.grains.n_free;
-        let key = (self.pairs.builds, chunks, n_free);
+        let n_blocks = n_free.div_ceil(BLOCK);
+        let weighted = self.block_contacts.len() == n_blocks;
+        let key = (self.pairs.builds, chunks, weighted);
         if self.deferred_for == Some(key) {
             return;
         }
-        let bounds = chunk_bounds(n_free.div_ceil(BLOCK), chunks);
+        // Chunks of about equal work, cut at block boundaries: a block costs about one unit
+        // per listed pair and one more per contact (at the last evaluation, when known).
+        let first = &self.pairs.first;
+        let mut cost = Vec::with_capacity(n_blocks + 1);
+        cost.push(0usize);
+        for b in 0..n_blocks {
+            let pairs = (first[((b + 1) * BLOCK).min(n_free)] - first[b * BLOCK]) as usize;
+            let contacts = if weighted { self.block_contacts[b] } else { 0 };
+            cost.push(cost[b] + pairs + contacts);
+        }
+        let mut bounds = vec![0];
+        for c in 1..chunks {
+            let target = c * cost[n_blocks] / chunks;
+            let mut b = *bounds.last().unwrap_or(&0) + 1;
+            while b < n_blocks - (chunks - c) && cost[b] < target {
+                b += 1;
+            }
+            bounds.push(b);
+        }
+        bounds.push(n_blocks);
         let mut chunk_of = Vec::with_capacity(n_free.div_ceil(BLOCK));
         for c in 0..chunks {
             chunk_of.extend(std::iter::repeat_n(c, bounds[c + 1] - bounds[c]));
@@ -580,6 +626,7 @@ impl System {
         for &g in &self.deferred {
             self.block_deferred[g as usize / BLOCK] = true;
         }
+        self.bounds = bounds;
         self.deferred_for = Some(key);
     }
 
@@ -647,11 +694,6 @@ fn take<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (a, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
     a
-}
-
-/// Block starts of `chunks` contiguous chunks of `blocks` blocks (chunks + 1 entries).
-fn chunk_bounds(blocks: usize, chunks: usize) -> Vec<usize> {
-    (0..=chunks).map(|c| c * blocks / chunks).collect()
 }
 
 /// The force on a grain from its parts: firsts + (own block's seconds + listed) [mg], and
