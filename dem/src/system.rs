@@ -20,6 +20,9 @@ use crate::par;
 /// Verlet skin [d]: pairs closer than this gap are listed (the LAMMPS reference uses 0.3 d).
 pub const DEFAULT_SKIN: f64 = 0.3;
 
+/// Force evaluations between two cuts of the blocks into chunks from measured times.
+const REBALANCE_EVERY: usize = 50;
+
 /// Free grains per block of the force loop. The block decomposition is fixed (it never
 /// depends on the number of threads), so neither do the sums.
 const BLOCK: usize = 1024;
@@ -137,6 +140,10 @@ pub struct System {
     deferred_for: Option<(u64, usize, bool)>,
     /// Contacts per block at the last force evaluation.
     block_contacts: Vec<usize>,
+    /// Time each chunk's thread spent on its blocks since the last cut [s].
+    chunk_time: Vec<f64>,
+    /// Evaluations since the last cut.
+    chunk_steps: usize,
     /// Runs the contact law one pair at a time even where the batched (AVX2) law exists;
     /// both give bit-identical results, which a test checks.
     pub(crate) scalar_law: bool,
@@ -187,6 +194,8 @@ impl System {
             bounds: Vec::new(),
             deferred_for: None,
             block_contacts: Vec::new(),
+            chunk_time: Vec::new(),
+            chunk_steps: 0,
             scalar_law: false,
         };
         s.motion = (0..n)
@@ -528,16 +537,22 @@ impl System {
                 angular: take(&mut angular, g1 - g0),
             });
         }
-        let sums = par::on_each(tasks, n_free, |task| {
-            task.run(&kernel, &kick, first, (deferred, has_deferred), n_free)
+        let timed = par::on_each(tasks, n_free, |task| {
+            let start = std::time::Instant::now();
+            let sums = task.run(&kernel, &kick, first, (deferred, has_deferred), n_free);
+            (sums, start.elapsed().as_secs_f64())
         });
-        self.sums = sums
-            .iter()
-            .flatten()
-            .fold(StepSums::default(), |a, &o| a.combine(o));
+        if chunks > 1 {
+            self.chunk_time.resize(chunks, 0.0);
+            for (t, (_, dt)) in self.chunk_time.iter_mut().zip(&timed) {
+                *t += dt;
+            }
+            self.chunk_steps += 1;
+        }
+        let sums = timed.iter().flat_map(|(s, _)| s);
+        self.sums = sums.clone().fold(StepSums::default(), |a, &o| a.combine(o));
         self.block_contacts.clear();
-        self.block_contacts
-            .extend(sums.iter().flatten().map(|s| s.contacts));
+        self.block_contacts.extend(sums.map(|s| s.contacts));
         // The deferred grains: their listed forces, from every source block in block order,
         // then their kicks.
         if self.deferred.is_empty() {
@@ -576,36 +591,72 @@ impl System {
         }
     }
 
-    /// Marks the free grains on which a block of another chunk lists a force, for `chunks`
-    /// chunks of blocks; kept until the list is rebuilt or the number of chunks changes.
+    /// Cuts the blocks into `chunks` chunks and marks the free grains on which a block of
+    /// another chunk lists a force; kept until the list is rebuilt or the number of chunks
+    /// changes, and recut every [`REBALANCE_EVERY`] evaluations from the chunks' measured
+    /// times. The cut changes which thread does what, never a result.
     fn find_deferred(&mut self, chunks: usize) {
         let n_free = self.grains.n_free;
         let n_blocks = n_free.div_ceil(BLOCK);
         let weighted = self.block_contacts.len() == n_blocks;
         let key = (self.pairs.builds, chunks, weighted);
-        if self.deferred_for == Some(key) {
+        let timed = chunks > 1
+            && self.chunk_steps >= REBALANCE_EVERY
+            && self.chunk_time.len() == chunks
+            && self.bounds.len() == chunks + 1;
+        if self.deferred_for == Some(key) && !timed {
             return;
         }
-        // Chunks of about equal work, cut at block boundaries: a block costs about one unit
-        // per listed pair and one more per contact (at the last evaluation, when known).
+        // A block costs about one unit per listed pair and one more per contact (at the last
+        // evaluation, when known).
         let first = &self.pairs.first;
         let mut cost = Vec::with_capacity(n_blocks + 1);
-        cost.push(0usize);
+        cost.push(0.0f64);
         for b in 0..n_blocks {
-            let pairs = (first[((b + 1) * BLOCK).min(n_free)] - first[b * BLOCK]) as usize;
-            let contacts = if weighted { self.block_contacts[b] } else { 0 };
+            let pairs = (first[((b + 1) * BLOCK).min(n_free)] - first[b * BLOCK]) as f64;
+            let contacts = if weighted {
+                self.block_contacts[b] as f64
+            } else {
+                0.0
+            };
             cost.push(cost[b] + pairs + contacts);
         }
+        // Each chunk gets work in proportion to its thread's measured speed (work per second
+        // over the last evaluations): cores of a shared machine do not run equally fast.
+        let mut speed = vec![1.0f64; chunks];
+        if timed {
+            for (c, v) in speed.iter_mut().enumerate() {
+                let work = cost[self.bounds[c + 1]] - cost[self.bounds[c]];
+                let t = self.chunk_time[c];
+                if work > 0.0 && t > 0.0 {
+                    *v = work / t;
+                }
+            }
+            let mean = speed.iter().sum::<f64>() / chunks as f64;
+            speed.iter_mut().for_each(|v| *v /= mean);
+        }
+        self.chunk_time.iter_mut().for_each(|t| *t = 0.0);
+        self.chunk_steps = 0;
+        let total_speed: f64 = speed.iter().sum();
         let mut bounds = vec![0];
+        let mut share = 0.0;
         for c in 1..chunks {
-            let target = c * cost[n_blocks] / chunks;
+            share += speed[c - 1] / total_speed;
+            let target = share * cost[n_blocks];
             let mut b = *bounds.last().unwrap_or(&0) + 1;
+            // The first block past the target, or the one before it when that is nearer.
             while b < n_blocks - (chunks - c) && cost[b] < target {
                 b += 1;
+            }
+            if b > bounds[c - 1] + 1 && target - cost[b - 1] < cost[b] - target {
+                b -= 1;
             }
             bounds.push(b);
         }
         bounds.push(n_blocks);
+        if self.deferred_for == Some(key) && bounds == self.bounds {
+            return;
+        }
         let mut chunk_of = Vec::with_capacity(n_free.div_ceil(BLOCK));
         for c in 0..chunks {
             chunk_of.extend(std::iter::repeat_n(c, bounds[c + 1] - bounds[c]));

@@ -2,11 +2,12 @@
 //!
 //! A time step runs two short parallel loops (the drift and the force loop, 0.1-0.5 ms each at
 //! 17,000 grains on two threads). Handing such a loop to rayon's pool costs 25-45 us on this
-//! kind of virtual machine, mostly the wake-up of a worker that went to sleep (measured: an
-//! empty `rayon::broadcast` of 100 us of work per thread takes 127 us), which is a third of
-//! the loop. The team's helpers instead spin on an epoch counter between loops, so a loop
-//! starts on every thread within a microsecond or so; a helper that sees no work for
-//! [`SPIN_FOR`] parks until the next loop. Each calling thread has its own team, as many
+//! kind of virtual machine, mostly the wake-up of a worker that went to sleep (measured: a
+//! `rayon::broadcast` of 100 us of work per thread takes 127 us), which is a third of the
+//! loop. The team's helpers instead spin on an epoch counter between loops, so a loop starts
+//! on every thread within a microsecond or so; a helper that sees no work for [`SPIN_FOR`]
+//! yields its core between looks (other threads may need it), and after [`WAIT_FOR`] parks
+//! until the next loop. Each calling thread has its own team, as many
 //! threads as the rayon pool it runs in, and task k always runs on the same thread (the
 //! caller runs task 0), so a thread finds its chunk's data in its core's cache.
 
@@ -17,8 +18,13 @@ use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-/// How long a helper spins without work before it parks [s].
-const SPIN_FOR: Duration = Duration::from_millis(2);
+/// How long a thread of the team spins on the others (a helper for work, the caller for the
+/// helpers to finish) before it yields its core between looks [s].
+const SPIN_FOR: Duration = Duration::from_micros(50);
+
+/// How long a helper waits for work (spinning, then yielding) before it parks [s]: longer
+/// than the serial part of a step, so that a stepping loop never parks its helpers.
+const WAIT_FOR: Duration = Duration::from_micros(300);
 
 /// A loop body: called with the task index 1..n on the helpers.
 type Job = dyn Fn(usize) + Sync;
@@ -96,8 +102,16 @@ impl Team {
         }
         let own = panic::catch_unwind(AssertUnwindSafe(|| f(0)));
         let helpers = self.helpers.len();
+        // Spin, then yield: a helper that lost its core (more threads than cores) gets one.
+        let since = Instant::now();
+        let mut spins = 0u32;
         while s.done.load(Ordering::Acquire) < helpers {
-            std::hint::spin_loop();
+            spins = spins.wrapping_add(1);
+            if !spins.is_multiple_of(64) || since.elapsed() < SPIN_FOR {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
         }
         *lock(&s.job) = None;
         if let Err(payload) = own {
@@ -144,8 +158,16 @@ fn helper(s: &Shared, index: usize) {
                 break;
             }
             spins = spins.wrapping_add(1);
-            if !spins.is_multiple_of(1024) || since.elapsed() < SPIN_FOR {
+            if !spins.is_multiple_of(64) {
                 std::hint::spin_loop();
+                continue;
+            }
+            let waited = since.elapsed();
+            if waited < SPIN_FOR {
+                continue;
+            }
+            if waited < WAIT_FOR {
+                std::thread::yield_now();
                 continue;
             }
             let guard = lock(&s.lock);
