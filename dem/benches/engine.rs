@@ -1,6 +1,7 @@
 //! Criterion micro-benchmarks of the engine's parts, so that a regression shows where it is:
-//! one full time step (force loop + integrator) of a dense settled packing, a Verlet list
-//! rebuild, and the cell-list pair search. Run: `cargo bench -p dem --bench engine`.
+//! one full time step of a dense settled packing, its two parts (the force loop with the
+//! second half kick, and the drift with the first half kick), a Verlet list rebuild, and the
+//! cell-list pair search. Run: `cargo bench -p dem --bench engine`.
 //! The packing (about 2,800 grains, the LAMMPS reference box) is settled once per run.
 
 use criterion::{criterion_group, criterion_main, Criterion};
@@ -34,6 +35,13 @@ fn engine(c: &mut Criterion) {
     c.bench_function("step (force loop + integrator), 2,800 grains", |b| {
         b.iter(|| sys.advance(still).expect("stable"))
     });
+    c.bench_function("force loop (pair forces, sums, kick), 2,800 grains", |b| {
+        b.iter(|| dem::bench::force_loop(&mut sys))
+    });
+    c.bench_function(
+        "drift (first half kick, drift, list check), 2,800 grains",
+        |b| b.iter(|| dem::bench::drift(&mut sys)),
+    );
     let grains = packing.grains.clone();
     c.bench_function("Verlet list rebuild, 2,800 grains", |b| {
         let mut list = PairList::new(0.3);

@@ -129,6 +129,20 @@ pub fn tiled(packing: &Packing, copies: usize) -> Packing {
     }
 }
 
+/// One evaluation of the force loop at the current state (pair forces, their sums,
+/// accelerations and the second half kick), for the micro-benchmarks: repeated, it loads the
+/// tangential springs again each time, so it is not a physical step.
+pub fn force_loop(sys: &mut System) {
+    sys.evaluate();
+}
+
+/// The first half kick and the drift of the free grains (with the displacement check of the
+/// Verlet list), for the micro-benchmarks; returns the largest squared displacement since the
+/// last list build [d^2].
+pub fn drift(sys: &mut System) -> f64 {
+    sys.drift()
+}
+
 /// Peak resident set size of this process so far (VmHWM of /proc/self/status) [bytes];
 /// `None` where that file does not exist.
 pub fn peak_rss_bytes() -> Option<u64> {

@@ -355,6 +355,52 @@ impl System {
     /// otherwise biases the restitution by a few per cent at dt = t_c/20.
     pub fn advance(&mut self, plate: PlateState) -> Result<(), DemError> {
         let dt = self.dt;
+        let fresh_list = self.pairs.built_at().len() == self.grains.len();
+        let moved = self.drift();
+        let gr = &mut self.grains;
+        // The plate moves exactly as prescribed; its half-step velocity is its mean velocity
+        // over the step, so that stretches accumulate its true displacement.
+        let plate_half = (plate.displacement - self.plate_state.displacement) / dt;
+        for &(k, y0) in &self.plate {
+            gr.pos[k].y = y0 + plate.displacement;
+            gr.vel[k] = DVec2::new(0.0, plate.velocity);
+            let m = &mut self.motion[k];
+            m.vel = gr.vel[k];
+            m.half_v = DVec2::new(0.0, plate_half);
+            m.half_w = 0.0;
+        }
+        self.plate_state = plate;
+        self.time += dt;
+        self.step += 1;
+        let reach = 0.5 * self.pairs.skin;
+        let plate_moved = (plate.displacement - self.plate_at_build).abs();
+        if !fresh_list || moved > reach * reach || plate_moved > reach {
+            self.rebuild_pairs();
+        }
+        let previous_plate_force = self.sums.plate_force;
+        self.forces();
+        // Work done by the plate over this step, trapezoidal in its displacement (consistent
+        // with velocity Verlet): (F_n + F_{n+1}) / 2 * (delta_{n+1} - delta_n). F on the plate is
+        // downward, so the plate pushes the grains up with F.
+        self.ledger.work_plate +=
+            0.5 * (previous_plate_force + self.sums.plate_force) * (plate_half * dt);
+        self.ledger.dissipated_normal += self.sums.dissipated_normal;
+        self.ledger.dissipated_tangential += self.sums.dissipated_tangential;
+        self.check()
+    }
+
+    /// Runs [`System::forces`] on the current state again, for benchmarks of the force loop
+    /// (it loads the tangential springs once more, so it is not a physical step).
+    pub(crate) fn evaluate(&mut self) {
+        self.forces();
+    }
+
+    /// The first half kick and the drift of the free grains, v_{n+1/2} = v_n + (dt/2) a_n and
+    /// x_{n+1} = x_n + dt v_{n+1/2}, with the predicted velocities v~_{n+1} = v_{n+1/2} +
+    /// (dt/2) a_n for the force loop; returns the largest squared displacement since the last
+    /// list build [d^2] (0 before the first build).
+    pub(crate) fn drift(&mut self) -> f64 {
+        let dt = self.dt;
         let h = 0.5 * dt;
         let gr = &mut self.grains;
         let n = gr.n_free;
@@ -378,7 +424,7 @@ impl System {
                 tasks.push((g0, take(&mut pos, g1 - g0), take(&mut motion, g1 - g0)));
             }
         }
-        let moved = par::on_each(
+        par::on_each(
             tasks,
             n,
             move |(g0, pos, motion): (usize, &mut [DVec2], &mut [Motion])| {
@@ -411,36 +457,7 @@ impl System {
             },
         )
         .into_iter()
-        .fold(0.0f64, f64::max);
-        // The plate moves exactly as prescribed; its half-step velocity is its mean velocity
-        // over the step, so that stretches accumulate its true displacement.
-        let plate_half = (plate.displacement - self.plate_state.displacement) / dt;
-        for &(k, y0) in &self.plate {
-            gr.pos[k].y = y0 + plate.displacement;
-            gr.vel[k] = DVec2::new(0.0, plate.velocity);
-            let m = &mut self.motion[k];
-            m.vel = gr.vel[k];
-            m.half_v = DVec2::new(0.0, plate_half);
-            m.half_w = 0.0;
-        }
-        self.plate_state = plate;
-        self.time += dt;
-        self.step += 1;
-        let reach = 0.5 * self.pairs.skin;
-        let plate_moved = (plate.displacement - self.plate_at_build).abs();
-        if !fresh_list || moved > reach * reach || plate_moved > reach {
-            self.rebuild_pairs();
-        }
-        let previous_plate_force = self.sums.plate_force;
-        self.forces();
-        // Work done by the plate over this step, trapezoidal in its displacement (consistent
-        // with velocity Verlet): (F_n + F_{n+1}) / 2 * (delta_{n+1} - delta_n). F on the plate is
-        // downward, so the plate pushes the grains up with F.
-        self.ledger.work_plate +=
-            0.5 * (previous_plate_force + self.sums.plate_force) * (plate_half * dt);
-        self.ledger.dissipated_normal += self.sums.dissipated_normal;
-        self.ledger.dissipated_tangential += self.sums.dissipated_tangential;
-        self.check()
+        .fold(0.0f64, f64::max)
     }
 
     /// Evaluates every pair force, sums the force and tangential force on each free grain and
