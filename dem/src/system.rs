@@ -133,6 +133,8 @@ pub struct System {
     block_deferred: Vec<bool>,
     /// Per block: scratch list of its grains with listed forces (kept to reuse the memory).
     pending: Vec<Vec<u32>>,
+    /// Per chunk: the forces its blocks listed on deferred grains, with the source block.
+    deferred_listed: Vec<Vec<(u32, Listed)>>,
     /// Block starts of the chunks (chunks + 1 entries).
     bounds: Vec<usize>,
     /// (list builds, chunks, whether contact counts were known) that `is_deferred` and
@@ -191,6 +193,7 @@ impl System {
             deferred: Vec::new(),
             block_deferred: Vec::new(),
             pending: vec![Vec::new(); n_free.div_ceil(BLOCK)],
+            deferred_listed: Vec::new(),
             bounds: Vec::new(),
             deferred_for: None,
             block_contacts: Vec::new(),
@@ -523,6 +526,9 @@ impl System {
         let mut batches: &mut [Batch] = &mut self.batches;
         let mut foreign: &mut [Vec<Listed>] = &mut self.foreign;
         let mut pending: &mut [Vec<u32>] = &mut self.pending;
+        self.deferred_listed
+            .resize(chunks.max(self.deferred_listed.len()), Vec::new());
+        let mut deferred_listed: &mut [Vec<(u32, Listed)>] = &mut self.deferred_listed;
         let mut parts = [
             &mut self.firsts[..n_free],
             &mut self.second[..n_free],
@@ -544,6 +550,13 @@ impl System {
                 batches: take(&mut batches, b1 - b0),
                 foreign: take(&mut foreign, b1 - b0),
                 pending: take(&mut pending, b1 - b0),
+                deferred_out: take(&mut deferred_listed, 1)
+                    .first_mut()
+                    .map(|v| {
+                        v.clear();
+                        v
+                    })
+                    .expect("one list per chunk"),
                 firsts: f,
                 second: sc,
                 listed: l,
@@ -575,21 +588,24 @@ impl System {
         if self.deferred.is_empty() {
             return;
         }
-        for list in &self.foreign {
-            for &(j, on_i, f_t) in list {
-                if deferred[j as usize] {
+        // The chunks kept them in block order, each block's in pair order.
+        for list in &self.deferred_listed[..chunks] {
+            let mut k = 0;
+            while k < list.len() {
+                let block = list[k].0;
+                let end = k + list[k..].iter().take_while(|e| e.0 == block).count();
+                for &(_, (j, on_i, f_t)) in &list[k..end] {
                     let e = &mut self.partial[j as usize];
                     e.0 -= on_i;
                     e.1 += f_t;
                 }
-            }
-            for &(j, _, _) in list {
-                if deferred[j as usize] {
+                for &(_, (j, _, _)) in &list[k..end] {
                     let (pf, pt) = std::mem::take(&mut self.partial[j as usize]);
                     let e = &mut self.listed[j as usize];
                     e.0 += pf;
                     e.1 += pt;
                 }
+                k = end;
             }
         }
         for &g in &self.deferred {
@@ -883,6 +899,9 @@ struct ChunkTask<'a> {
     foreign: &'a mut [Vec<Listed>],
     /// Per block: the grains of it on which earlier blocks of the chunk listed forces.
     pending: &'a mut [Vec<u32>],
+    /// The forces its blocks list on deferred grains, with the source block, in block and
+    /// pair order (empty on entry).
+    deferred_out: &'a mut Vec<(u32, Listed)>,
     firsts: &'a mut [(DVec2, f64)],
     second: &'a mut [(DVec2, f64)],
     listed: &'a mut [(DVec2, f64)],
@@ -934,11 +953,14 @@ impl ChunkTask<'_> {
             // Its listed forces on this chunk's own (not deferred) grains, as the deferred
             // ones are summed at the end: per grain in pair order, then into `listed`.
             for &(j, on_i, f_t) in foreign.iter() {
-                let j = j as usize;
-                if !deferred[j] {
-                    let e = &mut self.partial[j - g0];
+                let g = j as usize;
+                if !deferred[g] {
+                    let e = &mut self.partial[g - g0];
                     e.0 -= on_i;
                     e.1 += f_t;
+                } else {
+                    self.deferred_out
+                        .push(((self.b0 + k) as u32, (j, on_i, f_t)));
                 }
             }
             for &(j, _, _) in foreign.iter() {
