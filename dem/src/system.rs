@@ -528,6 +528,7 @@ impl System {
         let mut pending: &mut [Vec<u32>] = &mut self.pending;
         self.deferred_listed
             .resize(chunks.max(self.deferred_listed.len()), Vec::new());
+        self.deferred_listed.iter_mut().for_each(Vec::clear);
         let mut deferred_listed: &mut [Vec<(u32, Listed)>] = &mut self.deferred_listed;
         let mut parts = [
             &mut self.firsts[..n_free],
@@ -550,13 +551,7 @@ impl System {
                 batches: take(&mut batches, b1 - b0),
                 foreign: take(&mut foreign, b1 - b0),
                 pending: take(&mut pending, b1 - b0),
-                deferred_out: take(&mut deferred_listed, 1)
-                    .first_mut()
-                    .map(|v| {
-                        v.clear();
-                        v
-                    })
-                    .expect("one list per chunk"),
+                deferred_out: &mut take(&mut deferred_listed, 1)[0],
                 firsts: f,
                 second: sc,
                 listed: l,
