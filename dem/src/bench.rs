@@ -143,6 +143,107 @@ pub fn drift(sys: &mut System) -> f64 {
     sys.drift()
 }
 
+/// The order a benchmark numbers the free grains in (`dem bench --order`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GrainOrder {
+    /// As the packing holds them: row by row, as its grains were placed, which a settled
+    /// packing keeps (grains move a few diameters at most while it settles).
+    Packing,
+    /// A random permutation (seeded): no spatial order at all.
+    Shuffled,
+    /// Sorted along a Z-order (Morton) curve over square cells of 1 d.
+    Morton,
+}
+
+impl std::str::FromStr for GrainOrder {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "packing" => Ok(GrainOrder::Packing),
+            "shuffled" => Ok(GrainOrder::Shuffled),
+            "morton" => Ok(GrainOrder::Morton),
+            other => Err(format!(
+                "unknown grain order '{other}' (packing, shuffled or morton)"
+            )),
+        }
+    }
+}
+
+/// Interleaves the bits of x and y (x in the even bits): the Z-order index of cell (x, y).
+fn morton(x: u32, y: u32) -> u64 {
+    let spread = |v: u32| {
+        let mut v = v as u64;
+        v = (v | (v << 16)) & 0x0000_ffff_0000_ffff;
+        v = (v | (v << 8)) & 0x00ff_00ff_00ff_00ff;
+        v = (v | (v << 4)) & 0x0f0f_0f0f_0f0f_0f0f;
+        v = (v | (v << 2)) & 0x3333_3333_3333_3333;
+        (v | (v << 1)) & 0x5555_5555_5555_5555
+    };
+    spread(x) | (spread(y) << 1)
+}
+
+/// The packing with its free grains renumbered in `order` (prescribed grains keep theirs);
+/// velocities, spins and the contact history follow. The physics is the same; only the
+/// memory layout, and with it the order of floating-point sums, changes.
+pub fn reordered(packing: &Packing, order: GrainOrder) -> Packing {
+    let g = &packing.grains;
+    let n_free = g.n_free;
+    // new index -> old index
+    let mut perm: Vec<usize> = (0..n_free).collect();
+    match order {
+        GrainOrder::Packing => return packing.clone(),
+        GrainOrder::Shuffled => {
+            use rand::seq::SliceRandom;
+            use rand::SeedableRng;
+            perm.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(4711));
+        }
+        GrainOrder::Morton => {
+            let cell = |k: usize| {
+                let p = g.pos[k];
+                morton(p.x.max(0.0) as u32, p.y.max(0.0) as u32)
+            };
+            perm.sort_by_key(|&k| (cell(k), k));
+        }
+    }
+    let mut old_to_new = vec![0u32; n_free];
+    for (new, &old) in perm.iter().enumerate() {
+        old_to_new[old] = new as u32;
+    }
+    let free: Vec<_> = perm.iter().map(|&k| (g.pos[k], g.radius[k])).collect();
+    let fixed: Vec<_> = (n_free..g.len())
+        .map(|k| (g.pos[k], g.radius[k], g.kind[k]))
+        .collect();
+    let mut grains = crate::grains::Grains::new(&free, &fixed);
+    for (new, &old) in perm.iter().enumerate() {
+        grains.vel[new] = g.vel[old];
+        grains.spin[new] = g.spin[old];
+    }
+    let map = |k: u32| {
+        if (k as usize) < n_free {
+            old_to_new[k as usize]
+        } else {
+            k
+        }
+    };
+    let mut history: Vec<(u32, u32, f64)> = packing
+        .history
+        .iter()
+        .map(|&(i, j, s)| {
+            let (a, b) = (map(i), map(j));
+            (a.min(b), a.max(b), s)
+        })
+        .collect();
+    history.sort_by_key(|&(a, b, _)| (a, b));
+    Packing {
+        params: packing.params.clone(),
+        width: packing.width,
+        grains,
+        history,
+        stats: packing.stats,
+    }
+}
+
 /// Peak resident set size of this process so far (VmHWM of /proc/self/status) [bytes];
 /// `None` where that file does not exist.
 pub fn peak_rss_bytes() -> Option<u64> {

@@ -73,6 +73,10 @@ enum Command {
         /// without a seam): large systems without settling them.
         #[arg(long, default_value_t = 1)]
         tile: usize,
+        /// Number the free grains in this order before stepping: packing (as settled, row by
+        /// row), shuffled (no spatial order) or morton (Z-order over 1 d cells).
+        #[arg(long, default_value = "packing")]
+        order: dem::bench::GrainOrder,
     },
 }
 
@@ -242,6 +246,7 @@ fn run(cli: Cli) -> Result<()> {
             threads,
             packing: packing_file,
             tile,
+            order,
         } => {
             if grains < 100 {
                 return Err(anyhow!("--grains must be at least 100"));
@@ -265,6 +270,7 @@ fn run(cli: Cli) -> Result<()> {
                 } else {
                     packing
                 };
+                let packing = dem::bench::reordered(&packing, order);
                 let cpu0 = process_cpu_seconds();
                 let r = dem::bench::run(&packing, steps, threads)?;
                 Ok((r, cpu0.zip(process_cpu_seconds()).map(|(a, b)| b - a)))

@@ -1,5 +1,6 @@
 //! The settled packing: density, hydrostatic stress, and its byte format.
 
+use dem::bench::GrainOrder;
 use dem::error::PackingFormatError;
 use dem::neighbours::Domain;
 use dem::system::System;
@@ -127,6 +128,65 @@ fn a_tiled_packing_joins_its_copies_without_a_seam() {
         (f3 - 3.0 * f1).abs() < 1e-9 * f3,
         "sum of contact forces {f3} vs 3 x {f1}"
     );
+}
+
+#[test]
+fn renumbering_the_grains_changes_no_contact_and_no_force() {
+    // `dem bench --order`: the same grains, numbered differently, must touch the same
+    // neighbours with the same forces (to the rounding of sums taken in another order), and
+    // the Morton order must be a spatial one: most listed pairs within a few hundred indices.
+    let p = packing_for(&scene(serde_json::json!({})));
+    let system = |pk: &Packing| {
+        System::with_history(
+            pk.grains.clone(),
+            Domain {
+                width: pk.width,
+                height: None,
+            },
+            pk.params.contact_law(),
+            5e-4,
+            1.0,
+            &pk.history,
+        )
+    };
+    let total = |s: &System| -> f64 { s.contact_forces().iter().map(|c| c.2.length()).sum() };
+    let base = system(&p);
+    for order in [GrainOrder::Shuffled, GrainOrder::Morton] {
+        let r = dem::bench::reordered(&p, order);
+        assert_eq!(r.history.len(), p.history.len(), "{order:?}");
+        let mut a: Vec<_> = p
+            .grains
+            .pos
+            .iter()
+            .map(|q| (q.x.to_bits(), q.y.to_bits()))
+            .collect();
+        let mut b: Vec<_> = r
+            .grains
+            .pos
+            .iter()
+            .map(|q| (q.x.to_bits(), q.y.to_bits()))
+            .collect();
+        a.sort_unstable();
+        b.sort_unstable();
+        assert!(a == b, "{order:?}: not the same grains");
+        let s = system(&r);
+        assert_eq!(s.sums.contacts, base.sums.contacts, "{order:?}");
+        let (f0, f1) = (total(&base), total(&s));
+        assert!(
+            (f1 - f0).abs() < 1e-12 * f0,
+            "{order:?}: contact forces {f1} vs {f0}"
+        );
+        // Median index distance of a listed pair: a few grains in a spatial order, a third
+        // of the grains (that of two random indices) in a shuffled one.
+        let mut gaps: Vec<u32> = s.pairs.pairs.iter().map(|q| q.j - q.i).collect();
+        gaps.sort_unstable();
+        let median = gaps[gaps.len() / 2] as f64;
+        let n = s.grains.n_free as f64;
+        match order {
+            GrainOrder::Morton => assert!(median < 0.02 * n, "Morton: median {median}"),
+            _ => assert!(median > 0.2 * n, "shuffled: median {median}"),
+        }
+    }
 }
 
 #[test]
