@@ -210,3 +210,62 @@ pub fn run<'a>(threads: usize, f: &'a (dyn Fn(usize) + Sync + 'a)) {
         }
     });
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Task k runs on the same thread every call, results come back in task order, and a
+    /// panic on a helper reaches the caller after every task has finished, leaving the team
+    /// usable.
+    #[test]
+    fn tasks_keep_their_threads_and_panics_reach_the_caller() {
+        let threads = 3;
+        let ids: Vec<Mutex<Option<std::thread::ThreadId>>> =
+            (0..threads).map(|_| Mutex::new(None)).collect();
+        let finished = AtomicUsize::new(0);
+        for call in 0..200 {
+            run(threads, &|k| {
+                let me = std::thread::current().id();
+                let mut id = lock(&ids[k]);
+                assert!(
+                    id.is_none_or(|t| t == me),
+                    "task {k} moved thread at call {call}"
+                );
+                *id = Some(me);
+                finished.fetch_add(1, Ordering::Relaxed);
+            });
+        }
+        assert_eq!(finished.load(Ordering::Relaxed), 200 * threads);
+        let distinct: std::collections::HashSet<_> =
+            ids.iter().map(|m| lock(m).expect("ran")).collect();
+        assert_eq!(distinct.len(), threads, "each task has its own thread");
+        assert_eq!(lock(&ids[0]).expect("ran"), std::thread::current().id());
+
+        let done = AtomicUsize::new(0);
+        let caught = panic::catch_unwind(AssertUnwindSafe(|| {
+            run(threads, &|k| {
+                if k == 2 {
+                    panic!("task 2 fails");
+                }
+                std::thread::sleep(Duration::from_millis(5));
+                done.fetch_add(1, Ordering::Relaxed);
+            })
+        }));
+        assert!(caught.is_err(), "the helper's panic reaches the caller");
+        assert_eq!(
+            done.load(Ordering::Relaxed),
+            2,
+            "the other tasks finished first"
+        );
+        let after = AtomicUsize::new(0);
+        run(threads, &|_| {
+            after.fetch_add(1, Ordering::Relaxed);
+        });
+        assert_eq!(
+            after.load(Ordering::Relaxed),
+            threads,
+            "the team still works"
+        );
+    }
+}
