@@ -1,35 +1,11 @@
-//! The one switch between serial and rayon-parallel loops (feature `parallel`).
+//! The one switch between serial and parallel loops (feature `parallel`): rayon's pool for the
+//! pair search, a team of threads (`team.rs`) for the per-step loops ([`on_each`]).
 //!
-//! Every helper splits work into chunks of a fixed size and combines chunk results in chunk
-//! order, so results are bit-identical whatever the number of threads (or none).
+//! Results come back in chunk or task order, and the callers cut work so that no sum depends
+//! on the cut, so results are bit-identical whatever the number of threads (or none).
 
 #[cfg(feature = "parallel")]
 use rayon::prelude::*;
-
-/// Applies `f` to matching fixed-size chunks of `a` and `b` (chunk index, a-chunk, b-chunk) and
-/// returns the per-chunk results in chunk order.
-pub fn map_chunks2<A, B, R, F>(a: &mut [A], b: &mut [B], chunk: usize, f: F) -> Vec<R>
-where
-    A: Send,
-    B: Send,
-    R: Send,
-    F: Fn(usize, &mut [A], &mut [B]) -> R + Sync + Send,
-{
-    #[cfg(feature = "parallel")]
-    if parallel(a.len()) {
-        return a
-            .par_chunks_mut(chunk)
-            .zip(b.par_chunks_mut(chunk))
-            .enumerate()
-            .map(|(k, (x, y))| f(k, x, y))
-            .collect();
-    }
-    a.chunks_mut(chunk)
-        .zip(b.chunks_mut(chunk))
-        .enumerate()
-        .map(|(k, (x, y))| f(k, x, y))
-        .collect()
-}
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -51,44 +27,6 @@ fn parallel(items: usize) -> bool {
     items >= MIN_PARALLEL.load(Ordering::Relaxed)
 }
 
-/// Applies `f` to matching fixed-size chunks of four slices (chunk index, chunks) and returns
-/// the per-chunk results in chunk order.
-pub fn map_chunks4<A, B, C, D, R, F>(
-    a: &mut [A],
-    b: &mut [B],
-    c: &mut [C],
-    d: &mut [D],
-    chunk: usize,
-    f: F,
-) -> Vec<R>
-where
-    A: Send,
-    B: Send,
-    C: Send,
-    D: Send,
-    R: Send,
-    F: Fn(usize, &mut [A], &mut [B], &mut [C], &mut [D]) -> R + Sync + Send,
-{
-    #[cfg(feature = "parallel")]
-    if parallel(a.len()) {
-        return a
-            .par_chunks_mut(chunk)
-            .zip(b.par_chunks_mut(chunk))
-            .zip(c.par_chunks_mut(chunk))
-            .zip(d.par_chunks_mut(chunk))
-            .enumerate()
-            .map(|(k, (((w, x), y), z))| f(k, w, x, y, z))
-            .collect();
-    }
-    a.chunks_mut(chunk)
-        .zip(b.chunks_mut(chunk))
-        .zip(c.chunks_mut(chunk))
-        .zip(d.chunks_mut(chunk))
-        .enumerate()
-        .map(|(k, (((w, x), y), z))| f(k, w, x, y, z))
-        .collect()
-}
-
 /// How many tasks a loop over `items` grains should be cut into to use the pool: its thread
 /// count when the loop runs in parallel, else 1.
 pub fn tasks(items: usize) -> usize {
@@ -100,7 +38,7 @@ pub fn tasks(items: usize) -> usize {
     1
 }
 
-/// Runs task k on thread k of this thread's [`crate::team`], every call the same, so that
+/// Runs task k on thread k of this thread's team (`team.rs`), every call the same, so that
 /// data a thread touched in one call is still in its core's cache in the next; results in
 /// task order. With no pool (or a loop below the parallel size, see [`tasks`]) the tasks run
 /// in order on this thread.
@@ -132,22 +70,6 @@ where
     }
     let _ = items;
     tasks.into_iter().map(f).collect()
-}
-
-/// Maps `f` over owned items, results in item order; `weight` is the number of grains they
-/// stand for (parallel from [`MIN_PARALLEL_ITEMS`] on, or as set).
-pub fn map_vec<T, R, F>(items: Vec<T>, weight: usize, f: F) -> Vec<R>
-where
-    T: Send,
-    R: Send,
-    F: Fn(T) -> R + Sync + Send,
-{
-    #[cfg(feature = "parallel")]
-    if parallel(weight) {
-        return items.into_par_iter().map(f).collect();
-    }
-    let _ = weight;
-    items.into_iter().map(f).collect()
 }
 
 /// Concatenates `f(i)` for i in 0..n, in index order.

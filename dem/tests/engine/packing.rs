@@ -98,6 +98,21 @@ fn packing_bytes_round_trip_and_detect_corruption() {
     assert!(Packing::from_bytes(&bytes[..bytes.len() / 2]).is_err());
 }
 
+/// The packing's grains and contact history at dt = 5e-4 t_g, forces evaluated, not stepped.
+fn at_rest(pk: &Packing) -> System {
+    System::with_history(
+        pk.grains.clone(),
+        Domain {
+            width: pk.width,
+            height: None,
+        },
+        pk.params.contact_law(),
+        5e-4,
+        1.0,
+        &pk.history,
+    )
+}
+
 #[test]
 fn a_tiled_packing_joins_its_copies_without_a_seam() {
     // The packing is periodic in x: three copies side by side must carry three times the
@@ -107,20 +122,7 @@ fn a_tiled_packing_joins_its_copies_without_a_seam() {
     let t = dem::bench::tiled(&p, 3);
     assert_eq!(t.grains.len(), 3 * p.grains.len());
     assert_eq!(t.history.len(), 3 * p.history.len());
-    let system = |pk: &Packing| {
-        System::with_history(
-            pk.grains.clone(),
-            Domain {
-                width: pk.width,
-                height: None,
-            },
-            pk.params.contact_law(),
-            5e-4,
-            1.0,
-            &pk.history,
-        )
-    };
-    let (one, three) = (system(&p), system(&t));
+    let (one, three) = (at_rest(&p), at_rest(&t));
     assert_eq!(three.sums.contacts, 3 * one.sums.contacts);
     let total = |s: &System| -> f64 { s.contact_forces().iter().map(|c| c.2.length()).sum() };
     let (f1, f3) = (total(&one), total(&three));
@@ -136,21 +138,8 @@ fn renumbering_the_grains_changes_no_contact_and_no_force() {
     // neighbours with the same forces (to the rounding of sums taken in another order), and
     // the Morton order must be a spatial one: most listed pairs within a few hundred indices.
     let p = packing_for(&scene(serde_json::json!({})));
-    let system = |pk: &Packing| {
-        System::with_history(
-            pk.grains.clone(),
-            Domain {
-                width: pk.width,
-                height: None,
-            },
-            pk.params.contact_law(),
-            5e-4,
-            1.0,
-            &pk.history,
-        )
-    };
     let total = |s: &System| -> f64 { s.contact_forces().iter().map(|c| c.2.length()).sum() };
-    let base = system(&p);
+    let base = at_rest(&p);
     for order in [GrainOrder::Shuffled, GrainOrder::Morton] {
         let r = dem::bench::reordered(&p, order);
         assert_eq!(r.history.len(), p.history.len(), "{order:?}");
@@ -169,7 +158,7 @@ fn renumbering_the_grains_changes_no_contact_and_no_force() {
         a.sort_unstable();
         b.sort_unstable();
         assert!(a == b, "{order:?}: not the same grains");
-        let s = system(&r);
+        let s = at_rest(&r);
         assert_eq!(s.sums.contacts, base.sums.contacts, "{order:?}");
         let (f0, f1) = (total(&base), total(&s));
         assert!(
