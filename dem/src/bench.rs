@@ -133,13 +133,13 @@ pub fn tiled(packing: &Packing, copies: usize) -> Packing {
 /// accelerations and the second half kick), for the micro-benchmarks: repeated, it loads the
 /// tangential springs again each time, so it is not a physical step.
 pub fn force_loop(sys: &mut System) {
-    sys.evaluate();
+    sys.forces();
 }
 
 /// The first half kick and the drift of the free grains (with the displacement check of the
 /// Verlet list), for the micro-benchmarks; returns the largest squared displacement since the
-/// last list build [d^2].
-pub fn drift(sys: &mut System) -> f64 {
+/// last list build [d^2] (`None` before the first).
+pub fn drift(sys: &mut System) -> Option<f64> {
     sys.drift()
 }
 

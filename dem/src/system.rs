@@ -23,6 +23,12 @@ use force_loop::{take, total, Batch, ChunkTask, Kernel, Kick, Listed, Motion};
 /// Verlet skin [d]: pairs closer than this gap are listed (the LAMMPS reference uses 0.3 d).
 pub const DEFAULT_SKIN: f64 = 0.3;
 
+/// Chunks of blocks the per-step loops over `n_free` free grains are cut into: one per thread
+/// when they run in parallel, at most one per block.
+fn chunk_count(n_free: usize) -> usize {
+    par::tasks(n_free).clamp(1, n_free.div_ceil(BLOCK).max(1))
+}
+
 /// Force evaluations between two cuts of the blocks into chunks from measured times.
 const REBALANCE_EVERY: usize = 50;
 
@@ -361,7 +367,6 @@ impl System {
     /// otherwise biases the restitution by a few per cent at dt = t_c/20.
     pub fn advance(&mut self, plate: PlateState) -> Result<(), DemError> {
         let dt = self.dt;
-        let fresh_list = self.pairs.built_at().len() == self.grains.len();
         let moved = self.drift();
         let gr = &mut self.grains;
         // The plate moves exactly as prescribed; its half-step velocity is its mean velocity
@@ -380,7 +385,7 @@ impl System {
         self.step += 1;
         let reach = 0.5 * self.pairs.skin;
         let plate_moved = (plate.displacement - self.plate_at_build).abs();
-        if !fresh_list || moved > reach * reach || plate_moved > reach {
+        if moved.is_none_or(|d2| d2 > reach * reach) || plate_moved > reach {
             self.rebuild_pairs();
         }
         let previous_plate_force = self.sums.plate_force;
@@ -395,17 +400,11 @@ impl System {
         self.check()
     }
 
-    /// Runs [`System::forces`] on the current state again, for benchmarks of the force loop
-    /// (it loads the tangential springs once more, so it is not a physical step).
-    pub(crate) fn evaluate(&mut self) {
-        self.forces();
-    }
-
     /// The first half kick and the drift of the free grains, v_{n+1/2} = v_n + (dt/2) a_n and
     /// x_{n+1} = x_n + dt v_{n+1/2}, with the predicted velocities v~_{n+1} = v_{n+1/2} +
     /// (dt/2) a_n for the force loop; returns the largest squared displacement since the last
-    /// list build [d^2] (0 before the first build).
-    pub(crate) fn drift(&mut self) -> f64 {
+    /// list build [d^2], or `None` when there is no list yet.
+    pub(crate) fn drift(&mut self) -> Option<f64> {
         let dt = self.dt;
         let h = 0.5 * dt;
         let gr = &mut self.grains;
@@ -416,8 +415,7 @@ impl System {
         let (vel, spin) = (&gr.vel[..n], &gr.spin[..n]);
         // The force loop's chunks (as of the last evaluation), each on the thread that runs
         // its forces.
-        let n_blocks = n.div_ceil(BLOCK);
-        let chunks = par::tasks(n).clamp(1, n_blocks.max(1));
+        let (n_blocks, chunks) = (n.div_ceil(BLOCK), chunk_count(n));
         let mut tasks = Vec::with_capacity(chunks);
         {
             let (mut pos, mut motion) = (&mut gr.pos[..n], &mut self.motion[..n]);
@@ -430,7 +428,7 @@ impl System {
                 tasks.push((g0, take(&mut pos, g1 - g0), take(&mut motion, g1 - g0)));
             }
         }
-        par::on_each(
+        let moved = par::on_each(
             tasks,
             n,
             move |(g0, pos, motion): (usize, &mut [DVec2], &mut [Motion])| {
@@ -463,7 +461,8 @@ impl System {
             },
         )
         .into_iter()
-        .fold(0.0f64, f64::max)
+        .fold(0.0f64, f64::max);
+        fresh_list.then_some(moved)
     }
 
     /// Evaluates every pair force, sums the force and tangential force on each free grain and
@@ -485,12 +484,11 @@ impl System {
     /// they are still in cache, unless a block of another chunk lists a force on them: those
     /// (`deferred`) are finished after every chunk has run. Either way a grain's sums and its
     /// kick are the same operations in the same order.
-    fn forces(&mut self) {
+    pub(crate) fn forces(&mut self) {
         let n_free = self.grains.n_free;
-        let n_blocks = n_free.div_ceil(BLOCK);
-        let chunks = par::tasks(n_free).clamp(1, n_blocks.max(1));
-        self.find_deferred(chunks);
-        let bounds = self.bounds.clone();
+        let chunks = chunk_count(n_free);
+        self.cut_chunks(chunks);
+        let bounds = &self.bounds;
         let Grains {
             pos,
             vel: vel_all,
@@ -626,7 +624,7 @@ impl System {
     /// another chunk lists a force; kept until the list is rebuilt or the number of chunks
     /// changes, and recut every [`REBALANCE_EVERY`] evaluations from the chunks' measured
     /// times. The cut changes which thread does what, never a result.
-    fn find_deferred(&mut self, chunks: usize) {
+    fn cut_chunks(&mut self, chunks: usize) {
         let n_free = self.grains.n_free;
         let n_blocks = n_free.div_ceil(BLOCK);
         let weighted = self.block_contacts.len() == n_blocks;
