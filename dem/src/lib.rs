@@ -30,12 +30,14 @@ pub mod health;
 pub mod neighbours;
 pub mod packing;
 pub mod par;
+pub mod plate;
 pub mod scene;
 pub mod snapshot;
 pub mod system;
 #[cfg(feature = "parallel")]
 mod team;
 pub mod uplift;
+pub mod wave;
 
 pub use control::Control;
 pub use error::{DemError, PackingFormatError, SceneError};

@@ -8,10 +8,11 @@ use serde::{Deserialize, Serialize};
 use crate::analysis;
 use crate::control::Control;
 use crate::error::DemError;
-use crate::grains::{Grains, Kind};
+use crate::grains::Grains;
 use crate::health::LedgerReport;
 use crate::neighbours::Domain;
 use crate::packing::Packing;
+use crate::plate::{self, PlateRule};
 use crate::scene::Scene;
 use crate::snapshot::Snapshot;
 use crate::system::{PlateState, System};
@@ -202,72 +203,19 @@ pub fn tag_plate(
     packing: &Packing,
     scene: &Scene,
 ) -> Result<(Grains, Vec<u32>, PlateGeometry), DemError> {
-    let g = &packing.grains;
-    let surface = packing.stats.surface_height;
-    let depth = scene.depth_ratio * scene.plate_width;
-    let y_plate = surface - depth;
-    let centre = 0.5 * packing.width;
-    let half = 0.5 * scene.plate_width;
-    let in_plate = |k: usize| {
-        g.kind[k] == Kind::Free
-            && (g.pos[k].y - y_plate).abs() <= 0.5
-            && (g.pos[k].x - centre).abs() <= half
-    };
-    let mut free = Vec::new();
-    let mut fixed = Vec::new();
-    let mut order_free = Vec::new();
-    let mut order_fixed = Vec::new();
-    for k in 0..g.len() {
-        if in_plate(k) {
-            fixed.push((g.pos[k], g.radius[k], Kind::Plate));
-            order_fixed.push(k);
-        } else if g.kind[k] == Kind::Free {
-            free.push((g.pos[k], g.radius[k]));
-            order_free.push(k);
-        } else {
-            fixed.push((g.pos[k], g.radius[k], g.kind[k]));
-            order_fixed.push(k);
-        }
-    }
-    let plate_idx: Vec<usize> = (0..fixed.len())
-        .filter(|&k| fixed[k].2 == Kind::Plate)
-        .collect();
-    if plate_idx.is_empty() {
-        return Err(DemError::EmptyPlate {
-            plate_width: scene.plate_width,
-            depth,
-        });
-    }
-    let mut grains = Grains::new(&free, &fixed);
-    let mut map = vec![0u32; g.len()];
-    for (new, &old) in order_free.iter().chain(order_fixed.iter()).enumerate() {
-        map[old] = new as u32;
-        if new < grains.n_free {
-            grains.vel[new] = g.vel[old];
-            grains.spin[new] = g.spin[old];
-        }
-    }
-    let left = plate_idx
-        .iter()
-        .map(|&k| fixed[k].0.x - fixed[k].1)
-        .fold(f64::INFINITY, f64::min);
-    let right = plate_idx
-        .iter()
-        .map(|&k| fixed[k].0.x + fixed[k].1)
-        .fold(f64::NEG_INFINITY, f64::max);
-    let mean_y = plate_idx.iter().map(|&k| fixed[k].0.y).sum::<f64>() / plate_idx.len() as f64;
-    let mass = plate_idx
-        .iter()
-        .map(|&k| crate::grains::disk_mass(fixed[k].1))
-        .sum();
-    let geom = PlateGeometry {
-        grains: plate_idx.len(),
-        width: right - left,
-        depth: surface - mean_y,
-        height: mean_y,
-        mass,
-    };
-    Ok((grains, map, geom))
+    let cut = plate::cut(packing, scene, &PlateRule::default())?;
+    // The band removes no grain: every old grain has a new index.
+    let map = cut.map.iter().map(|m| m.unwrap_or(u32::MAX)).collect();
+    Ok((cut.grains, map, cut.geometry))
+}
+
+/// How an uplift test is set up beyond its scene: the modelling choices the paper leaves
+/// open, measured against each other in docs/validation.md. The default is what
+/// [`run`] does (physics.md's choices).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Options {
+    /// Which grains become the plate.
+    pub plate: PlateRule,
 }
 
 /// Checks that a packing was prepared for this scene's geometry, material and seed.
@@ -307,39 +255,114 @@ fn check_packing(packing: &Packing, scene: &Scene) -> Result<(), DemError> {
     Ok(())
 }
 
-/// The system of an uplift test at t = 0: the plate tagged, the contact history carried
-/// over from the packing, the escape ceiling set.
-fn initial_system(scene: &Scene, packing: &Packing) -> Result<(System, PlateGeometry), DemError> {
-    let (grains, map, plate) = tag_plate(packing, scene)?;
+/// The system of an uplift test at t = 0 and its plate: the plate made by `options.plate`,
+/// the contact history carried over from the packing, the escape ceiling set. A plate rule
+/// that disturbs the packing ([`PlateRule::resettles`]) settles it again around the plate held
+/// still (drag quench, then 1 t_g without drag) and measures the free surface anew; the clock
+/// and the energy ledger then start from that state.
+pub fn initial_system(
+    scene: &Scene,
+    packing: &Packing,
+    options: &Options,
+    ctl: &Control,
+) -> Result<(System, PlateGeometry), DemError> {
+    let cut = plate::cut(packing, scene, &options.plate)?;
+    let map = &cut.map;
     let history: Vec<(u32, u32, f64)> = packing
         .history
         .iter()
-        .map(|&(i, j, s)| {
-            let (a, b) = (map[i as usize], map[j as usize]);
+        .filter_map(|&(i, j, s)| {
+            let (a, b) = (map[i as usize]?, map[j as usize]?);
             // Swapping a pair flips both its normal and its tangent, so the slip rate, and
             // with it the stored stretch, is the same for (i, j) and (j, i).
-            (a.min(b), a.max(b), s)
+            Some((a.min(b), a.max(b), s))
         })
         .collect();
     let domain = Domain {
         width: packing.width,
         height: None,
     };
-    let mut sys = System::with_history(
-        grains,
-        domain,
-        scene.packing_params().contact_law(),
-        scene.time_step(),
-        1.0,
-        &history,
-    );
+    let params = scene.packing_params();
+    let mut plate = cut.geometry;
+    let mut surface = packing.stats.surface_height;
+    let mut sys = if options.plate.resettles() {
+        let mut sys = System::with_history(
+            cut.grains,
+            domain,
+            params.contact_law(),
+            params.preparation_time_step(),
+            1.0,
+            &history,
+        );
+        resettle(&mut sys, ctl)?;
+        surface = crate::packing::surface_height(&sys.grains, sys.domain.width);
+        plate = plate::geometry_of(&sys.grains, surface).unwrap_or(plate);
+        sys.dt = scene.time_step();
+        sys.time = 0.0;
+        sys.step = 0;
+        let e = sys.total_energy();
+        sys.ledger.reset(e);
+        sys
+    } else {
+        System::with_history(
+            cut.grains,
+            domain,
+            params.contact_law(),
+            scene.time_step(),
+            1.0,
+            &history,
+        )
+    };
     // Escapes: nothing should fly higher than a ballistic grain launched at twice the plate's
     // speed from the surface, plus the plate's travel and a generous margin.
-    sys.health.ceiling = packing.stats.surface_height
-        + scene.stop_displacement
-        + 2.0 * (2.0 * scene.v_inf).powi(2)
-        + 50.0;
+    sys.health.ceiling =
+        surface + scene.stop_displacement + 2.0 * (2.0 * scene.v_inf).powi(2) + 50.0;
     Ok((sys, plate))
+}
+
+/// Settles a disturbed packing around a plate held still: the preparation's quench drag
+/// ([`crate::packing::Protocol`]'s rates) until the kinetic energy per free grain is below its
+/// threshold (at least 0.5 t_g, at most the protocol's longest settling), then its relaxation
+/// without drag.
+fn resettle(sys: &mut System, ctl: &Control) -> Result<(), DemError> {
+    let protocol = crate::packing::Protocol::default();
+    let still = PlateState {
+        displacement: 0.0,
+        velocity: 0.0,
+    };
+    sys.drag_rate = Some(protocol.quench_rate);
+    sys.spin_drag_rate = Some(protocol.quench_spin_rate);
+    let check = ((0.25 / sys.dt) as u64).max(1);
+    let n_free = sys.grains.n_free.max(1) as f64;
+    loop {
+        sys.advance(still)?;
+        if sys.step.is_multiple_of(check) {
+            if ctl.cancelled() {
+                return Err(DemError::Cancelled {
+                    step: sys.step,
+                    time: sys.time,
+                });
+            }
+            let ke = sys.grains.kinetic_energy() / n_free;
+            if sys.time > 0.5 && ke < protocol.ke_threshold {
+                break;
+            }
+            if sys.time > protocol.max_time {
+                return Err(DemError::NotSettled {
+                    ke_per_grain: ke,
+                    time: sys.time,
+                    threshold: protocol.ke_threshold,
+                });
+            }
+        }
+    }
+    sys.drag_rate = None;
+    sys.spin_drag_rate = None;
+    let steps = (protocol.relax_time / sys.dt).ceil() as u64;
+    for _ in 0..steps {
+        sys.advance(still)?;
+    }
+    Ok(())
 }
 
 /// Runs the uplift test of `scene` on its settled `packing`.
@@ -349,9 +372,19 @@ fn initial_system(scene: &Scene, packing: &Packing) -> Result<(System, PlateGeom
 /// the test is replayed (bit-identically) up to the peak step to record the snapshot.
 /// The scene must be valid ([`Scene::validate`]) and the packing prepared for it.
 pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResult, DemError> {
+    run_with(scene, packing, &Options::default(), ctl)
+}
+
+/// [`run`] with the set-up `options` (the modelling choices of [`Options`]).
+pub fn run_with(
+    scene: &Scene,
+    packing: &Packing,
+    options: &Options,
+    ctl: &Control,
+) -> Result<UpliftResult, DemError> {
     let started = Instant::now();
     check_packing(packing, scene)?;
-    let (mut sys, plate) = initial_system(scene, packing)?;
+    let (mut sys, plate) = initial_system(scene, packing, options, &Control::none())?;
     let motion = PlateMotion::new(scene.v_inf, scene.tau);
     let dt = sys.dt;
     let duration = scene.duration();
@@ -424,7 +457,7 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
         }
     }
     let snapshot = if scene.snapshot_at_peak {
-        Some(replay_to(scene, packing, &motion, peak_step, ctl)?)
+        Some(replay_to(scene, packing, options, &motion, peak_step, ctl)?)
     } else {
         None
     };
@@ -475,11 +508,12 @@ pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResu
 fn replay_to(
     scene: &Scene,
     packing: &Packing,
+    options: &Options,
     motion: &PlateMotion,
     steps: u64,
     ctl: &Control,
 ) -> Result<Snapshot, DemError> {
-    let (mut sys, _) = initial_system(scene, packing)?;
+    let (mut sys, _) = initial_system(scene, packing, options, &Control::none())?;
     let dt = sys.dt;
     for n in 1..=steps {
         let t = n as f64 * dt;
