@@ -159,6 +159,22 @@ pub fn fit_beta(groups: &[(f64, f64, f64, f64)]) -> Option<f64> {
     Some((0.5 * (a + b)).exp())
 }
 
+/// Two-sided 95 % quantile of Student's t distribution with `df` degrees of freedom (the
+/// factor by which a standard error of `df + 1` paired seeds is multiplied for a 95 %
+/// confidence interval): tabulated for 1-30, 1.96 beyond, infinite for 0.
+pub fn student_t_975(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    match df {
+        0 => f64::INFINITY,
+        1..=30 => T[df - 1],
+        _ => 1.96,
+    }
+}
+
 /// Mean and sample standard deviation.
 pub fn mean_std(xs: &[f64]) -> (f64, f64) {
     let n = xs.len() as f64;

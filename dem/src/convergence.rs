@@ -11,18 +11,40 @@
 //! seed ([`group_of`]). At knob value k and point c, with n_k seeds:
 //! - m_k = mean F0 [mg], s_k = sample standard deviation (n - 1; 0 for a single seed);
 //! - against the finest value f of the knob ([`Knob::finest`]) at the same point:
-//!   dev_c = m_k / m_f - 1, noise_c = sqrt(s_k^2 / n_k + s_f^2 / n_f) / |m_f|;
+//!   dev_c = m_k / m_f - 1, and the realisation noise of the answer there,
+//!   noise_c = s_f / sqrt(n_f) / |m_f| (the standard error of the user's answer);
 //! - over the points present at both: `deviation` = rms(dev_c), `bias` = mean(dev_c),
-//!   `noise` = rms(noise_c), `within_noise` = deviation <= 2 noise.
+//!   `noise` = rms(noise_c).
+//!
+//! Every knob value runs on the same packings (the same seeds), so the two settings are
+//! compared seed by seed: for each seed s present at both, the paired difference at point c
+//! is d_cs = (F0_k(c, s) - F0_f(c, s)) / |m_f|, and D_s = mean over c of d_cs. Their mean is
+//! `paired_bias` (the bias itself when both settings have the same seeds) and its standard
+//! error `paired_noise` = sd(D_s) / sqrt(n_seeds): the realisation scatter common to both
+//! settings cancels in it, so it is usually far smaller than `noise`.
+//!
+//! Two verdicts, for two questions:
+//! - `within_noise` (does a user's answer change beyond its realisation noise?):
+//!   deviation <= noise. A shift smaller than the answer's own standard error raises its
+//!   total error, sqrt(noise^2 + deviation^2), by at most a factor sqrt(2).
+//! - `detectable` (is the bias real at this number of seeds?): |paired_bias| > t
+//!   paired_noise, with
+//!   t the two-sided 95 % Student quantile for n_seeds - 1 degrees of freedom
+//!   ([`crate::analysis::student_t_975`]); None with fewer than two paired seeds.
+//!
+//! A knob value can be within the noise and its bias detectable (a 1 % shift measured to
+//! 0.2 % that no user of 5 realisations would notice), or beyond the noise and undetectable
+//! (few seeds, large scatter of the differences).
 //!
 //! F_post uses only the runs whose F_post exists (tests that reached delta_y = 8 d). alpha is
 //! compared per group: alpha = sum v (F0 - F_s) / sum v^2 over the group's runs with v > 0
-//! (the paper's fit with F_s fixed by each run's own formula value), its standard error the
-//! standard deviation of the per-seed alphas over sqrt(n_seeds).
+//! (the paper's fit with F_s fixed by each run's own formula value), its noise the standard
+//! deviation of the finest's per-seed alphas over sqrt(n_seeds) relative to its alpha, and
+//! its paired differences those of the per-seed alphas.
 //!
-//! The finest value compared with itself has deviation 0 and, as its noise, the standard
-//! error of its own means (s_f / sqrt(n_f) / |m_f|, rms over the points): the band within
-//! which the other values' deviations cannot be told apart from the realisation scatter.
+//! The finest value compared with itself has deviation 0, paired noise 0 and, as its noise,
+//! the standard error of its own means: the band within which the other values' deviations
+//! do not change a user's answer.
 //!
 //! Every deviation and noise is relative (dimensionless); costs are in steps, grain-steps
 //! and wall seconds.
@@ -138,19 +160,35 @@ impl Knob {
     }
 }
 
-/// How far one knob value's measurements lie from the finest value's, relative to them.
+/// How far one knob value's measurements lie from the finest value's, relative to them (see
+/// the module doc for the formulas and the two verdicts).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Metric {
     /// rms over the compared points of dev_c = m_k / m_f - 1 [-].
     pub deviation: f64,
     /// mean over the compared points of dev_c [-]: the systematic part of the deviation.
     pub bias: f64,
-    /// rms over the compared points of noise_c = sqrt(s_k^2/n_k + s_f^2/n_f) / |m_f| [-]: the
-    /// deviation expected from realisation scatter alone.
+    /// rms over the compared points of the finest's standard error s_f / sqrt(n_f) / |m_f|
+    /// [-]: the realisation noise of a user's answer.
     pub noise: f64,
-    /// deviation <= 2 noise: the knob value cannot be told from the finest at this number of
-    /// realisations (false when noise is 0 and deviation is not).
+    /// deviation <= noise: a user's answer does not change beyond its realisation noise
+    /// (false when noise is 0 and deviation is not).
     pub within_noise: bool,
+    /// Mean of the per-seed paired differences D_s [-]: the bias over the seeds both settings
+    /// have (equal to `bias` when they have the same seeds); None without pairs.
+    #[serde(default)]
+    pub paired_bias: Option<f64>,
+    /// Standard error of `paired_bias`, sd(D_s) / sqrt(n_seeds) [-]; None with fewer than two
+    /// paired seeds.
+    #[serde(default)]
+    pub paired_noise: Option<f64>,
+    /// |paired_bias| > t_{0.975, n-1} paired_noise: the bias is detectable at this number of
+    /// seeds; None with fewer than two paired seeds.
+    #[serde(default)]
+    pub detectable: Option<bool>,
+    /// Seeds present at both settings (the pairs) [-].
+    #[serde(default)]
+    pub seeds: usize,
     /// Points (F0, F_post) or groups (alpha) compared [-].
     pub points: usize,
 }
@@ -317,23 +355,43 @@ pub fn alpha_estimate(runs: &[&RunRecord]) -> Option<(f64, f64)> {
     Some((alpha, se))
 }
 
-/// Collects dev_c and noise_c over the points of one comparison.
+/// Collects dev_c and noise_c over the points of one comparison, and the paired
+/// differences d_cs by seed.
 #[derive(Default)]
 struct Comparison {
     devs: Vec<f64>,
     noises: Vec<f64>,
+    paired: BTreeMap<u64, Vec<f64>>,
 }
 
 impl Comparison {
-    /// Adds a point where the value is `value` ± `value_se` and the reference `reference` ±
-    /// `reference_se`. A reference of 0 (or not finite) has no relative deviation: skipped.
-    fn add(&mut self, value: f64, value_se: f64, reference: f64, reference_se: f64) {
+    /// Adds a point where the value is `value` and the reference `reference` ±
+    /// `reference_se`, with the per-seed values of both (seed, value). A reference of 0 (or
+    /// not finite) has no relative deviation: skipped.
+    fn add(
+        &mut self,
+        value: f64,
+        reference: f64,
+        reference_se: f64,
+        per_seed: &[(u64, f64)],
+        reference_per_seed: &[(u64, f64)],
+    ) {
         if reference == 0.0 || !reference.is_finite() || !value.is_finite() {
             return;
         }
         self.devs.push(value / reference - 1.0);
-        self.noises
-            .push((value_se * value_se + reference_se * reference_se).sqrt() / reference.abs());
+        self.noises.push(reference_se / reference.abs());
+        let by_seed = seed_means(reference_per_seed);
+        for (seed, v) in seed_means(per_seed) {
+            if let Some(r) = by_seed.get(&seed) {
+                if v.is_finite() && r.is_finite() {
+                    self.paired
+                        .entry(seed)
+                        .or_default()
+                        .push((v - r) / reference.abs());
+                }
+            }
+        }
     }
 
     fn metric(&self) -> Option<Metric> {
@@ -344,14 +402,41 @@ impl Comparison {
         let rms = |xs: &[f64]| (xs.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
         let deviation = rms(&self.devs);
         let noise = rms(&self.noises);
+        let bias = self.devs.iter().sum::<f64>() / n;
+        let per_seed: Vec<f64> = self
+            .paired
+            .values()
+            .map(|d| d.iter().sum::<f64>() / d.len() as f64)
+            .collect();
+        let seeds = per_seed.len();
+        let (paired_mean, paired_sd) = crate::analysis::mean_std(&per_seed);
+        let paired_bias = (seeds >= 1).then_some(paired_mean);
+        let paired_noise = (seeds >= 2).then(|| paired_sd / (seeds as f64).sqrt());
+        let detectable = paired_noise
+            .map(|se| paired_mean.abs() > crate::analysis::student_t_975(seeds - 1) * se);
         Some(Metric {
             deviation,
-            bias: self.devs.iter().sum::<f64>() / n,
+            bias,
             noise,
-            within_noise: deviation <= 2.0 * noise,
+            within_noise: deviation <= noise,
+            paired_bias,
+            paired_noise,
+            detectable,
+            seeds,
             points: self.devs.len(),
         })
     }
+}
+
+/// Mean value per seed of (seed, value) pairs.
+fn seed_means(xs: &[(u64, f64)]) -> BTreeMap<u64, f64> {
+    let mut m: BTreeMap<u64, (f64, usize)> = BTreeMap::new();
+    for &(s, v) in xs {
+        let e = m.entry(s).or_insert((0.0, 0));
+        e.0 += v;
+        e.1 += 1;
+    }
+    m.into_iter().map(|(s, (v, k))| (s, v / k as f64)).collect()
 }
 
 /// The runs of a set grouped by point.
@@ -374,12 +459,26 @@ fn by_group<'a>(runs: &[&'a RunRecord]) -> BTreeMap<&'a str, Vec<&'a RunRecord>>
     m
 }
 
-fn f0s(runs: &[&RunRecord]) -> Vec<f64> {
-    runs.iter().map(|r| r.f0).collect()
+fn f0s(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
+    runs.iter().map(|r| (r.seed, r.f0)).collect()
 }
 
-fn f_posts(runs: &[&RunRecord]) -> Vec<f64> {
-    runs.iter().filter_map(|r| r.f_post).collect()
+fn f_posts(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
+    runs.iter()
+        .filter_map(|r| r.f_post.map(|f| (r.seed, f)))
+        .collect()
+}
+
+/// alpha per seed of a group's runs: (seed, alpha).
+fn seed_alphas(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
+    let mut by_seed: BTreeMap<u64, Vec<&RunRecord>> = BTreeMap::new();
+    for r in runs {
+        by_seed.entry(r.seed).or_default().push(r);
+    }
+    by_seed
+        .into_iter()
+        .filter_map(|(s, rs)| alpha_of(rs.iter().copied()).map(|a| (s, a)))
+        .collect()
 }
 
 /// Mean steps, grain-steps and wall time per run.
@@ -444,18 +543,17 @@ pub fn study(knob: Knob, runs: &[RunRecord]) -> KnobStudy {
                 let Some(ref_rs) = ref_points.get(&point) else {
                     continue;
                 };
-                compare_stats(&mut f0, &f0s(&rs), &f0s(ref_rs), is_finest);
-                compare_stats(&mut f_post, &f_posts(&rs), &f_posts(ref_rs), is_finest);
+                compare_stats(&mut f0, &f0s(&rs), &f0s(ref_rs));
+                compare_stats(&mut f_post, &f_posts(&rs), &f_posts(ref_rs));
             }
             for (group, rs) in by_group(&here) {
                 let Some(ref_rs) = ref_groups.get(group) else {
                     continue;
                 };
-                if let (Some((a, a_se)), Some((a_f, a_f_se))) =
+                if let (Some((a, _)), Some((a_f, a_f_se))) =
                     (alpha_estimate(&rs), alpha_estimate(ref_rs))
                 {
-                    let a_se = if is_finest { 0.0 } else { a_se };
-                    alpha.add(a, a_se, a_f, a_f_se);
+                    alpha.add(a, a_f, a_f_se, &seed_alphas(&rs), &seed_alphas(ref_rs));
                 }
             }
             let (steps, grain_steps, wall_s) = mean_cost(&here);
@@ -482,12 +580,12 @@ pub fn study(knob: Knob, runs: &[RunRecord]) -> KnobStudy {
     }
 }
 
-/// Adds one point's comparison of the means of `values` and `reference` (each with its
-/// standard error; the finest compared with itself counts its standard error once).
-fn compare_stats(c: &mut Comparison, values: &[f64], reference: &[f64], is_finest: bool) {
-    if let (Some(v), Some(f)) = (Stats::of(values), Stats::of(reference)) {
-        let v_se = if is_finest { 0.0 } else { v.se() };
-        c.add(v.mean, v_se, f.mean, f.se());
+/// Adds one point's comparison of the means of `values` and `reference` (seed, value), with
+/// the reference's standard error and the per-seed pairs.
+fn compare_stats(c: &mut Comparison, values: &[(u64, f64)], reference: &[(u64, f64)]) {
+    let plain = |xs: &[(u64, f64)]| xs.iter().map(|x| x.1).collect::<Vec<f64>>();
+    if let (Some(v), Some(f)) = (Stats::of(&plain(values)), Stats::of(&plain(reference))) {
+        c.add(v.mean, f.mean, f.se(), values, reference);
     }
 }
 
@@ -551,8 +649,12 @@ pub fn realisations_study(runs: &[RunRecord], counts: &[usize]) -> KnobStudy {
                     (&mut f0, f0s(&sub), f0s(rs)),
                     (&mut f_post, f_posts(&sub), f_posts(rs)),
                 ] {
-                    if let (Some(v), Some(f)) = (Stats::of(&values), Stats::of(&reference)) {
-                        c.add(v.mean, 0.0, f.mean, f.se());
+                    let plain = |xs: &[(u64, f64)]| xs.iter().map(|x| x.1).collect::<Vec<f64>>();
+                    if let (Some(v), Some(f)) =
+                        (Stats::of(&plain(&values)), Stats::of(&plain(&reference)))
+                    {
+                        // A subset of the same seeds is no paired comparison: no pairs.
+                        c.add(v.mean, f.mean, f.se(), &[], &[]);
                     }
                 }
             }
@@ -561,7 +663,7 @@ pub fn realisations_study(runs: &[RunRecord], counts: &[usize]) -> KnobStudy {
                 if let (Some(a), Some((a_all, se_all))) =
                     (alpha_of(sub.iter().copied()), alpha_estimate(rs))
                 {
-                    alpha.add(a, 0.0, a_all, se_all);
+                    alpha.add(a, a_all, se_all, &[], &[]);
                 }
             }
             let n_points = points.len().max(1) as f64;
@@ -715,15 +817,22 @@ mod tests {
         close(fine.cost.relative, 1.0, "finest relative cost");
         close(fine.cost.grain_steps, 1000.0 * 100.0, "grain-steps");
 
-        // dt 0.1: dev = 225/205 - 1; noise = sqrt(50/2 + 50/2) / 205 = 5 sqrt(2) / 205.
+        // dt 0.1: dev = 225/205 - 1; noise = the finest's standard error 5 / 205.
         let m = coarse.f0.as_ref().unwrap();
         let dev = 225.0 / 205.0 - 1.0;
         close(m.deviation, dev, "deviation");
         close(m.bias, dev, "bias");
-        close(m.noise, 50f64.sqrt() / 205.0, "noise");
+        close(m.noise, 5.0 / 205.0, "noise");
         assert_eq!(m.points, 1);
-        // 0.0976 > 2 x 0.0345: outside the noise.
+        // 0.0976 > 0.0244: outside the noise.
         assert!(!m.within_noise);
+        // Paired: both seeds +20 (220 - 200, 230 - 210): the differences do not scatter, so
+        // the bias is detectable however small the noise.
+        assert_eq!(m.seeds, 2);
+        close(m.paired_noise.unwrap(), 0.0, "paired noise");
+        assert_eq!(m.detectable, Some(true));
+        let f = fine.f0.as_ref().unwrap();
+        assert_eq!((f.paired_noise, f.detectable), (Some(0.0), Some(false)));
         close(coarse.cost.relative, 0.5, "relative cost");
         close(coarse.cost.steps, 500.0, "steps");
         close(coarse.cost.wall_s, 0.25, "wall");
@@ -733,7 +842,7 @@ mod tests {
 
     #[test]
     fn a_small_deviation_is_within_the_noise_and_zero_noise_is_strict() {
-        // Means 205 and 207 with s = 7.07 each: dev 0.0098 < 2 x 0.0345.
+        // Means 205 and 207 with s = 7.07 each: dev 0.0098 < 0.0244.
         let mut runs = two_values();
         runs[2].f0 = 202.0;
         runs[3].f0 = 212.0;
@@ -741,6 +850,16 @@ mod tests {
         let m = s.points[1].f0.as_ref().unwrap();
         close(m.deviation, 207.0 / 205.0 - 1.0, "deviation");
         assert!(m.within_noise, "{m:?}");
+        // Paired differences +2 and +2: detectable though within the noise.
+        assert_eq!(m.detectable, Some(true), "{m:?}");
+        // Differences +12 and -8 (mean +2, sd 14.14, se 10 = 0.0488 relative): t(1) = 12.7,
+        // far from detectable.
+        runs[2].f0 = 212.0;
+        runs[3].f0 = 202.0;
+        let s = study(Knob::DtFraction, &runs);
+        let m = s.points[1].f0.as_ref().unwrap();
+        close(m.paired_noise.unwrap(), 10.0 / 205.0, "paired noise");
+        assert_eq!(m.detectable, Some(false), "{m:?}");
 
         // One seed each: no scatter, noise 0, so any deviation is outside it.
         let runs = vec![

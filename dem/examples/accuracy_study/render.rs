@@ -61,13 +61,28 @@ fn pct(m: &Option<Metric>, is_finest: bool) -> String {
     match m {
         None => "-".into(),
         Some(m) => {
-            let verdict = if m.within_noise {
-                " (within noise)"
+            let answer = if m.within_noise {
+                "within noise"
             } else {
-                ""
+                "**beyond noise**"
+            };
+            let paired = match (m.paired_bias, m.paired_noise, m.detectable) {
+                (Some(b), Some(se), Some(d)) => {
+                    let own = if (b - m.bias).abs() > 1e-12 {
+                        format!(" (paired {:+.2} %)", 100.0 * b)
+                    } else {
+                        String::new()
+                    };
+                    format!(
+                        "{own} ± {:.2} % paired ({})",
+                        100.0 * se,
+                        if d { "detectable" } else { "not detectable" }
+                    )
+                }
+                _ => String::new(),
             };
             format!(
-                "{:+.2} % rms {:.2} % ± {:.2} %{verdict}",
+                "{:+.2} %{paired}; rms {:.2} % vs noise {:.2} %: {answer}",
                 100.0 * m.bias,
                 100.0 * m.deviation,
                 100.0 * m.noise
@@ -160,13 +175,21 @@ pub fn markdown(d: &StudyData) -> String {
          is the paper's setting (dt = t_c/20, E = 1e4 mg/d^2, L/B = 8, run to 8 d, 5 realisations);\n\
          each table varies one knob and keeps the rest at the reference. alpha is fitted per seed\n\
          over the three velocities with F_s fixed by its formula (F0 = F_s + alpha v_inf).\n\n\
-         How to read a row: the deviation of F0, F_post and alpha from the finest setting of the\n\
-         knob, as the mean (bias) and the rms over the (v_inf) points, ± the noise: the standard\n\
-         error of that difference from the spread across the 5 realisations. \"within noise\"\n\
-         means the deviation is below twice the noise: five realisations cannot tell the setting\n\
-         from the finest one. Cost is per uplift test (packing excluded) and relative to the\n\
-         finest setting; wall seconds are of one core of this machine while the study ran two\n\
-         tests side by side.\n",
+         How to read a cell: the bias of F0, F_post and alpha against the finest setting of the\n\
+         knob (mean over the v_inf points of m_k / m_f - 1) ± its standard error from the\n\
+         per-seed paired differences (every setting runs on the same 5 packings, so the\n\
+         realisation scatter common to both cancels); then the rms deviation over the points\n\
+         against the noise, the standard error of the finest setting's answer from its 5\n\
+         realisations. Two verdicts answer two questions. \"within noise\" (deviation <= noise):\n\
+         a user's answer does not change beyond its own realisation noise (a shift below one\n\
+         standard error raises the total error by at most sqrt(2)). \"detectable\" (|bias| > t\n\
+         x paired standard error, t = 2.78 for 5 seeds, the two-sided 95 % Student quantile):\n\
+         the bias is real at this number of seeds, whether or not it matters to a user. The time\n\
+         step and the stop rules run on the very same packings; E and L/B change the packing\n\
+         itself, so their pairs share the seed only and their paired error is close to the\n\
+         unpaired one. Cost is\n\
+         per uplift test (packing excluded) and relative to the finest setting; wall seconds are\n\
+         of one core of this machine while the study ran two tests side by side.\n",
         V_INF, SEEDS
     );
     for (name, depth) in SYSTEMS {
@@ -243,7 +266,7 @@ pub fn markdown(d: &StudyData) -> String {
         out,
         "Deviation of the mean over the first k realisations from the mean over all 5 (so the\n\
          5-realisation row is the reference by construction), with the 5-realisation standard\n\
-         error as the noise.\n"
+         error as the noise; a subset of the same seeds has no paired difference.\n"
     );
     for (name, depth) in SYSTEMS {
         let mut recs = Vec::new();
@@ -543,10 +566,12 @@ fn presets(out: &mut String, ix: &Index, studies: &BTreeMap<(&str, &str), KnobSt
          as paper: {:.1}x fewer grain-steps per test from the time step, {:.1}x from the early stop,\n\
          5/3 from the realisations, about {:.0}x in all. It gives up F_post, misses the rare late\n\
          maxima of F (F0 {}), and leaves alpha to the spread of 3 rather than 5 realisations (the\n\
-         realisations table gives that deviation). Each of its errors is within the realisation\n\
-         noise in the tables above.\n\
+         realisations table gives that deviation). The paired figures of the table above are\n\
+         what the draft's knobs alone change on the seeds both settings share; the rest of the\n\
+         difference of the means is that of 3 realisations against 5.\n\
          - Not in either preset: E (it changes the physics, see above), and L/B = 4 (a third of\n\
-         the cost of L/B = 12; within noise here, but the plate's failure wedge reaches further\n\
+         the cost of L/B = 12; no bias detectable with 5 seeds, but its deviation exceeds the\n\
+         noise on H/B = 1, and the plate's failure wedge reaches further\n\
          sideways at larger H/B).\n",
         1.0 / dt10,
         1.0 / early,
