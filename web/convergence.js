@@ -28,6 +28,12 @@ function convLabel(study, value) {
   return study.knob === 'realizations' ? `k = ${value}` : fmt(value);
 }
 
+/** Whether a metric's bias is detectable, in words. */
+function detectText(m) {
+  if (m.detectable === null || m.detectable === undefined) return 'no pairs';
+  return m.detectable ? 'detectable' : 'not detectable';
+}
+
 /** The traces of one study (per metric, the points and the dashed 2 x noise band) and the
  * range of the log y axis [log10]: around the points and bands, so that an error bar
  * reaching zero does not stretch it over decades. */
@@ -50,16 +56,20 @@ function convTraces(study) {
       x: pts.map((p) => p.cost.relative), y, meta: 'convergence', name, legendgroup: key,
       type: 'scatter', mode: 'markers+text', text: pts.map((p) => convLabel(study, p.value)),
       textposition: 'top center', textfont: { size: 10, color },
-      marker: { color, size: pts.map((p) => (p.is_finest ? 14 : 9)), symbol: pts.map((p) => (p.is_finest ? 'star' : 'circle')) },
-      error_y: { type: 'data', array: pts.map((p) => p[key].noise), visible: true, color, thickness: 1.2, width: 4 },
-      customdata: pts.map((p) => [convLabel(study, p.value), p[key].bias, p[key].noise, p[key].within_noise ? 'within the noise' : 'beyond the noise', p.is_finest ? ' (finest)' : '']),
-      hovertemplate: `${name} at %{customdata[0]}%{customdata[4]}<br>cost %{x:.3g} of the finest<br>|deviation| %{y:.3g}, bias %{customdata[1]:.3g}<br>noise %{customdata[2]:.3g}: %{customdata[3]}<extra></extra>`,
+      marker: {
+        color, size: pts.map((p) => (p.is_finest ? 14 : 9)),
+        symbol: pts.map((p) => (p.is_finest ? 'star' : (p[key].detectable ? 'circle' : 'circle-open'))),
+      },
+      error_y: { type: 'data', array: pts.map((p) => (p[key].paired_noise ?? p[key].noise)), visible: true, color, thickness: 1.2, width: 4 },
+      customdata: pts.map((p) => [convLabel(study, p.value), p[key].bias, p[key].noise, p[key].within_noise ? 'within the noise' : 'beyond the noise', p.is_finest ? ' (finest)' : '',
+        p[key].paired_noise ?? NaN, detectText(p[key])]),
+      hovertemplate: `${name} at %{customdata[0]}%{customdata[4]}<br>cost %{x:.3g} of the finest<br>|deviation| %{y:.3g}, bias %{customdata[1]:.3g} ± %{customdata[5]:.2g} paired: %{customdata[6]}<br>noise %{customdata[2]:.3g}: %{customdata[3]}<extra></extra>`,
     });
-    const band = pts.map((p) => Math.max(2 * p[key].noise, floor));
+    const band = pts.map((p) => Math.max(p[key].noise, floor));
     ys.push(...y, ...band);
     traces.push({
       x: pts.map((p) => p.cost.relative), y: band,
-      meta: 'noise', name: `${name}: 2 × noise`, legendgroup: key, showlegend: false,
+      meta: 'noise', name: `${name}: noise`, legendgroup: key, showlegend: false,
       type: 'scatter', mode: 'lines', line: { color, width: 1, dash: 'dash' }, hoverinfo: 'skip',
     });
   }
@@ -69,12 +79,14 @@ function convTraces(study) {
 
 /** The numbers of one study as a table, one row per knob value: the relative cost (steps
  * and wall time per run in its tooltip), then deviation ± noise of each metric that has one
- * (bias and points compared in the tooltip), ✓ within 2 × noise. */
+ * (bias ± paired error and points compared in the tooltip), ✓ within the noise (a user's
+ * answer does not change beyond it), and "bias detectable" where the paired differences show
+ * it at this number of seeds. */
 function convTable(study) {
   const metrics = CONV_METRICS.filter(([key]) => study.points.some((p) => p[key]));
   const metric = (m) => (m
-    ? el('td', { class: m.within_noise ? 'ok' : 'warn', title: `bias ${fmt(m.bias, 3)}, ${m.points} point(s) compared` },
-      `${fmt(m.deviation, 2)} ± ${fmt(m.noise, 2)}`, m.within_noise ? ' ✓' : ' ✗')
+    ? el('td', { class: m.within_noise ? 'ok' : 'warn', 'data-detectable': String(m.detectable), title: `bias ${fmt(m.bias, 3)} ± ${m.paired_noise === null || m.paired_noise === undefined ? '–' : fmt(m.paired_noise, 2)} (paired over ${m.seeds} seeds), ${m.points} point(s) compared` },
+      `${fmt(m.deviation, 2)} ± ${fmt(m.noise, 2)}`, m.within_noise ? ' ✓' : ' ✗', m.detectable ? ' · bias detectable' : '')
     : el('td', { class: 'muted' }, '–'));
   const per = study.knob === 'realizations' ? 'point' : 'run';
   return el('div', { class: 'table-wrap' }, el('table', { 'data-study': study.knob },
@@ -93,12 +105,12 @@ function renderConvergence(box, knobs) {
       study, pid,
       card: el('div', { class: 'card plot-card', 'data-knob': study.knob },
         el('h3', {}, CONV_TITLES[study.knob] || study.knob),
-        el('p', { class: 'muted' }, `Finest: ${convLabel(study, study.finest)} (★). |Deviation| from it against the cost relative to it; bars: realisation noise; dashed: 2 × noise (below it, a deviation is noise).`),
+        el('p', { class: 'muted' }, `Finest: ${convLabel(study, study.finest)} (★). |Deviation| from it against the cost relative to it; bars: standard error of the bias from paired seeds; filled: bias detectable; dashed: realisation noise of the answer (below it, a user's answer does not change beyond its noise).`),
         el('div', { class: 'plot', id: pid }), convTable(study)),
     };
   });
   box.replaceChildren(el('h2', {}, 'Convergence'),
-    el('p', { class: 'muted' }, 'How far F₀, F_post and α move when a numerical knob (or the number of realisations) is traded for speed. ✓: within 2 × noise of the finest value.'),
+    el('p', { class: 'muted' }, 'How far F₀, F_post and α move when a numerical knob (or the number of realisations) is traded for speed. ✓: the deviation is within the realisation noise of the answer; "bias detectable": the per-seed paired differences show the bias at this number of seeds (95 %).'),
     el('div', { class: 'plots' }, ...cards.map((c) => c.card)));
   const layout = (range) => baseLayout('cost relative to the finest [–]', '|deviation| from the finest [–]', {
     xaxis: { title: { text: 'cost relative to the finest [–]' }, type: 'log', automargin: true },

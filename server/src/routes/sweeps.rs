@@ -706,9 +706,13 @@ pub struct Convergence {
     /// stop_after_peak) with two values or more, in the grid's order, then one for
     /// `realizations` when the sweep has two or more: `{knob, finest, points: [{value,
     /// is_finest, runs, f0, f_post, alpha, cost}]}`, where f0, f_post and alpha are `{deviation,
-    /// bias, noise, within_noise, points}` (relative to the finest value; null when nothing
-    /// compares) and cost is `{steps, grain_steps, wall_s, relative}`. Empty when the sweep
-    /// varies no knob and has one realisation.
+    /// bias, noise, within_noise, paired_bias, paired_noise, detectable, seeds, points}`
+    /// (relative to the finest value; null when nothing compares; `within_noise`: deviation
+    /// <= noise, the finest's standard error, so a user's answer does not change beyond its
+    /// realisation noise; `detectable`: |paired_bias| > t_95 x paired_noise over the seeds
+    /// both settings share, so the bias is real at this number of seeds) and cost is
+    /// `{steps, grain_steps, wall_s, relative}`. Empty when the sweep varies no knob and has
+    /// one realisation.
     #[schema(value_type = Vec<Object>)]
     pub knobs: Vec<dem::convergence::KnobStudy>,
 }

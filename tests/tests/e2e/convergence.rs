@@ -79,7 +79,17 @@ fn a_dt_fraction_sweep_reports_deviation_noise_and_cost_against_the_finest_step(
         assert!(deviation >= 0.0 && noise > 0.0, "{metric}: {m}");
         assert_eq!(
             m["within_noise"].as_bool(),
-            Some(deviation <= 2.0 * noise),
+            Some(deviation <= noise),
+            "{metric}: {m}"
+        );
+        // Two seeds on the same packings: the bias's paired standard error, and the verdict
+        // |paired bias| > t(1) x that error, t(1) = 12.706.
+        assert_eq!(m["seeds"], 2, "{metric}: {m}");
+        let paired = number(&m["paired_noise"], "paired_noise")?;
+        let paired_bias = number(&m["paired_bias"], "paired_bias")?;
+        assert_eq!(
+            m["detectable"].as_bool(),
+            Some(paired_bias.abs() > 12.706 * paired),
             "{metric}: {m}"
         );
     }
