@@ -109,8 +109,9 @@ pub fn cut(packing: &Packing, scene: &Scene, rule: &PlateRule) -> Result<Cut, De
     let half = 0.5 * scene.plate_width;
     let in_x = |k: usize| (g.pos[k].x - centre).abs() <= half;
     // The row's disks: round(B) of diameter 1, touching, centred on the line.
+    let already = g.kind.contains(&Kind::Plate);
     let row: Vec<DVec2> = match rule {
-        PlateRule::Row => {
+        PlateRule::Row if !already => {
             let n = scene.plate_width.round().max(1.0) as usize;
             (0..n)
                 .map(|k| DVec2::new(centre + k as f64 - 0.5 * (n as f64 - 1.0), y_line))
@@ -134,9 +135,13 @@ pub fn cut(packing: &Packing, scene: &Scene, rule: &PlateRule) -> Result<Cut, De
         Plate,
         Removed,
     }
+    // A packing that already holds its plate ([`with_row_plate`]) keeps it.
     let fate = |k: usize| -> Fate {
         if g.kind[k] != Kind::Free {
             return Fate::Fixed;
+        }
+        if already {
+            return Fate::Free;
         }
         let dy = (g.pos[k].y - y_line).abs();
         match rule {
@@ -187,5 +192,52 @@ pub fn cut(packing: &Packing, scene: &Scene, rule: &PlateRule) -> Result<Cut, De
         grains,
         map,
         geometry,
+    })
+}
+
+/// The packing with a [`PlateRule::Row`] plate built in and settled around it: the row
+/// replaces the free grains it overlaps, then the packing settles again around the plate held
+/// still (the preparation's quench drag until the kinetic energy per free grain is below its
+/// threshold, then 1 t_g without drag) and its free surface is measured anew. The costly part
+/// of a row plate, done once per packing: [`cut`] keeps the plate of such a packing, and
+/// [`crate::uplift::initial_system`] does not settle it again.
+pub fn with_row_plate(
+    packing: &Packing,
+    scene: &Scene,
+    ctl: &crate::control::Control,
+) -> Result<Packing, DemError> {
+    let c = cut(packing, scene, &PlateRule::Row)?;
+    let history: Vec<(u32, u32, f64)> = packing
+        .history
+        .iter()
+        .filter_map(|&(i, j, s)| {
+            let (a, b) = (c.map[i as usize]?, c.map[j as usize]?);
+            Some((a.min(b), a.max(b), s))
+        })
+        .collect();
+    let params = scene.packing_params();
+    let mut sys = crate::system::System::with_history(
+        c.grains,
+        crate::neighbours::Domain {
+            width: packing.width,
+            height: None,
+        },
+        params.contact_law(),
+        params.preparation_time_step(),
+        1.0,
+        &history,
+    );
+    crate::uplift::resettle(&mut sys, ctl)?;
+    let mut stats = packing.stats;
+    stats.surface_height = crate::packing::surface_height(&sys.grains, sys.domain.width);
+    stats.settle_time += sys.time;
+    stats.settle_steps += sys.step;
+    stats.ke_per_grain = sys.grains.kinetic_energy() / sys.grains.n_free.max(1) as f64;
+    Ok(Packing {
+        params: packing.params.clone(),
+        width: packing.width,
+        history: sys.history(),
+        grains: sys.grains,
+        stats,
     })
 }

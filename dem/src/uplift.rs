@@ -285,7 +285,8 @@ pub fn initial_system(
     let params = scene.packing_params();
     let mut plate = cut.geometry;
     let mut surface = packing.stats.surface_height;
-    let mut sys = if options.plate.resettles() {
+    let built = packing.grains.kind.contains(&crate::grains::Kind::Plate);
+    let mut sys = if options.plate.resettles() && !built {
         let mut sys = System::with_history(
             cut.grains,
             domain,
@@ -324,7 +325,7 @@ pub fn initial_system(
 /// ([`crate::packing::Protocol`]'s rates) until the kinetic energy per free grain is below its
 /// threshold (at least 0.5 t_g, at most the protocol's longest settling), then its relaxation
 /// without drag.
-fn resettle(sys: &mut System, ctl: &Control) -> Result<(), DemError> {
+pub(crate) fn resettle(sys: &mut System, ctl: &Control) -> Result<(), DemError> {
     let protocol = crate::packing::Protocol::default();
     let still = PlateState {
         displacement: 0.0,

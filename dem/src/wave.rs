@@ -145,9 +145,7 @@ pub fn measure(
     }
     let heights: Vec<f64> = members
         .iter()
-        .map(|m| {
-            m.iter().map(|&k| g.pos[k].y - plate.height).sum::<f64>() / m.len().max(1) as f64
-        })
+        .map(|m| m.iter().map(|&k| g.pos[k].y - plate.height).sum::<f64>() / m.len().max(1) as f64)
         .collect();
     let mut series: Vec<Vec<f64>> = vec![Vec::with_capacity(steps as usize); n_layers];
     let at_rest = PlateState {
@@ -177,11 +175,14 @@ pub fn measure(
         if members[layer].is_empty() {
             continue;
         }
-        let (k_peak, peak) = s
-            .iter()
-            .copied()
-            .enumerate()
-            .fold((0, f64::NEG_INFINITY), |b, (k, v)| if v > b.1 { (k, v) } else { b });
+        let (k_peak, peak) =
+            s.iter()
+                .copied()
+                .enumerate()
+                .fold(
+                    (0, f64::NEG_INFINITY),
+                    |b, (k, v)| if v > b.1 { (k, v) } else { b },
+                );
         let level = pulse.front_fraction * peak;
         let k_front = s.iter().position(|&v| v >= level).unwrap_or(k_peak);
         // Interpolate the crossing between the step before and the crossing step.

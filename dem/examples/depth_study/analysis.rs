@@ -67,9 +67,8 @@ impl Variant {
 pub struct SeedFit {
     /// alpha with F_s fixed by its formula (each run's own f_s) [m sqrt(g/d)].
     pub alpha: f64,
-    /// alpha of the free-intercept fit, and its intercept [mg].
+    /// alpha of the free-intercept fit [m sqrt(g/d)].
     pub alpha_free: f64,
-    pub intercept_free: f64,
     /// alpha with the intercept fixed at this seed's quasi-static F0 (v_inf = 0.1, tau = 1)
     /// [m sqrt(g/d)]; NaN when there is none.
     pub alpha_qs: f64,
@@ -79,8 +78,6 @@ pub struct SeedFit {
     pub f_s: f64,
     pub m_h: f64,
     pub t_w: f64,
-    /// F0 per velocity of V_INF [mg].
-    pub f0: Vec<f64>,
     /// Plate grains [-].
     pub plate_grains: f64,
 }
@@ -127,13 +124,11 @@ pub fn seed_fits(runs: &[Record]) -> BTreeMap<FitKey, BTreeMap<u64, SeedFit>> {
         let fit = SeedFit {
             alpha: fit_slope_fixed_intercept(&vs, &excess, 0.0).map_or(f64::NAN, |f| f.slope),
             alpha_free: free.map_or(f64::NAN, |f| f.slope),
-            intercept_free: free.map_or(f64::NAN, |f| f.intercept),
             alpha_qs,
             model: model_alpha(m_h, t_w, f64::from_bits(tau), 2.0),
             f_s,
             m_h,
             t_w,
-            f0,
             plate_grains: mean(&|r| r.plate_grains as f64),
         };
         out.entry((variant, depth, tau))
@@ -185,15 +180,8 @@ impl Est {
 
 /// Paired difference of `f` between `a` and `b` over the seeds both have: mean ± se of
 /// f(a_s) - f(b_s).
-pub fn paired<T>(
-    a: &BTreeMap<u64, T>,
-    b: &BTreeMap<u64, T>,
-    f: impl Fn(&T) -> f64,
-) -> Est {
-    Est::of(
-        a.iter()
-            .filter_map(|(s, x)| b.get(s).map(|y| f(x) - f(y))),
-    )
+pub fn paired<T>(a: &BTreeMap<u64, T>, b: &BTreeMap<u64, T>, f: impl Fn(&T) -> f64) -> Est {
+    Est::of(a.iter().filter_map(|(s, x)| b.get(s).map(|y| f(x) - f(y))))
 }
 
 /// The 1/alpha = t_w'/M_h + tau/(beta M_h) fit of one depth over its taus: beta, the
@@ -204,13 +192,15 @@ pub struct TauFit {
     pub beta: Est,
     pub t_w_eff: Est,
     pub ratio: Est,
-    /// Mean M_h [m] and model t_w [t_g].
+    /// Mean M_h [m].
     pub m_h: f64,
-    pub t_w: f64,
 }
 
 /// Fits 1/alpha against tau. `per_tau`: (tau, per-seed alpha by seed, per-seed M_h, t_w).
-pub fn tau_fit(per_tau: &[(f64, BTreeMap<u64, SeedFit>)], pick: fn(&SeedFit) -> f64) -> Option<TauFit> {
+pub fn tau_fit(
+    per_tau: &[(f64, BTreeMap<u64, SeedFit>)],
+    pick: fn(&SeedFit) -> f64,
+) -> Option<TauFit> {
     let seeds: Vec<u64> = per_tau.first()?.1.keys().copied().collect();
     let m_h = Est::of(per_tau.iter().flat_map(|(_, m)| m.values().map(|f| f.m_h))).mean;
     let t_w = Est::of(per_tau.iter().flat_map(|(_, m)| m.values().map(|f| f.t_w))).mean;
@@ -241,11 +231,22 @@ pub fn tau_fit(per_tau: &[(f64, BTreeMap<u64, SeedFit>)], pick: fn(&SeedFit) -> 
     }
     let sd = |xs: &[f64]| mean_std(xs).1;
     Some(TauFit {
-        beta: Est { mean: beta, se: sd(&betas), n: seeds.len() },
-        t_w_eff: Est { mean: t_w_eff, se: sd(&tws), n: seeds.len() },
-        ratio: Est { mean: t_w_eff / t_w, se: sd(&tws) / t_w, n: seeds.len() },
+        beta: Est {
+            mean: beta,
+            se: sd(&betas),
+            n: seeds.len(),
+        },
+        t_w_eff: Est {
+            mean: t_w_eff,
+            se: sd(&tws),
+            n: seeds.len(),
+        },
+        ratio: Est {
+            mean: t_w_eff / t_w,
+            se: sd(&tws) / t_w,
+            n: seeds.len(),
+        },
         m_h,
-        t_w,
     })
 }
 
@@ -299,7 +300,15 @@ pub fn joint_fit(
         }
     }
     Some((
-        Est { mean: beta, se: mean_std(&bs).1, n: seeds.len() },
-        Est { mean: f, se: mean_std(&fs).1, n: seeds.len() },
+        Est {
+            mean: beta,
+            se: mean_std(&bs).1,
+            n: seeds.len(),
+        },
+        Est {
+            mean: f,
+            se: mean_std(&fs).1,
+            n: seeds.len(),
+        },
     ))
 }

@@ -194,8 +194,16 @@ fn measure(previous: StudyData, parts: &Option<Vec<String>>, cache: &PathBuf) ->
             wall_s: t.elapsed().as_secs_f64(),
         };
         data.lock().expect("lock").packings.push(rec);
+        // The row plate is built and settled once per packing.
+        let row = jobs.iter().any(|j| j.options.plate.resettles()).then(|| {
+            dem::plate::with_row_plate(&p, &jobs[0].scene, &Control::none())
+                .unwrap_or_else(|e| panic!("row plate failed: {e}"))
+        });
         for job in jobs {
-            run_job(job, &p, &data);
+            match (&row, job.options.plate.resettles()) {
+                (Some(r), true) => run_job(job, r, &data),
+                _ => run_job(job, &p, &data),
+            }
         }
         let n = done.fetch_add(jobs.len(), std::sync::atomic::Ordering::Relaxed) + jobs.len();
         eprintln!(
@@ -218,9 +226,17 @@ fn main() {
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
         match a.as_str() {
-            "--out" => out = args.next().map(PathBuf::from).unwrap_or_else(|| die("--out needs a path")),
+            "--out" => {
+                out = args
+                    .next()
+                    .map(PathBuf::from)
+                    .unwrap_or_else(|| die("--out needs a path"))
+            }
             "--cache" => {
-                cache = args.next().map(PathBuf::from).unwrap_or_else(|| die("--cache needs a path"))
+                cache = args
+                    .next()
+                    .map(PathBuf::from)
+                    .unwrap_or_else(|| die("--cache needs a path"))
             }
             "--render-only" => render_only = true,
             "--parts" => {

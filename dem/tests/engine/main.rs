@@ -2,6 +2,7 @@
 //! compares a measured number with theory or the paper, within a stated tolerance.
 
 mod collisions;
+mod depth;
 mod determinism;
 mod energy;
 mod fixtures;
