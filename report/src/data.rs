@@ -50,15 +50,33 @@ pub fn open(path: &std::path::Path) -> Result<Connection> {
     .with_context(|| format!("opening {}", path.display()))
 }
 
-/// Every run of the sweeps whose name starts with `validation:`.
+/// The validation sweeps: of those named `validation: ...`, the latest submission of each name
+/// (a campaign submitted twice reuses its finished tests, and counts them once).
+const LATEST: &str = "WITH latest AS (SELECT s.id FROM sweeps s WHERE s.name LIKE 'validation:%'
+    AND s.created_ms = (SELECT MAX(created_ms) FROM sweeps t WHERE t.name = s.name))";
+
+/// Whether every validation sweep has ended, and how many jobs they still wait for.
+pub fn pending(db: &Connection) -> Result<(i64, i64)> {
+    db.query_row(
+        &format!(
+            "{LATEST} SELECT COUNT(*), COALESCE(SUM(state = 'active'), 0) FROM sweeps
+             WHERE id IN (SELECT id FROM latest)"
+        ),
+        [],
+        |r| Ok((r.get(0)?, r.get(1)?)),
+    )
+    .context("reading the sweeps' states")
+}
+
+/// Every run of the validation sweeps ([`LATEST`]).
 pub fn runs(db: &Connection) -> Result<Vec<Run>> {
-    let mut st = db.prepare(
-        "SELECT s.name, r.plate_width, r.depth_ratio, r.youngs_modulus, r.restitution, r.v_inf,
+    let mut st = db.prepare(&format!(
+        "{LATEST} SELECT s.name, r.plate_width, r.depth_ratio, r.youngs_modulus, r.restitution, r.v_inf,
                 r.tau, r.seed, r.f0, r.t_peak, r.f_post, r.f_s, r.m_h, r.t_w
          FROM runs r JOIN sweeps s ON s.id = r.sweep_id
-         WHERE s.name LIKE 'validation:%'
-         ORDER BY s.name, r.run_id",
-    )?;
+         WHERE s.id IN (SELECT id FROM latest)
+         ORDER BY s.name, r.run_id"
+    ))?;
     let rows = st.query_map([], |r| {
         Ok(Run {
             sweep: r.get(0)?,
@@ -84,8 +102,10 @@ pub fn runs(db: &Connection) -> Result<Vec<Run>> {
 pub fn cost(db: &Connection) -> Result<Cost> {
     let mut c = Cost::default();
     db.query_row(
-        "SELECT COUNT(*), COALESCE(SUM(wall_s), 0), COALESCE(SUM(grain_steps), 0)
-         FROM runs r JOIN sweeps s ON s.id = r.sweep_id WHERE s.name LIKE 'validation:%'",
+        &format!(
+            "{LATEST} SELECT COUNT(*), COALESCE(SUM(wall_s), 0), COALESCE(SUM(grain_steps), 0)
+             FROM runs r WHERE r.sweep_id IN (SELECT id FROM latest)"
+        ),
         [],
         |r| {
             c.tests = r.get(0)?;
@@ -95,10 +115,12 @@ pub fn cost(db: &Connection) -> Result<Cost> {
         },
     )?;
     db.query_row(
-        "SELECT COUNT(DISTINCT j.id), COALESCE(SUM(j.finished_ms - j.started_ms), 0) / 1000.0
-         FROM jobs j WHERE j.kind = 'packing' AND j.state = 'done' AND j.id IN (
-           SELECT sj.job_id FROM sweep_jobs sj JOIN sweeps s ON s.id = sj.sweep_id
-           WHERE s.name LIKE 'validation:%')",
+        &format!(
+            "{LATEST} SELECT COUNT(DISTINCT j.id),
+                COALESCE(SUM(j.finished_ms - j.started_ms), 0) / 1000.0
+             FROM jobs j WHERE j.kind = 'packing' AND j.state = 'done' AND j.id IN (
+               SELECT sj.job_id FROM sweep_jobs sj WHERE sj.sweep_id IN (SELECT id FROM latest))"
+        ),
         [],
         |r| {
             c.packings = r.get(0)?;
@@ -107,8 +129,12 @@ pub fn cost(db: &Connection) -> Result<Cost> {
         },
     )?;
     db.query_row(
-        "SELECT COUNT(*), (MAX(COALESCE(finished_ms, created_ms)) - MIN(created_ms)) / 1000.0
-         FROM sweeps WHERE name LIKE 'validation:%'",
+        &format!(
+            "{LATEST} SELECT COUNT(*),
+                ((SELECT MAX(r.finished_ms) FROM runs r WHERE r.sweep_id IN (SELECT id FROM latest))
+                 - MIN(created_ms)) / 1000.0
+             FROM sweeps WHERE id IN (SELECT id FROM latest)"
+        ),
         [],
         |r| {
             c.sweeps = r.get(0)?;

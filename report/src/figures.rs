@@ -33,6 +33,23 @@ fn of<'a>(runs: &'a [Run], prefix: &str) -> Vec<&'a Run> {
         .collect()
 }
 
+/// The section of a figure whose sweep has no finished run yet: an empty figure (so that every
+/// figure file exists) and a note.
+fn missing(dir: &Path, file: &str, title: &str, sweep: &str) -> Result<Section> {
+    let mut md = format!("## {title}\n\n");
+    let fig = Figure {
+        title: format!("{title}: no run yet"),
+        x_label: String::new(),
+        y_label: String::new(),
+        log_x: false,
+        log_y: false,
+        series: Vec::new(),
+    };
+    svg(dir, file, &fig, &mut md)?;
+    let _ = writeln!(md, "The sweep \"{sweep}\" has no finished run in this database yet.\n");
+    Ok(Section { markdown: md, rows: Vec::new() })
+}
+
 /// Groups runs by a key.
 fn group<'a, K: Ord>(runs: &[&'a Run], k: impl Fn(&Run) -> K) -> BTreeMap<K, Vec<&'a Run>> {
     let mut m: BTreeMap<K, Vec<&Run>> = BTreeMap::new();
@@ -66,6 +83,9 @@ fn alpha_group(runs: &[&Run], v_min: f64) -> (Est, f64, f64, f64) {
 /// Figs. 2 and 3: F0 against v_inf at tau = 1, B = 10 d, H/B = 1-4.
 pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Figs. 2-3");
+    if rs.is_empty() {
+        return missing(dir, "fig2-3-f0-vinf.svg", "Figs. 2 and 3", "validation: Figs. 2-3");
+    }
     let mut md = String::from("## Figs. 2 and 3: F0 against v_inf (B = 10 d, tau = 1 t_g)\n\n");
     let mut series = Vec::new();
     let mut table = String::from(
@@ -161,6 +181,9 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
 /// N_gamma against H/B from the quasi-static runs.
 pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Figs. 2-3");
+    if !rs.iter().any(|r| r.v_inf == 0.1) {
+        return missing(dir, "n-gamma.svg", "N_gamma against H/B", "validation: Figs. 2-3");
+    }
     let mut md = String::from("## N_gamma against H/B (quasi-static runs)\n\n");
     let mut pts = Vec::new();
     let mut pts2 = Vec::new();
@@ -248,6 +271,12 @@ pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
 /// Fig. 4: alpha against tau at one depth, and Fig. 12: t_peak against tau.
 pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Figs. 4 and 12");
+    if rs.is_empty() {
+        let mut a = missing(dir, "fig4-alpha-tau.svg", "Fig. 4", "validation: Figs. 4 and 12")?;
+        let b = missing(dir, "fig12-t-peak.svg", "Fig. 12", "validation: Figs. 4 and 12")?;
+        a.markdown.push_str(&b.markdown);
+        return Ok(a);
+    }
     let b = rs.first().map_or(f64::NAN, |r| r.plate_width);
     let mut md = format!("## Fig. 4: alpha against tau (B = {b} d, H/B = 1)\n\n");
     let mut pts = Vec::new();
@@ -429,6 +458,9 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
 /// Fig. 5: alpha against e_r.
 pub fn alpha_against_restitution(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Fig. 5");
+    if rs.is_empty() {
+        return missing(dir, "fig5-restitution.svg", "Fig. 5", "validation: Fig. 5");
+    }
     let mut md = String::from("## Fig. 5: alpha against e_r (B = 10 d, H/B = 2)\n\n");
     let mut series = Vec::new();
     let mut table = String::from(
@@ -502,6 +534,9 @@ pub fn alpha_against_restitution(runs: &[Run], dir: &Path) -> Result<Section> {
 
 /// Fig. 6c: the collapse alpha t_w / M_h against tau / t_w over every group of every sweep.
 pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
+    if runs.is_empty() {
+        return missing(dir, "fig6c-collapse.svg", "Fig. 6c", "validation: Fig. 6c");
+    }
     let rs: Vec<&Run> = runs
         .iter()
         .filter(|r| !r.sweep.starts_with("validation: Fig. 10"))
@@ -614,6 +649,9 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
 /// Fig. 10: F_post against v_inf at tau = 0.1 and 4.
 pub fn f_post(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Fig. 10");
+    if rs.is_empty() {
+        return missing(dir, "fig10-f-post.svg", "Fig. 10", "validation: Fig. 10");
+    }
     let b = rs.first().map_or(f64::NAN, |r| r.plate_width);
     let mut md = format!("## Fig. 10: F_post against v_inf (B = {b} d, H/B = 1)\n\n");
     let mut series = Vec::new();

@@ -31,6 +31,9 @@ struct Cli {
     /// The depth study's section to include (written by the dem example `depth_study`).
     #[arg(long, default_value = "docs/validation/depth.md")]
     depth: PathBuf,
+    /// Wait until every validation sweep has ended (checking every 30 s) before writing.
+    #[arg(long)]
+    wait: bool,
 }
 
 fn main() -> ExitCode {
@@ -59,13 +62,26 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: &Cli) -> Result<()> {
+    if cli.wait {
+        loop {
+            if cli.db.exists() {
+                let (sweeps, active) = data::pending(&data::open(&cli.db)?)?;
+                if sweeps > 0 && active == 0 {
+                    break;
+                }
+                eprintln!("{active} of {sweeps} validation sweeps still running");
+            }
+            std::thread::sleep(std::time::Duration::from_secs(30));
+        }
+    }
     let db = data::open(&cli.db)?;
     let runs = data::runs(&db)?;
-    anyhow::ensure!(
-        !runs.is_empty(),
-        "{} holds no run of a sweep named 'validation: ...' (submit examples/validation/*.json first)",
-        cli.db.display()
-    );
+    if runs.is_empty() {
+        eprintln!(
+            "note: {} holds no finished run of a sweep named 'validation: ...' yet (submit examples/validation/*.json)",
+            cli.db.display()
+        );
+    }
     let cost = data::cost(&db)?;
     let dir = cli
         .out

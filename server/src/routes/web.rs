@@ -1,5 +1,5 @@
 //! The browser page: `web/` embedded in the binary at build time, served at `/` and under
-//! `/static/`. Nothing is read from disk at run time, so the page works from the single
+//! `/static/`; the validation report (docs/validation.md and its figures) at `/validation`. Nothing is read from disk at run time, so the page works from the single
 //! binary, offline.
 
 use axum::extract::Path;
@@ -62,6 +62,55 @@ pub fn router() -> Router<AppState> {
     Router::new()
         .route("/", get(index))
         .route("/static/{name}", get(asset))
+        .route("/validation", get(validation))
+        .route("/validation/{name}", get(figure))
+}
+
+/// The validation report, docs/validation.md (generated from the validation sweeps by
+/// `validation-report`; see README, "Validation"), embedded at build time.
+const VALIDATION: &str = include_str!("../../../docs/validation.md");
+
+/// The report's figures, under `/validation/`.
+const FIGURES: &[(&str, &[u8])] = &[
+    ("fig2-3-f0-vinf.svg", include_bytes!("../../../docs/validation/fig2-3-f0-vinf.svg")),
+    ("n-gamma.svg", include_bytes!("../../../docs/validation/n-gamma.svg")),
+    ("fig4-alpha-tau.svg", include_bytes!("../../../docs/validation/fig4-alpha-tau.svg")),
+    ("fig12-t-peak.svg", include_bytes!("../../../docs/validation/fig12-t-peak.svg")),
+    ("fig5-restitution.svg", include_bytes!("../../../docs/validation/fig5-restitution.svg")),
+    ("fig6c-collapse.svg", include_bytes!("../../../docs/validation/fig6c-collapse.svg")),
+    ("fig10-f-post.svg", include_bytes!("../../../docs/validation/fig10-f-post.svg")),
+];
+
+/// The report as a page: its markdown rendered to HTML (tables included), the figures
+/// relative to `/validation/`.
+async fn validation() -> impl IntoResponse {
+    let parser = pulldown_cmark::Parser::new_ext(VALIDATION, pulldown_cmark::Options::ENABLE_TABLES);
+    let mut body = String::with_capacity(2 * VALIDATION.len());
+    pulldown_cmark::html::push_html(&mut body, parser);
+    let page = format!(
+        "<!doctype html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+         <meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\
+         <title>Validation against the paper</title><link rel=\"icon\" href=\"data:,\">\
+         <link rel=\"stylesheet\" href=\"/static/style.css\"></head><body>\
+         <header><a class=\"brand\" href=\"/#/\">Uplift sweeps</a><nav><a href=\"/#/\">Sweeps</a>\
+         <a href=\"/validation\" class=\"active\">Validation</a></nav></header>\
+         <main class=\"report\">{body}</main></body></html>"
+    );
+    ([(header::CACHE_CONTROL, "no-cache")], Html(page))
+}
+
+async fn figure(Path(name): Path<String>) -> Response {
+    match FIGURES.iter().find(|(n, _)| *n == name) {
+        Some((_, bytes)) => (
+            [
+                (header::CONTENT_TYPE, "image/svg+xml"),
+                (header::CACHE_CONTROL, "no-cache"),
+            ],
+            *bytes,
+        )
+            .into_response(),
+        None => (StatusCode::NOT_FOUND, "no such figure").into_response(),
+    }
 }
 
 async fn index() -> impl IntoResponse {

@@ -1,5 +1,6 @@
 //! The endpoints behind the page: the dry-run estimate, the CSV of runs, failed jobs with
-//! their error text, the list's event stream, and the embedded static files.
+//! their error text, the list's event stream, the embedded static files and the validation
+//! report.
 
 use std::io::Read;
 use std::time::Duration;
@@ -183,6 +184,27 @@ fn the_page_and_its_files_are_served_from_the_binary_and_the_list_streams() -> R
     let n = zipped.bytes()?.len();
     assert!(n < 500_000, "gzip sends {n} bytes");
     assert_eq!(get("/static/nope.js", false)?.status(), 404);
+
+    // The page links to the validation report, served as HTML with every figure it shows.
+    assert!(html.contains("href=\"/validation\""), "the page links to the report");
+    let report = get("/validation", false)?;
+    assert_eq!(report.status(), 200);
+    assert!(report.headers()["content-type"].to_str()?.starts_with("text/html"));
+    let report = report.text()?;
+    assert!(report.contains("<table>") && report.contains("Validation"), "{report:.300}");
+    let figures: Vec<&str> = report
+        .split("src=\"validation/")
+        .skip(1)
+        .filter_map(|s| s.split('"').next())
+        .collect();
+    assert!(figures.len() >= 7, "figures in the report: {figures:?}");
+    for f in figures {
+        let r = get(&format!("/validation/{f}"), false)?;
+        assert_eq!(r.status(), 200, "{f}");
+        assert_eq!(r.headers()["content-type"], "image/svg+xml", "{f}");
+        assert!(r.text()?.contains("<svg"), "{f}");
+    }
+    assert_eq!(get("/validation/nope.svg", false)?.status(), 404);
 
     // The list's stream: the first event is the list (here one sweep), never gzipped.
     let id = server.submit(&json!({"scene": tiny_scene(), "grid": {"v_inf": [1.0]}}))?["id"]
