@@ -46,8 +46,14 @@ fn missing(dir: &Path, file: &str, title: &str, sweep: &str) -> Result<Section> 
         series: Vec::new(),
     };
     svg(dir, file, &fig, &mut md)?;
-    let _ = writeln!(md, "The sweep \"{sweep}\" has no finished run in this database yet.\n");
-    Ok(Section { markdown: md, rows: Vec::new() })
+    let _ = writeln!(
+        md,
+        "The sweep \"{sweep}\" has no finished run in this database yet.\n"
+    );
+    Ok(Section {
+        markdown: md,
+        rows: Vec::new(),
+    })
 }
 
 /// Groups runs by a key.
@@ -84,7 +90,12 @@ fn alpha_group(runs: &[&Run], v_min: f64) -> (Est, f64, f64, f64) {
 pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Figs. 2-3");
     if rs.is_empty() {
-        return missing(dir, "fig2-3-f0-vinf.svg", "Figs. 2 and 3", "validation: Figs. 2-3");
+        return missing(
+            dir,
+            "fig2-3-f0-vinf.svg",
+            "Figs. 2 and 3",
+            "validation: Figs. 2-3",
+        );
     }
     let mut md = String::from("## Figs. 2 and 3: F0 against v_inf (B = 10 d, tau = 1 t_g)\n\n");
     let mut series = Vec::new();
@@ -182,7 +193,12 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
 pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Figs. 2-3");
     if !rs.iter().any(|r| r.v_inf == 0.1) {
-        return missing(dir, "n-gamma.svg", "N_gamma against H/B", "validation: Figs. 2-3");
+        return missing(
+            dir,
+            "n-gamma.svg",
+            "N_gamma against H/B",
+            "validation: Figs. 2-3",
+        );
     }
     let mut md = String::from("## N_gamma against H/B (quasi-static runs)\n\n");
     let mut pts = Vec::new();
@@ -272,8 +288,18 @@ pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
 pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Figs. 4 and 12");
     if rs.is_empty() {
-        let mut a = missing(dir, "fig4-alpha-tau.svg", "Fig. 4", "validation: Figs. 4 and 12")?;
-        let b = missing(dir, "fig12-t-peak.svg", "Fig. 12", "validation: Figs. 4 and 12")?;
+        let mut a = missing(
+            dir,
+            "fig4-alpha-tau.svg",
+            "Fig. 4",
+            "validation: Figs. 4 and 12",
+        )?;
+        let b = missing(
+            dir,
+            "fig12-t-peak.svg",
+            "Fig. 12",
+            "validation: Figs. 4 and 12",
+        )?;
         a.markdown.push_str(&b.markdown);
         return Ok(a);
     }
@@ -558,7 +584,7 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
     for ((ek, ..), g) in &groups {
         // Only the inertial regime (v_inf >= 0.5) and groups with at least two velocities.
         let (a, m_h, t_w, _) = alpha_group(g, 0.5);
-        if !(a.mean > 0.0) || a.n < 2 {
+        if a.mean.is_nan() || a.mean <= 0.0 || a.n < 2 {
             continue;
         }
         let tau = g[0].tau;

@@ -264,7 +264,7 @@ pub fn joint_fit(
         for (tau, m) in groups {
             let fits: Vec<&SeedFit> = sample.iter().filter_map(|s| m.get(s)).collect();
             let a = Est::of(fits.iter().map(|f| pick(f)));
-            if !(a.mean > 0.0) {
+            if a.mean.is_nan() || a.mean <= 0.0 {
                 continue;
             }
             let m_h = Est::of(fits.iter().map(|f| f.m_h)).mean;

@@ -16,11 +16,11 @@ fn bits(x: f64) -> u64 {
 }
 
 /// The per-seed fits of the baseline at one depth and tau.
-fn base<'a>(
-    fits: &'a BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>,
+fn base(
+    fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>,
     depth: f64,
     tau: f64,
-) -> Option<&'a BTreeMap<u64, SeedFit>> {
+) -> Option<&BTreeMap<u64, SeedFit>> {
     fits.get(&(Variant::baseline(), bits(depth), bits(tau)))
 }
 

@@ -9,5 +9,6 @@ mod fixtures;
 mod friction;
 mod neighbours;
 mod packing;
+mod plate;
 mod uplift;
 mod validation;

@@ -72,19 +72,41 @@ const VALIDATION: &str = include_str!("../../../docs/validation.md");
 
 /// The report's figures, under `/validation/`.
 const FIGURES: &[(&str, &[u8])] = &[
-    ("fig2-3-f0-vinf.svg", include_bytes!("../../../docs/validation/fig2-3-f0-vinf.svg")),
-    ("n-gamma.svg", include_bytes!("../../../docs/validation/n-gamma.svg")),
-    ("fig4-alpha-tau.svg", include_bytes!("../../../docs/validation/fig4-alpha-tau.svg")),
-    ("fig12-t-peak.svg", include_bytes!("../../../docs/validation/fig12-t-peak.svg")),
-    ("fig5-restitution.svg", include_bytes!("../../../docs/validation/fig5-restitution.svg")),
-    ("fig6c-collapse.svg", include_bytes!("../../../docs/validation/fig6c-collapse.svg")),
-    ("fig10-f-post.svg", include_bytes!("../../../docs/validation/fig10-f-post.svg")),
+    (
+        "fig2-3-f0-vinf.svg",
+        include_bytes!("../../../docs/validation/fig2-3-f0-vinf.svg"),
+    ),
+    (
+        "n-gamma.svg",
+        include_bytes!("../../../docs/validation/n-gamma.svg"),
+    ),
+    (
+        "fig4-alpha-tau.svg",
+        include_bytes!("../../../docs/validation/fig4-alpha-tau.svg"),
+    ),
+    (
+        "fig12-t-peak.svg",
+        include_bytes!("../../../docs/validation/fig12-t-peak.svg"),
+    ),
+    (
+        "fig5-restitution.svg",
+        include_bytes!("../../../docs/validation/fig5-restitution.svg"),
+    ),
+    (
+        "fig6c-collapse.svg",
+        include_bytes!("../../../docs/validation/fig6c-collapse.svg"),
+    ),
+    (
+        "fig10-f-post.svg",
+        include_bytes!("../../../docs/validation/fig10-f-post.svg"),
+    ),
 ];
 
 /// The report as a page: its markdown rendered to HTML (tables included), the figures
 /// relative to `/validation/`.
 async fn validation() -> impl IntoResponse {
-    let parser = pulldown_cmark::Parser::new_ext(VALIDATION, pulldown_cmark::Options::ENABLE_TABLES);
+    let parser =
+        pulldown_cmark::Parser::new_ext(VALIDATION, pulldown_cmark::Options::ENABLE_TABLES);
     let mut body = String::with_capacity(2 * VALIDATION.len());
     pulldown_cmark::html::push_html(&mut body, parser);
     let page = format!(

@@ -186,12 +186,20 @@ fn the_page_and_its_files_are_served_from_the_binary_and_the_list_streams() -> R
     assert_eq!(get("/static/nope.js", false)?.status(), 404);
 
     // The page links to the validation report, served as HTML with every figure it shows.
-    assert!(html.contains("href=\"/validation\""), "the page links to the report");
+    assert!(
+        html.contains("href=\"/validation\""),
+        "the page links to the report"
+    );
     let report = get("/validation", false)?;
     assert_eq!(report.status(), 200);
-    assert!(report.headers()["content-type"].to_str()?.starts_with("text/html"));
+    assert!(report.headers()["content-type"]
+        .to_str()?
+        .starts_with("text/html"));
     let report = report.text()?;
-    assert!(report.contains("<table>") && report.contains("Validation"), "{report:.300}");
+    assert!(
+        report.contains("<table>") && report.contains("Validation"),
+        "{report:.300}"
+    );
     let figures: Vec<&str> = report
         .split("src=\"validation/")
         .skip(1)
