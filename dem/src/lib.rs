@@ -20,7 +20,6 @@
 
 pub mod analysis;
 pub mod bench;
-pub mod cli;
 pub mod contact;
 pub mod control;
 pub mod convergence;

@@ -15,9 +15,9 @@
 //!   a completion with an older token is `stale` (409), never stored.
 
 use dem::{Scene, UpliftResult};
+use protocol::{ClaimedJob, Completion, JobKind, Work};
 use rusqlite::{params, Connection, OptionalExtension};
 use sqlx::{Sqlite, SqliteConnection, Transaction};
-use worker::protocol::{ClaimedJob, JobKind};
 
 use crate::db::{now_ms, Db};
 use crate::error::{ApiError, ApiResult};
@@ -330,19 +330,15 @@ fn claim_on(conn: &Connection, worker: &str, lease_ms: i64) -> rusqlite::Result<
 
 fn claimed_job(row: ClaimRow, lease_ms: i64) -> ApiResult<ClaimedJob> {
     let (id, kind, hash, packing_hash, payload, token, attempts) = row;
-    let kind = if kind == "packing" {
-        JobKind::Packing
-    } else {
-        JobKind::Uplift
-    };
-    let payload =
-        serde_json::from_str(&payload).map_err(|e| ApiError::Internal(format!("job {id}: {e}")))?;
+    let kind = JobKind::from_name(&kind)
+        .ok_or_else(|| ApiError::Internal(format!("job {id}: unknown kind {kind:?}")))?;
+    let work = Work::from_payload(kind, &payload)
+        .map_err(|e| ApiError::Internal(format!("job {id}: {e}")))?;
     Ok(ClaimedJob {
         id,
-        kind,
         hash,
         packing_hash,
-        payload,
+        work,
         token,
         attempt: attempts,
         lease_s: lease_ms as f64 / 1000.0,
@@ -453,15 +449,6 @@ pub async fn heartbeat(
         })
     })
     .await
-}
-
-/// How a completion was taken.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Completion {
-    /// Stored now.
-    Accepted,
-    /// The same lease completed before: nothing stored again.
-    Duplicate,
 }
 
 /// Series as little-endian f32 triples (t, delta_y, F).

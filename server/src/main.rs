@@ -47,20 +47,9 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match cli::parse("server") {
         Ok(c) => c,
-        Err(e) => {
-            return match dem::cli::args_answer("server", &e) {
-                dem::cli::ArgsAnswer::Print(text) => {
-                    print!("{text}");
-                    ExitCode::SUCCESS
-                }
-                dem::cli::ArgsAnswer::Fail(line) => {
-                    eprintln!("{line}");
-                    ExitCode::from(2)
-                }
-            };
-        }
+        Err(code) => return code,
     };
     tracing_subscriber::fmt()
         .with_env_filter(

@@ -2,8 +2,8 @@
 //! async runtime, heartbeats, and reports results until they are acknowledged.
 //!
 //! Main items: [`Config`], [`run`] (the worker until shutdown), [`Stats`] (what it did and how
-//! much of its busy time was spent outside `dem`), and [`protocol`] (the wire types, shared
-//! with the server).
+//! much of its busy time was spent outside `dem`). The wire types are the `protocol` crate's,
+//! shared with the server.
 //!
 //! Each slot runs one job at a time on its own rayon pool of `threads_per_slot` threads, so
 //! slots x threads stays within the cores. A finished result is retried until the
@@ -17,18 +17,15 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use dem::{packing, uplift, Control, DemError, Packing, PackingParams, Scene};
+use dem::{packing, uplift, Control, DemError, Packing};
+use protocol::{
+    ClaimRequest, ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse,
+    UnreadableJob, Work,
+};
 use reqwest::StatusCode;
 use serde::Serialize;
 use tokio::sync::Notify;
 use tracing::{info, info_span, warn, Instrument};
-
-pub mod protocol;
-
-use protocol::{
-    ClaimRequest, ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse,
-    JobKind,
-};
 
 /// How a worker runs.
 #[derive(Clone, Debug)]
@@ -246,14 +243,28 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
                 backoff = Backoff::new();
                 continue;
             }
-            Ok(r) if r.status().is_success() => match r.json().await {
-                Ok(job) => job,
-                Err(e) => {
-                    warn!(error = %e, "unreadable claim answer");
-                    backoff.wait().await;
-                    continue;
+            Ok(r) if r.status().is_success() => {
+                match r
+                    .json::<serde_json::Value>()
+                    .await
+                    .ok()
+                    .as_ref()
+                    .and_then(protocol::read_claim)
+                {
+                    Some(Ok(job)) => job,
+                    Some(Err(unreadable)) => {
+                        // A job this worker cannot run (a scene of a newer coordinator, say):
+                        // say so at once rather than holding the lease until it expires.
+                        report_unreadable(&shared, unreadable).await;
+                        continue;
+                    }
+                    None => {
+                        warn!("unreadable claim answer");
+                        backoff.wait().await;
+                        continue;
+                    }
                 }
-            },
+            }
             Ok(r) => {
                 let status = r.status();
                 let text = r.text().await.unwrap_or_default();
@@ -278,7 +289,7 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
         let span = info_span!(
             "job",
             id = job.id,
-            kind = job.kind.as_str(),
+            kind = job.kind().as_str(),
             attempt = job.attempt
         );
         let outcome = run_job(&shared, &pool, job).instrument(span).await;
@@ -432,6 +443,22 @@ enum Output {
     Uplift(Box<dem::UpliftResult>),
 }
 
+/// Reports a claimed job that this worker cannot read as failed, with the reason.
+async fn report_unreadable(shared: &Arc<Shared>, job: UnreadableJob) {
+    warn!(job = job.id, error = %job.error, "claimed a job this worker cannot read");
+    let body = FailRequest {
+        token: job.token,
+        error: job.error,
+        release: false,
+    };
+    let url = shared.url(&format!("/api/jobs/{}/fail", job.id));
+    if let Err((status, text)) =
+        send_until_answered("report failure", || shared.client.post(&url).json(&body)).await
+    {
+        warn!(%status, %text, "failure report refused");
+    }
+}
+
 /// Runs one job to an acknowledged outcome. Returns the time spent in dem when the
 /// coordinator acknowledged the outcome, None when the job was dropped (stale lease).
 async fn run_job(
@@ -515,14 +542,10 @@ async fn run_job(
         }
         Output::Uplift(result) => {
             // Serialised straight from the result, without a JSON value tree.
-            #[derive(Serialize)]
-            struct Body<'a> {
-                token: i64,
-                result: &'a dem::UpliftResult,
-            }
-            let body = Body {
+            let body = CompleteRequest {
                 token: job.token,
-                result: &result,
+                result: Some(*result),
+                next: None,
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
@@ -552,10 +575,9 @@ async fn compute(
     job: &ClaimedJob,
     watch: &Arc<JobWatch>,
 ) -> Result<(Output, f64), String> {
-    match job.kind {
-        JobKind::Packing => {
-            let params: PackingParams =
-                serde_json::from_value(job.payload.clone()).map_err(|e| format!("payload: {e}"))?;
+    match &job.work {
+        Work::Packing(params) => {
+            let params = params.clone();
             let (out, dem_s) =
                 on_pool(pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
             let packing = Arc::new(out.map_err(describe)?);
@@ -567,9 +589,8 @@ async fn compute(
                 .map_err(|e| format!("worker thread: {e}"))?;
             Ok((Output::Packing(packing, bytes), dem_s))
         }
-        JobKind::Uplift => {
-            let scene: Scene =
-                serde_json::from_value(job.payload.clone()).map_err(|e| format!("payload: {e}"))?;
+        Work::Uplift(scene) => {
+            let scene = scene.clone();
             let packing = packing_for(shared, &job.packing_hash).await?;
             let (out, dem_s) =
                 on_pool(pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;

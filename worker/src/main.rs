@@ -30,20 +30,9 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match cli::parse("worker") {
         Ok(c) => c,
-        Err(e) => {
-            return match dem::cli::args_answer("worker", &e) {
-                dem::cli::ArgsAnswer::Print(text) => {
-                    print!("{text}");
-                    ExitCode::SUCCESS
-                }
-                dem::cli::ArgsAnswer::Fail(line) => {
-                    eprintln!("{line}");
-                    ExitCode::from(2)
-                }
-            };
-        }
+        Err(code) => return code,
     };
     if !cli.server.starts_with("http://") {
         // The HTTP client is built without TLS: an https:// URL would fail at every call.

@@ -81,20 +81,9 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match cli::parse("dem") {
         Ok(c) => c,
-        Err(e) => {
-            return match dem::cli::args_answer("dem", &e) {
-                dem::cli::ArgsAnswer::Print(text) => {
-                    print!("{text}");
-                    ExitCode::SUCCESS
-                }
-                dem::cli::ArgsAnswer::Fail(line) => {
-                    eprintln!("{line}");
-                    ExitCode::from(2)
-                }
-            };
-        }
+        Err(code) => return code,
     };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

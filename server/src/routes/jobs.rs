@@ -8,16 +8,14 @@ use axum::middleware::from_fn_with_state;
 use axum::response::{IntoResponse, Response};
 use axum::routing::post;
 use axum::{extract::DefaultBodyLimit, Json, Router};
-use dem::UpliftResult;
-#[allow(unused_imports)] // CompleteRequest documents the body in the OpenAPI description.
-use worker::protocol::{
-    ClaimNext, ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, FailRequest,
+use protocol::{
+    ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, Completion, FailRequest,
     FailResponse, HeartbeatRequest, HeartbeatResponse,
 };
 
 use crate::error::{ApiError, ApiResult, ErrorBody};
 use crate::extract::ApiJson;
-use crate::jobs::{self, Completion};
+use crate::jobs;
 use crate::{auth, AppState, LARGE_BODY_LIMIT};
 
 /// Routes of this resource.
@@ -31,17 +29,6 @@ pub fn router(state: &AppState) -> Router<AppState> {
         )
         .route("/api/jobs/{id}/fail", post(fail))
         .route_layer(from_fn_with_state(state.clone(), auth::require_token))
-}
-
-/// [`CompleteRequest`] parsed straight into the dem result type (one pass over the series).
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CompleteBody {
-    token: i64,
-    #[serde(default)]
-    result: Option<UpliftResult>,
-    #[serde(default)]
-    next: Option<ClaimNext>,
 }
 
 fn check_worker(worker: &str) -> ApiResult<()> {
@@ -76,7 +63,7 @@ pub async fn claim(
         tokio::pin!(notified);
         notified.as_mut().enable();
         if let Some(job) = jobs::claim(&state.db, &req.worker, lease_ms(&state)).await? {
-            tracing::info!(job = job.id, kind = job.kind.as_str(), worker = %req.worker,
+            tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %req.worker,
                            token = job.token, attempt = job.attempt, "claimed");
             return Ok(Json(job).into_response());
         }
@@ -123,7 +110,7 @@ pub async fn heartbeat(
 pub async fn complete(
     State(state): State<AppState>,
     Path(raw): Path<String>,
-    ApiJson(req): ApiJson<CompleteBody>,
+    ApiJson(req): ApiJson<CompleteRequest>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
     let next = match req.next {
@@ -144,14 +131,11 @@ pub async fn complete(
     }
     tracing::info!(job = id, token = req.token, ?outcome, "completed");
     if let (Some(job), Some(worker)) = (&next, &worker) {
-        tracing::info!(job = job.id, kind = job.kind.as_str(), worker = %worker,
+        tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %worker,
                        token = job.token, attempt = job.attempt, "claimed");
     }
     Ok(Json(CompleteResponse {
-        status: match outcome {
-            Completion::Accepted => "accepted".into(),
-            Completion::Duplicate => "duplicate".into(),
-        },
+        status: outcome,
         next,
     }))
 }

@@ -1,0 +1,322 @@
+//! `protocol`: the typed wire protocol of the worker endpoints, used by both sides: the
+//! worker (client) serialises these types and the coordinator (`server`) parses them, and the
+//! OpenAPI description of `/api/jobs/*` is generated from them (utoipa).
+//!
+//! The job inputs and the result inside the bodies are `dem`'s own types ([`Scene`],
+//! [`PackingParams`], [`UpliftResult`]): no copy of their fields exists here.
+//!
+//! Main types: [`Work`] (a job's kind and typed input), [`ClaimedJob`], and the request and
+//! answer bodies of claim, heartbeat, complete and fail.
+//!
+//! # Compatibility
+//! The JSON is that of the first version of the protocol: a claim answer carries `kind`
+//! (`"packing"` or `"uplift"`) beside `payload` (the `PackingParams` or `Scene` object), a
+//! completion `{token, result, next?}`. A worker of the previous version talks to this
+//! coordinator and the other way round. Requests refuse unknown fields (a typo is a 400
+//! naming it); answers do not, so that a coordinator may add fields to them.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+pub use dem::{PackingParams, Scene, UpliftResult};
+
+mod schema;
+
+/// The kind of a job.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum JobKind {
+    /// Prepare a settled packing and upload it (`PUT /api/packings/{hash}`).
+    Packing,
+    /// Run one uplift test on a packing.
+    Uplift,
+}
+
+impl JobKind {
+    /// The name used on the wire, in the database (`jobs.kind`) and in logs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobKind::Packing => "packing",
+            JobKind::Uplift => "uplift",
+        }
+    }
+
+    /// The kind called `name` (`"packing"` or `"uplift"`).
+    pub fn from_name(name: &str) -> Option<JobKind> {
+        match name {
+            "packing" => Some(JobKind::Packing),
+            "uplift" => Some(JobKind::Uplift),
+            _ => None,
+        }
+    }
+}
+
+/// What a job asks for: its kind and its typed input. On the wire, the two fields `kind`
+/// and `payload` of a [`ClaimedJob`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", content = "payload", rename_all = "lowercase")]
+pub enum Work {
+    /// Prepare the packing of these parameters.
+    Packing(PackingParams),
+    /// Run the uplift test of this scene on its packing.
+    Uplift(Scene),
+}
+
+impl Work {
+    /// The kind of this job.
+    pub fn kind(&self) -> JobKind {
+        match self {
+            Work::Packing(_) => JobKind::Packing,
+            Work::Uplift(_) => JobKind::Uplift,
+        }
+    }
+
+    /// The job of kind `kind` whose input is the JSON text `payload` (as stored in
+    /// `jobs.payload`).
+    pub fn from_payload(kind: JobKind, payload: &str) -> Result<Work, serde_json::Error> {
+        Ok(match kind {
+            JobKind::Packing => Work::Packing(serde_json::from_str(payload)?),
+            JobKind::Uplift => Work::Uplift(serde_json::from_str(payload)?),
+        })
+    }
+}
+
+/// `POST /api/jobs/claim`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ClaimRequest {
+    /// Name of the worker (for logs and the lease record), 1 to 200 bytes.
+    pub worker: String,
+    /// How long to wait for a job before answering 204 [s]; at most 30. Default 20.
+    #[serde(default)]
+    pub wait_s: Option<f64>,
+}
+
+/// A claimed job: what to run, and the lease that lets the worker report on it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct ClaimedJob {
+    /// Job id.
+    pub id: i64,
+    /// Content hash of the job (the packing hash for packing jobs).
+    pub hash: String,
+    /// Hash of the packing the job needs (fetch with `GET /api/packings/{hash}`).
+    pub packing_hash: String,
+    /// `kind` and `payload`: `dem::PackingParams` for packing jobs, `dem::Scene` for uplift
+    /// jobs.
+    #[serde(flatten)]
+    pub work: Work,
+    /// Fencing token of this lease: every later call about the job must carry it.
+    pub token: i64,
+    /// Attempt number (1 for the first claim).
+    pub attempt: i64,
+    /// Lease length [s]; heartbeat well within it.
+    pub lease_s: f64,
+}
+
+impl ClaimedJob {
+    /// The kind of the job.
+    pub fn kind(&self) -> JobKind {
+        self.work.kind()
+    }
+}
+
+/// The lease of a claim answer whose job this side cannot read (a payload of a newer
+/// coordinator, say): enough to report the job as failed with the reason.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UnreadableJob {
+    /// Job id.
+    pub id: i64,
+    /// Fencing token of the lease.
+    pub token: i64,
+    /// Why the job cannot be read.
+    pub error: String,
+}
+
+/// Reads a claim answer: the job, or, when its lease can be read but not its work, the
+/// lease and the reason (the worker then reports the job failed instead of leaving it
+/// leased until the lease expires). `None`: not a claim answer at all.
+pub fn read_claim(answer: &serde_json::Value) -> Option<Result<ClaimedJob, UnreadableJob>> {
+    match ClaimedJob::deserialize(answer) {
+        Ok(job) => Some(Ok(job)),
+        Err(e) => {
+            let id = answer.get("id")?.as_i64()?;
+            let token = answer.get("token")?.as_i64()?;
+            Some(Err(UnreadableJob {
+                id,
+                token,
+                error: format!("cannot read job {id}: {e}"),
+            }))
+        }
+    }
+}
+
+/// `POST /api/jobs/{id}/heartbeat`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct HeartbeatRequest {
+    /// Fencing token of the lease.
+    pub token: i64,
+    /// Fraction done, in [0, 1].
+    pub progress: f64,
+}
+
+/// Answer to a heartbeat.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct HeartbeatResponse {
+    /// True when the job's sweeps were cancelled: stop and report with `/fail`.
+    pub cancel: bool,
+    /// Lease length from now [s].
+    pub lease_s: f64,
+}
+
+/// `POST /api/jobs/{id}/complete`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CompleteRequest {
+    /// Fencing token of the lease.
+    pub token: i64,
+    /// The `dem::UpliftResult` (uplift jobs); absent or null for packing jobs, whose data is
+    /// uploaded first with `PUT /api/packings/{hash}`.
+    #[serde(default)]
+    #[schema(schema_with = schema::uplift_result)]
+    pub result: Option<UpliftResult>,
+    /// Optional: also claim the next queued job for this worker, in the same call (saves a
+    /// claim round trip). Never waits; the claim is made only when the completion is
+    /// `accepted` or `duplicate`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next: Option<ClaimNext>,
+}
+
+/// The `next` field of a completion: who claims the next job.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ClaimNext {
+    /// Name of the worker (as in [`ClaimRequest`]).
+    pub worker: String,
+}
+
+/// How a completion was taken.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Completion {
+    /// Stored now.
+    Accepted,
+    /// The same lease completed before: nothing stored again.
+    Duplicate,
+}
+
+/// Answer to a completion.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct CompleteResponse {
+    /// `accepted` the first time, `duplicate` when the same lease completes again.
+    pub status: Completion,
+    /// With `next` in the request: the job claimed for the worker (a lease like the answer of
+    /// `POST /api/jobs/claim`); absent when none was queued (then claim as usual) or when
+    /// the request did not ask.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next: Option<ClaimedJob>,
+}
+
+/// `POST /api/jobs/{id}/fail`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FailRequest {
+    /// Fencing token of the lease.
+    pub token: i64,
+    /// What went wrong (kept in `jobs.error`; at most 10,000 characters are kept).
+    pub error: String,
+    /// True to hand the job back without counting an attempt (worker shutting down).
+    #[serde(default)]
+    pub release: bool,
+}
+
+/// Answer to a failure report: the job's new state.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+pub struct FailResponse {
+    /// queued (will be retried), failed (for good), or cancelled.
+    pub state: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn job(work: Work) -> ClaimedJob {
+        ClaimedJob {
+            id: 7,
+            hash: "h".into(),
+            packing_hash: "p".into(),
+            work,
+            token: 3,
+            attempt: 1,
+            lease_s: 30.0,
+        }
+    }
+
+    #[test]
+    fn a_claimed_job_carries_kind_and_payload_as_the_first_protocol_did() {
+        let scene = Scene::default();
+        let value = serde_json::to_value(job(Work::Uplift(scene.clone()))).unwrap();
+        assert_eq!(value["kind"], "uplift");
+        assert_eq!(value["payload"], serde_json::to_value(&scene).unwrap());
+        assert_eq!(
+            (value["id"].clone(), value["token"].clone()),
+            (json!(7), json!(3))
+        );
+        let params = scene.packing_params();
+        let value = serde_json::to_value(job(Work::Packing(params.clone()))).unwrap();
+        assert_eq!(value["kind"], "packing");
+        assert_eq!(value["payload"], serde_json::to_value(&params).unwrap());
+        // What a coordinator of the first version sent reads back typed.
+        let old = json!({"id": 7, "kind": "packing", "hash": "h", "packing_hash": "p",
+                         "payload": serde_json::to_value(&params).unwrap(),
+                         "token": 3, "attempt": 1, "lease_s": 30.0});
+        assert_eq!(read_claim(&old), Some(Ok(job(Work::Packing(params)))));
+    }
+
+    #[test]
+    fn a_job_that_cannot_be_read_still_gives_its_lease() {
+        let answer = json!({"id": 9, "kind": "uplift", "hash": "h", "packing_hash": "p",
+                            "payload": {"plate_width": 10, "from_the_future": 1},
+                            "token": 4, "attempt": 1, "lease_s": 30.0});
+        let Some(Err(unreadable)) = read_claim(&answer) else {
+            panic!("an unknown scene field is unreadable");
+        };
+        assert_eq!((unreadable.id, unreadable.token), (9, 4));
+        assert!(
+            unreadable.error.contains("from_the_future"),
+            "{}",
+            unreadable.error
+        );
+        assert_eq!(read_claim(&json!({"what": 1})), None);
+    }
+
+    #[test]
+    fn completions_read_both_shapes_and_refuse_unknown_fields() {
+        let packing: CompleteRequest = serde_json::from_str(r#"{"token": 2}"#).unwrap();
+        assert!(packing.result.is_none() && packing.next.is_none());
+        let packing: CompleteRequest =
+            serde_json::from_str(r#"{"token": 2, "result": null}"#).unwrap();
+        assert!(packing.result.is_none());
+        assert!(serde_json::from_str::<CompleteRequest>(r#"{"token": 2, "x": 1}"#).is_err());
+        let body = CompleteRequest {
+            token: 2,
+            result: None,
+            next: None,
+        };
+        assert_eq!(
+            serde_json::to_value(&body).unwrap(),
+            json!({"token": 2, "result": null}),
+            "no `next` key: a coordinator of the first version refuses unknown fields"
+        );
+        let answer = CompleteResponse {
+            status: Completion::Duplicate,
+            next: None,
+        };
+        assert_eq!(
+            serde_json::to_value(&answer).unwrap(),
+            json!({"status": "duplicate"})
+        );
+    }
+}
