@@ -9,8 +9,8 @@
 use dem::convergence::{self, Knob, KnobStudy, RunRecord};
 use dem::Scene;
 
-use crate::db::Db;
 use crate::error::{ApiError, ApiResult};
+use crate::store::Db;
 use crate::sweep::SweepDefinition;
 
 /// The knobs a sweep varies: its grid fields that are knobs with two values or more, in

@@ -10,8 +10,8 @@ use dem::analysis;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::db::{now_ms, Db};
 use crate::error::ApiResult;
+use crate::store::{now_ms, Db};
 
 /// One row of `fits`.
 #[derive(Clone, Debug, Serialize, ToSchema, sqlx::FromRow)]

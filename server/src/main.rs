@@ -1,9 +1,8 @@
-//! `server`: the sweep coordinator (config, tracing, database, serve; the rest is the library).
+//! `server`: the sweep coordinator (command line, tracing, serve; the rest is the library).
+//! The command line is the library's [`server::Config`] plus the binary's own flags.
 
-use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
@@ -13,34 +12,11 @@ use server::sweep::SweepDefinition;
 #[derive(Parser)]
 #[command(name = "server", version, about)]
 struct Cli {
-    /// SQLite database file (created, with its folder, if missing).
-    #[arg(long, default_value = "data/sweeps.sqlite")]
-    db: PathBuf,
-    /// Address to listen on (port 0: any free port; the actual address is printed).
-    #[arg(long, default_value = "127.0.0.1:8080")]
-    listen: SocketAddr,
+    #[command(flatten)]
+    config: server::Config,
     /// Worker slots to run inside this process (0: none; use `worker` processes).
     #[arg(long, default_value_t = 0)]
     local_workers: usize,
-    /// Bearer token required by writes and worker endpoints (or set SWEEP_TOKEN). Required
-    /// to listen on a non-loopback address.
-    #[arg(long, env = "SWEEP_TOKEN", hide_env_values = true)]
-    token: Option<String>,
-    /// Lease length of a claimed job [s].
-    #[arg(long, default_value_t = 30.0)]
-    lease_s: f64,
-    /// Claims after which a failure or an expired lease is final.
-    #[arg(long, default_value_t = 3)]
-    max_attempts: i64,
-    /// Most uplift tests one sweep may expand to.
-    #[arg(long, default_value_t = 100_000)]
-    max_jobs: u64,
-    /// Rate used for core-second estimates (a `dem bench --threads 1` figure).
-    #[arg(long, default_value_t = server::DEFAULT_GRAIN_STEPS_PER_CORE_SECOND)]
-    grain_steps_per_core_second: f64,
-    /// Time limit of one /api/sql statement [s].
-    #[arg(long, default_value_t = 2.0)]
-    sql_time_limit_s: f64,
     /// Sweep file(s) to submit at start-up: one definition, or {"sweeps": [...]}.
     #[arg(long)]
     submit: Vec<PathBuf>,
@@ -75,13 +51,6 @@ fn main() -> ExitCode {
     }
 }
 
-fn seconds(name: &str, v: f64) -> Result<Duration> {
-    if !(v.is_finite() && v > 0.0) {
-        bail!("--{name} must be a positive number of seconds, got {v}");
-    }
-    Ok(Duration::from_secs_f64(v))
-}
-
 fn read_sweeps(path: &PathBuf) -> Result<Vec<SweepDefinition>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -96,26 +65,7 @@ fn read_sweeps(path: &PathBuf) -> Result<Vec<SweepDefinition>> {
 }
 
 async fn serve(cli: Cli) -> Result<()> {
-    if cli.token.as_deref() == Some("") {
-        bail!("--token must not be empty");
-    }
-    if !(cli.grain_steps_per_core_second.is_finite() && cli.grain_steps_per_core_second > 0.0) {
-        bail!("--grain-steps-per-core-second must be positive");
-    }
-    if cli.max_attempts < 1 {
-        bail!("--max-attempts must be at least 1");
-    }
-    let config = server::Config {
-        db: cli.db,
-        listen: cli.listen,
-        token: cli.token.clone(),
-        lease: seconds("lease-s", cli.lease_s)?,
-        max_attempts: cli.max_attempts,
-        max_jobs: cli.max_jobs,
-        grain_steps_per_core_second: cli.grain_steps_per_core_second,
-        sql_time_limit: seconds("sql-time-limit-s", cli.sql_time_limit_s)?,
-        ..server::Config::default()
-    };
+    let token = cli.config.token.clone();
     let definitions: Vec<SweepDefinition> = cli
         .submit
         .iter()
@@ -124,13 +74,13 @@ async fn serve(cli: Cli) -> Result<()> {
         .into_iter()
         .flatten()
         .collect();
-    let running = server::start(config).await?;
+    let running = server::start(cli.config).await?;
     let url = format!("http://{}", running.addr);
     // The first line on stdout is the address: scripts and tests read it.
     println!("listening on {url}");
     for def in definitions {
         let name = def.name.clone();
-        match server::routes::sweeps::submit(&running.state, def).await {
+        match server::submission::submit_sweep(&running.state, def).await {
             Ok(c) => {
                 println!(
                     "submitted sweep {:?}: {} ({} uplift tests, {:.0} core-seconds estimated)",
@@ -143,7 +93,7 @@ async fn serve(cli: Cli) -> Result<()> {
     println!("page: {url}/");
     let workers = if cli.local_workers > 0 {
         let mut wc = worker::Config::new(url.clone(), cli.local_workers);
-        wc.token = cli.token;
+        wc.token = token;
         wc.name = format!("local-{}", std::process::id());
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let handle = tokio::spawn(worker::run(wc, async move {

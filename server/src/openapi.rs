@@ -3,7 +3,7 @@
 
 use utoipa::OpenApi;
 
-use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
+use crate::routes::{events, jobs, meta, packings, runs, sql, sweep_runs, sweeps};
 
 /// The whole API. Endpoints that need the bearer token (when the server has one): every
 /// POST/PUT but `/api/sql` and `/api/sweeps/estimate`, and all of `/api/jobs` and
@@ -18,14 +18,14 @@ use crate::routes::{jobs, meta, packings, runs, sql, sweeps};
         sweeps::create,
         sweeps::estimate,
         sweeps::list,
-        sweeps::list_events,
+        events::list_events,
         sweeps::detail,
-        sweeps::runs,
-        sweeps::runs_csv,
-        sweeps::failed,
-        sweeps::fits,
-        sweeps::convergence,
-        sweeps::events,
+        sweep_runs::runs,
+        sweep_runs::runs_csv,
+        sweep_runs::failed,
+        sweep_runs::fits,
+        sweep_runs::convergence,
+        events::events,
         sweeps::cancel,
         jobs::claim,
         jobs::heartbeat,

@@ -13,9 +13,10 @@ use protocol::{
     FailResponse, HeartbeatRequest, HeartbeatResponse,
 };
 
+use crate::completion;
 use crate::error::{ApiError, ApiResult, ErrorBody};
 use crate::extract::ApiJson;
-use crate::jobs;
+use crate::leases::{self, Failure};
 use crate::{auth, AppState, LARGE_BODY_LIMIT};
 
 /// Routes of this resource.
@@ -62,7 +63,7 @@ pub async fn claim(
         let notified = state.work.notified();
         tokio::pin!(notified);
         notified.as_mut().enable();
-        if let Some(job) = jobs::claim(&state.db, &req.worker, lease_ms(&state)).await? {
+        if let Some(job) = leases::claim(&state.db, &req.worker, lease_ms(&state)).await? {
             tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %req.worker,
                            token = job.token, attempt = job.attempt, "claimed");
             return Ok(Json(job).into_response());
@@ -93,7 +94,8 @@ pub async fn heartbeat(
     if !req.progress.is_finite() {
         return Err(ApiError::invalid("progress", "a fraction in [0, 1]"));
     }
-    let cancel = jobs::heartbeat(&state.db, id, req.token, req.progress, lease_ms(&state)).await?;
+    let cancel =
+        leases::heartbeat(&state.db, id, req.token, req.progress, lease_ms(&state)).await?;
     Ok(Json(HeartbeatResponse {
         cancel,
         lease_s: state.config.lease.as_secs_f64(),
@@ -122,9 +124,14 @@ pub async fn complete(
     };
     let worker = next.as_ref().map(|n| n.0.clone());
     let claim = next.is_some() && !state.is_stopping();
-    let (outcome, next) =
-        jobs::complete_and_claim(&state.db, id, req.token, req.result, next.filter(|_| claim))
-            .await?;
+    let (outcome, next) = completion::complete_and_claim(
+        &state.db,
+        id,
+        req.token,
+        req.result,
+        next.filter(|_| claim),
+    )
+    .await?;
     if outcome == Completion::Accepted {
         // A finished packing may have made uplift tests claimable.
         state.work.notify_waiters();
@@ -152,7 +159,12 @@ pub async fn fail(
 ) -> ApiResult<Json<FailResponse>> {
     let id = super::job_id(&raw)?;
     let error: String = req.error.chars().take(10_000).collect();
-    let new_state = jobs::fail(&state.db, id, req.token, &error, req.release).await?;
+    let failure = if req.release {
+        Failure::Released
+    } else {
+        Failure::Failed
+    };
+    let new_state = leases::fail(&state.db, id, req.token, &error, failure).await?;
     if new_state == "queued" {
         state.work.notify_waiters();
     }

@@ -1,10 +1,12 @@
 //! One module per resource, each owning its `router()`.
 
+pub mod events;
 pub mod jobs;
 pub mod meta;
 pub mod packings;
 pub mod runs;
 pub mod sql;
+pub mod sweep_runs;
 pub mod sweeps;
 pub mod web;
 

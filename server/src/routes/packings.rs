@@ -11,8 +11,9 @@ use axum::routing::get;
 use axum::Router;
 
 use crate::error::{ApiError, ApiResult, ErrorBody};
+use crate::store::now_ms;
 use crate::sweep::{canonical_json, packing_hash};
-use crate::{auth, db::now_ms, AppState, LARGE_BODY_LIMIT};
+use crate::{auth, AppState, LARGE_BODY_LIMIT};
 
 /// Routes of this resource.
 pub fn router(state: &AppState) -> Router<AppState> {

@@ -10,7 +10,7 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::error::{ApiError, ApiResult, ErrorBody};
-use crate::jobs::decode_series;
+use crate::results::decode_series;
 use crate::AppState;
 
 /// Routes of this resource.

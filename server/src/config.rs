@@ -1,0 +1,120 @@
+//! The coordinator's configuration: one struct that is both the `server` command line (clap
+//! derives the flags, their help and their checks from it) and what [`crate::start`] takes,
+//! so the two cannot drift. [`Config::default`] is the command line without flags.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Everything the server can be told at start-up.
+#[derive(Clone, Debug, clap::Args)]
+pub struct Config {
+    /// SQLite database file (created, with its folder, if missing).
+    #[arg(long, default_value = "data/sweeps.sqlite")]
+    pub db: PathBuf,
+    /// Address to listen on (port 0: any free port; the actual address is printed).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub listen: SocketAddr,
+    /// Bearer token required by writes and worker endpoints (or set SWEEP_TOKEN). Required
+    /// to listen on a non-loopback address.
+    #[arg(long, env = "SWEEP_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Lease length of a claimed job [s].
+    #[arg(long = "lease-s", value_name = "SECONDS", default_value = "30", value_parser = seconds)]
+    pub lease: Duration,
+    /// Claims after which a failure or an expired lease is final.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(i64).range(1..))]
+    pub max_attempts: i64,
+    /// Most uplift tests one sweep may expand to.
+    #[arg(long, default_value_t = 100_000)]
+    pub max_jobs: u64,
+    /// Rate used for core-second estimates (a `dem bench --threads 1` figure)
+    /// [grain-steps per core-second].
+    #[arg(long, default_value_t = DEFAULT_GRAIN_STEPS_PER_CORE_SECOND, value_parser = positive)]
+    pub grain_steps_per_core_second: f64,
+    /// Time limit of one /api/sql statement [s].
+    #[arg(long = "sql-time-limit-s", value_name = "SECONDS", default_value = "2", value_parser = seconds)]
+    pub sql_time_limit: Duration,
+    /// Row cap of one /api/sql answer.
+    #[arg(long, default_value_t = 10_000)]
+    pub sql_max_rows: usize,
+    /// Longest a claim long-polls before answering 204 [s].
+    #[arg(long = "max-claim-wait-s", value_name = "SECONDS", default_value = "30", value_parser = seconds)]
+    pub max_claim_wait: Duration,
+}
+
+/// `dem bench --threads 1 --grains 1000` on the development machine gave 1.8e7 grain-steps
+/// per second on a dense packing; uplift tests run a little slower per grain (plate, list
+/// rebuilds), so estimates use 1.5e7. Override with `--grain-steps-per-core-second`.
+pub const DEFAULT_GRAIN_STEPS_PER_CORE_SECOND: f64 = 1.5e7;
+
+/// The longest duration a flag accepts (a year) [s]: beyond it a lease or a time limit is
+/// meaningless and the arithmetic on deadlines would overflow.
+const MAX_SECONDS: f64 = 365.0 * 24.0 * 3600.0;
+
+/// A positive number of seconds, at most [`MAX_SECONDS`].
+fn seconds(text: &str) -> Result<Duration, String> {
+    let v: f64 = text
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    if !(v.is_finite() && v > 0.0 && v <= MAX_SECONDS) {
+        return Err(format!(
+            "must be a positive number of seconds, at most {MAX_SECONDS}, got {text}"
+        ));
+    }
+    Ok(Duration::from_secs_f64(v))
+}
+
+/// A positive, finite number.
+fn positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("must be a positive number, got {text}")),
+    }
+}
+
+impl Default for Config {
+    /// The defaults of the command line, without reading the environment (no token).
+    fn default() -> Self {
+        #[derive(clap::Parser)]
+        struct Only {
+            #[command(flatten)]
+            config: Config,
+        }
+        let mut config = <Only as clap::Parser>::try_parse_from(["server"])
+            .map(|o| o.config)
+            .unwrap_or_else(|e| unreachable!("the defaults parse: {e}"));
+        config.token = None;
+        config
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_defaults_are_the_command_line_s() {
+        let c = Config::default();
+        assert_eq!(c.listen, SocketAddr::from(([127, 0, 0, 1], 8080)));
+        assert_eq!(c.db, PathBuf::from("data/sweeps.sqlite"));
+        assert_eq!(c.lease, Duration::from_secs(30));
+        assert_eq!(c.sql_time_limit, Duration::from_secs(2));
+        assert_eq!(c.max_claim_wait, Duration::from_secs(30));
+        assert_eq!(
+            (c.max_attempts, c.max_jobs, c.sql_max_rows),
+            (3, 100_000, 10_000)
+        );
+        assert!(c.token.is_none());
+    }
+
+    #[test]
+    fn durations_and_rates_are_checked_at_parse_time() {
+        assert!(seconds("0.5").is_ok());
+        for bad in ["0", "-1", "nan", "inf", "1e20", "x"] {
+            assert!(seconds(bad).is_err(), "{bad}");
+        }
+        assert!(positive("1e7").is_ok());
+        assert!(positive("0").is_err() && positive("nan").is_err());
+    }
+}

@@ -1,0 +1,332 @@
+//! The lease path: claims, heartbeats, failures, lease expiry and the cancellation of a
+//! sweep's jobs. Every state change runs on the job writer thread ([`Db::write`]), atomically,
+//! and leaves a row in `job_events` ([`crate::store::events`]); completions are in
+//! [`crate::completion`].
+//!
+//! Job states: `waiting` (an uplift test whose packing is not ready), `queued`, `leased`,
+//! `done`, `failed` (for good, error kept), `cancelled`.
+//!
+//! Lease rules:
+//! - a claim is one atomic `UPDATE ... RETURNING` that increments the fencing token (the
+//!   `job_claimed` trigger records it);
+//! - a heartbeat, complete or fail must carry the token of the latest claim;
+//! - an expired lease requeues the job (event `expired`), or fails it for good once
+//!   `max_attempts` claims have been made;
+//! - a second completion by the same lease is a `duplicate` (answered 200, stored once);
+//!   a completion with an older token is `stale` (409), never stored.
+
+use protocol::{ClaimedJob, JobKind, Work};
+use rusqlite::{params, Connection, OptionalExtension};
+
+use crate::error::{ApiError, ApiResult};
+use crate::store::events::{self, JobEvent, Lease};
+use crate::store::{now_ms, Db};
+
+/// The columns a claim returns.
+pub(crate) type ClaimRow = (i64, String, String, String, String, i64, i64);
+
+/// The atomic claim: one `UPDATE ... RETURNING` that increments the fencing token (the
+/// `job_claimed` trigger records the claim in `job_events`).
+pub(crate) fn claim_on(
+    conn: &Connection,
+    worker: &str,
+    lease_ms: i64,
+) -> rusqlite::Result<Option<ClaimRow>> {
+    conn.prepare_cached(
+        "UPDATE jobs SET state = 'leased', attempts = attempts + 1, token = token + 1,
+                worker = ?1, lease_expires_ms = ?2 + ?3, started_ms = COALESCE(started_ms, ?2),
+                progress = 0
+         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY priority, id LIMIT 1)
+         RETURNING id, kind, hash, packing_hash, payload, token, attempts",
+    )?
+    .query_row(params![worker, now_ms(), lease_ms], |r| {
+        Ok((
+            r.get(0)?,
+            r.get(1)?,
+            r.get(2)?,
+            r.get(3)?,
+            r.get(4)?,
+            r.get(5)?,
+            r.get(6)?,
+        ))
+    })
+    .optional()
+}
+
+/// The claim answer of a claimed row (its payload parsed into the typed job), made off the
+/// writer thread.
+pub(crate) fn claimed_job(row: ClaimRow, lease_ms: i64) -> ApiResult<ClaimedJob> {
+    let (id, kind, hash, packing_hash, payload, token, attempts) = row;
+    let kind = JobKind::from_name(&kind)
+        .ok_or_else(|| ApiError::Internal(format!("job {id}: unknown kind {kind:?}")))?;
+    let work = Work::from_payload(kind, &payload)
+        .map_err(|e| ApiError::Internal(format!("job {id}: {e}")))?;
+    Ok(ClaimedJob {
+        id,
+        hash,
+        packing_hash,
+        work,
+        token,
+        attempt: attempts,
+        lease_s: lease_ms as f64 / 1000.0,
+    })
+}
+
+/// Claims the next queued job for `worker` with one atomic statement, or returns None.
+pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<ClaimedJob>> {
+    let worker = worker.to_string();
+    let row = db
+        .write(move |conn| Ok(Ok(claim_on(conn, &worker, lease_ms)?)))
+        .await?;
+    row.map(|row| claimed_job(row, lease_ms)).transpose()
+}
+
+/// The lease fields of a job.
+pub(crate) struct LeaseRow {
+    pub kind: String,
+    pub state: String,
+    pub token: i64,
+    pub attempts: i64,
+    pub max_attempts: i64,
+    pub cancel_requested: bool,
+    pub packing_hash: String,
+    pub worker: Option<String>,
+}
+
+pub(crate) fn lease_row(conn: &Connection, id: i64) -> rusqlite::Result<Option<LeaseRow>> {
+    conn.prepare_cached(
+        "SELECT kind, state, token, attempts, max_attempts, cancel_requested, packing_hash,
+                worker
+         FROM jobs WHERE id = ?",
+    )?
+    .query_row([id], |r| {
+        Ok(LeaseRow {
+            kind: r.get(0)?,
+            state: r.get(1)?,
+            token: r.get(2)?,
+            attempts: r.get(3)?,
+            max_attempts: r.get(4)?,
+            cancel_requested: r.get(5)?,
+            packing_hash: r.get(6)?,
+            worker: r.get(7)?,
+        })
+    })
+    .optional()
+}
+
+/// 404 naming `id`.
+pub(crate) fn no_job(id: i64) -> ApiError {
+    ApiError::not_found("id", format!("no job {id}"))
+}
+
+/// Renews the lease; returns whether the worker should cancel.
+pub async fn heartbeat(
+    db: &Db,
+    id: i64,
+    token: i64,
+    progress: f64,
+    lease_ms: i64,
+) -> ApiResult<bool> {
+    let progress = progress.clamp(0.0, 1.0);
+    db.write(move |conn| {
+        let row: Option<bool> = conn
+            .prepare_cached(
+                "UPDATE jobs SET lease_expires_ms = ?, progress = ?
+                 WHERE id = ? AND token = ? AND state = 'leased'
+                 RETURNING cancel_requested",
+            )?
+            .query_row(params![now_ms() + lease_ms, progress, id, token], |r| {
+                r.get(0)
+            })
+            .optional()?;
+        Ok(match row {
+            Some(cancel) => Ok(cancel),
+            None if lease_row(conn, id)?.is_none() => Err(no_job(id)),
+            None => Err(ApiError::conflict(
+                "token",
+                format!("job {id}: the lease with token {token} is no longer held"),
+            )),
+        })
+    })
+    .await
+}
+
+/// Fails every uplift test waiting for a packing that failed for good.
+fn fail_dependents(conn: &Connection, packing_hash: &str, error: &str) -> rusqlite::Result<()> {
+    conn.prepare_cached(
+        "UPDATE jobs SET state = 'failed', error = ?, finished_ms = ?
+         WHERE packing_hash = ? AND kind = 'uplift' AND state = 'waiting'",
+    )?
+    .execute(params![
+        format!("packing failed: {error}"),
+        now_ms(),
+        packing_hash
+    ])?;
+    Ok(())
+}
+
+/// What a worker's failure report asks for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Failure {
+    /// The job failed on this attempt: retry it until `max_attempts`.
+    Failed,
+    /// The worker hands the job back unrun (shutting down): requeue it, no attempt counted.
+    Released,
+}
+
+/// A worker reports a failure (or hands the job back). Returns the new state.
+pub async fn fail(
+    db: &Db,
+    id: i64,
+    token: i64,
+    error: &str,
+    failure: Failure,
+) -> ApiResult<String> {
+    let error = error.to_string();
+    let release = failure == Failure::Released;
+    db.write(move |conn| {
+        let Some(row) = lease_row(conn, id)? else {
+            return Ok(Err(no_job(id)));
+        };
+        if row.state != "leased" || row.token != token {
+            return Ok(Err(ApiError::conflict(
+                "token",
+                format!("job {id}: the lease with token {token} is no longer held"),
+            )));
+        }
+        let (state, ev) = if row.cancel_requested {
+            ("cancelled", JobEvent::Cancelled)
+        } else if release {
+            ("queued", JobEvent::Released)
+        } else if row.attempts >= row.max_attempts {
+            ("failed", JobEvent::Failed)
+        } else {
+            ("queued", JobEvent::Retry)
+        };
+        let finished = matches!(state, "cancelled" | "failed").then(now_ms);
+        conn.prepare_cached(
+            "UPDATE jobs SET state = ?, error = ?, worker = NULL, lease_expires_ms = NULL,
+                    finished_ms = ?, attempts = attempts - ?
+             WHERE id = ?",
+        )?
+        .execute(params![
+            state,
+            error,
+            finished,
+            i64::from(release && state == "queued"),
+            id
+        ])?;
+        if state == "failed" && row.kind == "packing" {
+            fail_dependents(conn, &row.packing_hash, &error)?;
+        }
+        let lease = Lease {
+            attempt: Some(row.attempts),
+            token: Some(token),
+            worker: row.worker.as_deref(),
+        };
+        events::record(conn, id, ev, lease, Some(&error))?;
+        Ok(Ok(state.to_string()))
+    })
+    .await
+}
+
+/// id, kind, new state, attempts, token, last worker, packing hash of an expired lease.
+type ExpiredRow = (i64, String, String, i64, i64, Option<String>, String);
+
+/// Requeues (or fails for good, or cancels) every job whose lease has expired. Returns how
+/// many jobs went back to the queue.
+pub async fn reap_expired(db: &Db) -> ApiResult<usize> {
+    let (expired, requeued) = db
+        .write(|conn| {
+            let now = now_ms();
+            let rows: Vec<ExpiredRow> = conn
+                .prepare_cached(
+                    "UPDATE jobs SET
+                state = CASE WHEN cancel_requested THEN 'cancelled'
+                             WHEN attempts >= max_attempts THEN 'failed'
+                             ELSE 'queued' END,
+                error = CASE WHEN attempts >= max_attempts
+                             THEN 'lease expired on attempt ' || attempts || ' of ' || max_attempts
+                             ELSE error END,
+                finished_ms = CASE WHEN cancel_requested OR attempts >= max_attempts THEN ?1
+                                   ELSE NULL END,
+                expirations = expirations + 1, lease_expires_ms = NULL
+             WHERE state = 'leased' AND lease_expires_ms < ?1
+             RETURNING id, kind, state, attempts, token, worker, packing_hash",
+                )?
+                .query_map([now], |r| {
+                    Ok((
+                        r.get(0)?,
+                        r.get(1)?,
+                        r.get(2)?,
+                        r.get(3)?,
+                        r.get(4)?,
+                        r.get(5)?,
+                        r.get(6)?,
+                    ))
+                })?
+                .collect::<rusqlite::Result<_>>()?;
+            let mut requeued = 0;
+            for (id, kind, state, attempts, token, worker, packing_hash) in &rows {
+                let lease = Lease {
+                    attempt: Some(*attempts),
+                    token: Some(*token),
+                    worker: worker.as_deref(),
+                };
+                events::record(conn, *id, JobEvent::Expired, lease, Some(state))?;
+                if state == "failed" && kind == "packing" {
+                    fail_dependents(conn, packing_hash, "lease expired too often")?;
+                }
+                if state == "queued" {
+                    requeued += 1;
+                }
+            }
+            Ok(Ok((rows.len(), requeued)))
+        })
+        .await?;
+    if expired > 0 {
+        tracing::warn!(expired, requeued, "leases expired");
+    }
+    Ok(requeued)
+}
+
+/// Cancels a sweep: its queued and waiting jobs that serve no other active sweep are
+/// cancelled, leased ones are told to stop at their next heartbeat. Finished results stay.
+pub async fn cancel_sweep(db: &Db, id: &str) -> ApiResult<()> {
+    let id = id.to_string();
+    db.write(move |conn| {
+        let state: Option<String> = conn
+            .prepare_cached("SELECT state FROM sweeps WHERE id = ?")?
+            .query_row([&id], |r| r.get(0))
+            .optional()?;
+        match state {
+            None => return Ok(Err(ApiError::not_found("id", format!("no sweep {id}")))),
+            Some(s) if s != "active" => {
+                return Ok(Err(ApiError::conflict(
+                    "id",
+                    format!("sweep {id} is already {s}"),
+                )))
+            }
+            Some(_) => {}
+        }
+        let now = now_ms();
+        conn.prepare_cached("UPDATE sweeps SET state = 'cancelled', finished_ms = ? WHERE id = ?")?
+            .execute(params![now, id])?;
+        let only_here = "id IN (SELECT job_id FROM sweep_jobs WHERE sweep_id = ?1)
+             AND NOT EXISTS (SELECT 1 FROM sweep_jobs o JOIN sweeps s ON s.id = o.sweep_id
+                             WHERE o.job_id = jobs.id AND s.state = 'active')";
+        conn.execute(
+            &format!(
+                "UPDATE jobs SET state = 'cancelled', finished_ms = ?2
+                 WHERE state IN ('waiting', 'queued') AND {only_here}"
+            ),
+            params![id, now],
+        )?;
+        conn.execute(
+            &format!("UPDATE jobs SET cancel_requested = 1 WHERE state = 'leased' AND {only_here}"),
+            params![id],
+        )?;
+        Ok(Ok(()))
+    })
+    .await
+}

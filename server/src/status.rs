@@ -1,0 +1,314 @@
+//! What the coordinator tells about its sweeps: a sweep's stored row, its jobs counted per
+//! state with the progress and ETA, the list of every sweep, and the jobs that failed for
+//! good. Reads only (the sqlx reader pool).
+
+use serde::Serialize;
+use utoipa::ToSchema;
+
+use crate::error::{ApiError, ApiResult};
+use crate::store::{now_ms, Db};
+use crate::sweep::SweepDefinition;
+
+/// A sweep's row of `sweeps`: name, definition (JSON), state, created_ms, finished_ms,
+/// uplift_tests, reused, grain_steps, core_seconds.
+pub type SweepRow = (String, String, String, i64, Option<i64>, i64, i64, f64, f64);
+
+/// The stored row of sweep `id`; 404 naming `id` when there is none.
+pub async fn sweep_row(db: &Db, id: &str) -> ApiResult<SweepRow> {
+    sqlx::query_as(
+        "SELECT name, definition, state, created_ms, finished_ms, uplift_tests, reused,
+                grain_steps, core_seconds
+         FROM sweeps WHERE id = ?",
+    )
+    .bind(id)
+    .fetch_optional(&db.reader)
+    .await?
+    .ok_or_else(|| ApiError::not_found("id", format!("no sweep {id}")))
+}
+
+/// A sweep in the list.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct SweepSummary {
+    pub id: String,
+    pub name: String,
+    /// active, done or cancelled.
+    pub state: String,
+    pub uplift_tests: i64,
+    /// Finished uplift tests.
+    pub done: i64,
+    pub created_ms: i64,
+    pub finished_ms: Option<i64>,
+    /// Counts per state, fraction ended and ETA (as in `GET /api/sweeps/{id}`).
+    pub progress: Progress,
+}
+
+/// All sweeps with their progress: two queries whatever the number of sweeps.
+pub async fn summaries(db: &Db) -> ApiResult<Vec<SweepSummary>> {
+    let sweeps: Vec<(String, String, String, i64, i64, Option<i64>)> = sqlx::query_as(
+        "SELECT id, name, state, uplift_tests, created_ms, finished_ms
+         FROM sweeps ORDER BY created_ms DESC, id",
+    )
+    .fetch_all(&db.reader)
+    .await?;
+    let rows: Vec<SweepStateRow> = sqlx::query_as(
+        "SELECT sj.sweep_id, j.kind, j.state, COUNT(*), TOTAL(j.progress),
+                    TOTAL(j.est_grain_steps),
+                    TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
+                    MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
+                    MAX(j.finished_ms), SUM(j.expirations)
+             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+             GROUP BY sj.sweep_id, j.kind, j.state",
+    )
+    .fetch_all(&db.reader)
+    .await?;
+    let mut by_sweep: std::collections::HashMap<String, Vec<StateRow>> = Default::default();
+    for (sweep, kind, st, n, prog, gs, new_gs, started, finished, exp) in rows {
+        by_sweep
+            .entry(sweep)
+            .or_default()
+            .push((kind, st, n, prog, gs, new_gs, started, finished, exp));
+    }
+    let now = now_ms();
+    Ok(sweeps
+        .into_iter()
+        .map(|(id, name, st, uplift_tests, created_ms, finished_ms)| {
+            let rows = by_sweep.remove(&id).unwrap_or_default();
+            let progress = progress_of(&rows, st.clone(), now);
+            SweepSummary {
+                done: progress.uplift.done,
+                id,
+                name,
+                state: st,
+                uplift_tests,
+                created_ms,
+                finished_ms,
+                progress,
+            }
+        })
+        .collect())
+}
+
+/// Counts of jobs per state.
+#[derive(Debug, Default, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Counts {
+    pub waiting: i64,
+    pub queued: i64,
+    pub leased: i64,
+    pub done: i64,
+    pub failed: i64,
+    pub cancelled: i64,
+    /// Lease expirations so far (not a state: an expired lease requeues its job, or fails it
+    /// after the last attempt).
+    pub expired: i64,
+}
+
+/// Progress of a sweep.
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Progress {
+    /// active, done or cancelled.
+    pub state: String,
+    /// Uplift jobs per state.
+    pub uplift: Counts,
+    /// Packing jobs per state.
+    pub packing: Counts,
+    /// Fraction of the uplift tests that ended (done, failed or cancelled).
+    pub fraction: f64,
+    /// Mean progress of the leased jobs, from their heartbeats.
+    pub leased_progress: f64,
+    /// Estimated seconds to the end, from the rate of this sweep's finished new work; null
+    /// before anything finished or when nothing is left.
+    pub eta_s: Option<f64>,
+}
+
+/// A sweep in full.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct SweepDetail {
+    pub id: String,
+    pub name: String,
+    /// The submitted definition.
+    pub definition: SweepDefinition,
+    pub created_ms: i64,
+    pub finished_ms: Option<i64>,
+    pub uplift_tests: i64,
+    /// Uplift tests reused from earlier sweeps.
+    pub reused: i64,
+    /// Estimated grain-steps and core-seconds of the new work at submission.
+    pub grain_steps: f64,
+    pub core_seconds: f64,
+    pub progress: Progress,
+}
+
+/// Sweep `id` in full (404 naming `id` when there is none).
+pub async fn detail(db: &Db, id: &str) -> ApiResult<SweepDetail> {
+    let (name, definition, st, created_ms, finished_ms, uplift_tests, reused, gs, cs) =
+        sweep_row(db, id).await?;
+    let definition = parse_definition(&definition)?;
+    let progress = progress(db, id, st).await?;
+    Ok(SweepDetail {
+        id: id.to_string(),
+        name,
+        definition,
+        created_ms,
+        finished_ms,
+        uplift_tests,
+        reused,
+        grain_steps: gs,
+        core_seconds: cs,
+        progress,
+    })
+}
+
+/// A stored definition (`sweeps.definition`).
+pub fn parse_definition(text: &str) -> ApiResult<SweepDefinition> {
+    serde_json::from_str(text).map_err(|e| ApiError::Internal(e.to_string()))
+}
+
+/// kind, state, count, summed progress, grain-steps, grain-steps not reused, first start,
+/// last finish and lease expirations of a sweep's jobs in one state.
+type StateRow = (
+    String,
+    String,
+    i64,
+    f64,
+    f64,
+    f64,
+    Option<i64>,
+    Option<i64>,
+    i64,
+);
+
+/// A [`StateRow`] preceded by its sweep id.
+type SweepStateRow = (
+    String,
+    String,
+    String,
+    i64,
+    f64,
+    f64,
+    f64,
+    Option<i64>,
+    Option<i64>,
+    i64,
+);
+
+/// Counts, progress and ETA of a sweep.
+pub async fn progress(db: &Db, id: &str, sweep_state: String) -> ApiResult<Progress> {
+    let rows: Vec<StateRow> = sqlx::query_as(
+        "SELECT j.kind, j.state, COUNT(*), TOTAL(j.progress), TOTAL(j.est_grain_steps),
+                    TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
+                    MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
+                    MAX(j.finished_ms), SUM(j.expirations)
+             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+             WHERE sj.sweep_id = ? GROUP BY j.kind, j.state",
+    )
+    .bind(id)
+    .fetch_all(&db.reader)
+    .await?;
+    Ok(progress_of(&rows, sweep_state, now_ms()))
+}
+
+/// Counts, progress and ETA from a sweep's per-state rows at time `now_ms`.
+fn progress_of(rows: &[StateRow], sweep_state: String, now_ms: i64) -> Progress {
+    let mut uplift = Counts::default();
+    let mut packing = Counts::default();
+    let (mut leased_n, mut leased_sum) = (0i64, 0.0);
+    let (mut left_gs, mut done_new_gs) = (0.0, 0.0);
+    let mut first_start: Option<i64> = None;
+    for (kind, st, n, prog, gs, new_gs, started, _, expirations) in rows {
+        let c = if kind == "uplift" {
+            &mut uplift
+        } else {
+            &mut packing
+        };
+        c.expired += expirations;
+        match st.as_str() {
+            "waiting" => c.waiting = *n,
+            "queued" => c.queued = *n,
+            "leased" => c.leased = *n,
+            "done" => c.done = *n,
+            "failed" => c.failed = *n,
+            _ => c.cancelled = *n,
+        }
+        match st.as_str() {
+            "leased" => {
+                leased_n += n;
+                leased_sum += prog;
+                left_gs += gs * (1.0 - prog / *n as f64);
+            }
+            "waiting" | "queued" => left_gs += gs,
+            "done" => done_new_gs += new_gs,
+            _ => {}
+        }
+        if let Some(s) = started {
+            first_start = Some(first_start.map_or(*s, |f: i64| f.min(*s)));
+        }
+    }
+    let total = uplift.waiting
+        + uplift.queued
+        + uplift.leased
+        + uplift.done
+        + uplift.failed
+        + uplift.cancelled;
+    let ended = uplift.done + uplift.failed + uplift.cancelled;
+    let elapsed_s = first_start.map(|s| (now_ms - s) as f64 / 1000.0);
+    let eta_s = match elapsed_s {
+        Some(e) if e > 0.0 && done_new_gs > 0.0 && left_gs > 0.0 && sweep_state == "active" => {
+            Some(left_gs / (done_new_gs / e))
+        }
+        _ => None,
+    };
+    Progress {
+        state: sweep_state,
+        uplift,
+        packing,
+        fraction: if total > 0 {
+            ended as f64 / total as f64
+        } else {
+            1.0
+        },
+        leased_progress: if leased_n > 0 {
+            leased_sum / leased_n as f64
+        } else {
+            0.0
+        },
+        eta_s,
+    }
+}
+
+/// A job of a sweep that failed for good.
+#[derive(Debug, Serialize, ToSchema, sqlx::FromRow)]
+pub struct FailedJob {
+    /// Job id.
+    pub id: i64,
+    /// packing or uplift.
+    pub kind: String,
+    /// Grid point index (uplift jobs) and realisation index.
+    pub point: Option<i64>,
+    pub realization: i64,
+    /// Claims made.
+    pub attempts: i64,
+    /// Lease expirations.
+    pub expirations: i64,
+    /// The text of the last failure.
+    pub error: Option<String>,
+    /// The job's input: the Scene (uplift) or PackingParams (packing) as JSON text.
+    pub payload: String,
+    /// Worker of the last attempt.
+    pub worker: Option<String>,
+    pub finished_ms: Option<i64>,
+}
+
+/// The jobs of sweep `id` that failed for good, with their error text.
+pub async fn failed_jobs(db: &Db, id: &str) -> ApiResult<Vec<FailedJob>> {
+    let rows = sqlx::query_as::<_, FailedJob>(
+        "SELECT j.id, j.kind, sj.point, sj.realization, j.attempts, j.expirations, j.error,
+                j.payload, j.worker, j.finished_ms
+         FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+         WHERE sj.sweep_id = ? AND j.state = 'failed'
+         ORDER BY j.kind, sj.point, sj.realization",
+    )
+    .bind(id)
+    .fetch_all(&db.reader)
+    .await?;
+    Ok(rows)
+}
