@@ -40,12 +40,12 @@ fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {
-            return match dem::cli::args_answer("validation-report", &e) {
-                dem::cli::ArgsAnswer::Print(text) => {
+            return match cli::args_answer("validation-report", &e) {
+                cli::ArgsAnswer::Print(text) => {
                     print!("{text}");
                     ExitCode::SUCCESS
                 }
-                dem::cli::ArgsAnswer::Fail(line) => {
+                cli::ArgsAnswer::Fail(line) => {
                     eprintln!("{line}");
                     ExitCode::from(2)
                 }

@@ -8,16 +8,15 @@ use axum::middleware::from_fn_with_state;
 use axum::response::{IntoResponse, Response};
 use axum::routing::post;
 use axum::{extract::DefaultBodyLimit, Json, Router};
-use dem::UpliftResult;
-#[allow(unused_imports)] // CompleteRequest documents the body in the OpenAPI description.
-use worker::protocol::{
-    ClaimNext, ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, FailRequest,
+use protocol::{
+    ClaimRequest, ClaimedJob, CompleteRequest, CompleteResponse, Completion, FailRequest,
     FailResponse, HeartbeatRequest, HeartbeatResponse,
 };
 
+use crate::completion;
 use crate::error::{ApiError, ApiResult, ErrorBody};
 use crate::extract::ApiJson;
-use crate::jobs::{self, Completion};
+use crate::leases::{self, Failure};
 use crate::{auth, AppState, LARGE_BODY_LIMIT};
 
 /// Routes of this resource.
@@ -31,17 +30,6 @@ pub fn router(state: &AppState) -> Router<AppState> {
         )
         .route("/api/jobs/{id}/fail", post(fail))
         .route_layer(from_fn_with_state(state.clone(), auth::require_token))
-}
-
-/// [`CompleteRequest`] parsed straight into the dem result type (one pass over the series).
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CompleteBody {
-    token: i64,
-    #[serde(default)]
-    result: Option<UpliftResult>,
-    #[serde(default)]
-    next: Option<ClaimNext>,
 }
 
 fn check_worker(worker: &str) -> ApiResult<()> {
@@ -75,8 +63,8 @@ pub async fn claim(
         let notified = state.work.notified();
         tokio::pin!(notified);
         notified.as_mut().enable();
-        if let Some(job) = jobs::claim(&state.db, &req.worker, lease_ms(&state)).await? {
-            tracing::info!(job = job.id, kind = job.kind.as_str(), worker = %req.worker,
+        if let Some(job) = leases::claim(&state.db, &req.worker, lease_ms(&state)).await? {
+            tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %req.worker,
                            token = job.token, attempt = job.attempt, "claimed");
             return Ok(Json(job).into_response());
         }
@@ -106,7 +94,8 @@ pub async fn heartbeat(
     if !req.progress.is_finite() {
         return Err(ApiError::invalid("progress", "a fraction in [0, 1]"));
     }
-    let cancel = jobs::heartbeat(&state.db, id, req.token, req.progress, lease_ms(&state)).await?;
+    let cancel =
+        leases::heartbeat(&state.db, id, req.token, req.progress, lease_ms(&state)).await?;
     Ok(Json(HeartbeatResponse {
         cancel,
         lease_s: state.config.lease.as_secs_f64(),
@@ -123,7 +112,7 @@ pub async fn heartbeat(
 pub async fn complete(
     State(state): State<AppState>,
     Path(raw): Path<String>,
-    ApiJson(req): ApiJson<CompleteBody>,
+    ApiJson(req): ApiJson<CompleteRequest>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
     let next = match req.next {
@@ -135,23 +124,25 @@ pub async fn complete(
     };
     let worker = next.as_ref().map(|n| n.0.clone());
     let claim = next.is_some() && !state.is_stopping();
-    let (outcome, next) =
-        jobs::complete_and_claim(&state.db, id, req.token, req.result, next.filter(|_| claim))
-            .await?;
+    let (outcome, next) = completion::complete_and_claim(
+        &state.db,
+        id,
+        req.token,
+        req.result,
+        next.filter(|_| claim),
+    )
+    .await?;
     if outcome == Completion::Accepted {
         // A finished packing may have made uplift tests claimable.
         state.work.notify_waiters();
     }
     tracing::info!(job = id, token = req.token, ?outcome, "completed");
     if let (Some(job), Some(worker)) = (&next, &worker) {
-        tracing::info!(job = job.id, kind = job.kind.as_str(), worker = %worker,
+        tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %worker,
                        token = job.token, attempt = job.attempt, "claimed");
     }
     Ok(Json(CompleteResponse {
-        status: match outcome {
-            Completion::Accepted => "accepted".into(),
-            Completion::Duplicate => "duplicate".into(),
-        },
+        status: outcome,
         next,
     }))
 }
@@ -168,7 +159,12 @@ pub async fn fail(
 ) -> ApiResult<Json<FailResponse>> {
     let id = super::job_id(&raw)?;
     let error: String = req.error.chars().take(10_000).collect();
-    let new_state = jobs::fail(&state.db, id, req.token, &error, req.release).await?;
+    let failure = if req.release {
+        Failure::Released
+    } else {
+        Failure::Failed
+    };
+    let new_state = leases::fail(&state.db, id, req.token, &error, failure).await?;
     if new_state == "queued" {
         state.work.notify_waiters();
     }
