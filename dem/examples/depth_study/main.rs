@@ -3,9 +3,11 @@
 //! five acceleration times (the 1/alpha against tau fits give beta and an effective t_w per
 //! depth), the quasi-static plateau, the elastic wave's travel time measured with a small
 //! plate pulse, and the modelling choices the paper leaves open (plate construction, packing
-//! protocol, domain width, floor clearance), each compared on the same packings or seeds.
+//! protocol, domain width, floor clearance; the domain width at H/B = 4 too), each compared on
+//! the same packings or seeds.
 //!
-//! Run (about 30 core-minutes; raw results cached by job, so a second run measures only what
+//! Run (2.2e10 grain-steps of uplift tests and about 70 packings: some 20 core-minutes on an
+//! idle core; 2.3 hours summed over jobs on the shared 2-core machine it was measured on; raw results cached by job, so a second run measures only what
 //! the cache lacks and re-renders; the cache is written after every packing's jobs, so an
 //! interrupted run loses little):
 //!   nice -n 19 cargo run --release -p dem --example depth_study

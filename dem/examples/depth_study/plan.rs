@@ -170,5 +170,16 @@ pub fn jobs() -> Vec<Job> {
             out.push(job("domain", Work::Uplift, deep, base, "default"));
         }
     }
+    // The deepest plate in a domain twice as wide (alpha runs only: the quasi-static run of
+    // 8,400 grains costs as much as the rest).
+    for &seed in &SEEDS {
+        for &v in &V_INF {
+            let wide = Scene {
+                width_ratio: 16.0,
+                ..scene(4.0, seed, 1.0, v)
+            };
+            out.push(job("domain", Work::Uplift, wide, base, "default"));
+        }
+    }
     out
 }

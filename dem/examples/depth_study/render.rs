@@ -63,6 +63,8 @@ pub fn markdown(d: &StudyData) -> String {
          measured M_h = rho B H d. Errors are standard errors over seeds.\n"
     );
 
+    out.push_str(&findings(d, &fits, &qs));
+
     // 1. alpha / model per depth at tau = 1.
     let _ = writeln!(out, "### alpha against the model per depth (tau = 1 t_g)\n");
     let _ = writeln!(
@@ -282,5 +284,134 @@ pub fn markdown(d: &StudyData) -> String {
         }
     }
     let _ = writeln!(out);
+    out
+}
+
+/// The findings, with their numbers: what the tables below show, in words.
+fn findings(
+    d: &StudyData,
+    fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>,
+    qs: &BTreeMap<(Variant, u64), BTreeMap<u64, (f64, f64)>>,
+) -> String {
+    let _ = qs;
+    let mut out = String::from("### Findings\n\n");
+    let ratio = |h: f64| base(fits, h, 1.0).map(|f| Est::of(f.values().map(|s| s.alpha / s.model)));
+    let alpha = |h: f64| base(fits, h, 1.0).map(|f| Est::of(f.values().map(|s| s.alpha)));
+    let per_depth: Vec<String> = DEPTHS
+        .iter()
+        .filter_map(|&h| ratio(h).map(|r| format!("{} at H/B = {h}", r.text(2))))
+        .collect();
+    let _ = writeln!(
+        out,
+        "- alpha / model at tau = 1 t_g, {} seeds per depth: {}.",
+        ratio(1.0).map_or(0, |r| r.n),
+        per_depth.join(", ")
+    );
+    if let (Some(r1), Some(r2), Some(r3), Some(r4)) = (ratio(1.0), ratio(2.0), ratio(3.0), ratio(4.0)) {
+        let shallow = Est {
+            mean: 0.5 * (r1.mean + r2.mean),
+            se: 0.5 * (r1.se.powi(2) + r2.se.powi(2)).sqrt(),
+            n: r1.n + r2.n,
+        };
+        let (d3, s3, z3) = diff(r3, shallow);
+        let (d4, s4, z4) = diff(r4, shallow);
+        let _ = writeln!(
+            out,
+            "  Against the mean of H/B = 1 and 2: H/B = 3 differs by {d3:+.3} ± {s3:.3} ({z3:+.1} se), H/B = 4 by\n  {d4:+.3} ± {s4:.3} ({z4:+.1} se). {}",
+            if z3.abs() < 2.0 {
+                "H/B = 3 is not lower: the 312 ± 61 of 3 seeds (v_inf 0.5-3) that opened the question was realisation noise."
+            } else {
+                "H/B = 3 is lower beyond its noise."
+            }
+        );
+        if let Some(a3) = alpha(3.0) {
+            let _ = writeln!(
+                out,
+                "  At H/B = 3, alpha = {} m sqrt(g/d) against the paper's 390 and the model's {:.0}.",
+                a3.text(0),
+                Est::of(base(fits, 3.0, 1.0).into_iter().flat_map(|f| f.values().map(|s| s.model))).mean
+            );
+        }
+    }
+    // beta and t_w' per depth.
+    let mut betas = Vec::new();
+    let mut tws = Vec::new();
+    let mut joint = Vec::new();
+    for &h in &DEPTHS {
+        let per_tau: Vec<(f64, BTreeMap<u64, SeedFit>)> = TAUS
+            .iter()
+            .filter_map(|&t| base(fits, h, t).map(|m| (t, m.clone())))
+            .collect();
+        joint.extend(per_tau.iter().cloned());
+        if let Some(f) = an::tau_fit(&per_tau, |s| s.alpha) {
+            betas.push(format!("{} (H/B = {h})", f.beta.text(2)));
+            tws.push(format!("{} (H/B = {h})", f.ratio.text(2)));
+        }
+    }
+    let _ = writeln!(
+        out,
+        "- The 1/alpha against tau fits separate the model's two parameters: beta = {}; the\n  effective wave time t_w' / (H t_c) = {}.",
+        betas.join(", "),
+        tws.join(", ")
+    );
+    if let Some((beta, f)) = an::joint_fit(&joint, |s| s.alpha) {
+        let _ = writeln!(
+            out,
+            "  One fit over all depths: beta = {} (the paper's 2) and t_w' = ({}) H t_c.",
+            beta.text(2),
+            f.text(2)
+        );
+    }
+    // Wave.
+    let waves: Vec<&super::WaveRecord> = d
+        .waves
+        .iter()
+        .filter(|w| w.job.protocol == "default" && w.job.scene.youngs_modulus == 1e4)
+        .collect();
+    let front = Est::of(waves.iter().map(|w| w.wave.front_speed));
+    let peak = Est::of(waves.iter().map(|w| w.wave.peak_speed));
+    let _ = writeln!(
+        out,
+        "- The pulse's front crosses the packing at {} d/t_c and its peak at {} d/t_c ({} pulses,\n  H/B = 1-4): the model's t_w = H t_c is the front's travel time; the bulk of the momentum\n  arrives 1/{:.2} = {:.2} times later. The effective t_w' of the alpha fits lies between the two.",
+        front.text(2),
+        peak.text(2),
+        front.n,
+        peak.mean,
+        1.0 / peak.mean
+    );
+    // Modelling choices that matter.
+    let mut matter = Vec::new();
+    let mut not = Vec::new();
+    let variants: std::collections::BTreeSet<Variant> = fits
+        .keys()
+        .map(|k| k.0.clone())
+        .filter(|v| *v != Variant::baseline())
+        .collect();
+    for &h in &DEPTHS {
+        let Some(b) = base(fits, h, 1.0) else { continue };
+        let b_alpha = Est::of(b.values().map(|s| s.alpha)).mean;
+        for v in &variants {
+            let Some(x) = fits.get(&(v.clone(), bits(h), bits(1.0))) else { continue };
+            let da = an::paired(x, b, |s| s.alpha);
+            let t = student_t_975(da.n.saturating_sub(1));
+            let text = format!(
+                "{} at H/B = {h} ({:+.0} % ± {:.0} %)",
+                v.describe(),
+                100.0 * da.mean / b_alpha,
+                100.0 * da.se / b_alpha
+            );
+            if da.mean.abs() > t * da.se {
+                matter.push(text);
+            } else {
+                not.push(text);
+            }
+        }
+    }
+    let _ = writeln!(
+        out,
+        "- Modelling choices, paired on the same seeds at tau = 1: detectable effects on alpha:\n  {}; not detectable: {}.\n",
+        if matter.is_empty() { "none".into() } else { matter.join("; ") },
+        if not.is_empty() { "none".into() } else { not.join("; ") }
+    );
     out
 }

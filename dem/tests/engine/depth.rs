@@ -2,12 +2,12 @@
 //! at H/B = 1-3, on a few packings of the paper's B = 10 d plate.
 //!
 //! The bands come from the depth study (docs/validation/depth.md, 8 seeds per depth): there
-//! alpha / model (beta = 2, F_s fixed by its formula, v_inf = 1, 2, 3, tau = 1) is within a
-//! few per cent of 1 at H/B = 1 and 2 with a per-seed standard deviation of about 0.12, so the
-//! mean of 4 seeds has a standard error of about 0.06; the band ±0.2 is three of those plus
-//! the few per cent of systematic difference, wide enough never to fail on realisation noise
-//! and narrow enough to catch alpha off by a fifth. These seeds are fixed, so the test is
-//! deterministic: it fails when the engine's physics moves, not at random.
+//! alpha / model (beta = 2, F_s fixed by its formula, v_inf = 1, 2, 3, tau = 1) is 0.89 ± 0.03
+//! at H/B = 1 and 0.95 ± 0.03 at H/B = 2, with a per-seed standard deviation of about 0.1, so
+//! the mean of 4 seeds has a standard error of about 0.05; the band 1 ± 0.2 holds the
+//! measured means with two such errors to spare, is never crossed by realisation noise alone
+//! and catches alpha off by a fifth. These seeds are fixed, so the test is deterministic: it
+//! fails when the engine's physics moves, not at random.
 
 use dem::analysis::{fit_slope_fixed_intercept, model_alpha, WindowIntegral};
 use dem::{uplift, Control, Scene, UpliftResult};
