@@ -7,9 +7,10 @@
 //! the same packings or seeds.
 //!
 //! Run (2.2e10 grain-steps of uplift tests and about 70 packings: some 20 core-minutes on an
-//! idle core; 2.3 hours summed over jobs on the shared 2-core machine it was measured on; raw results cached by job, so a second run measures only what
-//! the cache lacks and re-renders; the cache is written after every packing's jobs, so an
-//! interrupted run loses little):
+//! idle core, 2.3 hours summed over jobs on the shared 2-core machine it was measured on).
+//! Raw results are cached by job, so a second run measures only what the cache lacks and
+//! re-renders; the cache is written after every packing's jobs, so an interrupted run loses
+//! little:
 //!   nice -n 19 cargo run --release -p dem --example depth_study
 //! Options: `--cache FILE` (default docs/validation/depth-runs.json), `--out FILE` (default
 //! docs/validation/depth.md), `--render-only`, `--parts depth,wave,...`.

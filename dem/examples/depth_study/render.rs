@@ -307,7 +307,9 @@ fn findings(
         ratio(1.0).map_or(0, |r| r.n),
         per_depth.join(", ")
     );
-    if let (Some(r1), Some(r2), Some(r3), Some(r4)) = (ratio(1.0), ratio(2.0), ratio(3.0), ratio(4.0)) {
+    if let (Some(r1), Some(r2), Some(r3), Some(r4)) =
+        (ratio(1.0), ratio(2.0), ratio(3.0), ratio(4.0))
+    {
         let shallow = Est {
             mean: 0.5 * (r1.mean + r2.mean),
             se: 0.5 * (r1.se.powi(2) + r2.se.powi(2)).sqrt(),
@@ -388,10 +390,14 @@ fn findings(
         .filter(|v| *v != Variant::baseline())
         .collect();
     for &h in &DEPTHS {
-        let Some(b) = base(fits, h, 1.0) else { continue };
+        let Some(b) = base(fits, h, 1.0) else {
+            continue;
+        };
         let b_alpha = Est::of(b.values().map(|s| s.alpha)).mean;
         for v in &variants {
-            let Some(x) = fits.get(&(v.clone(), bits(h), bits(1.0))) else { continue };
+            let Some(x) = fits.get(&(v.clone(), bits(h), bits(1.0))) else {
+                continue;
+            };
             let da = an::paired(x, b, |s| s.alpha);
             let t = student_t_975(da.n.saturating_sub(1));
             let text = format!(
