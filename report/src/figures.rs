@@ -446,16 +446,24 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         });
     }
     if let Some((p, pse)) = plateau {
-        let v = if (p - 1.0).abs() <= 2.0 * pse {
-            "agrees: a plateau (no change within 2 se)".to_string()
+        let model = model_alpha(m_h, t_w, 0.01, 2.0) / model_alpha(m_h, t_w, 0.03, 2.0);
+        let z = (p - model) / pse;
+        let v = if z.abs() <= 2.0 {
+            format!("agrees: a plateau, as the model's {model:.3} ({z:+.1} se)")
         } else {
-            format!("alpha still changes: ratio {p:.2} ± {pse:.2}")
+            format!(
+                "differs from the model's plateau {model:.3} by {:+.3} ({z:+.1} se)",
+                p - model
+            )
         };
-        let _ = writeln!(md, "alpha(tau = 0.01) / alpha(tau = 0.03) = {p:.2} ± {pse:.2} (paper: a plateau below ~0.1 t_g): {v}.");
+        let _ = writeln!(
+            md,
+            "alpha(tau = 0.01) / alpha(tau = 0.03) = {p:.3} ± {pse:.3} (paper: a plateau below ~0.1 t_g; the model with beta = 2 gives {model:.3}): {v}."
+        );
         rows.push(Row {
-            figure: "Fig. 4: plateau, alpha(0.01) / alpha(0.03)".into(),
-            paper: "1 (plateau)".into(),
-            ours: format!("{p:.2} ± {pse:.2}"),
+            figure: format!("Fig. 4: plateau, alpha(0.01) / alpha(0.03), B = {b} d, H/B = 1"),
+            paper: format!("plateau (model {model:.3})"),
+            ours: format!("{p:.3} ± {pse:.3}"),
             verdict: v,
         });
     }
@@ -507,12 +515,29 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         },
         &mut md,
     )?;
+    let mut t12 = String::from(
+        "| tau [t_g] | runs | t_peak [t_g] (mean ± se over v_inf and seeds) | guide tau / (1 + tau) | ratio |\n|---|---|---|---|---|\n",
+    );
+    for (tk, gt) in group(&rs, |r| key(r.tau)) {
+        let tau = f64::from_bits(tk);
+        let e = Est::of(gt.iter().map(|r| r.t_peak));
+        let guide = tau / (1.0 + tau);
+        let _ = writeln!(
+            t12,
+            "| {tau} | {} | {} | {guide:.3} | {:.2} |",
+            e.n,
+            e.pm(3),
+            e.mean / guide
+        );
+    }
+    md.push_str(&t12);
+    md.push('\n');
     let d = Est::of(devs.iter().copied());
     let factor = 10f64.powf(d.mean);
     let rms =
         10f64.powf((devs.iter().map(|x| x * x).sum::<f64>() / devs.len().max(1) as f64).sqrt());
     let v = format!(
-        "a visual guide in the paper; ours lies a factor {factor:.2} from it on average (rms factor {rms:.2} over {} points)",
+        "differs from the paper's visual guide: a factor {factor:.2} above it on average (rms factor {rms:.2} over {} (tau, v_inf) points), most at small tau, where the peak waits for the wave (t_w = {t_w:.2} t_g here) rather than the end of the acceleration",
         devs.len()
     );
     let _ = writeln!(
@@ -694,6 +719,43 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
         &mut md,
     )?;
     let rms = (logres.iter().map(|x| x * x).sum::<f64>() / logres.len().max(1) as f64).sqrt();
+    // The model's two parameters apart: 1/alpha = tau / (beta M_h) + f t_w / M_h, least squares
+    // on 1/alpha relative to each group's own value (so every group counts alike), jackknife
+    // over groups for the errors.
+    let two = |gs: &[(f64, f64, f64, f64)]| -> Option<(f64, f64)> {
+        let (mut s11, mut s12, mut s22, mut s1y, mut s2y) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for &(a, m_h, t_w, tau) in gs {
+            let y = 1.0 / a;
+            let w = 1.0 / (y * y);
+            let (x1, x2) = (tau / m_h, t_w / m_h);
+            s11 += w * x1 * x1;
+            s12 += w * x1 * x2;
+            s22 += w * x2 * x2;
+            s1y += w * x1 * y;
+            s2y += w * x2 * y;
+        }
+        let det = s11 * s22 - s12 * s12;
+        let c1 = (s1y * s22 - s2y * s12) / det;
+        let c2 = (s11 * s2y - s12 * s1y) / det;
+        (det.abs() > 0.0 && c1 > 0.0).then(|| (1.0 / c1, c2))
+    };
+    let (beta2, f2) = two(&fit).unwrap_or((f64::NAN, f64::NAN));
+    let jk: Vec<(f64, f64)> = (0..n)
+        .filter_map(|i| {
+            let sub: Vec<_> = fit
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, g)| *g)
+                .collect();
+            two(&sub)
+        })
+        .collect();
+    let jse = |pick: fn(&(f64, f64)) -> f64| {
+        let m = Est::of(jk.iter().map(pick)).mean;
+        ((n as f64 - 1.0) / n as f64 * jk.iter().map(|x| (pick(x) - m).powi(2)).sum::<f64>()).sqrt()
+    };
+    let (beta2_se, f2_se) = (jse(|x| x.0), jse(|x| x.1));
     let z = (beta - 2.0) / beta_se;
     let v = if z.abs() <= 2.0 {
         format!("agrees: beta = {beta:.2} ± {beta_se:.2} ({z:+.1} se)")
@@ -705,17 +767,49 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
         "{n} groups (every (E, B, H/B, e_r, tau) of the validation sweeps with v_inf >= 0.5 at two\n\
          velocities or more; alpha with F_s fixed). beta fitted on log alpha over all groups:\n\
          {beta:.2} ± {beta_se:.2} (jackknife over groups); the model with beta = 2 misses the groups by a\n\
-         factor exp(rms log residual) = {:.2}. {v}.\n",
-        rms.exp()
+         factor exp(rms log residual) = {:.2}. {v}. With the wave time free as well, 1/alpha =\n\
+         tau / (beta M_h) + f t_w / M_h gives beta = {beta2:.2} ± {beta2_se:.2} and t_w' = ({f2:.2} ± {f2_se:.2}) H t_c:\n\
+         the points lie below the paper's curve mostly because the column is set in motion in about\n\
+         {f2:.1} H t_c rather than H t_c (the depth study below measures both per depth); beta then\n\
+         {}.\n",
+        rms.exp(),
+        if ((beta2 - 2.0) / beta2_se).abs() <= 2.0 {
+            format!("agrees with 2 ({:+.1} se)", (beta2 - 2.0) / beta2_se)
+        } else {
+            format!("differs from 2 by {:+.2} ({:+.1} se)", beta2 - 2.0, (beta2 - 2.0) / beta2_se)
+        }
     );
     Ok(Section {
         markdown: md,
-        rows: vec![Row {
-            figure: "Fig. 6c: beta of the collapse, all groups, E = 1e3 and 1e4".into(),
-            paper: "2".into(),
-            ours: format!("{beta:.2} ± {beta_se:.2}"),
-            verdict: v,
-        }],
+        rows: vec![
+            Row {
+                figure: "Fig. 6c: beta of the collapse (t_w = H t_c), all groups, E = 1e3 and 1e4"
+                    .into(),
+                paper: "2".into(),
+                ours: format!("{beta:.2} ± {beta_se:.2}"),
+                verdict: v,
+            },
+            Row {
+                figure: "Fig. 6c: beta and t_w' / (H t_c) fitted together, all groups".into(),
+                paper: "beta = 2, t_w = H t_c".into(),
+                ours: format!(
+                    "beta = {beta2:.2} ± {beta2_se:.2}, t_w' = ({f2:.2} ± {f2_se:.2}) H t_c"
+                ),
+                verdict: format!(
+                    "beta {}; t_w' {}",
+                    if ((beta2 - 2.0) / beta2_se).abs() <= 2.0 {
+                        "agrees with 2"
+                    } else {
+                        "differs from 2"
+                    },
+                    if ((f2 - 1.0) / f2_se).abs() <= 2.0 {
+                        "agrees with H t_c".to_string()
+                    } else {
+                        format!("is {:.2} H t_c ({:+.1} se)", f2, (f2 - 1.0) / f2_se)
+                    }
+                ),
+            },
+        ],
     })
 }
 

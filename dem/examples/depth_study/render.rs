@@ -419,5 +419,79 @@ fn findings(
         if matter.is_empty() { "none".into() } else { matter.join("; ") },
         if not.is_empty() { "none".into() } else { not.join("; ") }
     );
+    // What sets alpha at depth, from the same numbers.
+    let fit_of = |h: f64| {
+        let per_tau: Vec<(f64, BTreeMap<u64, SeedFit>)> = TAUS
+            .iter()
+            .filter_map(|&t| base(fits, h, t).map(|m| (t, m.clone())))
+            .collect();
+        an::tau_fit(&per_tau, |s| s.alpha)
+    };
+    let small_tau = |h: f64| base(fits, h, TAUS[0]).map(|f| Est::of(f.values().map(|s| s.alpha)));
+    let wave_at = |h: f64| {
+        let ws: Vec<&&super::WaveRecord> = waves
+            .iter()
+            .filter(|w| w.job.scene.depth_ratio == h)
+            .collect();
+        (
+            Est::of(ws.iter().map(|w| w.wave.front_speed)),
+            Est::of(ws.iter().filter_map(|w| {
+                w.wave
+                    .arrivals
+                    .last()
+                    .map(|a| a.t_front / (a.height * w.wave.t_c))
+            })),
+        )
+    };
+    if let (Some(f3), Some(f4), Some(r4), Some(a4), Some(a3)) = (
+        fit_of(3.0),
+        fit_of(4.0),
+        ratio(4.0),
+        small_tau(4.0),
+        small_tau(3.0),
+    ) {
+        let (w1, top1) = wave_at(1.0);
+        let (w4, top4) = wave_at(4.0);
+        let wide4 = fits
+            .iter()
+            .find(|(k, _)| k.0.domain.starts_with("L/B 16") && k.1 == bits(4.0) && k.2 == bits(1.0))
+            .and_then(|(_, x)| base(fits, 4.0, 1.0).map(|b| (an::paired(x, b, |s| s.alpha), b)))
+            .map(|(da, b)| {
+                let ba = Est::of(b.values().map(|s| s.alpha)).mean;
+                format!(
+                    "doubling the domain width there changes alpha by {:+.0} % ± {:.0} %",
+                    100.0 * da.mean / ba,
+                    100.0 * da.se / ba
+                )
+            })
+            .unwrap_or_else(|| "the domain width was not varied there".into());
+        let _ = writeln!(
+            out,
+            "**What sets alpha at depth.** Up to H/B = 3 the model holds with beta about 2 and an effective\n\
+             wave time t_w' about {:.1} H t_c (alpha / model 0.9-1). At H/B = 4, beta is unchanged ({})\n\
+             but t_w' rises to ({}) H t_c, which lowers alpha at tau = 1 to {} of the model and lowers the\n\
+             small-tau plateau as well (alpha at tau = {} is {} against {} at H/B = 3): it takes the\n\
+             column above a deep plate longer, per unit height, to be set in motion. The pulse's front\n\
+             slows with depth in the same direction ({} d/t_c at H/B = 1, {} at H/B = 4; its arrival at\n\
+             the top layer goes from {} to {} h t_c) but by about a tenth, not a half: the column is\n\
+             mobilised behind the front, at a pace closer to the peak's. Of the choices the paper leaves\n\
+             open, the domain width does not explain it ({}); the plate rules and the packing protocol,\n\
+             measured at H/B = 1 and 3, either leave alpha alone or lower it (the row plate, the\n\
+             straightforward packing), so none of them would raise a low alpha. No choice explains a\n\
+             gap, so none became a scene option and no default changed.\n",
+            f3.ratio.mean,
+            f4.beta.text(2),
+            f4.ratio.text(2),
+            r4.text(2),
+            TAUS[0],
+            a4.text(0),
+            a3.text(0),
+            w1.text(3),
+            w4.text(3),
+            top1.text(3),
+            top4.text(3),
+            wide4
+        );
+    }
     out
 }
