@@ -302,19 +302,27 @@ pub async fn submit(
 }
 
 /// The columns a claim returns.
-type ClaimRow = (i64, String, String, String, String, i64, i64);
+type ClaimRow = (i64, String, String, String, String, i64, i64, f64);
 
 /// The atomic claim: one `UPDATE ... RETURNING` that increments the fencing token (the
-/// `job_claimed` trigger records the claim in `job_events`).
-fn claim_on(conn: &Connection, worker: &str, lease_ms: i64) -> rusqlite::Result<Option<ClaimRow>> {
+/// `job_claimed` trigger records the claim in `job_events`). With `max_grain_steps` (a
+/// deadline-aware claim) only a job whose estimate is at most that is taken.
+fn claim_on(
+    conn: &Connection,
+    worker: &str,
+    lease_ms: i64,
+    max_grain_steps: Option<f64>,
+) -> rusqlite::Result<Option<ClaimRow>> {
     conn.prepare_cached(
         "UPDATE jobs SET state = 'leased', attempts = attempts + 1, token = token + 1,
                 worker = ?1, lease_expires_ms = ?2 + ?3, started_ms = COALESCE(started_ms, ?2),
                 progress = 0
-         WHERE id = (SELECT id FROM jobs WHERE state = 'queued' ORDER BY priority, id LIMIT 1)
-         RETURNING id, kind, hash, packing_hash, payload, token, attempts",
+         WHERE id = (SELECT id FROM jobs WHERE state = 'queued'
+                       AND (?4 IS NULL OR est_grain_steps <= ?4)
+                     ORDER BY priority, id LIMIT 1)
+         RETURNING id, kind, hash, packing_hash, payload, token, attempts, est_grain_steps",
     )?
-    .query_row(params![worker, now_ms(), lease_ms], |r| {
+    .query_row(params![worker, now_ms(), lease_ms, max_grain_steps], |r| {
         Ok((
             r.get(0)?,
             r.get(1)?,
@@ -323,13 +331,14 @@ fn claim_on(conn: &Connection, worker: &str, lease_ms: i64) -> rusqlite::Result<
             r.get(4)?,
             r.get(5)?,
             r.get(6)?,
+            r.get(7)?,
         ))
     })
     .optional()
 }
 
 fn claimed_job(row: ClaimRow, lease_ms: i64) -> ApiResult<ClaimedJob> {
-    let (id, kind, hash, packing_hash, payload, token, attempts) = row;
+    let (id, kind, hash, packing_hash, payload, token, attempts, est_grain_steps) = row;
     let kind = if kind == "packing" {
         JobKind::Packing
     } else {
@@ -346,14 +355,21 @@ fn claimed_job(row: ClaimRow, lease_ms: i64) -> ApiResult<ClaimedJob> {
         token,
         attempt: attempts,
         lease_s: lease_ms as f64 / 1000.0,
+        est_grain_steps: Some(est_grain_steps),
     })
 }
 
-/// Claims the next queued job for `worker` with one atomic statement, or returns None.
-pub async fn claim(db: &Db, worker: &str, lease_ms: i64) -> ApiResult<Option<ClaimedJob>> {
+/// Claims the next queued job for `worker` with one atomic statement, or returns None. With
+/// `max_grain_steps`, only a job estimated at most that many grain-steps.
+pub async fn claim(
+    db: &Db,
+    worker: &str,
+    lease_ms: i64,
+    max_grain_steps: Option<f64>,
+) -> ApiResult<Option<ClaimedJob>> {
     let worker = worker.to_string();
     let row = db
-        .write(move |conn| Ok(Ok(claim_on(conn, &worker, lease_ms)?)))
+        .write(move |conn| Ok(Ok(claim_on(conn, &worker, lease_ms, max_grain_steps)?)))
         .await?;
     row.map(|row| claimed_job(row, lease_ms)).transpose()
 }
@@ -558,7 +574,7 @@ pub async fn complete_and_claim(
                 Err(e) => return Ok(Err(e)),
             };
             let row = match &next {
-                Some((worker, lease_ms)) => claim_on(conn, worker, *lease_ms)?,
+                Some((worker, lease_ms)) => claim_on(conn, worker, *lease_ms, None)?,
                 None => None,
             };
             Ok(Ok((completion, row)))

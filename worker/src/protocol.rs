@@ -35,6 +35,15 @@ pub struct ClaimRequest {
     /// How long to wait for a job before answering 204 [s]; at most 30. Default 20.
     #[serde(default)]
     pub wait_s: Option<f64>,
+    /// Deadline-aware claim: the worker must hand its job back within this many seconds
+    /// (the time left in its allocation less its drain margin) [s]. Only a job whose
+    /// estimate fits is claimed: `est_grain_steps <= seconds_left x grain_steps_per_s`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seconds_left: Option<f64>,
+    /// The worker's speed for the estimate above, in estimated grain-steps per second of
+    /// one slot [1/s]; default: the coordinator's one-core `dem bench` rate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grain_steps_per_s: Option<f64>,
 }
 
 /// A claimed job: what to run, and the lease that lets the worker report on it.
@@ -57,6 +66,9 @@ pub struct ClaimedJob {
     pub attempt: i64,
     /// Lease length [s]; heartbeat well within it.
     pub lease_s: f64,
+    /// The coordinator's estimate of the job's grain-steps (`jobs.est_grain_steps`) [-].
+    #[serde(default)]
+    pub est_grain_steps: Option<f64>,
 }
 
 /// `POST /api/jobs/{id}/heartbeat`.

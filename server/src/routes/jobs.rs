@@ -55,10 +55,34 @@ fn lease_ms(state: &AppState) -> i64 {
     state.config.lease.as_millis() as i64
 }
 
+/// The largest job a deadline-aware claim may take: `seconds_left x grain_steps_per_s`
+/// (the coordinator's one-core rate when the worker gives none) [grain-steps]; None without
+/// `seconds_left`.
+fn fitting_grain_steps(state: &AppState, req: &ClaimRequest) -> ApiResult<Option<f64>> {
+    let Some(left) = req.seconds_left else {
+        return Ok(None);
+    };
+    if !(left.is_finite() && left >= 0.0) {
+        return Err(ApiError::invalid("seconds_left", "a number of seconds >= 0"));
+    }
+    let rate = match req.grain_steps_per_s {
+        None => state.config.grain_steps_per_core_second,
+        Some(r) if r.is_finite() && r > 0.0 => r,
+        Some(_) => {
+            return Err(ApiError::invalid(
+                "grain_steps_per_s",
+                "a positive number of grain-steps per second",
+            ))
+        }
+    };
+    Ok(Some(left * rate))
+}
+
 #[utoipa::path(post, path = "/api/jobs/claim", request_body = ClaimRequest,
     responses((status = 200, body = ClaimedJob), (status = 204, description = "no job within wait_s"),
               (status = 400, body = ErrorBody), (status = 401, body = ErrorBody)))]
-/// Claims the next job, long-polling up to `wait_s` seconds when none is queued.
+/// Claims the next job, long-polling up to `wait_s` seconds when none is queued. With
+/// `seconds_left`, only a job whose estimate fits in that time at the worker's speed.
 pub async fn claim(
     State(state): State<AppState>,
     ApiJson(req): ApiJson<ClaimRequest>,
@@ -70,12 +94,15 @@ pub async fn claim(
         Some(_) => return Err(ApiError::invalid("wait_s", "a number of seconds >= 0")),
     }
     .min(state.config.max_claim_wait);
+    let max_grain_steps = fitting_grain_steps(&state, &req)?;
     let deadline = tokio::time::Instant::now() + wait;
     loop {
         let notified = state.work.notified();
         tokio::pin!(notified);
         notified.as_mut().enable();
-        if let Some(job) = jobs::claim(&state.db, &req.worker, lease_ms(&state)).await? {
+        if let Some(job) =
+            jobs::claim(&state.db, &req.worker, lease_ms(&state), max_grain_steps).await?
+        {
             tracing::info!(job = job.id, kind = job.kind.as_str(), worker = %req.worker,
                            token = job.token, attempt = job.attempt, "claimed");
             return Ok(Json(job).into_response());
