@@ -305,6 +305,49 @@ pub struct SweepDetail {
     pub grain_steps: f64,
     pub core_seconds: f64,
     pub progress: Progress,
+    /// The work not yet done, for sizing a batch of workers (`worker sbatch`).
+    pub remaining: Remaining,
+}
+
+/// The jobs of a sweep still to run (waiting, queued or leased) and their estimate.
+#[derive(Debug, Default, Serialize, ToSchema)]
+pub struct Remaining {
+    /// Jobs not yet ended: packing and uplift.
+    pub jobs: i64,
+    /// Of those, packing jobs.
+    pub packing_jobs: i64,
+    /// Estimated grain-steps left (a leased job counts for its unreported part) [-].
+    pub grain_steps: f64,
+    /// `grain_steps` at the one-core rate [core s].
+    pub core_seconds: f64,
+    /// The largest single job left [core s]: no worker finishes the sweep sooner.
+    pub largest_job_core_seconds: f64,
+    /// The rate used (a `dem bench --threads 1` figure) [grain-steps per core second].
+    pub grain_steps_per_core_second: f64,
+}
+
+/// The [`Remaining`] work of a sweep.
+async fn remaining(state: &AppState, id: &str) -> ApiResult<Remaining> {
+    let (jobs, packing_jobs, grain_steps, largest): (i64, i64, f64, f64) = sqlx::query_as(
+        "SELECT COUNT(*), COALESCE(SUM(j.kind = 'packing'), 0),
+                TOTAL(j.est_grain_steps * (1.0 - CASE WHEN j.state = 'leased' THEN j.progress
+                                                      ELSE 0.0 END)),
+                COALESCE(MAX(j.est_grain_steps), 0.0)
+         FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+         WHERE sj.sweep_id = ? AND j.state IN ('waiting', 'queued', 'leased')",
+    )
+    .bind(id)
+    .fetch_one(&state.db.reader)
+    .await?;
+    let rate = state.config.grain_steps_per_core_second;
+    Ok(Remaining {
+        jobs,
+        packing_jobs,
+        grain_steps,
+        core_seconds: grain_steps / rate,
+        largest_job_core_seconds: largest / rate,
+        grain_steps_per_core_second: rate,
+    })
 }
 
 async fn sweep_row(
@@ -447,6 +490,7 @@ pub async fn detail(
     let definition: SweepDefinition =
         serde_json::from_str(&definition).map_err(|e| ApiError::Internal(e.to_string()))?;
     let progress = progress(&state, &id, st).await?;
+    let remaining = remaining(&state, &id).await?;
     Ok(Json(SweepDetail {
         id,
         name,
@@ -458,6 +502,7 @@ pub async fn detail(
         grain_steps: gs,
         core_seconds: cs,
         progress,
+        remaining,
     }))
 }
 
