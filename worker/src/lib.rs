@@ -2,18 +2,24 @@
 //! async runtime, heartbeats, and reports results until they are acknowledged.
 //!
 //! Main items: [`Config`], [`run`] (the worker until shutdown), [`Stats`] (what it did and how
-//! much of its busy time was spent outside `dem`), and [`protocol`] (the wire types, shared
-//! with the server).
+//! much of its busy time was spent outside `dem`), [`protocol`] (the wire types, shared with
+//! the server), [`http`] (the TLS client and the token file), [`slurm`] (what a worker learns
+//! from Slurm), [`sbatch`] (the job-array script of `worker sbatch`) and [`submit`] (its
+//! talk with the coordinator and `sbatch`).
 //!
 //! Each slot runs one job at a time on its own rayon pool of `threads_per_slot` threads, so
 //! slots x threads stays within the cores. A finished result is retried until the
 //! coordinator acknowledges it (or rejects it as stale): a brief outage never loses work.
-//! On shutdown the worker stops claiming, lets running jobs finish for `grace`, then cancels
-//! them and hands them back (`release`) so that another worker takes them at once.
+//! With a deadline (the end of a Slurm allocation) a slot claims only jobs whose estimate
+//! fits in the time left. The worker stops claiming on SIGTERM, at its deadline less
+//! `drain_before`, or after `exit_when_idle` without work; then it drains (see [`drain`]):
+//! running jobs that cannot finish within the grace are handed back at once (`release`: no
+//! attempt charged), the others may finish.
 
 use std::collections::HashMap;
 use std::future::Future;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -23,8 +29,14 @@ use serde::Serialize;
 use tokio::sync::Notify;
 use tracing::{info, info_span, warn, Instrument};
 
+pub mod drain;
+pub mod http;
 pub mod protocol;
+pub mod sbatch;
+pub mod slurm;
+pub mod submit;
 
+use drain::Stop;
 use protocol::{
     ClaimRequest, ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse,
     JobKind,
@@ -33,7 +45,7 @@ use protocol::{
 /// How a worker runs.
 #[derive(Clone, Debug)]
 pub struct Config {
-    /// Base URL of the coordinator, e.g. `http://127.0.0.1:8080`.
+    /// Base URL of the coordinator, e.g. `http://127.0.0.1:8080` or `https://proxy:8443`.
     pub server: String,
     /// Jobs run at once.
     pub slots: usize,
@@ -41,12 +53,24 @@ pub struct Config {
     pub threads_per_slot: usize,
     /// Bearer token, when the coordinator has one.
     pub token: Option<String>,
-    /// Name reported with claims (host-pid by default).
+    /// PEM file of CA certificates trusted besides the system's (for https).
+    pub ca_file: Option<PathBuf>,
+    /// Name reported with claims (host-pid, or host-slurm-JOB_TASK in Slurm, by default).
     pub name: String,
-    /// How long running jobs may finish after shutdown begins before being handed back.
+    /// How long running jobs may finish after draining begins before being handed back.
     pub grace: Duration,
     /// Long-poll length of a claim [s].
     pub claim_wait_s: f64,
+    /// Exit (successfully) once no job has run for this long.
+    pub exit_when_idle: Option<Duration>,
+    /// When the allocation ends. Jobs are claimed only when their estimate fits before
+    /// `deadline - drain_before`, and draining starts then.
+    pub deadline: Option<Instant>,
+    /// How long before the deadline to stop claiming and drain.
+    pub drain_before: Duration,
+    /// Speed of one slot for deadline-aware claims [estimated grain-steps/s]; None: measured
+    /// from this worker's finished jobs (the coordinator's one-core rate until the first).
+    pub rate: Option<f64>,
 }
 
 impl Config {
@@ -59,21 +83,36 @@ impl Config {
             slots,
             threads_per_slot: (cores / slots).max(1),
             token: None,
+            ca_file: None,
             name: default_name(),
             grace: Duration::from_secs(60),
             claim_wait_s: 20.0,
+            exit_when_idle: None,
+            deadline: None,
+            drain_before: Duration::ZERO,
+            rate: None,
         }
     }
 }
 
-/// `host-pid`.
-pub fn default_name() -> String {
-    let host = std::fs::read_to_string("/etc/hostname")
+/// The host name, from /etc/hostname (`worker` when unknown).
+pub fn host_name() -> String {
+    std::fs::read_to_string("/etc/hostname")
         .ok()
+        .or_else(|| std::env::var("HOSTNAME").ok())
         .map(|h| h.trim().to_string())
         .filter(|h| !h.is_empty())
-        .unwrap_or_else(|| "worker".into());
-    format!("{host}-{}", std::process::id())
+        .unwrap_or_else(|| "worker".into())
+}
+
+/// `host-slurm-ARRAYJOB_TASK` (or `host-slurm-JOB`) inside a Slurm allocation, else
+/// `host-pid`.
+pub fn default_name() -> String {
+    slurm::worker_name(
+        &host_name(),
+        std::process::id(),
+        &slurm::SlurmIds::from_env(),
+    )
 }
 
 /// What a worker did.
@@ -81,6 +120,8 @@ pub fn default_name() -> String {
 pub struct Stats {
     /// Jobs whose outcome the coordinator acknowledged.
     pub jobs: u64,
+    /// Jobs handed back unfinished (`release`: queued again, no attempt charged).
+    pub released: u64,
     /// Time from sending a successful claim to the acknowledgement of its outcome, summed
     /// over jobs [s].
     pub busy_s: f64,
@@ -88,17 +129,21 @@ pub struct Stats {
     pub dem_s: f64,
     /// 1 - dem_s / busy_s: the share of busy time spent outside `dem`.
     pub overhead: f64,
+    /// Why it stopped claiming: `signal`, `deadline`, `idle` (or `unauthorized`).
+    pub stopped: String,
+    /// From start to exit [s].
+    pub wall_s: f64,
 }
 
 /// Errors that end the worker.
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {
-    #[error("cannot build the HTTP client: {0}")]
-    Client(#[from] reqwest::Error),
-    #[error("the token cannot be sent in an HTTP header")]
-    BadToken,
+    #[error(transparent)]
+    Client(#[from] http::ClientError),
     #[error("cannot build the rayon pool: {0}")]
     Pool(#[from] rayon::ThreadPoolBuildError),
+    #[error("the coordinator refused the token (401): set SWEEP_TOKEN, --token or --token-file")]
+    Unauthorized,
 }
 
 /// Shutdown state shared by the slots.
@@ -107,6 +152,8 @@ struct Shutdown {
     stopping: AtomicBool,
     /// Cancel running jobs and hand them back.
     abandon: AtomicBool,
+    /// The coordinator answered 401.
+    unauthorized: Notify,
     wake: Notify,
 }
 
@@ -116,37 +163,42 @@ struct Shared {
     shutdown: Shutdown,
     packings: Mutex<HashMap<String, Arc<Packing>>>,
     stats: Mutex<Stats>,
+    /// Jobs running now, by id.
+    running: Mutex<HashMap<i64, Arc<JobWatch>>>,
+    /// Slots holding a job.
+    busy: AtomicUsize,
+    /// When the last job ended (or the worker started).
+    idle_since: Mutex<Instant>,
+    /// Measured speed of one slot [estimated grain-steps/s]: a running mean of finished jobs.
+    measured_rate: Mutex<Option<f64>>,
 }
 
 /// Most packings kept in memory.
 const PACKING_CACHE: usize = 8;
 
-/// Runs the worker until `shutdown` resolves (then drains as described in the crate doc).
+/// Runs the worker until `shutdown` resolves, its deadline less `drain_before` comes, or it
+/// has been idle for `exit_when_idle` (then drains as described in the crate doc).
 pub async fn run(
     config: Config,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<Stats, WorkerError> {
-    let mut headers = reqwest::header::HeaderMap::new();
-    if let Some(t) = &config.token {
-        let value = reqwest::header::HeaderValue::from_str(&format!("Bearer {t}"))
-            .map_err(|_| WorkerError::BadToken)?;
-        headers.insert(reqwest::header::AUTHORIZATION, value);
-    }
-    let client = reqwest::Client::builder()
-        .default_headers(headers)
-        .connect_timeout(Duration::from_secs(5))
-        .tcp_nodelay(true)
-        .build()?;
+    let started = Instant::now();
+    let client = http::client(config.token.as_deref(), config.ca_file.as_deref())?;
     let shared = Arc::new(Shared {
         config: config.clone(),
         client,
         shutdown: Shutdown {
             stopping: AtomicBool::new(false),
             abandon: AtomicBool::new(false),
+            unauthorized: Notify::new(),
             wake: Notify::new(),
         },
         packings: Mutex::new(HashMap::new()),
         stats: Mutex::new(Stats::default()),
+        running: Mutex::new(HashMap::new()),
+        busy: AtomicUsize::new(0),
+        idle_since: Mutex::new(Instant::now()),
+        measured_rate: Mutex::new(None),
     });
     let mut slots = Vec::new();
     for slot in 0..config.slots {
@@ -162,38 +214,69 @@ pub async fn run(
         ));
     }
     info!(server = %config.server, slots = config.slots, threads_per_slot = config.threads_per_slot,
-          name = %config.name, "worker started");
+          name = %config.name,
+          deadline_in_s = config.deadline.map(|d| d.saturating_duration_since(Instant::now()).as_secs_f64()),
+          drain_before_s = config.drain_before.as_secs_f64(),
+          exit_when_idle_s = config.exit_when_idle.map(|d| d.as_secs_f64()),
+          "worker started");
+    let stop = Arc::new(Mutex::new(Stop::Signal));
     let watcher = {
         let shared = shared.clone();
+        let stop = stop.clone();
         tokio::spawn(async move {
-            shutdown.await;
-            info!("shutting down: no new claims; running jobs may finish");
+            let drain_at = shared
+                .config
+                .deadline
+                .map(|d| d.checked_sub(shared.config.drain_before).unwrap_or(d));
+            let idle_after = shared.config.exit_when_idle;
+            let reason = tokio::select! {
+                _ = shutdown => Stop::Signal,
+                _ = shared.shutdown.unauthorized.notified() => Stop::Unauthorized,
+                _ = sleep_until(drain_at), if drain_at.is_some() => Stop::Deadline,
+                _ = drain::idle(&shared, idle_after.unwrap_or_default()), if idle_after.is_some() => Stop::Idle,
+            };
+            if let Ok(mut s) = stop.lock() {
+                *s = reason;
+            }
             shared.shutdown.stopping.store(true, Ordering::SeqCst);
             shared.shutdown.wake.notify_waiters();
-            tokio::time::sleep(shared.config.grace).await;
-            warn!("grace period over: cancelling running jobs and handing them back");
-            shared.shutdown.abandon.store(true, Ordering::SeqCst);
-            shared.shutdown.wake.notify_waiters();
+            drain::drain(shared, reason).await;
         })
     };
     for s in slots {
         let _ = s.await;
     }
     watcher.abort();
+    let stop = stop.lock().map(|s| *s).unwrap_or(Stop::Signal);
     let mut stats = shared.stats.lock().map(|s| s.clone()).unwrap_or_default();
     stats.overhead = if stats.busy_s > 0.0 {
         1.0 - stats.dem_s / stats.busy_s
     } else {
         0.0
     };
+    stats.stopped = stop.as_str().to_string();
+    stats.wall_s = started.elapsed().as_secs_f64();
     info!(
         jobs = stats.jobs,
+        released = stats.released,
         busy_s = stats.busy_s,
         dem_s = stats.dem_s,
         overhead_pct = 100.0 * stats.overhead,
+        stopped = %stats.stopped,
         "worker stopped"
     );
+    if stop == Stop::Unauthorized {
+        return Err(WorkerError::Unauthorized);
+    }
     Ok(stats)
+}
+
+/// Sleeps until `at` (forever when None).
+async fn sleep_until(at: Option<Instant>) {
+    match at {
+        Some(at) => tokio::time::sleep_until(at.into()).await,
+        None => std::future::pending().await,
+    }
 }
 
 impl Shared {
@@ -205,6 +288,34 @@ impl Shared {
     }
     fn abandoning(&self) -> bool {
         self.shutdown.abandon.load(Ordering::SeqCst)
+    }
+    /// The speed used for deadline-aware claims: given, else measured [grain-steps/s].
+    fn rate(&self) -> Option<f64> {
+        self.config
+            .rate
+            .or_else(|| self.measured_rate.lock().ok().and_then(|r| *r))
+    }
+    /// Folds a finished job's speed into the running mean (weight 0.3 for the newest).
+    fn record_rate(&self, est_grain_steps: Option<f64>, dem_s: f64) {
+        let Some(gs) = est_grain_steps.filter(|g| *g > 0.0) else {
+            return;
+        };
+        if dem_s < 1e-3 {
+            return;
+        }
+        let r = gs / dem_s;
+        if let Ok(mut m) = self.measured_rate.lock() {
+            *m = Some(m.map_or(r, |old| 0.7 * old + 0.3 * r));
+        }
+    }
+    /// Seconds before the worker must have handed its jobs back: to the deadline less the
+    /// drain margin.
+    fn seconds_left(&self) -> Option<f64> {
+        self.config.deadline.map(|d| {
+            d.saturating_duration_since(Instant::now())
+                .saturating_sub(self.config.drain_before)
+                .as_secs_f64()
+        })
     }
 }
 
@@ -226,14 +337,21 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
     let mut unreachable = false;
     while !shared.stopping() {
         let sent = Instant::now();
+        let seconds_left = shared.seconds_left();
+        let mut wait_s = shared.config.claim_wait_s;
+        if let Some(idle) = shared.config.exit_when_idle {
+            wait_s = wait_s.min(idle.as_secs_f64().max(0.5));
+        }
         let req = ClaimRequest {
             worker: shared.config.name.clone(),
-            wait_s: Some(shared.config.claim_wait_s),
+            wait_s: Some(wait_s),
+            seconds_left,
+            grain_steps_per_s: seconds_left.and(shared.rate()),
         };
         let call = shared
             .client
             .post(shared.url("/api/jobs/claim"))
-            .timeout(Duration::from_secs_f64(shared.config.claim_wait_s + 15.0))
+            .timeout(Duration::from_secs_f64(wait_s + 15.0))
             .json(&req)
             .send();
         let woken = shared.shutdown.wake.notified();
@@ -254,6 +372,11 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
                     continue;
                 }
             },
+            Ok(r) if r.status() == StatusCode::UNAUTHORIZED => {
+                warn!("the coordinator refused the token (401)");
+                shared.shutdown.unauthorized.notify_one();
+                break;
+            }
             Ok(r) => {
                 let status = r.status();
                 let text = r.text().await.unwrap_or_default();
@@ -275,6 +398,7 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
             unreachable = false;
         }
         backoff = Backoff::new();
+        shared.busy.fetch_add(1, Ordering::SeqCst);
         let span = info_span!(
             "job",
             id = job.id,
@@ -282,13 +406,31 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
             attempt = job.attempt
         );
         let outcome = run_job(&shared, &pool, job).instrument(span).await;
-        if let Some(dem_s) = outcome {
-            let mut stats = shared.stats.lock().unwrap_or_else(|p| p.into_inner());
-            stats.jobs += 1;
-            stats.busy_s += sent.elapsed().as_secs_f64();
-            stats.dem_s += dem_s;
+        if let Ok(mut t) = shared.idle_since.lock() {
+            *t = Instant::now();
+        }
+        shared.busy.fetch_sub(1, Ordering::SeqCst);
+        let mut stats = shared.stats.lock().unwrap_or_else(|p| p.into_inner());
+        match outcome {
+            Outcome::Acked(dem_s) => {
+                stats.jobs += 1;
+                stats.busy_s += sent.elapsed().as_secs_f64();
+                stats.dem_s += dem_s;
+            }
+            Outcome::Released => stats.released += 1,
+            Outcome::Dropped => {}
         }
     }
+}
+
+/// How a claimed job ended for this worker.
+enum Outcome {
+    /// The coordinator acknowledged its result or failure; seconds spent in dem.
+    Acked(f64),
+    /// Handed back unfinished (`release`).
+    Released,
+    /// Dropped: the lease was lost or the report refused.
+    Dropped,
 }
 
 /// Why a running job stopped early.
@@ -299,12 +441,19 @@ enum StopReason {
     CancelRequested,
     /// The lease is no longer ours (expired and re-claimed).
     LeaseLost,
+    /// The worker is draining and the job cannot finish in time: hand it back.
+    Drain,
 }
 
 struct JobWatch {
+    id: i64,
     cancel: AtomicBool,
     progress: AtomicU64,
     reason: Mutex<StopReason>,
+    /// When dem started on it (None before).
+    dem_started: Mutex<Option<Instant>>,
+    /// The coordinator's estimate of its grain-steps.
+    est_grain_steps: Option<f64>,
 }
 
 impl JobWatch {
@@ -318,6 +467,17 @@ impl JobWatch {
     }
     fn reason(&self) -> StopReason {
         self.reason.lock().map(|r| *r).unwrap_or(StopReason::None)
+    }
+    fn progress(&self) -> f64 {
+        f64::from_bits(self.progress.load(Ordering::Relaxed))
+    }
+    /// Seconds dem has run on it [s].
+    fn ran_s(&self) -> f64 {
+        self.dem_started
+            .lock()
+            .ok()
+            .and_then(|t| *t)
+            .map_or(0.0, |t| t.elapsed().as_secs_f64())
     }
 }
 
@@ -338,7 +498,7 @@ async fn heartbeat_loop(
         if shared.abandoning() {
             watch.cancel.store(true, Ordering::SeqCst);
         }
-        let progress = f64::from_bits(watch.progress.load(Ordering::Relaxed));
+        let progress = watch.progress();
         let resp = shared
             .client
             .post(shared.url(&format!("/api/jobs/{id}/heartbeat")))
@@ -432,19 +592,34 @@ enum Output {
     Uplift(Box<dem::UpliftResult>),
 }
 
-/// Runs one job to an acknowledged outcome. Returns the time spent in dem when the
-/// coordinator acknowledged the outcome, None when the job was dropped (stale lease).
-async fn run_job(
-    shared: &Arc<Shared>,
-    pool: &Arc<rayon::ThreadPool>,
-    job: ClaimedJob,
-) -> Option<f64> {
+/// Runs one job to an acknowledged outcome (or hands it back while draining).
+async fn run_job(shared: &Arc<Shared>, pool: &Arc<rayon::ThreadPool>, job: ClaimedJob) -> Outcome {
     let started = Instant::now();
     let watch = Arc::new(JobWatch {
+        id: job.id,
         cancel: AtomicBool::new(false),
         progress: AtomicU64::new(0f64.to_bits()),
         reason: Mutex::new(StopReason::None),
+        dem_started: Mutex::new(None),
+        est_grain_steps: job.est_grain_steps,
     });
+    if let Ok(mut r) = shared.running.lock() {
+        r.insert(job.id, watch.clone());
+    }
+    let outcome = run_watched(shared, pool, job, &watch, started).await;
+    if let Ok(mut r) = shared.running.lock() {
+        r.remove(&watch.id);
+    }
+    outcome
+}
+
+async fn run_watched(
+    shared: &Arc<Shared>,
+    pool: &Arc<rayon::ThreadPool>,
+    job: ClaimedJob,
+    watch: &Arc<JobWatch>,
+    started: Instant,
+) -> Outcome {
     let heartbeat = tokio::spawn(
         heartbeat_loop(
             shared.clone(),
@@ -455,7 +630,7 @@ async fn run_job(
         )
         .instrument(tracing::Span::current()),
     );
-    let computed = compute(shared, pool, &job, &watch).await;
+    let computed = compute(shared, pool, &job, watch).await;
     heartbeat.abort();
     let (result, dem_s) = match computed {
         Ok(x) => x,
@@ -463,9 +638,10 @@ async fn run_job(
             let reason = watch.reason();
             if reason == StopReason::LeaseLost {
                 warn!(%message, "dropped: the lease was lost");
-                return None;
+                return Outcome::Dropped;
             }
-            let release = reason == StopReason::None && shared.abandoning();
+            let release = reason == StopReason::Drain
+                || (reason == StopReason::None && shared.abandoning());
             let body = FailRequest {
                 token: job.token,
                 error: message.clone(),
@@ -477,13 +653,17 @@ async fn run_job(
             })
             .await
             {
+                Ok(_) if release => {
+                    info!(%message, "handed back (release: no attempt charged)");
+                    Outcome::Released
+                }
                 Ok(_) => {
-                    info!(%message, release, "reported failure");
-                    Some(0.0)
+                    info!(%message, "reported failure");
+                    Outcome::Acked(0.0)
                 }
                 Err((status, text)) => {
                     warn!(%status, %text, "failure report refused");
-                    None
+                    Outcome::Dropped
                 }
             };
         }
@@ -536,11 +716,12 @@ async fn run_job(
                 overhead_pct = 100.0 * (1.0 - dem_s / total.max(1e-9)),
                 "job done"
             );
-            Some(dem_s)
+            shared.record_rate(job.est_grain_steps, dem_s);
+            Outcome::Acked(dem_s)
         }
         Err((status, text)) => {
             warn!(%status, %text, "result rejected (stale lease or duplicate); dropped");
-            None
+            Outcome::Dropped
         }
     }
 }
@@ -590,6 +771,9 @@ async fn on_pool<T: Send + 'static>(
     let (pool, watch) = (pool.clone(), watch.clone());
     tokio::task::spawn_blocking(move || {
         let t = Instant::now();
+        if let Ok(mut s) = watch.dem_started.lock() {
+            *s = Some(t);
+        }
         let out = pool.install(|| {
             let report = |f: f64| watch.progress.store(f.to_bits(), Ordering::Relaxed);
             let ctl = Control {
