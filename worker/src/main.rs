@@ -105,6 +105,10 @@ struct SbatchArgs {
     /// At most this many tasks in all (sites ask for at most about 1,000 queued jobs).
     #[arg(long, default_value_t = 1000)]
     max_tasks: u64,
+    /// Without --tasks and --time: aim at this much work per slot [s] (a task should be
+    /// worth its wait in the queue).
+    #[arg(long, default_value_t = 600.0, value_name = "SECONDS")]
+    work_per_slot: f64,
     /// Time limit per task, in Slurm's format (MM, HH:MM:SS, D-HH:MM...); default from the
     /// estimate with --time-margin.
     #[arg(long)]
@@ -384,6 +388,7 @@ fn sbatch_main(a: SbatchArgs) -> ExitCode {
         threads: a.threads,
         tasks: a.tasks,
         max_tasks: a.max_tasks,
+        work_per_slot_s: a.work_per_slot,
         time_s,
         margin: a.time_margin,
         partition_max_time_s: slurm::cluster_partition_max_time(a.partition.as_deref())

@@ -6,9 +6,11 @@
 //!
 //! Sizing (all times in seconds; W the core-seconds left, J the jobs left, M the largest
 //! job's core-seconds, S slots and T threads per task, m the margin):
-//! - tasks: `--tasks`, else enough to give every slot a job, `ceil(J / S)`, but no more than
-//!   `--max-tasks`; with `--time` given, only as many as the work needs to fit in it,
-//!   `ceil(W / (S T (U/m - M/T)))` with U the time left for jobs (see below);
+//! - tasks: `--tasks`; else with `--time` given, as many as the work needs to fit in it,
+//!   `ceil(W / (S T (U/m - M/T)))` with U the time left for jobs (see below); else enough for
+//!   each slot to get about `--work-per-slot` seconds of work (default 600: a task is worth
+//!   its wait in the queue), `ceil(W / (S T w))`; always at least 1, at most one job per
+//!   slot, `ceil(J / S)`, and at most `--max-tasks`;
 //! - time: `--time`, else `m (W / (tasks S T) + M / T)` (the list-scheduling bound: a slot's
 //!   share plus one largest job) plus the drain lead and [`STARTUP_S`], rounded up to whole
 //!   minutes and cut to the partition's `MaxTime`;
@@ -84,6 +86,8 @@ pub struct Request {
     pub tasks: Option<u64>,
     /// At most this many tasks in all (the site's guidance on queued jobs).
     pub max_tasks: u64,
+    /// Seconds of work aimed at per slot when neither tasks nor time are given [s].
+    pub work_per_slot_s: f64,
     /// Time limit per task, when given [s].
     pub time_s: Option<u64>,
     /// Factor on the estimate (>= 1).
@@ -200,6 +204,9 @@ fn check(req: &Request) -> Result<(), PlanError> {
     if req.max_tasks == 0 {
         return Err(flag("--max-tasks", "must be at least 1"));
     }
+    if !(req.work_per_slot_s.is_finite() && req.work_per_slot_s >= 1.0) {
+        return Err(flag("--work-per-slot", "must be at least 1 s"));
+    }
     if req.max_array == Some(0) {
         return Err(flag("--max-array", "must be at least 1"));
     }
@@ -312,7 +319,12 @@ pub fn plan(req: &Request, work: &Work) -> Result<Plan, PlanError> {
             (tasks, time_s, "given (--time)".to_string())
         }
         None => {
-            let tasks = req.tasks.unwrap_or(by_jobs).min(req.max_tasks).max(1);
+            let by_work = (w / (s * t * req.work_per_slot_s)).ceil() as u64;
+            let tasks = req
+                .tasks
+                .unwrap_or(by_work.min(by_jobs))
+                .min(req.max_tasks)
+                .max(1);
             let need = m * (w / (tasks as f64 * s * t) + largest) + overhead as f64;
             let mut time_s = whole_minutes(need);
             let mut reason = format!(
@@ -564,6 +576,7 @@ mod tests {
             threads: 1,
             tasks: None,
             max_tasks: 1000,
+            work_per_slot_s: 600.0,
             time_s: None,
             margin: 2.0,
             partition_max_time_s: None,
@@ -595,11 +608,16 @@ mod tests {
     }
 
     #[test]
-    fn without_a_time_every_slot_gets_a_job_and_the_time_covers_a_share_and_the_largest() {
+    fn without_a_time_every_slot_gets_its_share_and_the_time_covers_it_and_the_largest() {
         let mut req = request();
         req.slots = 4;
+        // 10 minutes of work per slot: 28 core s is one task.
+        assert_eq!(plan(&req, &work(18, 28.0, 5.0)).unwrap().tasks, 1);
+        // 15 core hours over 3,500 jobs: 23 tasks of 4 slots.
+        assert_eq!(plan(&req, &work(3500, 54_000.0, 60.0)).unwrap().tasks, 23);
+        req.work_per_slot_s = 10.0;
         let p = plan(&req, &work(17, 400.0, 30.0)).unwrap();
-        assert_eq!(p.tasks, 5); // ceil(17 / 4)
+        assert_eq!(p.tasks, 5); // ceil(17 / 4): no slot without a job
         // 2 x (400 / 20 + 30) + 60 + 30 = 190 s -> 4 minutes.
         assert_eq!(p.time_s, 240);
         assert_eq!(p.arrays, vec![Chunk { size: 5, throttle: None }]);
@@ -628,6 +646,7 @@ mod tests {
         let mut req = request();
         req.site_max_array = Some(1001);
         req.max_tasks = 5000;
+        req.work_per_slot_s = 1.0;
         req.throttle = Some(100);
         let p = plan(&req, &work(3500, 3500.0, 1.0)).unwrap();
         assert_eq!(p.tasks, 3500);
@@ -655,6 +674,7 @@ mod tests {
         let mut req = request();
         req.partition_max_time_s = Some(4 * 3600);
         req.max_tasks = 10;
+        req.work_per_slot_s = 1.0;
         let p = plan(&req, &work(100, 1.0e6, 100.0)).unwrap();
         assert_eq!(p.tasks, 10);
         assert_eq!(p.time_s, 4 * 3600);
@@ -698,6 +718,7 @@ mod tests {
         req.token_file = Some("/home/u/.config/sweep/token".into());
         req.ca_file = Some("/home/u/site ca.pem".into());
         req.throttle = Some(2);
+        req.tasks = Some(16);
         let w = work(16, 48.0, 3.0);
         let p = plan(&req, &w).unwrap();
         let script = render(&req, &w, &p);
