@@ -13,6 +13,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 pub mod browser;
+pub mod slurm;
 
 use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};

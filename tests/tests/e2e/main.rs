@@ -6,6 +6,7 @@ mod bad_input;
 mod convergence;
 mod crashes;
 mod leases;
+mod slurm;
 mod sql;
 mod sweep;
 mod web;
