@@ -9,5 +9,6 @@ mod leases;
 mod slurm;
 mod sql;
 mod sweep;
+mod tls;
 mod web;
 mod web_api;
