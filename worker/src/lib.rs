@@ -2,10 +2,10 @@
 //! async runtime, heartbeats, and reports results until they are acknowledged.
 //!
 //! Main items: [`Config`], [`run`] (the worker until shutdown), [`Stats`] (what it did and how
-//! much of its busy time was spent outside `dem`), [`protocol`] (the wire types, shared with
-//! the server), [`http`] (the TLS client and the token file), [`slurm`] (what a worker learns
-//! from Slurm), [`sbatch`] (the job-array script of `worker sbatch`) and [`submit`] (its
-//! talk with the coordinator and `sbatch`).
+//! much of its busy time was spent outside `dem`), [`http`] (the TLS client and the token
+//! file), [`slurm`] (what a worker learns from Slurm), [`sbatch`] (the job-array script of
+//! `worker sbatch`) and [`submit`] (its talk with the coordinator and `sbatch`). The wire
+//! types are the `protocol` crate's, shared with the server.
 //!
 //! Each slot runs one job at a time on its own rayon pool of `threads_per_slot` threads, so
 //! slots x threads stays within the cores. A finished result is retried until the
@@ -23,7 +23,11 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use dem::{packing, uplift, Control, DemError, Packing, PackingParams, Scene};
+use dem::{packing, uplift, Control, DemError, Packing};
+use protocol::{
+    ClaimRequest, ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse,
+    UnreadableJob, Work,
+};
 use reqwest::StatusCode;
 use serde::Serialize;
 use tokio::sync::Notify;
@@ -31,16 +35,11 @@ use tracing::{info, info_span, warn, Instrument};
 
 pub mod drain;
 pub mod http;
-pub mod protocol;
 pub mod sbatch;
 pub mod slurm;
 pub mod submit;
 
 use drain::Stop;
-use protocol::{
-    ClaimRequest, ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse,
-    JobKind,
-};
 
 /// How a worker runs.
 #[derive(Clone, Debug)]
@@ -364,14 +363,28 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
                 backoff = Backoff::new();
                 continue;
             }
-            Ok(r) if r.status().is_success() => match r.json().await {
-                Ok(job) => job,
-                Err(e) => {
-                    warn!(error = %e, "unreadable claim answer");
-                    backoff.wait().await;
-                    continue;
+            Ok(r) if r.status().is_success() => {
+                match r
+                    .json::<serde_json::Value>()
+                    .await
+                    .ok()
+                    .as_ref()
+                    .and_then(protocol::read_claim)
+                {
+                    Some(Ok(job)) => job,
+                    Some(Err(unreadable)) => {
+                        // A job this worker cannot run (a scene of a newer coordinator, say):
+                        // say so at once rather than holding the lease until it expires.
+                        report_unreadable(&shared, unreadable).await;
+                        continue;
+                    }
+                    None => {
+                        warn!("unreadable claim answer");
+                        backoff.wait().await;
+                        continue;
+                    }
                 }
-            },
+            }
             Ok(r) if r.status() == StatusCode::UNAUTHORIZED => {
                 warn!("the coordinator refused the token (401)");
                 shared.shutdown.unauthorized.notify_one();
@@ -402,7 +415,7 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
         let span = info_span!(
             "job",
             id = job.id,
-            kind = job.kind.as_str(),
+            kind = job.kind().as_str(),
             attempt = job.attempt
         );
         let outcome = run_job(&shared, &pool, job).instrument(span).await;
@@ -592,6 +605,22 @@ enum Output {
     Uplift(Box<dem::UpliftResult>),
 }
 
+/// Reports a claimed job that this worker cannot read as failed, with the reason.
+async fn report_unreadable(shared: &Arc<Shared>, job: UnreadableJob) {
+    warn!(job = job.id, error = %job.error, "claimed a job this worker cannot read");
+    let body = FailRequest {
+        token: job.token,
+        error: job.error,
+        release: false,
+    };
+    let url = shared.url(&format!("/api/jobs/{}/fail", job.id));
+    if let Err((status, text)) =
+        send_until_answered("report failure", || shared.client.post(&url).json(&body)).await
+    {
+        warn!(%status, %text, "failure report refused");
+    }
+}
+
 /// Runs one job to an acknowledged outcome (or hands it back while draining).
 async fn run_job(shared: &Arc<Shared>, pool: &Arc<rayon::ThreadPool>, job: ClaimedJob) -> Outcome {
     let started = Instant::now();
@@ -695,14 +724,10 @@ async fn run_watched(
         }
         Output::Uplift(result) => {
             // Serialised straight from the result, without a JSON value tree.
-            #[derive(Serialize)]
-            struct Body<'a> {
-                token: i64,
-                result: &'a dem::UpliftResult,
-            }
-            let body = Body {
+            let body = CompleteRequest {
                 token: job.token,
-                result: &result,
+                result: Some(*result),
+                next: None,
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
@@ -733,10 +758,9 @@ async fn compute(
     job: &ClaimedJob,
     watch: &Arc<JobWatch>,
 ) -> Result<(Output, f64), String> {
-    match job.kind {
-        JobKind::Packing => {
-            let params: PackingParams =
-                serde_json::from_value(job.payload.clone()).map_err(|e| format!("payload: {e}"))?;
+    match &job.work {
+        Work::Packing(params) => {
+            let params = params.clone();
             let (out, dem_s) =
                 on_pool(pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
             let packing = Arc::new(out.map_err(describe)?);
@@ -748,9 +772,8 @@ async fn compute(
                 .map_err(|e| format!("worker thread: {e}"))?;
             Ok((Output::Packing(packing, bytes), dem_s))
         }
-        JobKind::Uplift => {
-            let scene: Scene =
-                serde_json::from_value(job.payload.clone()).map_err(|e| format!("payload: {e}"))?;
+        Work::Uplift(scene) => {
+            let scene = scene.clone();
             let packing = packing_for(shared, &job.packing_hash).await?;
             let (out, dem_s) =
                 on_pool(pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;

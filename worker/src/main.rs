@@ -161,20 +161,9 @@ struct SbatchArgs {
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
+    let cli: Cli = match cli::parse("worker") {
         Ok(c) => c,
-        Err(e) => {
-            return match dem::cli::args_answer("worker", &e) {
-                dem::cli::ArgsAnswer::Print(text) => {
-                    print!("{text}");
-                    ExitCode::SUCCESS
-                }
-                dem::cli::ArgsAnswer::Fail(line) => {
-                    eprintln!("{line}");
-                    ExitCode::from(2)
-                }
-            };
-        }
+        Err(code) => return code,
     };
     match cli.command {
         Some(Command::Sbatch(args)) => sbatch_main(*args),
