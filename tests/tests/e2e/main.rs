@@ -5,6 +5,7 @@ mod auth;
 mod bad_input;
 mod convergence;
 mod crashes;
+mod deadline;
 mod k8s;
 mod leases;
 mod slurm;

@@ -261,7 +261,14 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
     ensure!(rows[0] == vec![json!(20), json!(20), json!(20)], "{rows:?}");
     let jobs = server.sql("SELECT state, attempts, expirations, COUNT(*) FROM jobs GROUP BY 1, 2, 3")?;
     ensure!(jobs == vec![vec![json!("done"), json!(1), json!(0), json!(21)]], "{jobs:?}");
-    for r in server.sql("SELECT DISTINCT worker FROM results")? {
+    // The page's runs table (GET /api/sweeps/{id}/runs) shows the task of every run.
+    let runs = server.get(&format!("/api/sweeps/{id}/runs"))?.body;
+    let runs = runs.as_array().cloned().unwrap_or_default();
+    ensure!(runs.len() == 20, "{} runs", runs.len());
+    for r in &runs {
+        slurm_label(r["worker"].as_str().unwrap_or(""))?;
+    }
+    for r in server.sql("SELECT DISTINCT worker FROM jobs")? {
         let label = slurm_label(r[0].as_str().unwrap_or(""))?;
         ensure!(
             arrays.iter().any(|a| label.starts_with(&format!("{a}_"))),
