@@ -30,7 +30,14 @@ pub struct Cluster {
 }
 
 fn find(program: &str) -> Result<PathBuf> {
-    for dir in ["/usr/sbin", "/usr/bin", "/sbin", "/bin", "/usr/local/sbin", "/usr/local/bin"] {
+    for dir in [
+        "/usr/sbin",
+        "/usr/bin",
+        "/sbin",
+        "/bin",
+        "/usr/local/sbin",
+        "/usr/local/bin",
+    ] {
         let p = Path::new(dir).join(program);
         if p.exists() {
             return Ok(p);
@@ -49,7 +56,7 @@ fn free_port() -> Result<u16> {
 
 fn is_root() -> bool {
     use std::os::unix::fs::MetadataExt;
-    std::fs::metadata("/proc/self").map_or(false, |m| m.uid() == 0)
+    std::fs::metadata("/proc/self").is_ok_and(|m| m.uid() == 0)
 }
 
 impl Cluster {
@@ -64,7 +71,12 @@ impl Cluster {
         find("sbatch")?;
         let dir = TempDir::new("slurm");
         let d = dir.0.clone();
-        for (sub, mode) in [("key", 0o700), ("sock", 0o755), ("state", 0o755), ("spool", 0o755)] {
+        for (sub, mode) in [
+            ("key", 0o700),
+            ("sock", 0o755),
+            ("state", 0o755),
+            ("spool", 0o755),
+        ] {
             let p = d.join(sub);
             std::fs::create_dir_all(&p)?;
             use std::os::unix::fs::PermissionsExt;
@@ -112,9 +124,8 @@ impl Cluster {
             daemons: Vec::new(),
             started_in: Duration::ZERO,
         };
-        let log = |name: &str| -> Result<std::fs::File> {
-            Ok(std::fs::File::create(d.join(name))?)
-        };
+        let log =
+            |name: &str| -> Result<std::fs::File> { Ok(std::fs::File::create(d.join(name))?) };
         let child = Command::new(&munged)
             .arg("--foreground")
             .arg(format!("--key-file={}", key.display()))
@@ -253,10 +264,12 @@ impl Cluster {
                 continue;
             };
             let vars: Vec<&[u8]> = env.split(|b| *b == 0).collect();
-            let ours = vars.iter().any(|v| *v == needle.as_bytes());
+            let ours = vars.contains(&needle.as_bytes());
             let job = vars.iter().any(|v| v.starts_with(b"SLURM_JOB_ID="));
             if ours && job {
-                let _ = Command::new("kill").args(["-KILL", &pid.to_string()]).status();
+                let _ = Command::new("kill")
+                    .args(["-KILL", &pid.to_string()])
+                    .status();
             }
         }
     }

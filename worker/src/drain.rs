@@ -120,12 +120,8 @@ pub(crate) async fn drain(shared: Arc<Shared>, stop: Stop) {
             if watch.reason() != StopReason::None {
                 continue;
             }
-            let projected = projected_remaining_s(
-                watch.progress(),
-                watch.ran_s(),
-                watch.est_grain_steps,
-                rate,
-            );
+            let projected =
+                projected_remaining_s(watch.progress(), watch.ran_s(), watch.est_grain_steps, rate);
             if hand_back_now(projected, left) {
                 info!(job = watch.id, projected_s = ?projected, left_s = left.as_secs_f64(),
                       "cannot finish within the grace: handing it back");
@@ -155,7 +151,7 @@ mod tests {
         assert!((p.unwrap() - 15.0).abs() < 1e-9);
         assert!(!hand_back_now(p, Duration::from_secs(20)));
         assert!(hand_back_now(p, Duration::from_secs(18))); // 15 x 1.25 > 18
-        // Just started: from the estimate and the speed, else unknown (hand back).
+                                                            // Just started: from the estimate and the speed, else unknown (hand back).
         let p = projected_remaining_s(0.0, 1.0, Some(3e6), Some(1e6));
         assert!((p.unwrap() - 2.0).abs() < 1e-9);
         assert!(hand_back_now(

@@ -27,9 +27,7 @@ pub enum ClientError {
         path: PathBuf,
         source: std::io::Error,
     },
-    #[error(
-        "the token file {path} can be read by others (mode {mode:o}); run `chmod 600 {path}`"
-    )]
+    #[error("the token file {path} can be read by others (mode {mode:o}); run `chmod 600 {path}`")]
     TokenShared { path: PathBuf, mode: u32 },
     #[error("the token file {path} is empty")]
     TokenEmpty { path: PathBuf },
@@ -66,12 +64,11 @@ pub fn client(token: Option<&str>, ca_file: Option<&Path>) -> Result<reqwest::Cl
             path: path.to_path_buf(),
             source,
         })?;
-        let certs = reqwest::Certificate::from_pem_bundle(&pem).map_err(|source| {
-            ClientError::CaParse {
+        let certs =
+            reqwest::Certificate::from_pem_bundle(&pem).map_err(|source| ClientError::CaParse {
                 path: path.to_path_buf(),
                 source,
-            }
-        })?;
+            })?;
         if certs.is_empty() {
             return Err(ClientError::CaRead {
                 path: path.to_path_buf(),

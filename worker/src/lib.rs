@@ -669,8 +669,8 @@ async fn run_watched(
                 warn!(%message, "dropped: the lease was lost");
                 return Outcome::Dropped;
             }
-            let release = reason == StopReason::Drain
-                || (reason == StopReason::None && shared.abandoning());
+            let release =
+                reason == StopReason::Drain || (reason == StopReason::None && shared.abandoning());
             let body = FailRequest {
                 token: job.token,
                 error: message.clone(),

@@ -193,7 +193,7 @@ fn parse_deadline(text: &str) -> Result<Instant, String> {
     let now = Instant::now();
     if let Some(rel) = text.strip_prefix('+') {
         let secs: f64 = rel.parse().map_err(|_| bad())?;
-        if !(secs.is_finite() && secs >= 0.0 && secs < 1e9) {
+        if !(secs.is_finite() && (0.0..1e9).contains(&secs)) {
             return Err(bad());
         }
         return Ok(now + Duration::from_secs_f64(secs));
@@ -313,12 +313,12 @@ fn sbatch_main(a: SbatchArgs) -> ExitCode {
     }
     if a.sweep.is_empty()
         || a.sweep.len() > 64
-        || !a
-            .sweep
-            .chars()
-            .all(|c| c.is_ascii_hexdigit() || c == '-')
+        || !a.sweep.chars().all(|c| c.is_ascii_hexdigit() || c == '-')
     {
-        return usage(format!("--sweep must be a sweep id (UUID), got {:?}", a.sweep));
+        return usage(format!(
+            "--sweep must be a sweep id (UUID), got {:?}",
+            a.sweep
+        ));
     }
     let time_s = match a.time.as_deref().map(slurm::parse_duration) {
         Some(None) => {
@@ -341,12 +341,17 @@ fn sbatch_main(a: SbatchArgs) -> ExitCode {
              workers will send no token (fine only if the coordinator has none)"
         );
     }
-    let worker_bin = match a.worker_bin.clone().map(Ok).unwrap_or_else(|| {
-        std::env::current_exe().and_then(|p| p.canonicalize())
-    }) {
+    let worker_bin = match a
+        .worker_bin
+        .clone()
+        .map(Ok)
+        .unwrap_or_else(|| std::env::current_exe().and_then(|p| p.canonicalize()))
+    {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("worker sbatch: cannot tell the worker binary's path: {e}; give --worker-bin");
+            eprintln!(
+                "worker sbatch: cannot tell the worker binary's path: {e}; give --worker-bin"
+            );
             return ExitCode::FAILURE;
         }
     };
@@ -380,8 +385,7 @@ fn sbatch_main(a: SbatchArgs) -> ExitCode {
         work_per_slot_s: a.work_per_slot,
         time_s,
         margin: a.time_margin,
-        partition_max_time_s: slurm::cluster_partition_max_time(a.partition.as_deref())
-            .flatten(),
+        partition_max_time_s: slurm::cluster_partition_max_time(a.partition.as_deref()).flatten(),
         site_max_array: slurm::cluster_max_array_size(),
         max_array: a.max_array,
         throttle: a.throttle,
@@ -430,7 +434,9 @@ fn sbatch_main(a: SbatchArgs) -> ExitCode {
             let arrays: Vec<_> = ids
                 .iter()
                 .zip(&plan.arrays)
-                .map(|(id, c)| serde_json::json!({"job_id": id, "array": c.spec(), "tasks": c.size}))
+                .map(
+                    |(id, c)| serde_json::json!({"job_id": id, "array": c.spec(), "tasks": c.size}),
+                )
                 .collect();
             println!(
                 "{}",

@@ -166,10 +166,7 @@ pub enum PlanError {
     #[error("sweep {0} has no work left to run")]
     NoWork(String),
     #[error("{flag} {problem}")]
-    Flag {
-        flag: &'static str,
-        problem: String,
-    },
+    Flag { flag: &'static str, problem: String },
     #[error(
         "the largest job left needs about {needed_s:.0} s (margin included) but a task has \
          {usable_s} s for jobs: give --time of at least {suggest}, or more --threads"
@@ -236,7 +233,10 @@ fn check(req: &Request) -> Result<(), PlanError> {
         }
     }
     for name in [&req.partition, &req.account].into_iter().flatten() {
-        if name.is_empty() || !name.chars().all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
+        if name.is_empty()
+            || !name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || "_-.".contains(c))
         {
             return Err(flag(
                 "--partition/--account",
@@ -335,7 +335,8 @@ pub fn plan(req: &Request, work: &Work) -> Result<Plan, PlanError> {
             if let Some(max) = req.partition_max_time_s {
                 if time_s > max {
                     time_s = max / 60 * 60;
-                    reason = format!("the partition's MaxTime (the estimate asked for {need:.0} s)");
+                    reason =
+                        format!("the partition's MaxTime (the estimate asked for {need:.0} s)");
                     let needed = tasks_for(time_s)?;
                     if needed > tasks {
                         notes.push(format!(
@@ -618,9 +619,15 @@ mod tests {
         req.work_per_slot_s = 10.0;
         let p = plan(&req, &work(17, 400.0, 30.0)).unwrap();
         assert_eq!(p.tasks, 5); // ceil(17 / 4): no slot without a job
-        // 2 x (400 / 20 + 30) + 60 + 30 = 190 s -> 4 minutes.
+                                // 2 x (400 / 20 + 30) + 60 + 30 = 190 s -> 4 minutes.
         assert_eq!(p.time_s, 240);
-        assert_eq!(p.arrays, vec![Chunk { size: 5, throttle: None }]);
+        assert_eq!(
+            p.arrays,
+            vec![Chunk {
+                size: 5,
+                throttle: None
+            }]
+        );
         assert_eq!(p.grace_s, 45);
         assert_eq!(p.idle_s, 60); // 2 x 30 s
     }
@@ -666,7 +673,13 @@ mod tests {
         assert_eq!(tight.len(), 3);
         assert!(tight.iter().all(|c| c.size == 1 || c.throttle == Some(1)));
         // A throttle at or above a chunk's size is no throttle.
-        assert_eq!(split(4, 10, Some(8)), vec![Chunk { size: 4, throttle: None }]);
+        assert_eq!(
+            split(4, 10, Some(8)),
+            vec![Chunk {
+                size: 4,
+                throttle: None
+            }]
+        );
     }
 
     #[test]
@@ -678,7 +691,11 @@ mod tests {
         let p = plan(&req, &work(100, 1.0e6, 100.0)).unwrap();
         assert_eq!(p.tasks, 10);
         assert_eq!(p.time_s, 4 * 3600);
-        assert!(p.notes.iter().any(|n| n.contains("MaxTime")), "{:?}", p.notes);
+        assert!(
+            p.notes.iter().any(|n| n.contains("MaxTime")),
+            "{:?}",
+            p.notes
+        );
     }
 
     #[test]
@@ -733,7 +750,10 @@ mod tests {
             "#SBATCH --qos=normal",
             "#SBATCH --mem-per-cpu=2G",
         ] {
-            assert!(script.lines().any(|l| l == line), "{line} missing:\n{script}");
+            assert!(
+                script.lines().any(|l| l == line),
+                "{line} missing:\n{script}"
+            );
         }
         let exec = script.lines().last().unwrap();
         assert!(exec.starts_with("exec /opt/sweep/bin/worker --server https://login1.example.org:8443 --slots 1 --threads 1"), "{exec}");
@@ -742,11 +762,11 @@ mod tests {
         assert!(exec.contains("--drain-before 60 --grace-s 45"));
         assert!(!script.contains("--token "));
         // Every #SBATCH line comes before the first command (sbatch stops reading there).
-        let first_cmd = script
+        let first_cmd = script.lines().position(|l| !l.starts_with('#')).unwrap();
+        assert!(script
             .lines()
-            .position(|l| !l.starts_with('#'))
-            .unwrap();
-        assert!(script.lines().skip(first_cmd).all(|l| !l.starts_with("#SBATCH")));
+            .skip(first_cmd)
+            .all(|l| !l.starts_with("#SBATCH")));
         assert_eq!(shell_quote("it's"), r"'it'\''s'");
     }
 }

@@ -247,7 +247,17 @@ mod tests {
         assert_eq!(parse_duration("2-03:04"), Some(2 * 86_400 + 3 * 3600 + 240));
         assert_eq!(parse_duration("1-00:00:01"), Some(86_401));
         assert_eq!(parse_duration(" 0:56\n"), Some(56));
-        for bad in ["", "UNLIMITED", "INFINITE", "NOT_SET", "1:2:3:4", "a:b", "-1", "1-", "1--2"] {
+        for bad in [
+            "",
+            "UNLIMITED",
+            "INFINITE",
+            "NOT_SET",
+            "1:2:3:4",
+            "a:b",
+            "-1",
+            "1-",
+            "1--2",
+        ] {
             assert_eq!(parse_duration(bad), None, "{bad:?}");
         }
         for s in [0, 59, 3600, 86_399, 86_400, 3 * 86_400 + 7] {
@@ -291,7 +301,10 @@ mod tests {
         let partitions = "PartitionName=debug\n   AllowGroups=ALL Default=YES MaxTime=INFINITE\n\n\
                           PartitionName=short\n   Default=NO MaxTime=04:00:00 State=UP\n";
         assert_eq!(partition_max_time(partitions, None), Some(None));
-        assert_eq!(partition_max_time(partitions, Some("short")), Some(Some(14_400)));
+        assert_eq!(
+            partition_max_time(partitions, Some("short")),
+            Some(Some(14_400))
+        );
         assert_eq!(partition_max_time(partitions, Some("long")), None);
         let job = "JobId=2 ArrayJobId=1 ArrayTaskId=0 JobName=job.sh\n   \
                    RunTime=00:00:04 TimeLimit=00:01:00 TimeMin=N/A\n";

@@ -104,12 +104,7 @@ pub fn submit(script: &Path, plan: &Plan) -> Result<Vec<String>, SubmitError> {
             };
             SubmitError::Sbatch(format!("{e}{done}"))
         })?;
-        let id = out
-            .trim()
-            .split(';')
-            .next()
-            .unwrap_or_default()
-            .to_string();
+        let id = out.trim().split(';').next().unwrap_or_default().to_string();
         if id.is_empty() || !id.chars().all(|c| c.is_ascii_digit()) {
             return Err(SubmitError::Sbatch(format!(
                 "sbatch printed no job id: {out:?}"

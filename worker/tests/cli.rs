@@ -71,7 +71,12 @@ fn sbatch_refuses_bad_flags_with_one_line() {
     for (args, expect) in [
         (vec!["--sweep", "x y"], "--sweep"),
         (
-            vec!["--sweep", "0b6c3f6e-0000-4000-8000-000000000000", "--time", "soon"],
+            vec![
+                "--sweep",
+                "0b6c3f6e-0000-4000-8000-000000000000",
+                "--time",
+                "soon",
+            ],
             "--time",
         ),
     ] {

@@ -50,7 +50,10 @@ fn fitting_grain_steps(state: &AppState, req: &ClaimRequest) -> ApiResult<Option
         return Ok(None);
     };
     if !(left.is_finite() && left >= 0.0) {
-        return Err(ApiError::invalid("seconds_left", "a number of seconds >= 0"));
+        return Err(ApiError::invalid(
+            "seconds_left",
+            "a number of seconds >= 0",
+        ));
     }
     let rate = match req.grain_steps_per_s {
         None => state.config.grain_steps_per_core_second,

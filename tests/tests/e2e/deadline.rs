@@ -22,10 +22,20 @@ fn a_worker_claims_only_what_fits_before_its_deadline_and_exits_when_idle() -> R
     let largest = detail["remaining"]["largest_job_core_seconds"]
         .as_f64()
         .unwrap_or(0.0);
-    ensure!(largest > 40.0, "the long job should be estimated far above the deadline: {detail}");
+    ensure!(
+        largest > 40.0,
+        "the long job should be estimated far above the deadline: {detail}"
+    );
     let log = dir.join("worker.log");
     let mut worker = Command::new(bin("worker"))
-        .args(["--server", &server.url, "--threads", "1", "--deadline", "+25"])
+        .args([
+            "--server",
+            &server.url,
+            "--threads",
+            "1",
+            "--deadline",
+            "+25",
+        ])
         .args(["--drain-before", "5", "--exit-when-idle", "2"])
         .env("RUST_LOG", "info")
         .stdin(Stdio::null())

@@ -13,7 +13,9 @@ use serde_yaml_ng::Value;
 use tests::{bin, Server, TempDir};
 
 fn documents(file: &str) -> Result<Vec<Value>> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/k8s").join(file);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/k8s")
+        .join(file);
     let text = std::fs::read_to_string(&path).with_context(|| path.display().to_string())?;
     serde_yaml_ng::Deserializer::from_str(&text)
         .map(|d| Value::deserialize(d).map_err(|e| anyhow!("{file}: {e}")))
@@ -28,7 +30,11 @@ fn kind<'a>(docs: &'a [Value], kind: &str) -> Result<&'a Value> {
 
 fn strings(v: &Value) -> Vec<String> {
     v.as_sequence()
-        .map(|s| s.iter().filter_map(|x| x.as_str().map(String::from)).collect())
+        .map(|s| {
+            s.iter()
+                .filter_map(|x| x.as_str().map(String::from))
+                .collect()
+        })
         .unwrap_or_default()
 }
 
@@ -37,7 +43,10 @@ fn flags_exist(binary: &str, args: &[String]) -> Result<()> {
     let help = Command::new(bin(binary)).arg("--help").output()?;
     let help = String::from_utf8_lossy(&help.stdout);
     for a in args.iter().filter(|a| a.starts_with("--")) {
-        ensure!(help.contains(&format!("{a} ")), "{binary} has no {a}:\n{help}");
+        ensure!(
+            help.contains(&format!("{a} ")),
+            "{binary} has no {a}:\n{help}"
+        );
     }
     ensure!(
         !args.iter().any(|a| a == "--token"),
@@ -65,7 +74,10 @@ fn token_from_secret(container: &Value) -> Result<()> {
 fn the_kubernetes_manifests_parse_and_name_the_right_binaries_and_flags() -> Result<()> {
     let coord = documents("coordinator.yaml")?;
     let set = kind(&coord, "StatefulSet")?;
-    ensure!(set["spec"]["replicas"].as_u64() == Some(1), "SQLite has one writer");
+    ensure!(
+        set["spec"]["replicas"].as_u64() == Some(1),
+        "SQLite has one writer"
+    );
     let pod = &set["spec"]["template"]["spec"];
     let c = &pod["containers"][0];
     ensure!(strings(&c["command"]) == ["/usr/local/bin/server"]);
@@ -78,12 +90,18 @@ fn the_kubernetes_manifests_parse_and_name_the_right_binaries_and_flags() -> Res
         .and_then(|i| args.get(i + 1))
         .ok_or_else(|| anyhow!("no --db"))?;
     let mount = c["volumeMounts"][0]["mountPath"].as_str().unwrap_or("");
-    ensure!(db.starts_with(&format!("{mount}/")), "{db} is not on {mount}");
+    ensure!(
+        db.starts_with(&format!("{mount}/")),
+        "{db} is not on {mount}"
+    );
     let claim = pod["volumes"][0]["persistentVolumeClaim"]["claimName"].as_str();
     let pvc = kind(&coord, "PersistentVolumeClaim")?;
     ensure!(claim == pvc["metadata"]["name"].as_str() && claim.is_some());
     for probe in ["readinessProbe", "livenessProbe"] {
-        ensure!(c[probe]["httpGet"]["path"].as_str() == Some("/healthz"), "{probe}");
+        ensure!(
+            c[probe]["httpGet"]["path"].as_str() == Some("/healthz"),
+            "{probe}"
+        );
     }
     let service = kind(&coord, "Service")?;
     let port = service["spec"]["ports"][0]["port"].as_u64().unwrap_or(0);
@@ -100,8 +118,14 @@ fn the_kubernetes_manifests_parse_and_name_the_right_binaries_and_flags() -> Res
         "http://{}:{port}",
         service["metadata"]["name"].as_str().unwrap_or("")
     );
-    ensure!(wargs.windows(2).any(|p| p[0] == "--server" && p[1] == url), "{wargs:?} != {url}");
-    ensure!(wargs.iter().any(|a| a == "--exit-when-idle"), "an Indexed Job must end");
+    ensure!(
+        wargs.windows(2).any(|p| p[0] == "--server" && p[1] == url),
+        "{wargs:?} != {url}"
+    );
+    ensure!(
+        wargs.iter().any(|a| a == "--exit-when-idle"),
+        "an Indexed Job must end"
+    );
 
     // The probed path answers 200 on the real server.
     let dir = TempDir::new("k8s");

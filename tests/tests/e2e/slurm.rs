@@ -38,7 +38,14 @@ fn sbatch(
 ) -> Result<Value> {
     let mut cmd = cluster.command(bin("worker").to_str().unwrap_or("worker"));
     cmd.current_dir(dir)
-        .args(["sbatch", "--submit", "--server", &server.url, "--sweep", sweep])
+        .args([
+            "sbatch",
+            "--submit",
+            "--server",
+            &server.url,
+            "--sweep",
+            sweep,
+        ])
         .args(args)
         .env("RUST_LOG", "info")
         .env_remove("SWEEP_TOKEN")
@@ -158,16 +165,25 @@ fn leased_uplift(server: &Server) -> Option<(i64, String)> {
 #[test]
 fn a_sweep_runs_on_slurm_job_arrays_and_survives_scancel_and_time_limits() -> Result<()> {
     let cluster = Cluster::start(16, MAX_ARRAY)?;
-    eprintln!("slurm: cluster started in {:.2} s", cluster.started_in.as_secs_f64());
+    eprintln!(
+        "slurm: cluster started in {:.2} s",
+        cluster.started_in.as_secs_f64()
+    );
     let work = TempDir::new("slurm-work");
     // The limit is real: Slurm refuses an array of MaxArraySize tasks or more.
     let probe = work.join("probe.sh");
     std::fs::write(&probe, "#!/bin/bash\ntrue\n")?;
     let refused = cluster.run(
         "sbatch",
-        &[&format!("--array=0-{MAX_ARRAY}"), probe.to_str().unwrap_or("")],
+        &[
+            &format!("--array=0-{MAX_ARRAY}"),
+            probe.to_str().unwrap_or(""),
+        ],
     )?;
-    ensure!(!refused.status.success(), "sbatch took an array past MaxArraySize");
+    ensure!(
+        !refused.status.success(),
+        "sbatch took an array past MaxArraySize"
+    );
 
     main_sweep(&cluster, &work)?;
     // The two faults run side by side, each with its own coordinator.
@@ -201,10 +217,22 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
         &server,
         &id,
         Some(token),
-        &["--slots", "2", "--tasks", "6", "--throttle", "4", "--idle-s", "3"],
+        &[
+            "--slots",
+            "2",
+            "--tasks",
+            "6",
+            "--throttle",
+            "4",
+            "--idle-s",
+            "3",
+        ],
     )?;
     let arrays = array_ids(&answer);
-    ensure!(arrays.len() == 2, "6 tasks under MaxArraySize {MAX_ARRAY}: {answer}");
+    ensure!(
+        arrays.len() == 2,
+        "6 tasks under MaxArraySize {MAX_ARRAY}: {answer}"
+    );
     ensure!(
         answer["arrays"]
             .as_array()
@@ -213,7 +241,10 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
     );
     let script_path = dir.join(answer["script"].as_str().unwrap_or_default());
     let script = std::fs::read_to_string(&script_path)?;
-    ensure!(!script.contains(token), "the token is in the script:\n{script}");
+    ensure!(
+        !script.contains(token),
+        "the token is in the script:\n{script}"
+    );
     // While tasks run: the token is on no command line and not in scontrol's account.
     wait_for("a running task", Duration::from_secs(30), || {
         cluster
@@ -244,7 +275,8 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
     ensure!(!leaked, "a worker's command line holds the token");
     let detail = server.wait_sweep(&id, Duration::from_secs(120))?;
     ensure!(detail["progress"]["state"] == "done", "{detail}");
-    let first_claim = server.sql_i64("SELECT MIN(at_ms) FROM job_events WHERE event = 'claimed'")?;
+    let first_claim =
+        server.sql_i64("SELECT MIN(at_ms) FROM job_events WHERE event = 'claimed'")?;
     let done_ms = detail["finished_ms"].as_i64().unwrap_or(0);
     eprintln!(
         "slurm: submit to first claim {:.2} s, submit to sweep done {:.2} s ({} tasks in {} arrays)",
@@ -259,8 +291,12 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
          FROM runs WHERE sweep_id = '{id}'"
     ))?;
     ensure!(rows[0] == vec![json!(20), json!(20), json!(20)], "{rows:?}");
-    let jobs = server.sql("SELECT state, attempts, expirations, COUNT(*) FROM jobs GROUP BY 1, 2, 3")?;
-    ensure!(jobs == vec![vec![json!("done"), json!(1), json!(0), json!(21)]], "{jobs:?}");
+    let jobs =
+        server.sql("SELECT state, attempts, expirations, COUNT(*) FROM jobs GROUP BY 1, 2, 3")?;
+    ensure!(
+        jobs == vec![vec![json!("done"), json!(1), json!(0), json!(21)]],
+        "{jobs:?}"
+    );
     // The page's runs table (GET /api/sweeps/{id}/runs) shows the task of every run.
     let runs = server.get(&format!("/api/sweeps/{id}/runs"))?.body;
     let runs = runs.as_array().cloned().unwrap_or_default();
@@ -282,7 +318,10 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
         "slurm: last task gone {:.2} s after the sweep was done (idle 3 s)",
         (gone_ms - done_ms) as f64 / 1000.0
     );
-    for (a, chunk) in arrays.iter().zip(answer["arrays"].as_array().into_iter().flatten()) {
+    for (a, chunk) in arrays
+        .iter()
+        .zip(answer["arrays"].as_array().into_iter().flatten())
+    {
         for t in 0..chunk["tasks"].as_u64().unwrap_or(0) {
             let job = cluster.job(&format!("{a}_{t}"))?;
             ensure!(
@@ -305,13 +344,23 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
         ensure!(out.status.success(), "sbatch: {out:?}");
         String::from_utf8_lossy(&out.stdout).trim().to_string()
     };
-    wait_gone(cluster, std::slice::from_ref(&again), Duration::from_secs(30))?;
+    wait_gone(
+        cluster,
+        std::slice::from_ref(&again),
+        Duration::from_secs(30),
+    )?;
     let stats = stats_line(&dir.join(format!("sweep-{}-{again}_0.out", &id[..8])))?;
     ensure!(stats["stopped"] == "idle" && stats["jobs"] == 0, "{stats}");
     let wall = stats["wall_s"].as_f64().unwrap_or(f64::MAX);
-    ensure!((3.0..5.0).contains(&wall), "idle exit after {wall} s (idle 3 s)");
+    ensure!(
+        (3.0..5.0).contains(&wall),
+        "idle exit after {wall} s (idle 3 s)"
+    );
     let job = cluster.job(&format!("{again}_0"))?;
-    ensure!(job.get("ExitCode").map(String::as_str) == Some("0:0"), "{job:?}");
+    ensure!(
+        job.get("ExitCode").map(String::as_str) == Some("0:0"),
+        "{job:?}"
+    );
     eprintln!("slurm: a task on an empty queue exited after {wall:.2} s (idle 3 s)");
     Ok(())
 }
@@ -338,7 +387,13 @@ fn scancel_hands_the_job_back(cluster: &Cluster, work: &TempDir) -> Result<()> {
         &id,
         None,
         &[
-            "--tasks", "3", "--grace-s", "1", "--idle-s", "60", "--token-file",
+            "--tasks",
+            "3",
+            "--grace-s",
+            "1",
+            "--idle-s",
+            "60",
+            "--token-file",
             token_file.to_str().unwrap_or(""),
         ],
     )?;
@@ -362,13 +417,22 @@ fn scancel_hands_the_job_back(cluster: &Cluster, work: &TempDir) -> Result<()> {
     server.wait_sweep(&id, Duration::from_secs(120))?;
     let ev = events(&server, job)?;
     let names: Vec<&str> = ev.iter().map(|(e, _, _)| e.as_str()).collect();
-    ensure!(names == ["claimed", "released", "claimed", "done"], "{ev:?}");
-    ensure!(ev[2].1 != victim, "the same worker claimed it again: {ev:?}");
+    ensure!(
+        names == ["claimed", "released", "claimed", "done"],
+        "{ev:?}"
+    );
+    ensure!(
+        ev[2].1 != victim,
+        "the same worker claimed it again: {ev:?}"
+    );
     let row = server.sql(&format!(
         "SELECT attempts, expirations, state, (SELECT COUNT(*) FROM results WHERE job_id = {job})
          FROM jobs WHERE id = {job}"
     ))?;
-    ensure!(row[0] == vec![json!(1), json!(0), json!("done"), json!(1)], "{row:?}");
+    ensure!(
+        row[0] == vec![json!(1), json!(0), json!("done"), json!(1)],
+        "{row:?}"
+    );
     let state = cluster.job(&label)?;
     ensure!(
         state.get("JobState").map(String::as_str) == Some("CANCELLED"),
@@ -380,7 +444,10 @@ fn scancel_hands_the_job_back(cluster: &Cluster, work: &TempDir) -> Result<()> {
         released_in.as_secs_f64(),
         ev[2].1
     );
-    cluster.ok("scancel", &arrays.iter().map(String::as_str).collect::<Vec<_>>())?;
+    cluster.ok(
+        "scancel",
+        &arrays.iter().map(String::as_str).collect::<Vec<_>>(),
+    )?;
     wait_gone(cluster, &arrays, Duration::from_secs(30))
 }
 
@@ -404,7 +471,18 @@ fn time_limit_drains_on_term(cluster: &Cluster, work: &TempDir) -> Result<()> {
         &server,
         &id,
         None,
-        &["--tasks", "1", "--time", "10", "--signal-s", "100", "--grace-s", "1", "--idle-s", "30"],
+        &[
+            "--tasks",
+            "1",
+            "--time",
+            "10",
+            "--signal-s",
+            "100",
+            "--grace-s",
+            "1",
+            "--idle-s",
+            "30",
+        ],
     )?;
     let arrays = array_ids(&answer);
     let (job, worker) = wait_for("the long job to be leased", Duration::from_secs(90), || {
@@ -421,7 +499,11 @@ fn time_limit_drains_on_term(cluster: &Cluster, work: &TempDir) -> Result<()> {
     let cut_at = Instant::now();
     cluster.ok(
         "scontrol",
-        &["update", &format!("JobId={label}"), &format!("TimeLimit={minutes}")],
+        &[
+            "update",
+            &format!("JobId={label}"),
+            &format!("TimeLimit={minutes}"),
+        ],
     )?;
     wait_gone(cluster, &arrays, Duration::from_secs(80))?;
     let drained_in = cut_at.elapsed();
@@ -438,10 +520,16 @@ fn time_limit_drains_on_term(cluster: &Cluster, work: &TempDir) -> Result<()> {
         "SELECT attempts, expirations, state, (SELECT COUNT(*) FROM results WHERE job_id = {job})
          FROM jobs WHERE id = {job}"
     ))?;
-    ensure!(row[0] == vec![json!(0), json!(0), json!("queued"), json!(0)], "{row:?}");
+    ensure!(
+        row[0] == vec![json!(0), json!(0), json!("queued"), json!(0)],
+        "{row:?}"
+    );
     let out = dir.join(format!("sweep-{}-{label}.out", &id[..8]));
     let stats = stats_line(&out)?;
-    ensure!(stats["stopped"] == "signal" && stats["released"] == 1, "{stats}");
+    ensure!(
+        stats["stopped"] == "signal" && stats["released"] == 1,
+        "{stats}"
+    );
     let log = std::fs::read_to_string(&out)?;
     ensure!(
         log.contains("source=squeue") || log.contains("source=SLURM_JOB_END_TIME"),

@@ -69,11 +69,17 @@ fn start_nginx(dir: &TempDir, backend_port: u16) -> Result<(Nginx, u16, std::pat
     std::fs::write(&ca_file, ca)?;
     std::fs::write(d.join("server.pem"), cert)?;
     std::fs::write(d.join("server.key"), key)?;
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
     let shipped = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/nginx/sweep-proxy.conf"),
     )?;
-    let site = replace(&shipped, "listen 8443 ssl;", &format!("listen 127.0.0.1:{port} ssl;"))?;
+    let site = replace(
+        &shipped,
+        "listen 8443 ssl;",
+        &format!("listen 127.0.0.1:{port} ssl;"),
+    )?;
     let site = replace(
         &site,
         "/etc/sweep/tls/server.pem",
@@ -144,9 +150,17 @@ fn a_worker_runs_a_sweep_through_an_https_proxy_trusting_its_ca_file() -> Result
     let id = created["id"].as_str().unwrap_or_default().to_string();
     let sbatch = |ca: Option<&Path>| -> Result<std::process::Output> {
         let mut c = Command::new(bin("worker"));
-        c.args(["sbatch", "--server", &https, "--sweep", &id, "--worker-bin", "/bin/worker"])
-            .env("SWEEP_TOKEN", token)
-            .env_remove("SLURM_CONF");
+        c.args([
+            "sbatch",
+            "--server",
+            &https,
+            "--sweep",
+            &id,
+            "--worker-bin",
+            "/bin/worker",
+        ])
+        .env("SWEEP_TOKEN", token)
+        .env_remove("SLURM_CONF");
         if let Some(ca) = ca {
             c.arg("--ca-file").arg(ca);
         }
@@ -160,16 +174,30 @@ fn a_worker_runs_a_sweep_through_an_https_proxy_trusting_its_ca_file() -> Result
     // With it, the remaining work comes over https and the script names the CA file.
     let out = sbatch(Some(&ca_file))?;
     let script = String::from_utf8_lossy(&out.stdout);
-    ensure!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    ensure!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     ensure!(
         script.contains(&format!("--ca-file {}", ca_file.display())),
         "{script}"
     );
-    ensure!(script.contains("Work left: 5 jobs (1 packings)"), "{script}");
+    ensure!(
+        script.contains("Work left: 5 jobs (1 packings)"),
+        "{script}"
+    );
     // A worker does the sweep through the proxy: claims, packing upload, results.
     let log = dir.join("worker-tls.log");
     let mut worker = Command::new(bin("worker"))
-        .args(["--server", &https, "--threads", "1", "--exit-when-idle", "2"])
+        .args([
+            "--server",
+            &https,
+            "--threads",
+            "1",
+            "--exit-when-idle",
+            "2",
+        ])
         .arg("--ca-file")
         .arg(&ca_file)
         .env("SWEEP_TOKEN", token)
@@ -191,7 +219,10 @@ fn a_worker_runs_a_sweep_through_an_https_proxy_trusting_its_ca_file() -> Result
     ensure!(exit?.success(), "{}", std::fs::read_to_string(&log)?);
     let access = std::fs::read_to_string(dir.join("access.log"))?;
     for path in ["POST /api/jobs/claim", "PUT /api/packings/", "/complete"] {
-        ensure!(access.contains(path), "no {path} through the proxy:\n{access}");
+        ensure!(
+            access.contains(path),
+            "no {path} through the proxy:\n{access}"
+        );
     }
     Ok(())
 }
