@@ -67,3 +67,65 @@ fn a_worker_claims_only_what_fits_before_its_deadline_and_exits_when_idle() -> R
     );
     Ok(())
 }
+
+#[test]
+fn at_its_deadline_less_the_drain_margin_a_worker_hands_back_what_cannot_finish() -> Result<()> {
+    let dir = TempDir::new("deadline-drain");
+    let server = Server::start(&dir, &[])?;
+    // A held test of 2,000 t_g (tens of seconds), claimed because the worker is told it is
+    // fast (--rate), then caught by the drain 4 s after the start.
+    let scene = json!({"plate_width": 4, "depth_ratio": 1, "width_ratio": 3,
+                       "youngs_modulus": 10000, "v_inf": 0, "stop_time": 2000, "sample_interval": 1});
+    let created = server.submit(&json!({"scene": scene, "grid": {"tau": [1.0]}}))?;
+    let id = created["id"].as_str().unwrap_or_default().to_string();
+    let log = dir.join("worker.log");
+    let mut worker = Command::new(bin("worker"))
+        .args([
+            "--server",
+            &server.url,
+            "--threads",
+            "1",
+            "--deadline",
+            "+12",
+        ])
+        .args(["--drain-before", "8", "--grace-s", "2", "--rate", "1e12"])
+        .env("RUST_LOG", "info")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log)?)
+        .spawn()?;
+    let exit = wait_for(
+        "the worker to drain and exit",
+        Duration::from_secs(30),
+        || worker.try_wait().ok().flatten(),
+    );
+    if exit.is_err() {
+        let _ = worker.kill();
+    }
+    ensure!(exit?.success(), "{}", std::fs::read_to_string(&log)?);
+    let mut out = String::new();
+    if let Some(mut s) = worker.stdout.take() {
+        std::io::Read::read_to_string(&mut s, &mut out)?;
+    }
+    let stats: Value = serde_json::from_str(out.trim())?;
+    ensure!(
+        stats["stopped"] == "deadline" && stats["released"] == 1,
+        "{stats}\n{}",
+        std::fs::read_to_string(&log)?
+    );
+    // The drain started 4 s in (12 - 8) and took under the grace.
+    let wall = stats["wall_s"].as_f64().unwrap_or(0.0);
+    ensure!((4.0..8.0).contains(&wall), "exited after {wall} s");
+    let rows = server.sql(
+        "SELECT j.state, j.attempts, j.expirations,
+                (SELECT COUNT(*) FROM job_events e WHERE e.job_id = j.id AND e.event = 'released')
+         FROM jobs j WHERE kind = 'uplift'",
+    )?;
+    ensure!(
+        rows == vec![vec![json!("queued"), json!(0), json!(0), json!(1)]],
+        "{rows:?}"
+    );
+    let detail = server.get(&format!("/api/sweeps/{id}"))?.body;
+    ensure!(detail["remaining"]["jobs"] == 1, "{detail}");
+    Ok(())
+}
