@@ -60,8 +60,9 @@ fn is_root() -> bool {
 }
 
 impl Cluster {
-    /// Starts a cluster whose node advertises `cpus` CPUs, with `MaxArraySize` as given and
-    /// `KillWait=5`.
+    /// Starts a cluster whose node advertises `cpus` CPUs, with `MaxArraySize` as given,
+    /// `KillWait=5` and the main scheduling pass every 2 s (default 60 s: a task released by
+    /// an array's throttle could wait that long to start).
     pub fn start(cpus: usize, max_array_size: u64) -> Result<Cluster> {
         if !is_root() {
             bail!("the Slurm tests run slurmctld and slurmd as root (CI runs as root)");
@@ -106,6 +107,7 @@ impl Cluster {
                  AccountingStorageType=accounting_storage/none\nJobAcctGatherType=jobacct_gather/none\n\
                  JobCompType=jobcomp/none\nMpiDefault=none\nMailProg=/usr/bin/true\nReturnToService=2\n\
                  KillWait=5\nMaxArraySize={max_array_size}\nSlurmdParameters=config_overrides\n\
+                 SchedulerParameters=sched_interval=2\n\
                  NodeName=localhost NodeAddr=127.0.0.1 CPUs={cpus} State=UNKNOWN\n\
                  PartitionName=debug Nodes=ALL Default=YES MaxTime=INFINITE State=UP\n",
                 socket.display(),

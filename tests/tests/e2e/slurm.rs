@@ -312,7 +312,7 @@ fn main_sweep(cluster: &Cluster, work: &TempDir) -> Result<()> {
         );
     }
     // With the queue empty every task exits (0) within its idle time.
-    wait_gone(cluster, &arrays, Duration::from_secs(30))?;
+    wait_gone(cluster, &arrays, Duration::from_secs(60))?;
     let gone_ms = now_ms();
     eprintln!(
         "slurm: last task gone {:.2} s after the sweep was done (idle 3 s)",
