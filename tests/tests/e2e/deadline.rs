@@ -26,6 +26,25 @@ fn a_worker_claims_only_what_fits_before_its_deadline_and_exits_when_idle() -> R
         largest > 40.0,
         "the long job should be estimated far above the deadline: {detail}"
     );
+    // Bad deadline fields are refused naming the field.
+    for (body, field) in [
+        (
+            json!({"worker": "w", "wait_s": 0, "seconds_left": -1}),
+            "seconds_left",
+        ),
+        (
+            json!({"worker": "w", "wait_s": 0, "seconds_left": 5, "grain_steps_per_s": 0}),
+            "grain_steps_per_s",
+        ),
+    ] {
+        let a = server.post("/api/jobs/claim", &body)?;
+        ensure!(
+            a.status == 422 && a.field() == field,
+            "{body}: {} {}",
+            a.status,
+            a.body
+        );
+    }
     let log = dir.join("worker.log");
     let mut worker = Command::new(bin("worker"))
         .args([
