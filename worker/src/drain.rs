@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 
 use tracing::{info, warn};
 
-use crate::{Shared, StopReason};
+use crate::job::StopReason;
+use crate::Shared;
 
 /// Time kept before the hard deadline for handing leases back and exiting [s].
 pub const HANDBACK_MARGIN: Duration = Duration::from_secs(5);

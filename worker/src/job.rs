@@ -1,0 +1,400 @@
+//! One claimed job, from claim to an acknowledged outcome: the packing fetched or prepared
+//! and uploaded, dem on the slot's rayon pool, heartbeats with progress, and the result or
+//! failure reported until the coordinator answers; [`JobWatch`] is what the drain looks at.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use dem::{packing, uplift, Control, DemError, Packing};
+use protocol::{
+    ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse, UnreadableJob,
+    Work,
+};
+use reqwest::StatusCode;
+use tracing::{info, warn, Instrument};
+
+use crate::{Backoff, Shared, PACKING_CACHE};
+
+/// How a claimed job ended for this worker.
+pub(crate) enum Outcome {
+    /// The coordinator acknowledged its result or failure; seconds spent in dem.
+    Acked(f64),
+    /// Handed back unfinished (`release`).
+    Released,
+    /// Dropped: the lease was lost or the report refused.
+    Dropped,
+}
+
+/// Why a running job stopped early.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum StopReason {
+    None,
+    /// The coordinator asked (sweep cancelled).
+    CancelRequested,
+    /// The lease is no longer ours (expired and re-claimed).
+    LeaseLost,
+    /// The worker is draining and the job cannot finish in time: hand it back.
+    Drain,
+}
+
+pub(crate) struct JobWatch {
+    pub(crate) id: i64,
+    pub(crate) cancel: AtomicBool,
+    progress: AtomicU64,
+    reason: Mutex<StopReason>,
+    /// When dem started on it (None before).
+    dem_started: Mutex<Option<Instant>>,
+    /// The coordinator's estimate of its grain-steps.
+    pub(crate) est_grain_steps: Option<f64>,
+}
+
+impl JobWatch {
+    pub(crate) fn stop(&self, reason: StopReason) {
+        if let Ok(mut r) = self.reason.lock() {
+            if *r == StopReason::None {
+                *r = reason;
+            }
+        }
+        self.cancel.store(true, Ordering::SeqCst);
+    }
+    pub(crate) fn reason(&self) -> StopReason {
+        self.reason.lock().map(|r| *r).unwrap_or(StopReason::None)
+    }
+    pub(crate) fn progress(&self) -> f64 {
+        f64::from_bits(self.progress.load(Ordering::Relaxed))
+    }
+    /// Seconds dem has run on it [s].
+    pub(crate) fn ran_s(&self) -> f64 {
+        self.dem_started
+            .lock()
+            .ok()
+            .and_then(|t| *t)
+            .map_or(0.0, |t| t.elapsed().as_secs_f64())
+    }
+}
+
+async fn heartbeat_loop(
+    shared: Arc<Shared>,
+    id: i64,
+    token: i64,
+    lease_s: f64,
+    watch: Arc<JobWatch>,
+) {
+    let period = Duration::from_secs_f64((lease_s / 3.0).max(0.05));
+    loop {
+        let woken = shared.shutdown.wake.notified();
+        tokio::select! {
+            _ = tokio::time::sleep(period) => {}
+            _ = woken => {}
+        }
+        if shared.abandoning() {
+            watch.cancel.store(true, Ordering::SeqCst);
+        }
+        let progress = watch.progress();
+        let resp = shared
+            .client
+            .post(shared.url(&format!("/api/jobs/{id}/heartbeat")))
+            .timeout(period.max(Duration::from_secs(2)))
+            .json(&HeartbeatRequest { token, progress })
+            .send()
+            .await;
+        match resp {
+            Ok(r) if r.status().is_success() => {
+                if let Ok(h) = r.json::<HeartbeatResponse>().await {
+                    if h.cancel {
+                        info!("coordinator asked to cancel");
+                        watch.stop(StopReason::CancelRequested);
+                    }
+                }
+            }
+            Ok(r) if r.status() == StatusCode::CONFLICT || r.status() == StatusCode::NOT_FOUND => {
+                warn!("lease lost; stopping the job");
+                watch.stop(StopReason::LeaseLost);
+                return;
+            }
+            Ok(r) => warn!(status = %r.status(), "heartbeat refused"),
+            Err(e) => warn!(error = %e, "heartbeat failed; retrying"),
+        }
+    }
+}
+
+/// Sends a request until the coordinator answers: Ok on 2xx, Err with the status on 4xx.
+/// Network errors and 5xx are retried with backoff, without end: a finished result is never
+/// dropped because the coordinator was briefly down.
+async fn send_until_answered(
+    what: &str,
+    build: impl Fn() -> reqwest::RequestBuilder,
+) -> Result<reqwest::Response, (StatusCode, String)> {
+    let mut backoff = Backoff::new();
+    loop {
+        match build().timeout(Duration::from_secs(60)).send().await {
+            Ok(r) if r.status().is_success() => return Ok(r),
+            Ok(r) if r.status().is_client_error() => {
+                let status = r.status();
+                return Err((status, r.text().await.unwrap_or_default()));
+            }
+            Ok(r) => warn!(status = %r.status(), "{what}: server error; retrying"),
+            Err(e) => warn!(error = %e, "{what}: coordinator unreachable; retrying"),
+        }
+        backoff.wait().await;
+    }
+}
+
+/// The packing an uplift job needs: from the cache, else fetched (retrying).
+async fn packing_for(shared: &Arc<Shared>, hash: &str) -> Result<Arc<Packing>, String> {
+    if let Some(p) = shared
+        .packings
+        .lock()
+        .ok()
+        .and_then(|c| c.get(hash).cloned())
+    {
+        return Ok(p);
+    }
+    let url = shared.url(&format!("/api/packings/{hash}"));
+    let resp = send_until_answered("fetch packing", || shared.client.get(&url))
+        .await
+        .map_err(|(s, t)| format!("packing {hash}: {s} {t}"))?;
+    let bytes = resp
+        .bytes()
+        .await
+        .map_err(|e| format!("packing {hash}: {e}"))?;
+    let packing = tokio::task::spawn_blocking(move || Packing::from_bytes(&bytes))
+        .await
+        .map_err(|e| e.to_string())?
+        .map_err(|e| format!("packing {hash}: {e}"))?;
+    let packing = Arc::new(packing);
+    remember(shared, hash, packing.clone());
+    Ok(packing)
+}
+
+fn remember(shared: &Shared, hash: &str, packing: Arc<Packing>) {
+    if let Ok(mut cache) = shared.packings.lock() {
+        if cache.len() >= PACKING_CACHE {
+            if let Some(k) = cache.keys().next().cloned() {
+                cache.remove(&k);
+            }
+        }
+        cache.insert(hash.to_string(), packing);
+    }
+}
+
+/// What a job produced.
+enum Output {
+    Packing(Arc<Packing>, Vec<u8>),
+    Uplift(Box<dem::UpliftResult>),
+}
+
+/// Reports a claimed job that this worker cannot read as failed, with the reason.
+pub(crate) async fn report_unreadable(shared: &Arc<Shared>, job: UnreadableJob) {
+    warn!(job = job.id, error = %job.error, "claimed a job this worker cannot read");
+    let body = FailRequest {
+        token: job.token,
+        error: job.error,
+        release: false,
+    };
+    let url = shared.url(&format!("/api/jobs/{}/fail", job.id));
+    if let Err((status, text)) =
+        send_until_answered("report failure", || shared.client.post(&url).json(&body)).await
+    {
+        warn!(%status, %text, "failure report refused");
+    }
+}
+
+/// Runs one job to an acknowledged outcome (or hands it back while draining).
+pub(crate) async fn run_job(
+    shared: &Arc<Shared>,
+    pool: &Arc<rayon::ThreadPool>,
+    job: ClaimedJob,
+) -> Outcome {
+    let started = Instant::now();
+    let watch = Arc::new(JobWatch {
+        id: job.id,
+        cancel: AtomicBool::new(false),
+        progress: AtomicU64::new(0f64.to_bits()),
+        reason: Mutex::new(StopReason::None),
+        dem_started: Mutex::new(None),
+        est_grain_steps: job.est_grain_steps,
+    });
+    if let Ok(mut r) = shared.running.lock() {
+        r.insert(job.id, watch.clone());
+    }
+    let outcome = run_watched(shared, pool, job, &watch, started).await;
+    if let Ok(mut r) = shared.running.lock() {
+        r.remove(&watch.id);
+    }
+    outcome
+}
+
+async fn run_watched(
+    shared: &Arc<Shared>,
+    pool: &Arc<rayon::ThreadPool>,
+    job: ClaimedJob,
+    watch: &Arc<JobWatch>,
+    started: Instant,
+) -> Outcome {
+    let heartbeat = tokio::spawn(
+        heartbeat_loop(
+            shared.clone(),
+            job.id,
+            job.token,
+            job.lease_s,
+            watch.clone(),
+        )
+        .instrument(tracing::Span::current()),
+    );
+    let computed = compute(shared, pool, &job, watch).await;
+    heartbeat.abort();
+    let (result, dem_s) = match computed {
+        Ok(x) => x,
+        Err(message) => {
+            let reason = watch.reason();
+            if reason == StopReason::LeaseLost {
+                warn!(%message, "dropped: the lease was lost");
+                return Outcome::Dropped;
+            }
+            let release =
+                reason == StopReason::Drain || (reason == StopReason::None && shared.abandoning());
+            let body = FailRequest {
+                token: job.token,
+                error: message.clone(),
+                release,
+            };
+            let url = shared.url(&format!("/api/jobs/{}/fail", job.id));
+            return match send_until_answered("report failure", || {
+                shared.client.post(&url).json(&body)
+            })
+            .await
+            {
+                Ok(_) if release => {
+                    info!(%message, "handed back (release: no attempt charged)");
+                    Outcome::Released
+                }
+                Ok(_) => {
+                    info!(%message, "reported failure");
+                    Outcome::Acked(0.0)
+                }
+                Err((status, text)) => {
+                    warn!(%status, %text, "failure report refused");
+                    Outcome::Dropped
+                }
+            };
+        }
+    };
+    let url = shared.url(&format!("/api/jobs/{}/complete", job.id));
+    let acked = match result {
+        Output::Packing(packing, bytes) => {
+            let put = shared.url(&format!("/api/packings/{}", job.packing_hash));
+            let uploaded = send_until_answered("upload packing", || {
+                shared
+                    .client
+                    .put(&put)
+                    .header(reqwest::header::CONTENT_TYPE, "application/octet-stream")
+                    .body(bytes.clone())
+            })
+            .await;
+            remember(shared, &job.packing_hash, packing);
+            match uploaded {
+                Err((status, text)) => Err((status, text)),
+                Ok(_) => {
+                    let body = CompleteRequest {
+                        token: job.token,
+                        result: None,
+                        next: None,
+                    };
+                    send_until_answered("complete", || shared.client.post(&url).json(&body)).await
+                }
+            }
+        }
+        Output::Uplift(result) => {
+            // Serialised straight from the result, without a JSON value tree.
+            let body = CompleteRequest {
+                token: job.token,
+                result: Some(*result),
+                next: None,
+            };
+            send_until_answered("complete", || shared.client.post(&url).json(&body)).await
+        }
+    };
+    let total = started.elapsed().as_secs_f64();
+    match acked {
+        Ok(_) => {
+            info!(
+                dem_s,
+                total_s = total,
+                overhead_pct = 100.0 * (1.0 - dem_s / total.max(1e-9)),
+                "job done"
+            );
+            shared.record_rate(job.est_grain_steps, dem_s);
+            Outcome::Acked(dem_s)
+        }
+        Err((status, text)) => {
+            warn!(%status, %text, "result rejected (stale lease or duplicate); dropped");
+            Outcome::Dropped
+        }
+    }
+}
+
+/// Runs dem for the job on the slot's pool, off the async runtime.
+async fn compute(
+    shared: &Arc<Shared>,
+    pool: &Arc<rayon::ThreadPool>,
+    job: &ClaimedJob,
+    watch: &Arc<JobWatch>,
+) -> Result<(Output, f64), String> {
+    match &job.work {
+        Work::Packing(params) => {
+            let params = params.clone();
+            let (out, dem_s) =
+                on_pool(pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
+            let packing = Arc::new(out.map_err(describe)?);
+            // Serialising is the worker's work, not dem's: off the timed part, still off the
+            // async threads.
+            let to_encode = packing.clone();
+            let bytes = tokio::task::spawn_blocking(move || to_encode.to_bytes())
+                .await
+                .map_err(|e| format!("worker thread: {e}"))?;
+            Ok((Output::Packing(packing, bytes), dem_s))
+        }
+        Work::Uplift(scene) => {
+            let scene = scene.clone();
+            let packing = packing_for(shared, &job.packing_hash).await?;
+            let (out, dem_s) =
+                on_pool(pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;
+            let result = out.map_err(describe)?;
+            Ok((Output::Uplift(Box::new(result)), dem_s))
+        }
+    }
+}
+
+/// Runs `work` on the job's rayon pool from a blocking thread, with a [`Control`] that reports
+/// progress into `watch` and honours its cancel flag; returns what `work` returned and the
+/// seconds it took [s].
+async fn on_pool<T: Send + 'static>(
+    pool: &Arc<rayon::ThreadPool>,
+    watch: &Arc<JobWatch>,
+    work: impl FnOnce(&Control) -> T + Send + 'static,
+) -> Result<(T, f64), String> {
+    let (pool, watch) = (pool.clone(), watch.clone());
+    tokio::task::spawn_blocking(move || {
+        let t = Instant::now();
+        if let Ok(mut s) = watch.dem_started.lock() {
+            *s = Some(t);
+        }
+        let out = pool.install(|| {
+            let report = |f: f64| watch.progress.store(f.to_bits(), Ordering::Relaxed);
+            let ctl = Control {
+                progress: Some(&report),
+                cancel: Some(&watch.cancel),
+            };
+            work(&ctl)
+        });
+        (out, t.elapsed().as_secs_f64())
+    })
+    .await
+    .map_err(|e| format!("worker thread: {e}"))
+}
+
+fn describe(e: DemError) -> String {
+    e.to_string()
+}
