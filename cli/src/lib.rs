@@ -24,14 +24,24 @@ pub fn args_answer(binary: &str, e: &clap::Error) -> ArgsAnswer {
     if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion) {
         return ArgsAnswer::Print(e.to_string());
     }
+    // clap's message is a first line, sometimes followed by indented detail (the missing
+    // flags, a tip), then the usage and a pointer to --help: keep the message and its
+    // detail, on one line.
     let text = e.to_string();
-    let line = text
+    let parts: Vec<&str> = text
         .lines()
-        .find(|l| !l.trim().is_empty())
-        .unwrap_or("bad arguments");
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    let message = if parts.is_empty() {
+        "bad arguments".to_string()
+    } else {
+        parts.join(" ")
+    };
     ArgsAnswer::Fail(format!(
         "{binary}: {} (see {binary} --help)",
-        line.trim_start_matches("error: ")
+        message.trim_start_matches("error: ")
     ))
 }
 
@@ -75,6 +85,20 @@ mod tests {
             "{line}"
         );
         assert!(line.ends_with("(see demo --help)"), "{line}");
+    }
+
+    #[test]
+    fn a_missing_flag_is_named_on_the_one_line() {
+        let e = Demo::try_parse_from(["demo"]).unwrap_err();
+        let ArgsAnswer::Fail(line) = args_answer("demo", &e) else {
+            panic!("a missing flag is a failure");
+        };
+        assert!(!line.contains('\n'), "{line}");
+        assert!(
+            line.contains("required") && line.contains("--count"),
+            "{line}"
+        );
+        assert!(!line.contains("Usage"), "{line}");
     }
 
     #[test]
