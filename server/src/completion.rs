@@ -78,7 +78,7 @@ pub async fn complete_and_claim(
                 Err(e) => return Ok(Err(e)),
             };
             let row = match &next {
-                Some((worker, lease_ms)) => claim_on(conn, worker, *lease_ms)?,
+                Some((worker, lease_ms)) => claim_on(conn, worker, *lease_ms, None)?,
                 None => None,
             };
             Ok(Ok((completion, row)))

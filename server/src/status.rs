@@ -136,14 +136,58 @@ pub struct SweepDetail {
     pub grain_steps: f64,
     pub core_seconds: f64,
     pub progress: Progress,
+    /// The work not yet done, for sizing a batch of workers (`worker sbatch`).
+    pub remaining: Remaining,
 }
 
-/// Sweep `id` in full (404 naming `id` when there is none).
-pub async fn detail(db: &Db, id: &str) -> ApiResult<SweepDetail> {
+/// The jobs of a sweep still to run (waiting, queued or leased) and their estimate.
+#[derive(Debug, Default, Serialize, ToSchema)]
+pub struct Remaining {
+    /// Jobs not yet ended: packing and uplift.
+    pub jobs: i64,
+    /// Of those, packing jobs.
+    pub packing_jobs: i64,
+    /// Estimated grain-steps left (a leased job counts for its unreported part) [-].
+    pub grain_steps: f64,
+    /// `grain_steps` at the one-core rate [core s].
+    pub core_seconds: f64,
+    /// The largest single job left [core s]: no worker finishes the sweep sooner.
+    pub largest_job_core_seconds: f64,
+    /// The rate used (a `dem bench --threads 1` figure) [grain-steps per core second].
+    pub grain_steps_per_core_second: f64,
+}
+
+/// The [`Remaining`] work of sweep `id`, at `rate` grain-steps per core second.
+pub async fn remaining(db: &Db, id: &str, rate: f64) -> ApiResult<Remaining> {
+    let (jobs, packing_jobs, grain_steps, largest): (i64, i64, f64, f64) = sqlx::query_as(
+        "SELECT COUNT(*), COALESCE(SUM(j.kind = 'packing'), 0),
+                TOTAL(j.est_grain_steps * (1.0 - CASE WHEN j.state = 'leased' THEN j.progress
+                                                      ELSE 0.0 END)),
+                COALESCE(MAX(j.est_grain_steps), 0.0)
+         FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+         WHERE sj.sweep_id = ? AND j.state IN ('waiting', 'queued', 'leased')",
+    )
+    .bind(id)
+    .fetch_one(&db.reader)
+    .await?;
+    Ok(Remaining {
+        jobs,
+        packing_jobs,
+        grain_steps,
+        core_seconds: grain_steps / rate,
+        largest_job_core_seconds: largest / rate,
+        grain_steps_per_core_second: rate,
+    })
+}
+
+/// Sweep `id` in full (404 naming `id` when there is none); `rate` [grain-steps per core
+/// second] prices the remaining work.
+pub async fn detail(db: &Db, id: &str, rate: f64) -> ApiResult<SweepDetail> {
     let (name, definition, st, created_ms, finished_ms, uplift_tests, reused, gs, cs) =
         sweep_row(db, id).await?;
     let definition = parse_definition(&definition)?;
     let progress = progress(db, id, st).await?;
+    let remaining = remaining(db, id, rate).await?;
     Ok(SweepDetail {
         id: id.to_string(),
         name,
@@ -155,6 +199,7 @@ pub async fn detail(db: &Db, id: &str) -> ApiResult<SweepDetail> {
         grain_steps: gs,
         core_seconds: cs,
         progress,
+        remaining,
     })
 }
 

@@ -69,7 +69,9 @@ pub async fn detail(
     Path(raw): Path<String>,
 ) -> ApiResult<Json<SweepDetail>> {
     let id = super::sweep_id(&raw)?;
-    Ok(Json(status::detail(&state.db, &id).await?))
+    Ok(Json(
+        status::detail(&state.db, &id, state.config.grain_steps_per_core_second).await?,
+    ))
 }
 
 /// Answer to a cancellation.
