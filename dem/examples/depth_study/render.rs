@@ -63,7 +63,7 @@ pub fn markdown(d: &StudyData) -> String {
          measured M_h = rho B H d. Errors are standard errors over seeds.\n"
     );
 
-    out.push_str(&findings(d, &fits, &qs));
+    out.push_str(&findings(d, &fits));
 
     // 1. alpha / model per depth at tau = 1.
     let _ = writeln!(out, "### alpha against the model per depth (tau = 1 t_g)\n");
@@ -288,12 +288,7 @@ pub fn markdown(d: &StudyData) -> String {
 }
 
 /// The findings, with their numbers: what the tables below show, in words.
-fn findings(
-    d: &StudyData,
-    fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>,
-    qs: &BTreeMap<(Variant, u64), BTreeMap<u64, (f64, f64)>>,
-) -> String {
-    let _ = qs;
+fn findings(d: &StudyData, fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>) -> String {
     let mut out = String::from("### Findings\n\n");
     let ratio = |h: f64| base(fits, h, 1.0).map(|f| Est::of(f.values().map(|s| s.alpha / s.model)));
     let alpha = |h: f64| base(fits, h, 1.0).map(|f| Est::of(f.values().map(|s| s.alpha)));
