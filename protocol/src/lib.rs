@@ -22,6 +22,63 @@ pub use dem::{PackingParams, Scene, UpliftResult};
 
 mod schema;
 
+/// An integer field that also takes a number with no fraction (`601.0`): JSON Schema's
+/// `integer` admits those, and the OpenAPI document promises what JSON Schema says.
+pub mod integral {
+    use serde::de::{Deserializer, Error, Visitor};
+
+    struct Integral;
+
+    impl Visitor<'_> for Integral {
+        type Value = i64;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("an integer")
+        }
+        fn visit_i64<E: Error>(self, v: i64) -> Result<i64, E> {
+            Ok(v)
+        }
+        fn visit_u64<E: Error>(self, v: u64) -> Result<i64, E> {
+            i64::try_from(v).map_err(|_| E::custom(format!("{v} is out of range for i64")))
+        }
+        fn visit_f64<E: Error>(self, v: f64) -> Result<i64, E> {
+            // 2^63 is the first float past i64::MAX.
+            if v.fract() == 0.0 && v >= -9.223_372_036_854_776e18 && v < 9.223_372_036_854_776e18 {
+                Ok(v as i64)
+            } else {
+                Err(E::custom(format!(
+                    "invalid type: floating point `{v}`, expected an integer"
+                )))
+            }
+        }
+    }
+
+    /// `#[serde(deserialize_with = "integral::i64")]`.
+    pub fn i64<'de, D: Deserializer<'de>>(d: D) -> Result<i64, D::Error> {
+        d.deserialize_any(Integral)
+    }
+
+    /// `#[serde(default, deserialize_with = "integral::opt_i64")]`: null or an integer.
+    pub fn opt_i64<'de, D: Deserializer<'de>>(d: D) -> Result<Option<i64>, D::Error> {
+        struct Opt;
+        impl<'de> Visitor<'de> for Opt {
+            type Value = Option<i64>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("an integer or null")
+            }
+            fn visit_none<E: Error>(self) -> Result<Option<i64>, E> {
+                Ok(None)
+            }
+            fn visit_unit<E: Error>(self) -> Result<Option<i64>, E> {
+                Ok(None)
+            }
+            fn visit_some<D: Deserializer<'de>>(self, d: D) -> Result<Option<i64>, D::Error> {
+                d.deserialize_any(Integral).map(Some)
+            }
+        }
+        d.deserialize_option(Opt)
+    }
+}
+
 /// The kind of a job.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
 #[serde(rename_all = "lowercase")]
@@ -85,19 +142,24 @@ impl Work {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ClaimRequest {
-    /// Name of the worker (for logs and the lease record), 1 to 200 bytes.
+    /// Name of the worker (for logs and the lease record), 1 to 200 characters.
+    #[schema(min_length = 1, max_length = 200)]
     pub worker: String,
-    /// How long to wait for a job before answering 204 [s]; at most 30. Default 20.
+    /// How long to wait for a job before answering 204 [s], >= 0; at most the server's
+    /// `--max-claim-wait-s` (30 by default) is waited. Default 20.
     #[serde(default)]
+    #[schema(minimum = 0.0)]
     pub wait_s: Option<f64>,
     /// Deadline-aware claim: the worker must hand its job back within this many seconds
     /// (the time left in its allocation less its drain margin) [s]. Only a job whose
     /// estimate fits is claimed: `est_grain_steps <= seconds_left x grain_steps_per_s`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 0.0)]
     pub seconds_left: Option<f64>,
     /// The worker's speed for the estimate above, in estimated grain-steps per second of
     /// one slot [1/s]; default: the coordinator's one-core `dem bench` rate.
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(exclusive_minimum = 0.0)]
     pub grain_steps_per_s: Option<f64>,
 }
 
@@ -167,8 +229,10 @@ pub fn read_claim(answer: &serde_json::Value) -> Option<Result<ClaimedJob, Unrea
 #[serde(deny_unknown_fields)]
 pub struct HeartbeatRequest {
     /// Fencing token of the lease.
+    #[serde(deserialize_with = "integral::i64")]
     pub token: i64,
     /// Fraction done, in [0, 1].
+    #[schema(minimum = 0.0, maximum = 1.0)]
     pub progress: f64,
 }
 
@@ -186,6 +250,7 @@ pub struct HeartbeatResponse {
 #[serde(deny_unknown_fields)]
 pub struct CompleteRequest {
     /// Fencing token of the lease.
+    #[serde(deserialize_with = "integral::i64")]
     pub token: i64,
     /// The `dem::UpliftResult` (uplift jobs); absent or null for packing jobs, whose data is
     /// uploaded first with `PUT /api/packings/{hash}`.
@@ -203,7 +268,8 @@ pub struct CompleteRequest {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ClaimNext {
-    /// Name of the worker (as in [`ClaimRequest`]).
+    /// Name of the worker (as in [`ClaimRequest`]), 1 to 200 characters.
+    #[schema(min_length = 1, max_length = 200)]
     pub worker: String,
 }
 
@@ -234,6 +300,7 @@ pub struct CompleteResponse {
 #[serde(deny_unknown_fields)]
 pub struct FailRequest {
     /// Fencing token of the lease.
+    #[serde(deserialize_with = "integral::i64")]
     pub token: i64,
     /// What went wrong (kept in `jobs.error`; at most 10,000 characters are kept).
     pub error: String,

@@ -18,6 +18,8 @@ use serde_json::{json, Value};
 
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
+    // Never its own SQL console child (see server::sql::default_exe), but cheap to be safe.
+    server::sql::serve_child_if_asked();
     let mut args = std::env::args().skip(1);
     let jobs: usize = args.next().map(|a| a.parse()).transpose()?.unwrap_or(5000);
     let clients: usize = args.next().map(|a| a.parse()).transpose()?.unwrap_or(8);

@@ -1,16 +1,34 @@
-//! Bearer-token protection of the write and worker endpoints.
+//! Bearer-token protection of the write and worker endpoints (and of `/api/sql`).
 
 use axum::extract::{Request, State};
 use axum::http::header::AUTHORIZATION;
 use axum::middleware::Next;
 use axum::response::Response;
+use sha2::{Digest, Sha256};
 
 use crate::error::ApiError;
 use crate::AppState;
 
-/// Compares in time independent of where the first difference lies.
-fn same(a: &[u8], b: &[u8]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+/// Whether `given` is the token, in time independent of both (their lengths included): the
+/// SHA-256 digests of the two, always 32 bytes, are compared without an early exit.
+pub fn same_token(given: &[u8], token: &[u8]) -> bool {
+    let (a, b) = (Sha256::digest(given), Sha256::digest(token));
+    a.iter()
+        .zip(b.iter())
+        .fold(0u8, |acc, (x, y)| acc | (x ^ y))
+        == 0
+}
+
+/// The credentials of an `Authorization` header value with the `Bearer` scheme, whose name
+/// is case-insensitive (RFC 9110, section 11.1): `Bearer T`, `bearer T`, `BEARER  T`.
+pub fn bearer(value: &str) -> Option<&str> {
+    let value = value.trim_start();
+    let (scheme, rest) = value.split_once([' ', '\t'])?;
+    if !scheme.eq_ignore_ascii_case("bearer") {
+        return None;
+    }
+    let token = rest.trim();
+    (!token.is_empty()).then_some(token)
 }
 
 /// Middleware: when the server has a token, the request must carry
@@ -25,11 +43,36 @@ pub async fn require_token(
             .headers()
             .get(AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .map(str::trim);
-        if !given.is_some_and(|g| same(g.as_bytes(), token.as_bytes())) {
+            .and_then(bearer);
+        // An absent token is compared too, so the answer takes the same time.
+        let ok = same_token(given.unwrap_or("").as_bytes(), token.as_bytes());
+        if !(given.is_some() && ok) {
             return Err(ApiError::Unauthorized);
         }
     }
     Ok(next.run(req).await)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_scheme_is_case_insensitive_and_the_token_exact() {
+        for v in [
+            "Bearer s3cret",
+            "bearer s3cret",
+            "BEARER   s3cret ",
+            "BeArEr\ts3cret",
+        ] {
+            assert_eq!(bearer(v), Some("s3cret"), "{v:?}");
+        }
+        for v in ["Basic s3cret", "Bearers3cret", "Bearer ", "s3cret", ""] {
+            assert_eq!(bearer(v), None, "{v:?}");
+        }
+        assert!(same_token(b"s3cret", b"s3cret"));
+        for wrong in [&b"s3cre"[..], b"s3cret!", b"S3cret", b""] {
+            assert!(!same_token(wrong, b"s3cret"));
+        }
+    }
 }

@@ -6,6 +6,8 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
+use clap::builder::TypedValueParser as _;
+
 /// Everything the server can be told at start-up.
 #[derive(Clone, Debug, clap::Args)]
 pub struct Config {
@@ -25,8 +27,8 @@ pub struct Config {
     /// Claims after which a failure or an expired lease is final.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(i64).range(1..))]
     pub max_attempts: i64,
-    /// Most uplift tests one sweep may expand to.
-    #[arg(long, default_value_t = 100_000)]
+    /// Most uplift tests one sweep may expand to (at most 10,000,000).
+    #[arg(long, default_value_t = 100_000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     pub max_jobs: u64,
     /// Rate used for core-second estimates (a `dem bench --threads 1` figure)
     /// [grain-steps per core-second].
@@ -36,8 +38,21 @@ pub struct Config {
     #[arg(long = "sql-time-limit-s", value_name = "SECONDS", default_value = "2", value_parser = seconds)]
     pub sql_time_limit: Duration,
     /// Row cap of one /api/sql answer.
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u32).range(1..=1_000_000).map(|v| v as usize))]
     pub sql_max_rows: usize,
+    /// Byte cap of one /api/sql answer's rows (JSON) [MiB].
+    #[arg(long = "sql-max-mib", value_name = "MIB", default_value_t = 8, value_parser = clap::value_parser!(u32).range(1..=1024).map(|v| v as usize))]
+    pub sql_max_mib: usize,
+    /// Memory ceiling of one /api/sql statement (SQLite's heap in its child process) [MiB].
+    #[arg(long = "sql-memory-mib", value_name = "MIB", default_value_t = 64, value_parser = clap::value_parser!(u32).range(8..=16_384).map(|v| v as usize))]
+    pub sql_memory_mib: usize,
+    /// Most /api/sql statements running at once (more are answered 429 with Retry-After).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=256).map(|v| v as usize))]
+    pub sql_concurrency: usize,
+    /// The executable run as the SQL console's child (`EXE __sql-console`); default: this
+    /// process's own executable. Not a flag: for programs that embed the server.
+    #[arg(skip)]
+    pub sql_console_exe: Option<PathBuf>,
     /// Longest a claim long-polls before answering 204 [s].
     #[arg(long = "max-claim-wait-s", value_name = "SECONDS", default_value = "30", value_parser = seconds)]
     pub max_claim_wait: Duration,

@@ -28,9 +28,14 @@ pub enum ApiError {
     Conflict { field: String, message: String },
     /// 413: the body exceeds the limit.
     #[error(
-        "request body too large (limits: 1 MiB for JSON requests, 64 MiB for packings and results)"
+        "request body too large (limits: {} MiB for JSON requests, {} MiB for packings and results)",
+        crate::BODY_LIMIT >> 20,
+        crate::LARGE_BODY_LIMIT >> 20
     )]
     TooLarge,
+    /// 429: a capped resource is busy; answered with `Retry-After: retry_after_s`.
+    #[error("{message}")]
+    TooBusy { message: String, retry_after_s: u64 },
     /// 415: the body is not declared as JSON.
     #[error("expected Content-Type: application/json")]
     UnsupportedMediaType,
@@ -91,6 +96,7 @@ impl ApiError {
             ApiError::NotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::Conflict { .. } => StatusCode::CONFLICT,
             ApiError::TooLarge => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::TooBusy { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::Database(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -105,7 +111,7 @@ impl ApiError {
             ApiError::Unauthorized => Some("authorization".into()),
             ApiError::TooLarge => Some("body".into()),
             ApiError::UnsupportedMediaType => Some("content-type".into()),
-            ApiError::Database(_) | ApiError::Internal(_) => None,
+            ApiError::TooBusy { .. } | ApiError::Database(_) | ApiError::Internal(_) => None,
         }
     }
 }
@@ -128,6 +134,10 @@ impl IntoResponse for ApiError {
             error: self.to_string(),
             field: self.field(),
         };
+        if let ApiError::TooBusy { retry_after_s, .. } = &self {
+            let retry = [(axum::http::header::RETRY_AFTER, retry_after_s.to_string())];
+            return (status, retry, Json(body)).into_response();
+        }
         (status, Json(body)).into_response()
     }
 }

@@ -20,6 +20,7 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+use axum::extract::DefaultBodyLimit;
 use axum::Router;
 use tokio::sync::Notify;
 use tower_http::compression::CompressionLayer;
@@ -67,6 +68,8 @@ pub struct Inner {
     pub stopping: AtomicBool,
     /// Woken when `stopping` is set.
     pub stop: Notify,
+    /// The SQL console (one child process per statement, capped).
+    pub sql: sql::Console,
 }
 
 impl std::ops::Deref for AppState {
@@ -79,8 +82,24 @@ impl std::ops::Deref for AppState {
 impl AppState {
     /// State over an opened database.
     pub fn new(db: store::Db, config: Config) -> Self {
+        let sql = sql::Console::new(
+            config
+                .sql_console_exe
+                .clone()
+                .unwrap_or_else(sql::default_exe),
+            config.db.clone(),
+            config.sql_concurrency,
+            sql::Limits {
+                max_rows: config.sql_max_rows,
+                max_bytes: config.sql_max_mib << 20,
+                time_limit_ms: config.sql_time_limit.as_millis() as u64,
+                max_value_bytes: sql::MAX_VALUE_BYTES,
+                heap_bytes: (config.sql_memory_mib as i64) << 20,
+            },
+        );
         AppState(Arc::new(Inner {
             db,
+            sql,
             config,
             work: Notify::new(),
             stopping: AtomicBool::new(false),
@@ -103,9 +122,12 @@ pub fn app(state: AppState) -> Router {
         .merge(routes::jobs::router(&state))
         .merge(routes::packings::router(&state))
         .merge(routes::runs::router())
-        .merge(routes::sql::router())
+        .merge(routes::sql::router(&state))
         .merge(routes::meta::router())
         .merge(routes::web::router())
+        // Every body is within BODY_LIMIT unless its route says more (packings, completions):
+        // a route's own DefaultBodyLimit, set closer to the handler, wins.
+        .layer(DefaultBodyLimit::max(BODY_LIMIT))
         // gzip for clients that ask (browsers): the plotting library shrinks from 1.1 MB to
         // about 0.37 MB. Event streams are never compressed (tower-http's default predicate).
         .layer(CompressionLayer::new())

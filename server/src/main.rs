@@ -23,6 +23,10 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    // The SQL console's child: one statement, then exit (see server::sql).
+    if std::env::args_os().nth(1).as_deref() == Some(std::ffi::OsStr::new(server::sql::CHILD_ARG)) {
+        return server::sql::child_main();
+    }
     let cli: Cli = match cli::parse("server") {
         Ok(c) => c,
         Err(code) => return code,

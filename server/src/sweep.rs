@@ -34,13 +34,25 @@ pub struct SweepDefinition {
     /// then 1 d and 0.5 d after the peak); for a required field it is refused.
     #[schema(value_type = Object)]
     pub grid: BTreeMap<String, Vec<Option<f64>>>,
-    /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...). Default 1.
-    #[serde(default = "one")]
+    /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...), 1 to
+    /// 1000. Default 1.
+    #[serde(default = "one", deserialize_with = "realizations")]
+    #[schema(minimum = 1, maximum = 1000)]
     pub realizations: u32,
 }
 
 fn one() -> u32 {
     1
+}
+
+/// A count of realisations: an integer (`2.0` too, as JSON Schema's `integer` says) in u32.
+fn realizations<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error> {
+    let n = protocol::integral::i64(d)?;
+    u32::try_from(n).map_err(|_| {
+        serde::de::Error::custom(format!(
+            "invalid value: integer `{n}`, expected a count of realisations"
+        ))
+    })
 }
 
 /// Most realisations per grid point.
@@ -156,6 +168,30 @@ fn deserialize_scene(value: Value, prefix: &str) -> Result<Scene, ApiError> {
     })
 }
 
+/// The first index whose value appeared earlier in the list (`0.0` and `-0.0` are one
+/// value, as `==` says), in O(n log n): the indices sorted by value, then by position.
+fn first_duplicate(values: &[Option<f64>]) -> Option<usize> {
+    // +0.0 turns -0.0 into 0.0; JSON carries no NaN.
+    let key = |i: usize| values[i].map(|x| x + 0.0);
+    let mut order: Vec<usize> = (0..values.len()).collect();
+    order.sort_by(|&a, &b| {
+        let by_value = match (key(a), key(b)) {
+            (None, None) => std::cmp::Ordering::Equal,
+            (None, Some(_)) => std::cmp::Ordering::Less,
+            (Some(_), None) => std::cmp::Ordering::Greater,
+            (Some(x), Some(y)) => x.total_cmp(&y),
+        };
+        by_value.then(a.cmp(&b))
+    });
+    // Within a run of equal values the indices ascend: the second one is that value's first
+    // repeat.
+    order
+        .windows(2)
+        .filter(|w| key(w[0]) == key(w[1]))
+        .map(|w| w[1])
+        .min()
+}
+
 /// Validates the whole definition and expands it. Nothing is stored; the first problem is
 /// returned with the field it concerns.
 pub fn expand(
@@ -184,7 +220,17 @@ pub fn expand(
             "must name at least one scene field with its values",
         ));
     }
-    let mut jobs: u64 = u64::from(def.realizations);
+    // The job cap first: it costs one multiplication per field, and a body within the size
+    // limit can list hundreds of thousands of values, each of which costs a scene to check.
+    let jobs: u64 = def.grid.values().fold(u64::from(def.realizations), |n, v| {
+        n.saturating_mul(v.len() as u64)
+    });
+    if jobs > max_jobs {
+        return Err(ApiError::invalid(
+            "grid",
+            format!("the sweep expands to {jobs} uplift tests, more than the cap of {max_jobs}"),
+        ));
+    }
     for (field, values) in &def.grid {
         let path = join("grid", field);
         if field == "seed" {
@@ -196,14 +242,12 @@ pub fn expand(
         if values.is_empty() {
             return Err(ApiError::invalid(path, "needs at least one value"));
         }
-        for (i, v) in values.iter().enumerate() {
-            if values[..i].contains(v) {
-                let shown = v.map_or("null".to_string(), |x| x.to_string());
-                return Err(ApiError::invalid(
-                    format!("{path}[{i}]"),
-                    format!("duplicate value {shown}"),
-                ));
-            }
+        if let Some(i) = first_duplicate(values) {
+            let shown = values[i].map_or("null".to_string(), |x| x.to_string());
+            return Err(ApiError::invalid(
+                format!("{path}[{i}]"),
+                format!("duplicate value {shown}"),
+            ));
         }
         // Each field on its own first, so a bad value is named precisely.
         for (i, v) in values.iter().enumerate() {
@@ -221,13 +265,6 @@ pub fn expand(
                 }
             }
         }
-        jobs = jobs.saturating_mul(values.len() as u64);
-    }
-    if jobs > max_jobs {
-        return Err(ApiError::invalid(
-            "grid",
-            format!("the sweep expands to {jobs} uplift tests, more than the cap of {max_jobs}"),
-        ));
     }
 
     let fields: Vec<(&String, &Vec<Option<f64>>)> = def.grid.iter().collect();
@@ -350,6 +387,29 @@ mod tests {
         let ok = def(r#"{"scene": {"dt_fraction": 0.3, "allow_unsafe": true},
                         "grid": {"v_inf": [1]}}"#);
         assert!(expand(&ok, &Limits::default(), 100).is_ok());
+    }
+
+    #[test]
+    fn duplicates_are_found_in_n_log_n_as_the_first_repeat() {
+        let naive = |v: &[Option<f64>]| (0..v.len()).find(|&i| v[..i].contains(&v[i]));
+        let cases: Vec<Vec<Option<f64>>> = vec![
+            vec![],
+            vec![Some(1.0)],
+            vec![Some(1.0), Some(2.0), Some(1.0)],
+            vec![Some(3.0), Some(2.0), Some(2.0), Some(3.0)],
+            vec![None, Some(1.0), None],
+            vec![Some(0.0), Some(-0.0)],
+            vec![Some(5.0), Some(4.0), Some(3.0), Some(4.0), Some(5.0)],
+        ];
+        for c in &cases {
+            assert_eq!(first_duplicate(c), naive(c), "{c:?}");
+        }
+        // 200,000 distinct values, then one repeat: the answer in well under a second.
+        let mut big: Vec<Option<f64>> = (0..200_000).map(|i| Some(f64::from(i) * 0.5)).collect();
+        big.push(Some(7.5));
+        let t = std::time::Instant::now();
+        assert_eq!(first_duplicate(&big), Some(200_000));
+        assert!(t.elapsed().as_secs_f64() < 1.0, "{:?}", t.elapsed());
     }
 
     #[test]

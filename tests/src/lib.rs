@@ -94,6 +94,21 @@ pub fn wait_for<T>(what: &str, timeout: Duration, mut f: impl FnMut() -> Option<
     }
 }
 
+/// A field of /proc/PID/status (`VmHWM`, `VmRSS`, given in kB there) in bytes.
+pub fn proc_status_bytes(pid: u32, field: &str) -> Result<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status"))?;
+    let line = text
+        .lines()
+        .find(|l| l.starts_with(&format!("{field}:")))
+        .ok_or_else(|| anyhow!("no {field} in /proc/{pid}/status"))?;
+    let kb: u64 = line
+        .split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| anyhow!("bad line {line:?}"))?;
+    Ok(kb * 1024)
+}
+
 /// A running `server` process.
 pub struct Server {
     child: Child,
@@ -190,6 +205,16 @@ impl Server {
                 .timeout(Duration::from_secs(30))
                 .build()?,
         })
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// A field of /proc/PID/status in bytes (`VmHWM`: peak resident set; `VmRSS`: now).
+    pub fn proc_status_bytes(&self, field: &str) -> Result<u64> {
+        proc_status_bytes(self.child.id(), field)
     }
 
     /// The port it listens on.

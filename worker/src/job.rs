@@ -96,7 +96,10 @@ async fn heartbeat_loop(
             .client
             .post(shared.url(&format!("/api/jobs/{id}/heartbeat")))
             .timeout(period.max(Duration::from_secs(2)))
-            .json(&HeartbeatRequest { token, progress })
+            .json(&HeartbeatRequest {
+                token,
+                progress: progress.clamp(0.0, 1.0),
+            })
             .send()
             .await;
         match resp {

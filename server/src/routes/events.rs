@@ -22,7 +22,7 @@ pub fn router() -> Router<AppState> {
 }
 
 #[utoipa::path(get, path = "/api/events",
-    responses((status = 200, description = "text/event-stream of `sweeps` events: the whole list (Vec<SweepSummary> as JSON) whenever it changes")))]
+    responses((status = 200, description = "text/event-stream of `sweeps` events: the whole list (Vec<SweepSummary> as JSON) whenever it changes", content_type = "text/event-stream")))]
 /// Server-Sent Events for the list of sweeps: a `sweeps` event at once and then whenever a
 /// sweep appears or its progress changes (checked twice a second). One stream serves the
 /// whole list, so a page needs one connection however many sweeps run.
@@ -55,8 +55,8 @@ pub async fn list_events(
     Sse::new(stream).keep_alive(KeepAlive::default())
 }
 
-#[utoipa::path(get, path = "/api/sweeps/{id}/events", params(("id" = String, Path, description = "sweep id (UUID)")),
-    responses((status = 200, description = "text/event-stream of `progress` events (a Progress as JSON) and a last `end` event"),
+#[utoipa::path(get, path = "/api/sweeps/{id}/events", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
+    responses((status = 200, description = "text/event-stream of `progress` events (a Progress as JSON) and a last `end` event", content_type = "text/event-stream"),
               (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// Server-Sent Events: a `progress` event whenever the counts change (checked twice a
 /// second), and `end` once the sweep is no longer active.

@@ -32,9 +32,10 @@ pub fn router(state: &AppState) -> Router<AppState> {
         .route_layer(from_fn_with_state(state.clone(), auth::require_token))
 }
 
-fn check_worker(worker: &str) -> ApiResult<()> {
-    if worker.is_empty() || worker.len() > 200 {
-        return Err(ApiError::invalid("worker", "a name of 1 to 200 bytes"));
+/// A worker name: 1 to 200 characters (the OpenAPI document's minLength and maxLength).
+fn check_worker(field: &str, worker: &str) -> ApiResult<()> {
+    if worker.is_empty() || worker.chars().count() > 200 {
+        return Err(ApiError::invalid(field, "a name of 1 to 200 characters"));
     }
     Ok(())
 }
@@ -70,21 +71,27 @@ fn fitting_grain_steps(state: &AppState, req: &ClaimRequest) -> ApiResult<Option
 }
 
 #[utoipa::path(post, path = "/api/jobs/claim", request_body = ClaimRequest,
+    security(("bearer" = [])),
     responses((status = 200, body = ClaimedJob), (status = 204, description = "no job within wait_s"),
-              (status = 400, body = ErrorBody), (status = 401, body = ErrorBody)))]
+              (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
+              (status = 413, body = ErrorBody), (status = 415, body = ErrorBody),
+              (status = 422, body = ErrorBody)))]
 /// Claims the next job, long-polling up to `wait_s` seconds when none is queued. With
 /// `seconds_left`, only a job whose estimate fits in that time at the worker's speed.
 pub async fn claim(
     State(state): State<AppState>,
     ApiJson(req): ApiJson<ClaimRequest>,
 ) -> ApiResult<Response> {
-    check_worker(&req.worker)?;
+    check_worker("worker", &req.worker)?;
+    // Capped before it becomes a Duration: 1e20 s would overflow one.
+    let max_wait = state.config.max_claim_wait;
     let wait = match req.wait_s {
-        None => Duration::from_secs(20),
-        Some(w) if w.is_finite() && w >= 0.0 => Duration::from_secs_f64(w),
+        None => Duration::from_secs(20).min(max_wait),
+        Some(w) if w.is_finite() && w >= 0.0 => {
+            Duration::try_from_secs_f64(w.min(max_wait.as_secs_f64())).unwrap_or(max_wait)
+        }
         Some(_) => return Err(ApiError::invalid("wait_s", "a number of seconds >= 0")),
-    }
-    .min(state.config.max_claim_wait);
+    };
     let max_grain_steps = fitting_grain_steps(&state, &req)?;
     let deadline = tokio::time::Instant::now() + wait;
     loop {
@@ -111,9 +118,12 @@ pub async fn claim(
 }
 
 #[utoipa::path(post, path = "/api/jobs/{id}/heartbeat", request_body = HeartbeatRequest,
-    params(("id" = i64, Path, description = "job id")),
-    responses((status = 200, body = HeartbeatResponse), (status = 401, body = ErrorBody),
-              (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+    params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "job id")),
+    security(("bearer" = [])),
+    responses((status = 200, body = HeartbeatResponse), (status = 400, body = ErrorBody),
+              (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+              (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
+              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 /// Renews the lease and records progress; says whether to cancel.
 pub async fn heartbeat(
     State(state): State<AppState>,
@@ -121,7 +131,7 @@ pub async fn heartbeat(
     ApiJson(req): ApiJson<HeartbeatRequest>,
 ) -> ApiResult<Json<HeartbeatResponse>> {
     let id = super::job_id(&raw)?;
-    if !req.progress.is_finite() {
+    if !(0.0..=1.0).contains(&req.progress) {
         return Err(ApiError::invalid("progress", "a fraction in [0, 1]"));
     }
     let cancel =
@@ -133,10 +143,12 @@ pub async fn heartbeat(
 }
 
 #[utoipa::path(post, path = "/api/jobs/{id}/complete", request_body = CompleteRequest,
-    params(("id" = i64, Path, description = "job id")),
+    params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "job id")),
+    security(("bearer" = [])),
     responses((status = 200, body = CompleteResponse), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
-              (status = 409, body = ErrorBody), (status = 413, body = ErrorBody)))]
+              (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
+              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 /// Completes a job (idempotent for the same lease; a stale token gets 409). With `next`, also
 /// claims the next queued job for that worker (without waiting) and returns it in `next`.
 pub async fn complete(
@@ -147,7 +159,7 @@ pub async fn complete(
     let id = super::job_id(&raw)?;
     let next = match req.next {
         Some(n) => {
-            check_worker(&n.worker)?;
+            check_worker("next.worker", &n.worker)?;
             Some((n.worker, lease_ms(&state)))
         }
         None => None,
@@ -178,9 +190,12 @@ pub async fn complete(
 }
 
 #[utoipa::path(post, path = "/api/jobs/{id}/fail", request_body = FailRequest,
-    params(("id" = i64, Path, description = "job id")),
-    responses((status = 200, body = FailResponse), (status = 401, body = ErrorBody),
-              (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+    params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "job id")),
+    security(("bearer" = [])),
+    responses((status = 200, body = FailResponse), (status = 400, body = ErrorBody),
+              (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
+              (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
+              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 /// Reports a failure: the job is retried until `max_attempts`, then failed with its error.
 pub async fn fail(
     State(state): State<AppState>,

@@ -1,5 +1,7 @@
 //! `/healthz` and `/api/openapi.json` (the page is [`super::web`]).
 
+use axum::extract::State;
+use axum::http::StatusCode;
 use axum::routing::get;
 use axum::{Json, Router};
 use serde::Serialize;
@@ -14,22 +16,42 @@ pub fn router() -> Router<AppState> {
         .route("/api/openapi.json", get(openapi))
 }
 
-/// Liveness answer.
+/// Health answer.
 #[derive(Debug, Serialize, ToSchema)]
 pub struct Health {
-    /// Always "ok".
+    /// "ok" (200), or "unavailable" (503).
     pub status: String,
     /// dem::VERSION of this build.
     pub dem_version: String,
+    /// What is not usable (only with 503).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
 }
 
-#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Health)))]
-/// Liveness check.
-pub async fn healthz() -> Json<Health> {
-    Json(Health {
-        status: "ok".into(),
-        dem_version: dem::VERSION.into(),
-    })
+#[utoipa::path(get, path = "/healthz", responses((status = 200, body = Health),
+    (status = 503, body = Health, description = "the job writer thread did not commit a write within 1 s, or the readers did not answer")))]
+/// Health check: 200 when the job writer thread commits a one-row write and a reader
+/// answers, each within 1 s (a passed check is reused for 1 s); 503 naming what failed.
+pub async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<Health>) {
+    let (code, status, error) = match state.db.probe().await {
+        Ok(()) => (StatusCode::OK, "ok", None),
+        Err(e) => {
+            tracing::error!(error = %e, "health check failed");
+            (
+                StatusCode::SERVICE_UNAVAILABLE,
+                "unavailable",
+                Some(e.to_string()),
+            )
+        }
+    };
+    (
+        code,
+        Json(Health {
+            status: status.into(),
+            dem_version: dem::VERSION.into(),
+            error,
+        }),
+    )
 }
 
 #[utoipa::path(get, path = "/api/openapi.json", responses((status = 200, description = "this description")))]

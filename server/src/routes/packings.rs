@@ -38,9 +38,11 @@ fn check_hash(raw: &str) -> ApiResult<()> {
     }
 }
 
-#[utoipa::path(get, path = "/api/packings/{hash}", params(("hash" = String, Path, description = "packing hash")),
-    responses((status = 200, description = "Packing::to_bytes(), application/octet-stream"),
-              (status = 401, body = ErrorBody), (status = 404, body = ErrorBody)))]
+#[utoipa::path(get, path = "/api/packings/{hash}", params(("hash" = String, Path, pattern = "^[0-9a-f]{64}$", description = "packing hash: 64 lowercase hex digits")),
+    security(("bearer" = [])),
+    responses((status = 200, description = "Packing::to_bytes()", content_type = "application/octet-stream", body = Vec<u8>),
+              (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
+              (status = 404, body = ErrorBody)))]
 /// The bytes of a prepared packing.
 pub async fn fetch(
     State(state): State<AppState>,
@@ -62,8 +64,9 @@ pub async fn fetch(
     }
 }
 
-#[utoipa::path(put, path = "/api/packings/{hash}", params(("hash" = String, Path, description = "packing hash")),
+#[utoipa::path(put, path = "/api/packings/{hash}", params(("hash" = String, Path, pattern = "^[0-9a-f]{64}$", description = "packing hash: 64 lowercase hex digits")),
     request_body(content = Vec<u8>, content_type = "application/octet-stream", description = "Packing::to_bytes()"),
+    security(("bearer" = [])),
     responses((status = 204, description = "stored (or already there)"), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 413, body = ErrorBody),
               (status = 422, body = ErrorBody)))]

@@ -21,7 +21,7 @@ pub fn router() -> Router<AppState> {
         .route("/api/runs/{id}/snapshot", get(snapshot))
 }
 
-#[utoipa::path(get, path = "/api/runs/{id}", params(("id" = i64, Path, description = "run id (= job id)")),
+#[utoipa::path(get, path = "/api/runs/{id}", params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "run id (= job id)")),
     responses((status = 200, description = "the dem::UpliftResult, series left out", body = Object),
               (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// The whole `dem::UpliftResult` of a run, without its series.
@@ -51,7 +51,7 @@ pub struct SeriesBody {
     pub f: Vec<f64>,
 }
 
-#[utoipa::path(get, path = "/api/runs/{id}/series", params(("id" = i64, Path, description = "run id (= job id)")),
+#[utoipa::path(get, path = "/api/runs/{id}/series", params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "run id (= job id)")),
     responses((status = 200, body = SeriesBody), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// The F(t), delta_y(t) samples of a run.
 pub async fn series(
@@ -73,7 +73,7 @@ pub async fn series(
     }))
 }
 
-#[utoipa::path(get, path = "/api/runs/{id}/snapshot", params(("id" = i64, Path, description = "run id (= job id)")),
+#[utoipa::path(get, path = "/api/runs/{id}/snapshot", params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "run id (= job id)")),
     responses((status = 200, description = "the dem::snapshot::Snapshot at t_peak: {t, delta_y, f, width, grains: {x, y, radius, vx, vy, spin, kind}, contacts: {i, j, f_n, f_t}}, one entry per grain (contact) in each column", body = Object),
               (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// The grains and the contact force network of a run at t_peak, recorded when its scene set

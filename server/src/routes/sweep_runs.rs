@@ -25,7 +25,7 @@ pub fn router() -> Router<AppState> {
         .route("/api/sweeps/{id}/convergence", get(convergence))
 }
 
-#[utoipa::path(get, path = "/api/sweeps/{id}/runs", params(("id" = String, Path, description = "sweep id (UUID)")),
+#[utoipa::path(get, path = "/api/sweeps/{id}/runs", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
     responses((status = 200, body = Vec<Run>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// One row per finished uplift test of the sweep (series at `/api/runs/{run_id}/series`).
 pub async fn runs(
@@ -37,7 +37,7 @@ pub async fn runs(
     Ok(Json(runs::run_rows(&state.db, &id).await?))
 }
 
-#[utoipa::path(get, path = "/api/sweeps/{id}/runs.csv", params(("id" = String, Path, description = "sweep id (UUID)")),
+#[utoipa::path(get, path = "/api/sweeps/{id}/runs.csv", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
     responses((status = 200, description = "text/csv: a header line with the columns of `runs`, then one line per finished uplift test", content_type = "text/csv"),
               (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// The runs of a sweep as a CSV download (`sweep-<id>-runs.csv`).
@@ -58,7 +58,7 @@ pub async fn runs_csv(
     ))
 }
 
-#[utoipa::path(get, path = "/api/sweeps/{id}/failed", params(("id" = String, Path, description = "sweep id (UUID)")),
+#[utoipa::path(get, path = "/api/sweeps/{id}/failed", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
     responses((status = 200, body = Vec<FailedJob>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// The jobs of a sweep that failed for good, with their error text.
 pub async fn failed(
@@ -70,7 +70,7 @@ pub async fn failed(
     Ok(Json(status::failed_jobs(&state.db, &id).await?))
 }
 
-#[utoipa::path(get, path = "/api/sweeps/{id}/fits", params(("id" = String, Path, description = "sweep id (UUID)")),
+#[utoipa::path(get, path = "/api/sweeps/{id}/fits", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
     responses((status = 200, body = Vec<Fit>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// Fits per group of the sweep, recomputed from its finished runs.
 pub async fn fits(
@@ -102,7 +102,7 @@ pub struct Convergence {
     pub knobs: Vec<dem::convergence::KnobStudy>,
 }
 
-#[utoipa::path(get, path = "/api/sweeps/{id}/convergence", params(("id" = String, Path, description = "sweep id (UUID)")),
+#[utoipa::path(get, path = "/api/sweeps/{id}/convergence", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
     responses((status = 200, body = Convergence), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// How far F0, F_post and alpha move with each numerical knob the sweep varies (and with
 /// the number of realisations), against what the coarser values save: deviation, bias and

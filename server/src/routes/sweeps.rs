@@ -31,9 +31,10 @@ pub fn router(state: &AppState) -> Router<AppState> {
 }
 
 #[utoipa::path(post, path = "/api/sweeps", request_body = SweepDefinition,
+    security(("bearer" = [])),
     responses((status = 201, body = Created), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 413, body = ErrorBody),
-              (status = 422, body = ErrorBody)))]
+              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
 /// Validates, expands and stores a sweep.
 pub async fn create(
     State(state): State<AppState>,
@@ -45,7 +46,8 @@ pub async fn create(
 
 #[utoipa::path(post, path = "/api/sweeps/estimate", request_body = SweepDefinition,
     responses((status = 200, body = Estimate), (status = 400, body = ErrorBody),
-              (status = 413, body = ErrorBody), (status = 422, body = ErrorBody)))]
+              (status = 413, body = ErrorBody), (status = 415, body = ErrorBody),
+              (status = 422, body = ErrorBody)))]
 /// A dry run of `POST /api/sweeps`: the same validation (the same errors, naming the same
 /// fields) and the estimate it would answer, but nothing is stored. Needs no token.
 pub async fn estimate(
@@ -61,7 +63,7 @@ pub async fn list(State(state): State<AppState>) -> ApiResult<Json<Vec<SweepSumm
     Ok(Json(status::summaries(&state.db).await?))
 }
 
-#[utoipa::path(get, path = "/api/sweeps/{id}", params(("id" = String, Path, description = "sweep id (UUID)")),
+#[utoipa::path(get, path = "/api/sweeps/{id}", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
     responses((status = 200, body = SweepDetail), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
 /// The definition of a sweep, its job counts per state and its ETA.
 pub async fn detail(
@@ -83,7 +85,8 @@ pub struct Cancelled {
     pub uplift: Counts,
 }
 
-#[utoipa::path(post, path = "/api/sweeps/{id}/cancel", params(("id" = String, Path, description = "sweep id (UUID)")),
+#[utoipa::path(post, path = "/api/sweeps/{id}/cancel", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
+    security(("bearer" = [])),
     responses((status = 200, body = Cancelled), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
               (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 /// Cancels a sweep; finished results are kept, running jobs stop at their next heartbeat.

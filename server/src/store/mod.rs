@@ -18,6 +18,8 @@
 
 use std::path::Path;
 use std::str::FromStr;
+use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use sqlx::sqlite::{
@@ -39,6 +41,68 @@ pub struct Db {
     pub reader: SqlitePool,
     /// The job writer thread.
     jobs: writer::JobWriter,
+    /// Unix ms of the last probe that passed ([`Db::probe`]).
+    probed_ms: Arc<AtomicI64>,
+}
+
+/// Longest a [`Db::probe`] waits for each of its checks.
+pub const PROBE_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// How long a passed probe is taken as still true [ms] (a flood of probes costs one write a
+/// second).
+const PROBE_REUSE_MS: i64 = 1000;
+
+/// Why the database is not usable.
+#[derive(Debug, thiserror::Error)]
+pub enum ProbeError {
+    /// The job writer thread did not commit a write in time, or has stopped.
+    #[error("job writer: {0}")]
+    Writer(String),
+    /// The reader pool did not answer a read in time.
+    #[error("readers: {0}")]
+    Reader(String),
+}
+
+impl Db {
+    /// Whether the store is usable: the job writer thread commits a one-row write (the
+    /// `health` table) and a reader answers, each within [`PROBE_TIMEOUT`].
+    pub async fn probe(&self) -> Result<(), ProbeError> {
+        let now = now_ms();
+        if now - self.probed_ms.load(Ordering::Relaxed) < PROBE_REUSE_MS {
+            return Ok(());
+        }
+        let write = self.write(move |conn| {
+            conn.execute(
+                "INSERT INTO health (id, probed_ms) VALUES (1, ?1)
+                 ON CONFLICT (id) DO UPDATE SET probed_ms = excluded.probed_ms",
+                [now],
+            )?;
+            Ok(Ok(()))
+        });
+        match tokio::time::timeout(PROBE_TIMEOUT, write).await {
+            Err(_) => {
+                return Err(ProbeError::Writer(format!(
+                    "no commit within {} ms",
+                    PROBE_TIMEOUT.as_millis()
+                )))
+            }
+            Ok(Err(e)) => return Err(ProbeError::Writer(e.to_string())),
+            Ok(Ok(())) => {}
+        }
+        let read = sqlx::query_scalar::<_, i64>("SELECT probed_ms FROM health WHERE id = 1")
+            .fetch_one(&self.reader);
+        match tokio::time::timeout(PROBE_TIMEOUT, read).await {
+            Err(_) => Err(ProbeError::Reader(format!(
+                "no answer within {} ms",
+                PROBE_TIMEOUT.as_millis()
+            ))),
+            Ok(Err(e)) => Err(ProbeError::Reader(e.to_string())),
+            Ok(Ok(_)) => {
+                self.probed_ms.store(now, Ordering::Relaxed);
+                Ok(())
+            }
+        }
+    }
 }
 
 fn options(path: &Path) -> Result<SqliteConnectOptions, sqlx::Error> {
@@ -91,6 +155,7 @@ pub async fn open(path: &Path) -> Result<Db, OpenError> {
         writer,
         reader,
         jobs,
+        probed_ms: Arc::new(AtomicI64::new(0)),
     })
 }
 

@@ -1,4 +1,4 @@
-//! With a token, every write and worker call needs it; reads stay open.
+//! With a token, every write and worker call (and the SQL console) needs it; reads stay open.
 
 use std::time::Duration;
 
@@ -16,6 +16,7 @@ fn writes_and_worker_calls_need_the_token() -> Result<()> {
     let protected = [
         ("POST", "/api/sweeps".to_string()),
         ("POST", format!("/api/sweeps/{id}/cancel")),
+        ("POST", "/api/sql".to_string()),
         ("POST", "/api/jobs/claim".to_string()),
         ("POST", "/api/jobs/1/heartbeat".to_string()),
         ("POST", "/api/jobs/1/complete".to_string()),
