@@ -247,7 +247,7 @@ fn bad_input_is_a_4xx_naming_the_field_and_changes_nothing() -> Result<()> {
         ),
         raw(
             "huge body",
-            format!("{{\"name\": \"{}\"}}", "x".repeat(2 << 20)),
+            format!("{{\"name\": \"{}\"}}", "x".repeat((1 << 20) + (64 << 10))),
             413,
             "body",
         ),

@@ -184,8 +184,11 @@ fn the_console_caps_concurrency_bytes_and_needs_the_token() -> Result<()> {
 fn the_documented_body_limit_is_the_one_enforced() -> Result<()> {
     let dir = TempDir::new("body-limit");
     let server = Server::start(&dir, &[])?;
-    // 1.5 MB: over the 1 MiB of JSON requests (axum's own default would have been 2 MB).
-    let sql = format!("SELECT '{}'", "x".repeat(1_500_000));
+    // 1 MiB + 64 KiB: over the 1 MiB of JSON requests, under axum's own default of 2 MB
+    // (which applied before). The excess is small enough to sit in the socket buffers, so the
+    // client finishes its upload and reads the 413 (a client that keeps writing far past the
+    // limit may see the connection closed instead).
+    let sql = format!("SELECT '{}'", "x".repeat((1 << 20) + (64 << 10)));
     let big = serde_json::to_vec(&json!({ "sql": sql }))?;
     for path in [
         "/api/sql",
@@ -206,7 +209,7 @@ fn the_documented_body_limit_is_the_one_enforced() -> Result<()> {
     let sql = format!("SELECT '{}'", "x".repeat(1_000_000));
     let a = server.post("/api/sql", &json!({ "sql": sql }))?;
     assert_eq!((a.status, a.field()), (422, "sql"), "{}", a.body);
-    // Completions carry results: 1.5 MB is within their 64 MiB (refused for the job, not the size).
+    // Completions carry results: this is within their 64 MiB (refused for the job, not the size).
     let a = server.post_raw("/api/jobs/1/complete", "application/json", big)?;
     assert_ne!(a.status, 413, "{}", a.body);
     Ok(())

@@ -13,10 +13,14 @@ fn a_body_at_the_size_limit_is_validated_in_well_under_a_second() -> Result<()> 
     let dir = TempDir::new("validation-cost");
     let server = Server::start(&dir, &["--token", "v"])?;
     // As many distinct values as fit in the 1 MiB body: over the 100,000-job cap.
-    let n = 120_000;
+    let n = 110_000;
     let values: Vec<f64> = (0..n).map(|i| 1.0 + f64::from(i) * 1e-6).collect();
     let body = json!({"scene": tiny_scene(), "grid": {"v_inf": values}});
-    assert!(body.to_string().len() < 1 << 20, "{} bytes", body.to_string().len());
+    assert!(
+        body.to_string().len() < 1 << 20,
+        "{} bytes",
+        body.to_string().len()
+    );
     let estimate = |body: &serde_json::Value| -> Result<(u16, serde_json::Value, Duration)> {
         let start = Instant::now();
         let resp = server
@@ -30,7 +34,11 @@ fn a_body_at_the_size_limit_is_validated_in_well_under_a_second() -> Result<()> 
     };
     let (status, answer, took) = estimate(&body)?;
     eprintln!("{n} distinct values over the cap: {status} in {took:?}");
-    assert_eq!((status, answer["field"].as_str()), (422, Some("grid")), "{answer}");
+    assert_eq!(
+        (status, answer["field"].as_str()),
+        (422, Some("grid")),
+        "{answer}"
+    );
     assert!(took < Duration::from_secs(1), "{took:?}");
 
     // Within the cap, one duplicate at the very end: found by sorting, before any value is
