@@ -244,15 +244,6 @@ pub fn reordered(packing: &Packing, order: GrainOrder) -> Packing {
     }
 }
 
-/// Peak resident set size of this process so far (VmHWM of /proc/self/status) [bytes];
-/// `None` where that file does not exist.
-pub fn peak_rss_bytes() -> Option<u64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
-}
-
 /// Steps the settled packing `steps` times at dt = t_c / 20 and times it.
 pub fn run(packing: &Packing, steps: u64, threads: usize) -> Result<BenchResult, DemError> {
     let domain = Domain {

@@ -510,3 +510,72 @@ impl<'a> Reader<'a> {
         Ok(f64::from_bits(self.u64()?))
     }
 }
+
+/// Settles a disturbed packing around a plate held still: the preparation's quench drag
+/// ([`crate::packing::Protocol`]'s rates) until the kinetic energy per free grain is below its
+/// threshold (at least 0.5 t_g, at most the protocol's longest settling), then its relaxation
+/// without drag.
+pub(crate) fn resettle(sys: &mut System, ctl: &Control) -> Result<(), DemError> {
+    let protocol = crate::packing::Protocol::default();
+    let still = PlateState {
+        displacement: 0.0,
+        velocity: 0.0,
+    };
+    sys.drag_rate = Some(protocol.quench_rate);
+    sys.spin_drag_rate = Some(protocol.quench_spin_rate);
+    let check = ((0.25 / sys.dt) as u64).max(1);
+    let n_free = sys.grains.n_free.max(1) as f64;
+    loop {
+        sys.advance(still)?;
+        if sys.step.is_multiple_of(check) {
+            if ctl.cancelled() {
+                return Err(DemError::Cancelled {
+                    step: sys.step,
+                    time: sys.time,
+                });
+            }
+            let ke = sys.grains.kinetic_energy() / n_free;
+            if sys.time > 0.5 && ke < protocol.ke_threshold {
+                break;
+            }
+            if sys.time > protocol.max_time {
+                return Err(DemError::NotSettled {
+                    ke_per_grain: ke,
+                    time: sys.time,
+                    threshold: protocol.ke_threshold,
+                });
+            }
+        }
+    }
+    sys.drag_rate = None;
+    sys.spin_drag_rate = None;
+    let steps = (protocol.relax_time / sys.dt).ceil() as u64;
+    for _ in 0..steps {
+        sys.advance(still)?;
+    }
+    Ok(())
+}
+
+/// The preparation's time steps and cost, with the protocol's constants (here, so that the
+/// scene depends on nothing of the preparation).
+impl PackingParams {
+    /// Time step of the preparation's relaxation, 1/20 of t_c [t_g].
+    pub fn preparation_time_step(&self) -> f64 {
+        PREPARATION_DT_FRACTION * (1.0 / self.youngs_modulus).sqrt()
+    }
+
+    /// Time step of the fall and quench: `fraction` of t_c, at most the contact law's safe
+    /// fraction ([`Scene::safe_dt_fraction`]) [t_g].
+    pub fn fall_time_step(&self, fraction: f64) -> f64 {
+        let safe = crate::scene::safe_dt_fraction(self.restitution, self.polydispersity);
+        fraction.min(safe) * (1.0 / self.youngs_modulus).sqrt()
+    }
+
+    /// Expected grain-steps of preparing this packing with the default protocol [-]: the
+    /// settling at the fall time step, then 1 t_g of relaxation at the preparation step.
+    pub fn estimated_grain_steps(&self) -> f64 {
+        let grains = self.free_grain_count() as f64 + self.domain_width().ceil();
+        let fall = self.fall_time_step(FALL_DT_FRACTION);
+        grains * (self.estimated_settle_time() / fall + 1.0 / self.preparation_time_step())
+    }
+}

@@ -15,7 +15,21 @@ use crate::error::DemError;
 use crate::grains::{Grains, Kind};
 use crate::packing::Packing;
 use crate::scene::Scene;
-use crate::uplift::PlateGeometry;
+
+/// The plate cut out of a packing.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlateGeometry {
+    /// Number of plate grains [-].
+    pub grains: usize,
+    /// Achieved width B: from the leftmost to the rightmost edge of the plate grains [d].
+    pub width: f64,
+    /// Achieved depth H: free surface minus the mean height of the plate grain centres [d].
+    pub depth: f64,
+    /// Height of the plate centre line above the floor's centre line [d].
+    pub height: f64,
+    /// Total mass of the plate grains [m] (its weight is this times g).
+    pub mass: f64,
+}
 
 /// Which grains become the plate.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -227,7 +241,7 @@ pub fn with_row_plate(
         1.0,
         &history,
     );
-    crate::uplift::resettle(&mut sys, ctl)?;
+    crate::packing::resettle(&mut sys, ctl)?;
     let mut stats = packing.stats;
     stats.surface_height = crate::packing::surface_height(&sys.grains, sys.domain.width);
     stats.settle_time += sys.time;

@@ -271,26 +271,6 @@ impl PackingParams {
         8.0 + 0.5 * self.target_surface_height()
     }
 
-    /// Time step of the preparation's relaxation, 1/20 of t_c [t_g].
-    pub fn preparation_time_step(&self) -> f64 {
-        crate::packing::PREPARATION_DT_FRACTION * (1.0 / self.youngs_modulus).sqrt()
-    }
-
-    /// Time step of the fall and quench: `fraction` of t_c, at most the contact law's safe
-    /// fraction ([`Scene::safe_dt_fraction`]) [t_g].
-    pub fn fall_time_step(&self, fraction: f64) -> f64 {
-        let safe = safe_dt_fraction(self.restitution, self.polydispersity);
-        fraction.min(safe) * (1.0 / self.youngs_modulus).sqrt()
-    }
-
-    /// Expected grain-steps of preparing this packing with the default protocol [-]: the
-    /// settling at the fall time step, then 1 t_g of relaxation at the preparation step.
-    pub fn estimated_grain_steps(&self) -> f64 {
-        let grains = self.free_grain_count() as f64 + self.domain_width().ceil();
-        let fall = self.fall_time_step(crate::packing::FALL_DT_FRACTION);
-        grains * (self.estimated_settle_time() / fall + 1.0 / self.preparation_time_step())
-    }
-
     /// The contact law of this material.
     pub fn contact_law(&self) -> ContactLaw {
         ContactLaw::new(self.youngs_modulus, self.restitution, self.friction)
@@ -387,7 +367,7 @@ impl Scene {
     /// `stop_time` if that comes first.
     pub fn duration(&self) -> f64 {
         let by_displacement = if self.v_inf > 0.0 {
-            crate::uplift::PlateMotion::new(self.v_inf, self.tau).time_at(self.stop_displacement)
+            crate::motion::PlateMotion::new(self.v_inf, self.tau).time_at(self.stop_displacement)
         } else {
             f64::INFINITY
         };

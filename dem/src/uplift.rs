@@ -15,76 +15,10 @@ use crate::packing::Packing;
 use crate::plate::{self, PlateRule};
 use crate::scene::Scene;
 use crate::snapshot::Snapshot;
-use crate::system::{PlateState, System};
+use crate::system::System;
 
-/// Prescribed plate motion (Eq. Vinfi): v(t) = v_inf (1 - e^{-t/tau}),
-/// delta_y(t) = v_inf (t - tau (1 - e^{-t/tau})).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct PlateMotion {
-    /// Final velocity v_inf [sqrt(g d)].
-    pub v_inf: f64,
-    /// Acceleration time tau [t_g].
-    pub tau: f64,
-}
-
-impl PlateMotion {
-    /// The motion of final velocity `v_inf` [sqrt(g d)] and acceleration time `tau` [t_g].
-    pub fn new(v_inf: f64, tau: f64) -> Self {
-        PlateMotion { v_inf, tau }
-    }
-    /// Velocity v(t) [sqrt(g d)].
-    pub fn velocity(&self, t: f64) -> f64 {
-        self.v_inf * (-(-t / self.tau).exp_m1())
-    }
-    /// Acceleration a(t) = (v_inf / tau) e^{-t/tau} [g].
-    pub fn acceleration(&self, t: f64) -> f64 {
-        self.v_inf / self.tau * (-t / self.tau).exp()
-    }
-    /// Displacement delta_y(t) = v_inf (t - tau (1 - e^{-t/tau})) [d], written with expm1 so
-    /// that it stays exact for t << tau.
-    pub fn displacement(&self, t: f64) -> f64 {
-        self.v_inf * (t + self.tau * (-t / self.tau).exp_m1())
-    }
-    /// State at time t.
-    pub fn state(&self, t: f64) -> PlateState {
-        PlateState {
-            displacement: self.displacement(t),
-            velocity: self.velocity(t),
-        }
-    }
-    /// Time at which delta_y reaches `target` [t_g] (bisection on the monotone displacement).
-    pub fn time_at(&self, target: f64) -> f64 {
-        if self.v_inf <= 0.0 {
-            return f64::INFINITY;
-        }
-        // delta_y(t) >= v_inf (t - tau), so t = target / v_inf + tau is an upper bound.
-        let (mut lo, mut hi) = (0.0, target / self.v_inf + self.tau);
-        for _ in 0..200 {
-            let mid = 0.5 * (lo + hi);
-            if self.displacement(mid) < target {
-                lo = mid;
-            } else {
-                hi = mid;
-            }
-        }
-        hi
-    }
-}
-
-/// The plate cut out of a packing.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PlateGeometry {
-    /// Number of plate grains [-].
-    pub grains: usize,
-    /// Achieved width B: from the leftmost to the rightmost edge of the plate grains [d].
-    pub width: f64,
-    /// Achieved depth H: free surface minus the mean height of the plate grain centres [d].
-    pub depth: f64,
-    /// Height of the plate centre line above the floor's centre line [d].
-    pub height: f64,
-    /// Total mass of the plate grains [m] (its weight is this times g).
-    pub mass: f64,
-}
+pub use crate::motion::PlateMotion;
+pub use crate::plate::PlateGeometry;
 
 /// A sample of the time series.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -295,7 +229,7 @@ pub fn initial_system(
             1.0,
             &history,
         );
-        resettle(&mut sys, ctl)?;
+        crate::packing::resettle(&mut sys, ctl)?;
         surface = crate::packing::surface_height(&sys.grains, sys.domain.width);
         plate = plate::geometry_of(&sys.grains, surface).unwrap_or(plate);
         sys.dt = scene.time_step();
@@ -319,51 +253,6 @@ pub fn initial_system(
     sys.health.ceiling =
         surface + scene.stop_displacement + 2.0 * (2.0 * scene.v_inf).powi(2) + 50.0;
     Ok((sys, plate))
-}
-
-/// Settles a disturbed packing around a plate held still: the preparation's quench drag
-/// ([`crate::packing::Protocol`]'s rates) until the kinetic energy per free grain is below its
-/// threshold (at least 0.5 t_g, at most the protocol's longest settling), then its relaxation
-/// without drag.
-pub(crate) fn resettle(sys: &mut System, ctl: &Control) -> Result<(), DemError> {
-    let protocol = crate::packing::Protocol::default();
-    let still = PlateState {
-        displacement: 0.0,
-        velocity: 0.0,
-    };
-    sys.drag_rate = Some(protocol.quench_rate);
-    sys.spin_drag_rate = Some(protocol.quench_spin_rate);
-    let check = ((0.25 / sys.dt) as u64).max(1);
-    let n_free = sys.grains.n_free.max(1) as f64;
-    loop {
-        sys.advance(still)?;
-        if sys.step.is_multiple_of(check) {
-            if ctl.cancelled() {
-                return Err(DemError::Cancelled {
-                    step: sys.step,
-                    time: sys.time,
-                });
-            }
-            let ke = sys.grains.kinetic_energy() / n_free;
-            if sys.time > 0.5 && ke < protocol.ke_threshold {
-                break;
-            }
-            if sys.time > protocol.max_time {
-                return Err(DemError::NotSettled {
-                    ke_per_grain: ke,
-                    time: sys.time,
-                    threshold: protocol.ke_threshold,
-                });
-            }
-        }
-    }
-    sys.drag_rate = None;
-    sys.spin_drag_rate = None;
-    let steps = (protocol.relax_time / sys.dt).ceil() as u64;
-    for _ in 0..steps {
-        sys.advance(still)?;
-    }
-    Ok(())
 }
 
 /// Runs the uplift test of `scene` on its settled `packing`.

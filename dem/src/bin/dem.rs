@@ -275,7 +275,7 @@ fn run(cli: Cli) -> Result<()> {
                     obj.insert("grain_steps_per_cpu_s".into(), per_cpu.into());
                 }
             }
-            if let (Some(obj), Some(rss)) = (line.as_object_mut(), dem::bench::peak_rss_bytes()) {
+            if let (Some(obj), Some(rss)) = (line.as_object_mut(), peak_rss_bytes()) {
                 // Peak RSS of the whole process (packing, system, allocator) over the run.
                 obj.insert("peak_rss_bytes".into(), rss.into());
                 obj.insert(
@@ -287,4 +287,13 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// Peak resident set size of this process so far (VmHWM of /proc/self/status) [bytes];
+/// `None` where that file does not exist.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
 }

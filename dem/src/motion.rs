@@ -1,0 +1,58 @@
+//! The prescribed motion of the plate: v(t) = v_inf (1 - exp(-t/tau)) and its displacement.
+//! Used by the scene (the test's duration) and the uplift test; depends on nothing else.
+
+use crate::system::PlateState;
+
+/// Prescribed plate motion (Eq. Vinfi): v(t) = v_inf (1 - e^{-t/tau}),
+/// delta_y(t) = v_inf (t - tau (1 - e^{-t/tau})).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlateMotion {
+    /// Final velocity v_inf [sqrt(g d)].
+    pub v_inf: f64,
+    /// Acceleration time tau [t_g].
+    pub tau: f64,
+}
+
+impl PlateMotion {
+    /// The motion of final velocity `v_inf` [sqrt(g d)] and acceleration time `tau` [t_g].
+    pub fn new(v_inf: f64, tau: f64) -> Self {
+        PlateMotion { v_inf, tau }
+    }
+    /// Velocity v(t) [sqrt(g d)].
+    pub fn velocity(&self, t: f64) -> f64 {
+        self.v_inf * (-(-t / self.tau).exp_m1())
+    }
+    /// Acceleration a(t) = (v_inf / tau) e^{-t/tau} [g].
+    pub fn acceleration(&self, t: f64) -> f64 {
+        self.v_inf / self.tau * (-t / self.tau).exp()
+    }
+    /// Displacement delta_y(t) = v_inf (t - tau (1 - e^{-t/tau})) [d], written with expm1 so
+    /// that it stays exact for t << tau.
+    pub fn displacement(&self, t: f64) -> f64 {
+        self.v_inf * (t + self.tau * (-t / self.tau).exp_m1())
+    }
+    /// State at time t.
+    pub fn state(&self, t: f64) -> PlateState {
+        PlateState {
+            displacement: self.displacement(t),
+            velocity: self.velocity(t),
+        }
+    }
+    /// Time at which delta_y reaches `target` [t_g] (bisection on the monotone displacement).
+    pub fn time_at(&self, target: f64) -> f64 {
+        if self.v_inf <= 0.0 {
+            return f64::INFINITY;
+        }
+        // delta_y(t) >= v_inf (t - tau), so t = target / v_inf + tau is an upper bound.
+        let (mut lo, mut hi) = (0.0, target / self.v_inf + self.tau);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if self.displacement(mid) < target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        hi
+    }
+}
