@@ -5,19 +5,24 @@
 
 use dem::{Scene, UpliftResult};
 use protocol::{ClaimedJob, Completion};
-use rusqlite::{params, Connection, OptionalExtension};
+use std::sync::OnceLock;
 
+use dem::fields::{RESULT_COLUMNS, SCENE_FIELDS};
+use rusqlite::{params, params_from_iter, Connection, OptionalExtension};
+use serde_json::Value;
+
+use crate::columns::to_sql;
 use crate::error::{ApiError, ApiResult};
 use crate::leases::{claim_on, claimed_job, lease_row, no_job};
 use crate::results::PreparedResult;
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
-use crate::sweep::group_key;
 
-/// An uplift job's result with what its row needs from the job: the scene and its fit group.
+/// An uplift job's result with what its row needs from the job: its fit group and the
+/// values of the scene fields and measurements, in the order of [`insert_sql`].
 struct UpliftRow {
-    scene: Scene,
     group_key: String,
+    columns: Vec<rusqlite::types::Value>,
     prepared: PreparedResult,
 }
 
@@ -35,10 +40,11 @@ async fn prepare(db: &Db, id: i64, result: UpliftResult) -> ApiResult<Option<Upl
     tokio::task::spawn_blocking(move || {
         let scene: Scene = serde_json::from_str(&payload)
             .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
+        let prepared = PreparedResult::new(result);
         Ok(Some(UpliftRow {
-            group_key: group_key(&scene),
-            scene,
-            prepared: PreparedResult::new(result),
+            group_key: dem::fields::group_key(&scene, None),
+            columns: stored_values(&scene, &prepared.result),
+            prepared,
         }))
     })
     .await
@@ -186,6 +192,40 @@ fn complete_on(
     Ok(Ok(Completion::Accepted))
 }
 
+/// The scene's fields and the result's measurements as the SQL values of their columns, in
+/// the order of [`SCENE_FIELDS`] then [`RESULT_COLUMNS`].
+fn stored_values(scene: &Scene, result: &UpliftResult) -> Vec<rusqlite::types::Value> {
+    let fields = dem::fields::scene_values(scene);
+    let json = serde_json::to_value(result).unwrap_or_default();
+    let scene_part = SCENE_FIELDS
+        .iter()
+        .map(|f| to_sql(fields.get(f.name).unwrap_or(&Value::Null), f.value_type));
+    let result_part = RESULT_COLUMNS
+        .iter()
+        .map(|c| to_sql(&dem::fields::result_value(&json, c), c.value_type));
+    scene_part.chain(result_part).collect()
+}
+
+/// The guarded insert of a result: the service's columns, every scene field and every
+/// stored measurement (from `dem::fields`), the rest of the result, the series and the
+/// snapshot; only if the lease is still current.
+fn insert_sql() -> &'static str {
+    static SQL: OnceLock<String> = OnceLock::new();
+    SQL.get_or_init(|| {
+        let mut columns = vec!["job_id", "token", "worker", "group_key"];
+        columns.extend(SCENE_FIELDS.iter().map(|f| f.name));
+        columns.extend(RESULT_COLUMNS.iter().map(|c| c.name));
+        columns.extend(["result", "series_len", "series", "snapshot", "finished_ms"]);
+        let marks = vec!["?"; columns.len()].join(", ");
+        format!(
+            "INSERT INTO results ({}) SELECT {marks}
+             WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ? AND token = ? AND kind = 'uplift'
+                           AND state IN ('leased', 'queued'))",
+            columns.join(", ")
+        )
+    })
+}
+
 /// Stores a result if `token` is still the job's current lease (leased, or expired and not
 /// yet re-claimed); the `result_accepted` trigger then marks the job done. Returns whether
 /// it was stored.
@@ -196,66 +236,26 @@ fn insert_result(
     worker: Option<&str>,
     row: &UpliftRow,
 ) -> rusqlite::Result<bool> {
-    let (s, p) = (&row.scene, &row.prepared);
-    let r = &p.result;
+    use rusqlite::types::Value as Sql;
+    let p = &row.prepared;
+    let head = [
+        Sql::Integer(id),
+        Sql::Integer(token),
+        worker.map_or(Sql::Null, |w| Sql::Text(w.to_string())),
+        Sql::Text(row.group_key.clone()),
+    ];
+    let tail = [
+        Sql::Text(p.summary.clone()),
+        Sql::Integer(p.series_len),
+        Sql::Blob(p.series.clone()),
+        p.snapshot.clone().map_or(Sql::Null, Sql::Text),
+        Sql::Integer(now_ms()),
+        Sql::Integer(id),
+        Sql::Integer(token),
+    ];
+    let values = head.iter().chain(&row.columns).chain(tail.iter());
     let n = conn
-        .prepare_cached(
-            "INSERT INTO results (job_id, token, worker, group_key,
-            plate_width, depth_ratio, width_ratio, clearance_ratio, youngs_modulus, restitution,
-            friction, polydispersity, v_inf, tau, dt_fraction, seed, stop_displacement,
-            f0, t_peak, delta_y_peak, f_post, f_s, m_h, n_gamma, t_w, rho, plate_grains,
-            plate_mass, f_initial, steps, dt, grains, max_overlap, wall_s, result, series_len,
-            series, finished_ms, stop_after_peak, stop_reason, warnings, snapshot)
-         SELECT ?, ?, ?, ?,  ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
-                ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,  ?, ?, ?, ?
-         WHERE EXISTS (SELECT 1 FROM jobs WHERE id = ? AND token = ? AND kind = 'uplift'
-                       AND state IN ('leased', 'queued'))",
-        )?
-        .execute(params![
-            id,
-            token,
-            worker,
-            row.group_key,
-            s.plate_width,
-            s.depth_ratio,
-            s.width_ratio,
-            s.clearance_ratio,
-            s.youngs_modulus,
-            s.restitution,
-            s.friction,
-            s.polydispersity,
-            s.v_inf,
-            s.tau,
-            s.dt_fraction,
-            s.seed as i64,
-            s.stop_displacement,
-            r.f0,
-            r.t_peak,
-            r.delta_y_peak,
-            r.f_post,
-            r.f_s,
-            r.m_h,
-            r.n_gamma,
-            r.t_w,
-            r.rho,
-            r.plate.grains as i64,
-            r.plate.mass,
-            r.f_initial,
-            r.steps as i64,
-            r.dt,
-            r.grains as i64,
-            r.max_overlap,
-            r.wall_s,
-            p.summary,
-            p.series_len,
-            p.series,
-            now_ms(),
-            s.stop_after_peak,
-            p.stop_reason,
-            p.warnings,
-            p.snapshot,
-            id,
-            token,
-        ])?;
+        .prepare_cached(insert_sql())?
+        .execute(params_from_iter(values))?;
     Ok(n == 1)
 }

@@ -71,13 +71,10 @@ fn compute(knobs: &[Knob], realizations: usize, rows: &[Row]) -> ApiResult<Vec<K
         rows.iter()
             .zip(&scenes)
             .map(|(row, scene)| {
-                let (_, group_key, v_inf, seed, f0, f_post, f_s, steps, grains, wall_s) = row;
+                let (_, _, v_inf, seed, f0, f_post, f_s, steps, grains, wall_s) = row;
                 RunRecord {
                     knob_value: knob.and_then(|k| k.value_of(scene)),
-                    group: match knob {
-                        Some(k) => convergence::group_of(scene, Some(k)),
-                        None => group_key.clone(),
-                    },
+                    group: convergence::group_of(scene, knob),
                     v_inf: *v_inf,
                     seed: (*seed).max(0) as u64,
                     f0: *f0,
@@ -124,7 +121,7 @@ mod tests {
     fn row(scene: &Scene, f0: f64, steps: i64) -> Row {
         (
             serde_json::to_string(scene).unwrap(),
-            crate::sweep::group_key(scene),
+            dem::fields::group_key(scene, None),
             scene.v_inf,
             scene.seed as i64,
             f0,

@@ -5,29 +5,29 @@
 //! beta = 2, and beta fitted over all groups of the sweep.
 
 use std::collections::BTreeMap;
+use std::sync::OnceLock;
 
 use dem::analysis;
+use dem::fields::ValueType;
 use serde::Serialize;
+use serde_json::{Map, Value};
 use utoipa::ToSchema;
 
-use crate::error::ApiResult;
+use crate::columns;
+use crate::error::{ApiError, ApiResult};
 use crate::store::{now_ms, Db};
 
 /// One row of `fits`.
-#[derive(Clone, Debug, Serialize, ToSchema, sqlx::FromRow)]
+#[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct Fit {
-    /// Canonical JSON of the group's scene, v_inf and seed left out.
+    /// Canonical JSON of the group's scene, v_inf and seed left out
+    /// (`dem::fields::group_key`).
     pub group_key: String,
-    pub plate_width: f64,
-    pub depth_ratio: f64,
-    pub width_ratio: f64,
-    pub youngs_modulus: f64,
-    pub restitution: f64,
-    pub friction: f64,
-    pub polydispersity: f64,
-    pub tau: f64,
-    pub dt_fraction: f64,
-    pub stop_displacement: f64,
+    /// The group's scene fields: every field of `dem::fields::SCENE_FIELDS` but v_inf and
+    /// seed, by name (unset optional fields null).
+    #[serde(flatten)]
+    #[schema(value_type = Object)]
+    pub group: Map<String, Value>,
     /// Finished uplift tests in the group.
     pub runs: i64,
     /// Distinct v_inf values.
@@ -55,19 +55,10 @@ pub struct Fit {
     pub model_alpha_beta: Option<f64>,
 }
 
+/// What a fit needs of one run: its group, abscissa, seed and measurements.
 #[derive(sqlx::FromRow)]
 struct RunRow {
     group_key: String,
-    plate_width: f64,
-    depth_ratio: f64,
-    width_ratio: f64,
-    youngs_modulus: f64,
-    restitution: f64,
-    friction: f64,
-    polydispersity: f64,
-    tau: f64,
-    dt_fraction: f64,
-    stop_displacement: f64,
     v_inf: f64,
     seed: i64,
     f0: f64,
@@ -81,7 +72,7 @@ fn finite(x: f64) -> Option<f64> {
 }
 
 /// Computes the fits of a sweep from its runs.
-fn compute(rows: &[RunRow]) -> Vec<Fit> {
+fn compute(rows: &[RunRow]) -> ApiResult<Vec<Fit>> {
     let mut groups: BTreeMap<&str, Vec<&RunRow>> = BTreeMap::new();
     for r in rows {
         groups.entry(&r.group_key).or_default().push(r);
@@ -90,6 +81,9 @@ fn compute(rows: &[RunRow]) -> Vec<Fit> {
         .values()
         .map(|runs| {
             let first = runs[0];
+            let group = columns::group_values(&first.group_key)
+                .map_err(|e| ApiError::Internal(format!("group_key {}: {e}", first.group_key)))?;
+            let tau = group.get("tau").and_then(Value::as_f64).unwrap_or(f64::NAN);
             let xs: Vec<f64> = runs.iter().map(|r| r.v_inf).collect();
             let ys: Vec<f64> = runs.iter().map(|r| r.f0).collect();
             let (f_s, _) = analysis::mean_std(&runs.iter().map(|r| r.f_s).collect::<Vec<_>>());
@@ -114,18 +108,9 @@ fn compute(rows: &[RunRow]) -> Vec<Fit> {
             let mut velocities: Vec<f64> = xs.clone();
             velocities.sort_by(f64::total_cmp);
             velocities.dedup();
-            Fit {
+            Ok(Fit {
                 group_key: first.group_key.clone(),
-                plate_width: first.plate_width,
-                depth_ratio: first.depth_ratio,
-                width_ratio: first.width_ratio,
-                youngs_modulus: first.youngs_modulus,
-                restitution: first.restitution,
-                friction: first.friction,
-                polydispersity: first.polydispersity,
-                tau: first.tau,
-                dt_fraction: first.dt_fraction,
-                stop_displacement: first.stop_displacement,
+                group,
                 runs: runs.len() as i64,
                 velocities: velocities.len() as i64,
                 realizations: by_seed.len() as i64,
@@ -138,37 +123,74 @@ fn compute(rows: &[RunRow]) -> Vec<Fit> {
                 alpha_spread: alpha_spread.and_then(finite),
                 m_h,
                 t_w,
-                model_alpha: analysis::model_alpha(m_h, t_w, first.tau, 2.0),
+                model_alpha: analysis::model_alpha(m_h, t_w, tau, 2.0),
                 beta: None,
                 model_alpha_beta: None,
-            }
+            })
         })
-        .collect();
+        .collect::<ApiResult<_>>()?;
+    let tau = |f: &Fit| {
+        f.group
+            .get("tau")
+            .and_then(Value::as_f64)
+            .unwrap_or(f64::NAN)
+    };
     let measured: Vec<(f64, f64, f64, f64)> = fits
         .iter()
-        .filter_map(|f| f.alpha.map(|a| (a, f.m_h, f.t_w, f.tau)))
+        .filter_map(|f| f.alpha.map(|a| (a, f.m_h, f.t_w, tau(f))))
         .collect();
     if let Some(beta) = analysis::fit_beta(&measured) {
         for f in &mut fits {
             f.beta = Some(beta);
-            f.model_alpha_beta = finite(analysis::model_alpha(f.m_h, f.t_w, f.tau, beta));
+            f.model_alpha_beta = finite(analysis::model_alpha(f.m_h, f.t_w, tau(f), beta));
         }
     }
-    fits
+    Ok(fits)
 }
+
+/// The insert of one row of `fits`: the sweep, the group's key and scene fields (every
+/// group field of `dem::fields`), its statistics and the time.
+fn insert_sql() -> &'static str {
+    static SQL: OnceLock<String> = OnceLock::new();
+    SQL.get_or_init(|| {
+        let mut names = vec!["sweep_id", "group_key"];
+        names.extend(columns::group_fields().map(|f| f.name));
+        names.extend(STATS);
+        names.push("updated_ms");
+        let marks = vec!["?"; names.len()].join(", ");
+        format!("INSERT INTO fits ({}) VALUES ({marks})", names.join(", "))
+    })
+}
+
+/// The statistics columns of `fits`, in the order [`refresh`] binds them.
+const STATS: [&str; 15] = [
+    "runs",
+    "velocities",
+    "realizations",
+    "f_s",
+    "alpha",
+    "alpha_error",
+    "alpha_free",
+    "intercept_free",
+    "alpha_free_error",
+    "alpha_spread",
+    "m_h",
+    "t_w",
+    "model_alpha",
+    "beta",
+    "model_alpha_beta",
+];
 
 /// Recomputes the sweep's rows of `fits` from its runs and returns them.
 pub async fn refresh(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
     let rows: Vec<RunRow> = sqlx::query_as(
-        "SELECT group_key, plate_width, depth_ratio, width_ratio, youngs_modulus, restitution,
-                friction, polydispersity, tau, dt_fraction, stop_displacement, v_inf, seed, f0,
-                f_s, m_h, t_w
+        "SELECT group_key, v_inf, seed, f0, f_s, m_h, t_w
          FROM runs WHERE sweep_id = ? ORDER BY run_id",
     )
     .bind(sweep_id)
     .fetch_all(&db.reader)
     .await?;
-    let fits = compute(&rows);
+    let fits = compute(&rows)?;
     let mut tx = db.writer.begin().await?;
     sqlx::query("DELETE FROM fits WHERE sweep_id = ?")
         .bind(sweep_id)
@@ -176,45 +198,33 @@ pub async fn refresh(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
         .await?;
     let now = now_ms();
     for f in &fits {
-        sqlx::query(
-            "INSERT INTO fits (sweep_id, group_key, plate_width, depth_ratio, width_ratio,
-                youngs_modulus, restitution, friction, polydispersity, tau, dt_fraction,
-                stop_displacement, runs, velocities, realizations, f_s, alpha, alpha_error,
-                alpha_free, intercept_free, alpha_free_error, alpha_spread, m_h, t_w,
-                model_alpha, beta, model_alpha_beta, updated_ms)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?,
-                     ?, ?, ?)",
-        )
-        .bind(sweep_id)
-        .bind(&f.group_key)
-        .bind(f.plate_width)
-        .bind(f.depth_ratio)
-        .bind(f.width_ratio)
-        .bind(f.youngs_modulus)
-        .bind(f.restitution)
-        .bind(f.friction)
-        .bind(f.polydispersity)
-        .bind(f.tau)
-        .bind(f.dt_fraction)
-        .bind(f.stop_displacement)
-        .bind(f.runs)
-        .bind(f.velocities)
-        .bind(f.realizations)
-        .bind(f.f_s)
-        .bind(f.alpha)
-        .bind(f.alpha_error)
-        .bind(f.alpha_free)
-        .bind(f.intercept_free)
-        .bind(f.alpha_free_error)
-        .bind(f.alpha_spread)
-        .bind(f.m_h)
-        .bind(f.t_w)
-        .bind(f.model_alpha)
-        .bind(f.beta)
-        .bind(f.model_alpha_beta)
-        .bind(now)
-        .execute(&mut *tx)
-        .await?;
+        let mut q = sqlx::query(insert_sql()).bind(sweep_id).bind(&f.group_key);
+        for field in columns::group_fields() {
+            let v = f.group.get(field.name).unwrap_or(&Value::Null);
+            q = match field.value_type {
+                ValueType::Bool => q.bind(v.as_bool().map(i64::from)),
+                ValueType::Integer => q.bind(v.as_i64()),
+                _ => q.bind(v.as_f64()),
+            };
+        }
+        q.bind(f.runs)
+            .bind(f.velocities)
+            .bind(f.realizations)
+            .bind(f.f_s)
+            .bind(f.alpha)
+            .bind(f.alpha_error)
+            .bind(f.alpha_free)
+            .bind(f.intercept_free)
+            .bind(f.alpha_free_error)
+            .bind(f.alpha_spread)
+            .bind(f.m_h)
+            .bind(f.t_w)
+            .bind(f.model_alpha)
+            .bind(f.beta)
+            .bind(f.model_alpha_beta)
+            .bind(now)
+            .execute(&mut *tx)
+            .await?;
     }
     tx.commit().await?;
     Ok(fits)
@@ -226,17 +236,7 @@ mod tests {
 
     fn run(v: f64, seed: i64, f0: f64) -> RunRow {
         RunRow {
-            group_key: "g".into(),
-            plate_width: 10.0,
-            depth_ratio: 1.0,
-            width_ratio: 8.0,
-            youngs_modulus: 1e4,
-            restitution: 0.5,
-            friction: 0.5,
-            polydispersity: 0.3,
-            tau: 1.0,
-            dt_fraction: 0.05,
-            stop_displacement: 8.0,
+            group_key: dem::fields::group_key(&dem::Scene::default(), None),
             v_inf: v,
             seed,
             f0,
@@ -252,7 +252,7 @@ mod tests {
             .iter()
             .flat_map(|&s| [0.5, 1.0, 2.0].map(|v| run(v, s, 100.0 + 300.0 * v)))
             .collect();
-        let fits = compute(&rows);
+        let fits = compute(&rows).expect("fits");
         assert_eq!(fits.len(), 1);
         let f = &fits[0];
         let alpha = f.alpha.expect("fixed-intercept fit");

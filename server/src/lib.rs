@@ -26,6 +26,7 @@ use tower_http::compression::CompressionLayer;
 use tower_http::trace::TraceLayer;
 
 pub mod auth;
+pub mod columns;
 pub mod completion;
 pub mod config;
 pub mod convergence;
@@ -138,6 +139,13 @@ pub enum StartError {
         #[source]
         source: sqlx::migrate::MigrateError,
     },
+    /// The database lacks a column of a scene field or measurement of this build.
+    #[error("database {path}: {source}")]
+    Schema {
+        path: PathBuf,
+        #[source]
+        source: columns::SchemaError,
+    },
     /// The address cannot be bound.
     #[error("cannot listen on {addr}: {source}")]
     Bind {
@@ -185,6 +193,12 @@ pub async fn start(config: Config) -> Result<Running, StartError> {
             source,
         },
     })?;
+    columns::check_schema(&db)
+        .await
+        .map_err(|source| StartError::Schema {
+            path: config.db.clone(),
+            source,
+        })?;
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .map_err(|source| StartError::Bind {

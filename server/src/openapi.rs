@@ -38,7 +38,8 @@ use crate::routes::{events, jobs, meta, packings, runs, sql, sweep_runs, sweeps}
         runs::snapshot,
         sql::query,
         meta::healthz,
-        meta::openapi
+        meta::openapi,
+        meta::fields
     )
 )]
 pub struct ApiDoc;

@@ -1,5 +1,6 @@
 //! How a finished uplift test is stored: the F series as a compact blob, the snapshot and the
-//! rest of the result as JSON, prepared off the job writer thread so that the writer only
+//! rest of the result as JSON (its measurements, columns of their own, are read from it by
+//! `dem::fields::RESULT_COLUMNS` in `completion.rs`), prepared off the job writer thread so that the writer only
 //! runs the insert.
 
 use dem::uplift::Series;
@@ -38,10 +39,6 @@ pub struct PreparedResult {
     pub series: Vec<u8>,
     /// Samples in the series (`results.series_len`).
     pub series_len: i64,
-    /// `stop_reason` as its JSON name (displacement, time, after_peak).
-    pub stop_reason: String,
-    /// The warnings as a JSON array, None when there is none.
-    pub warnings: Option<String>,
     /// The snapshot at t_peak as JSON, when the scene asked for one.
     pub snapshot: Option<String>,
 }
@@ -58,19 +55,11 @@ impl PreparedResult {
             .take()
             .map(|s| serde_json::to_string(&s).unwrap_or_default());
         let summary = serde_json::to_string(&result).unwrap_or_default();
-        let stop_reason = serde_json::to_value(result.stop_reason)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_string))
-            .unwrap_or_default();
-        let warnings = (!result.warnings.is_empty())
-            .then(|| serde_json::to_string(&result.warnings).unwrap_or_default());
         PreparedResult {
             result,
             summary,
             series,
             series_len,
-            stop_reason,
-            warnings,
             snapshot,
         }
     }

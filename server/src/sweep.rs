@@ -116,14 +116,6 @@ pub fn uplift_hash(scene_json: &str) -> String {
     hex_sha256(&["uplift", dem::VERSION, scene_json])
 }
 
-/// The fit group of a scene: its canonical JSON with v_inf and seed blanked out.
-pub fn group_key(scene: &Scene) -> String {
-    let mut s = scene.clone();
-    s.v_inf = 0.0;
-    s.seed = 0;
-    canonical_json(&s)
-}
-
 /// Estimated grain-steps of preparing a packing (the engine's empirical settling estimate).
 fn packing_grain_steps(scene: &Scene) -> f64 {
     scene.packing_params().estimated_grain_steps()
@@ -187,7 +179,7 @@ pub fn expand(
     let mut jobs: u64 = u64::from(def.realizations);
     for (field, values) in &def.grid {
         let path = join("grid", field);
-        if field == "seed" {
+        if dem::fields::scene_field(field).is_some_and(|f| !f.grid) {
             return Err(ApiError::invalid(
                 path,
                 "the seed is set by realizations (seed = scene.seed + r), not by the grid",

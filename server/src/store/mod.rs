@@ -101,3 +101,140 @@ pub fn now_ms() -> i64 {
         .map(|d| d.as_millis() as i64)
         .unwrap_or(0)
 }
+
+#[cfg(test)]
+mod tests {
+    use rusqlite::Connection;
+
+    /// The migrations' SQL up to and including `last`, in order.
+    fn migrations(last: i64) -> Vec<String> {
+        super::MIGRATOR
+            .iter()
+            .filter(|m| m.version <= last)
+            .map(|m| m.sql.to_string())
+            .collect()
+    }
+
+    /// A result row as 0001-0003 stored it: the fit group with v_inf and seed written as 0.
+    fn old_group_key(scene: &dem::Scene) -> String {
+        let mut s = scene.clone();
+        s.v_inf = 0.0;
+        s.seed = 0;
+        serde_json::to_string(&s).unwrap()
+    }
+
+    #[test]
+    fn a_database_of_0003_migrates_forward_with_every_scene_field() {
+        let conn = Connection::open_in_memory().unwrap();
+        // Rows of `results`, `sweep_jobs` and `fits` alone: their jobs and sweeps do not matter.
+        conn.execute_batch("PRAGMA foreign_keys = OFF").unwrap();
+        for sql in migrations(3) {
+            conn.execute_batch(&sql).unwrap();
+        }
+        let scenes = [
+            dem::Scene::default(),
+            dem::Scene {
+                clearance_ratio: 0.75,
+                youngs_modulus: 1e5,
+                polydispersity: 0.0,
+                dt_fraction: 0.025,
+                stop_time: Some(12.5),
+                sample_interval: Some(1e-3),
+                stop_after_peak: Some(0.5),
+                snapshot_at_peak: true,
+                allow_unsafe: true,
+                seed: 12,
+                v_inf: 2.5,
+                ..dem::Scene::default()
+            },
+        ];
+        for (k, s) in scenes.iter().enumerate() {
+            let id = k as i64 + 1;
+            conn.execute(
+                "INSERT INTO results (job_id, token, group_key, plate_width, depth_ratio,
+                    width_ratio, clearance_ratio, youngs_modulus, restitution, friction,
+                    polydispersity, v_inf, tau, dt_fraction, seed, stop_displacement, f0,
+                    t_peak, delta_y_peak, f_s, m_h, n_gamma, t_w, rho, plate_grains,
+                    plate_mass, f_initial, steps, dt, grains, max_overlap, wall_s, result,
+                    series_len, series, finished_ms, stop_after_peak)
+                 VALUES (?1, 1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14, ?15,
+                    1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, '{}', 0, x'', 0, ?16)",
+                rusqlite::params![
+                    id,
+                    old_group_key(s),
+                    s.plate_width,
+                    s.depth_ratio,
+                    s.width_ratio,
+                    s.clearance_ratio,
+                    s.youngs_modulus,
+                    s.restitution,
+                    s.friction,
+                    s.polydispersity,
+                    s.v_inf,
+                    s.tau,
+                    s.dt_fraction,
+                    s.seed as i64,
+                    s.stop_displacement,
+                    s.stop_after_peak,
+                ],
+            )
+            .unwrap();
+            conn.execute(
+                "INSERT INTO sweep_jobs (sweep_id, job_id, point, realization, reused)
+                 VALUES ('s', ?1, 0, 0, 0)",
+                [id],
+            )
+            .unwrap();
+            conn.execute(
+                "INSERT INTO fits (sweep_id, group_key, plate_width, depth_ratio, width_ratio,
+                    youngs_modulus, restitution, friction, polydispersity, tau, dt_fraction,
+                    stop_displacement, runs, velocities, realizations, f_s, m_h, t_w,
+                    model_alpha, updated_ms)
+                 VALUES ('s', ?1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0)",
+                [old_group_key(s)],
+            )
+            .unwrap();
+        }
+        for sql in migrations(4).iter().skip(3) {
+            conn.execute_batch(sql).unwrap();
+        }
+        let names: Vec<&str> = dem::fields::SCENE_FIELDS.iter().map(|f| f.name).collect();
+        for (k, s) in scenes.iter().enumerate() {
+            let id = k as i64 + 1;
+            let (key, values): (String, String) = conn
+                .query_row(
+                    &format!(
+                        "SELECT group_key, json_array({}) FROM runs WHERE run_id = ?",
+                        names.join(", ")
+                    ),
+                    [id],
+                    |r| Ok((r.get(0)?, r.get(1)?)),
+                )
+                .unwrap();
+            // The migrated key is byte for byte the key this build writes.
+            assert_eq!(key, dem::fields::group_key(s, None), "scene {k}");
+            // Every field of the row is the scene's (flags 0/1, unset NULL).
+            let values: Vec<serde_json::Value> = serde_json::from_str(&values).unwrap();
+            let expect = dem::fields::scene_values(s);
+            for (name, v) in names.iter().zip(&values) {
+                let want = match &expect[*name] {
+                    serde_json::Value::Bool(b) => serde_json::json!(i64::from(*b)),
+                    other => other.clone(),
+                };
+                assert_eq!(*v, want, "scene {k}: {name}");
+            }
+            let (fit_key, clearance, stop_time, flag): (String, f64, Option<f64>, i64) = conn
+                .query_row(
+                    "SELECT group_key, clearance_ratio, stop_time, allow_unsafe FROM fits
+                     WHERE group_key = ?",
+                    [&key],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
+                )
+                .unwrap();
+            assert_eq!(fit_key, key);
+            assert_eq!(clearance, s.clearance_ratio);
+            assert_eq!(stop_time, s.stop_time);
+            assert_eq!(flag, i64::from(s.allow_unsafe));
+        }
+    }
+}

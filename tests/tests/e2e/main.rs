@@ -6,6 +6,7 @@ mod bad_input;
 mod convergence;
 mod crashes;
 mod deadline;
+mod fields;
 mod k8s;
 mod leases;
 mod slurm;
