@@ -75,36 +75,40 @@ function logspace(lo, hi, n) {
 }
 
 // ---------------------------------------------------------------------------------------
-// Scene fields: defaults and units (the contract's), and how quantities are labelled.
+// Scene fields and run columns: what GET /api/fields says (dem's field table), loaded once
+// before the first view. The page lists no field of its own.
 
-const SCENE_FIELDS = [
-  { name: 'plate_width', label: 'Plate width B', unit: 'd', def: 10 },
-  { name: 'depth_ratio', label: 'Embedment H/B', unit: '–', def: 1 },
-  { name: 'width_ratio', label: 'Domain width L/B', unit: '–', def: 8 },
-  { name: 'clearance_ratio', label: 'Floor clearance / B', unit: '–', def: 1 },
-  { name: 'youngs_modulus', label: "Young's modulus E", unit: 'mg/d²', def: 1e4 },
-  { name: 'restitution', label: 'Restitution e_r', unit: '–', def: 0.5 },
-  { name: 'friction', label: 'Friction μ', unit: '–', def: 0.5 },
-  { name: 'polydispersity', label: 'Polydispersity p', unit: '–', def: 0.3 },
-  { name: 'v_inf', label: 'Final velocity v∞', unit: '√(g d)', def: 1 },
-  { name: 'tau', label: 'Acceleration time τ', unit: 't_g', def: 1 },
-  { name: 'dt_fraction', label: 'Time step fraction', unit: '–', def: 0.05 },
-  { name: 'stop_displacement', label: 'Stop displacement', unit: 'd', def: 8 },
-  { name: 'stop_after_peak', label: 'Stop after the peak', unit: 'd', def: 'off', optional: true },
-  { name: 'seed', label: 'Seed (first realisation)', unit: '–', def: 1, noGrid: true },
-  { name: 'allow_unsafe', label: 'Allow an unsafe time step', unit: '–', def: false, flag: true },
-  { name: 'snapshot_at_peak', label: 'Snapshot at the peak', unit: '–', def: false, flag: true },
-];
-const FIELD = Object.fromEntries(SCENE_FIELDS.map((f) => [f.name, f]));
+/** {scene: [...], results: [...], runs: [names], fit_group: [names]} from /api/fields. */
+let FIELDS = { scene: [], results: [], runs: [], fit_group: [] };
+/** Scene fields and stored measurements by name: {name, label, symbol, unit, type, ...}. */
+let FIELD = {};
+
+/** A unit as the page shows it: '–' for none, powers and square roots as symbols. */
+function prettyUnit(u) {
+  if (!u || u === '-') return '–';
+  return u.replace(/\^2/g, '²').replace(/\^3/g, '³').replace(/sqrt\(([^)]*)\)/g, '√($1)');
+}
+
+/** The unit of a field or column, '–' when it has none or is not known. */
+function unitOf(name) { return FIELD[name] ? prettyUnit(FIELD[name].unit) : '–'; }
+
+/** Symbol and unit of a field or column: 'v∞ [√(g d)]'; the bare symbol when it has none. */
+function titleOf(name) {
+  const f = FIELD[name];
+  if (!f) return name;
+  const u = unitOf(name);
+  return u === '–' ? f.symbol : `${f.symbol} [${u}]`;
+}
+
+async function loadFields() {
+  const r = await api('/api/fields');
+  if (r.status !== 200 || !r.body) throw new Error(`GET /api/fields: ${r.status}`);
+  FIELDS = r.body;
+  FIELD = Object.fromEntries([...FIELDS.scene, ...FIELDS.results].map((f) => [f.name, f]));
+}
 
 /** Axis title with its unit. */
 const AXIS = {
-  v_inf: 'v<sub>∞</sub> [√(g d)]',
-  tau: 'τ [t<sub>g</sub>]',
-  f0: 'F<sub>0</sub> [mg]',
-  f_post: 'F<sub>post</sub> [mg]',
-  t_peak: 't<sub>peak</sub> / t<sub>g</sub>',
-  tau_tg: 'τ / t<sub>g</sub>',
   alpha: 'α [m √(g/d)]',
   collapse_x: 'τ / t<sub>w</sub> [–]',
   collapse_y: 'α t<sub>w</sub> / M<sub>h</sub> [–]',
@@ -368,7 +372,7 @@ function seriesOf(grid, skip, fallback) {
   return {
     key: (row) => fields.map((f) => row[f]).join('|'),
     label: (row) => fields.length
-      ? fields.map((f) => `${f === 'tau' ? 'τ' : f} = ${fmt(row[f])}${FIELD[f] && FIELD[f].unit !== '–' ? ' ' + FIELD[f].unit : ''}`).join(', ')
+      ? fields.map((f) => `${FIELD[f] ? FIELD[f].symbol : f} = ${fmt(row[f])}${unitOf(f) !== '–' ? ' ' + unitOf(f) : ''}`).join(', ')
       : (fallback || 'all runs'),
   };
 }
@@ -448,7 +452,7 @@ function drawPlots(state) {
   };
 
   // F0 against v_inf, per series, with fits and F_s.
-  draw('plot-f0', perVelocityTraces(runs, byV, 'f0', true, fits), baseLayout(AXIS.v_inf, AXIS.f0));
+  draw('plot-f0', perVelocityTraces(runs, byV, 'f0', true, fits), baseLayout(titleOf('v_inf'), titleOf('f0')));
 
   // alpha against tau (log-log), with the model for beta = 2 and the fitted beta.
   const byTau = seriesOf(grid, ['v_inf', 'tau'], 'fitted α');
@@ -482,8 +486,8 @@ function drawPlots(state) {
       hovertemplate: 'τ/t_w %{x:.4g}<br>α t_w/M_h %{y:.4g}<extra></extra>',
     });
   }
-  draw('plot-alpha', alphaTraces, baseLayout(AXIS.tau, AXIS.alpha, {
-    xaxis: { title: { text: AXIS.tau }, type: 'log', automargin: true },
+  draw('plot-alpha', alphaTraces, baseLayout(titleOf('tau'), AXIS.alpha, {
+    xaxis: { title: { text: titleOf('tau') }, type: 'log', automargin: true },
     yaxis: { title: { text: AXIS.alpha }, type: 'log', automargin: true },
   }));
   if (positive.length) {
@@ -500,7 +504,7 @@ function drawPlots(state) {
   }));
 
   // F_post against v_inf.
-  draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(AXIS.v_inf, AXIS.f_post));
+  draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(titleOf('v_inf'), titleOf('f_post')));
 
   // t_peak against tau with the guide.
   const byTauRuns = seriesOf(grid, ['tau']);
@@ -522,9 +526,9 @@ function drawPlots(state) {
     tpeakTraces.push({ x: xr, y: xr.map((x) => x / (1 + x)), type: 'scatter', mode: 'lines', meta: 'guide', name: 'guide (τ/t_g)/(1 + τ/t_g)', line: { color: '#333', width: 1.2, dash: 'dot' }, hoverinfo: 'skip' });
   }
   const axType = allPositive ? 'log' : 'linear';
-  draw('plot-tpeak', tpeakTraces, baseLayout(AXIS.tau_tg, AXIS.t_peak, {
-    xaxis: { title: { text: AXIS.tau_tg }, type: axType, automargin: true },
-    yaxis: { title: { text: AXIS.t_peak }, type: axType, automargin: true },
+  draw('plot-tpeak', tpeakTraces, baseLayout(titleOf('tau'), titleOf('t_peak'), {
+    xaxis: { title: { text: titleOf('tau') }, type: axType, automargin: true },
+    yaxis: { title: { text: titleOf('t_peak') }, type: axType, automargin: true },
   }));
 
   Promise.all(plotsDone).then(() => {
@@ -536,12 +540,16 @@ function drawPlots(state) {
   });
 }
 
-const TABLE_COLUMNS = [
-  ['run_id', 'run'], ['point', 'point'], ['realization', 'r'], ['v_inf', 'v∞ [√(gd)]'], ['tau', 'τ [t_g]'],
-  ['plate_width', 'B [d]'], ['depth_ratio', 'H/B'], ['seed', 'seed'], ['f0', 'F₀ [mg]'], ['t_peak', 't_peak [t_g]'],
-  ['f_post', 'F_post [mg]'], ['f_s', 'F_s [mg]'], ['m_h', 'M_h [m]'], ['t_w', 't_w [t_g]'], ['grains', 'grains'],
-  ['steps', 'steps'], ['wall_s', 'wall [s]'], ['stop_reason', 'stop'], ['warnings', '⚠'], ['worker', 'worker'],
-];
+/** The columns of a sweep's runs table, [key, head]: the run, its grid point and
+ * realisation, the scene fields its grid varies, v∞ and the seed, every stored measurement, the
+ * worker (all from /api/fields). */
+function tableColumns(grid) {
+  const varied = FIELDS.scene.filter((f) => (grid && grid[f.name] && grid[f.name].length > 1) || !f.fit_group);
+  return [['run_id', 'run'], ['point', 'point'], ['realization', 'r'],
+    ...varied.map((f) => [f.name, titleOf(f.name)]),
+    ...FIELDS.results.map((c) => [c.name, titleOf(c.name)]),
+    ['worker', 'worker']];
+}
 
 /** Whether a run carries warnings (an unsafe time step, a poor energy ledger closure). */
 function warned(r) { return Array.isArray(r.warnings) && r.warnings.length > 0; }
@@ -558,7 +566,8 @@ function renderTable(state, wrap, pick) {
     return (x < y ? -1 : 1) * dir;
   });
   const esc = (s) => String(s).replace(/[&<>"]/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;' }[c]));
-  const head = TABLE_COLUMNS.map(([k, t]) => `<th data-key="${k}" class="${k === 'worker' ? 'text ' : ''}${k === key ? (dir > 0 ? 'sorted-asc' : 'sorted-desc') : ''}">${esc(t)}</th>`).join('');
+  const columns = tableColumns(state.detail && state.detail.definition && state.detail.definition.grid);
+  const head = columns.map(([k, t]) => `<th data-key="${k}" class="${k === 'worker' ? 'text ' : ''}${k === key ? (dir > 0 ? 'sorted-asc' : 'sorted-desc') : ''}">${esc(t)}</th>`).join('');
   const cell = (r, k) => {
     if (k === 'warnings') {
       return warned(r) ? `<td class="warn" title="${esc(r.warnings.join('\n'))}">⚠ ${r.warnings.length}</td>` : '<td></td>';
@@ -568,7 +577,7 @@ function renderTable(state, wrap, pick) {
   const body = rows.map((r) => {
     const cls = [r.run_id === state.picked ? 'picked' : '', warned(r) ? 'warned' : ''].filter(Boolean).join(' ');
     return `<tr data-run="${r.run_id}"${cls ? ` class="${cls}"` : ''}${warned(r) ? ' data-warned=""' : ''}>${
-      TABLE_COLUMNS.map(([k]) => cell(r, k)).join('')}</tr>`;
+      columns.map(([k]) => cell(r, k)).join('')}</tr>`;
   }).join('');
   wrap.innerHTML = rows.length
     ? `<table><thead><tr>${head}</tr></thead><tbody>${body}</tbody></table>`
@@ -637,18 +646,18 @@ function submitView(view) {
     el('span', { class: 'head' }, 'scene field [unit]'), el('span', { class: 'head' }, 'value (empty: default)'),
     el('span', { class: 'head' }, 'grid values (comma separated)'));
   const example = { v_inf: '0.5, 1, 2', tau: '0.1, 1' };
-  for (const f of SCENE_FIELDS) {
-    if (f.flag) {
+  for (const f of FIELDS.scene) {
+    if (f.type === 'bool') {
       const box = el('input', { id: `f-scene-${f.name}`, 'data-path': `scene.${f.name}`, type: 'checkbox' });
       const err = el('p', { class: 'field-error', hidden: true });
       gridEl.append(el('label', { for: box.id }, f.label, el('small', {}, f.name)), el('span', {}, box), el('span', {}), err);
       rows.push({ f, base: box, gridInput: null, err });
       continue;
     }
-    const base = el('input', { id: `f-scene-${f.name}`, 'data-path': `scene.${f.name}`, inputmode: 'decimal', placeholder: String(f.def) });
-    const gridInput = el('input', { id: `f-grid-${f.name}`, 'data-path': `grid.${f.name}`, inputmode: 'decimal', disabled: f.noGrid, placeholder: f.noGrid ? 'set by realisations' : (f.optional ? 'e.g. off, 1, 0.5' : ''), value: example[f.name] || '' });
+    const base = el('input', { id: `f-scene-${f.name}`, 'data-path': `scene.${f.name}`, inputmode: 'decimal', placeholder: f.default === null ? 'off' : String(f.default), title: f.doc });
+    const gridInput = el('input', { id: `f-grid-${f.name}`, 'data-path': `grid.${f.name}`, inputmode: 'decimal', disabled: !f.grid, placeholder: !f.grid ? 'set by realisations' : (f.optional ? 'e.g. off, 1, 0.5' : ''), value: example[f.name] || '' });
     const err = el('p', { class: 'field-error', hidden: true });
-    gridEl.append(el('label', { for: base.id }, `${f.label} [${f.unit}]`, el('small', {}, f.name)), base, gridInput, err);
+    gridEl.append(el('label', { for: base.id, title: f.doc }, `${f.label} [${prettyUnit(f.unit)}]`, el('small', {}, f.name)), base, gridInput, err);
     rows.push({ f, base, gridInput, err });
   }
   const nameErr = el('p', { class: 'field-error', hidden: true });
@@ -672,7 +681,7 @@ function submitView(view) {
     // 'off' (or 'null') leaves an optional field unset.
     const off = (t) => /^(off|null)$/i.test(t);
     for (const { f, base, gridInput } of rows) {
-      if (f.flag) {
+      if (f.type === 'bool') {
         if (base.checked) def.scene[f.name] = true;
         continue;
       }
@@ -754,4 +763,6 @@ function submitView(view) {
 }
 
 window.addEventListener('hashchange', route);
-route();
+loadFields().then(route, (e) => {
+  document.getElementById('view').replaceChildren(el('p', { class: 'field-error' }, String(e)));
+});

@@ -3,7 +3,7 @@
 // finest (log-log), error bars = realisation noise, each point labelled by its knob value,
 // the finest as a star, and a dashed band at 2 x noise below which a deviation cannot be told
 // from the scatter of the realisations; then a table of the same numbers. Loaded by app.js
-// the first time a sweep has a study; uses its helpers (el, fmt, baseLayout, PLOT_CONFIG).
+// the first time a sweep has a study; uses its helpers (el, fmt, baseLayout, PLOT_CONFIG, FIELD, prettyUnit).
 'use strict';
 
 const CONV_METRICS = [
@@ -12,15 +12,12 @@ const CONV_METRICS = [
   ['alpha', 'α', '#d62728'],
 ];
 
-const CONV_TITLES = {
-  dt_fraction: 'Time step dt_fraction [–]',
-  youngs_modulus: "Young's modulus E [mg/d²]",
-  width_ratio: 'Domain width L/B [–]',
-  clearance_ratio: 'Floor clearance / B [–]',
-  stop_displacement: 'Stop displacement [d]',
-  stop_after_peak: 'Stop after the peak [d]',
-  realizations: 'Realisations',
-};
+/** The title of a study: the knob's label and unit from /api/fields (app.js's FIELD). */
+function convTitle(knob) {
+  if (knob === 'realizations') return 'Realisations';
+  const f = FIELD[knob];
+  return f ? `${f.label} [${prettyUnit(f.unit)}]` : knob;
+}
 
 /** A knob value as shown: 'off' for an unset optional field, 'k = 3' for realisations. */
 function convLabel(study, value) {
@@ -104,7 +101,7 @@ function renderConvergence(box, knobs) {
     return {
       study, pid,
       card: el('div', { class: 'card plot-card', 'data-knob': study.knob },
-        el('h3', {}, CONV_TITLES[study.knob] || study.knob),
+        el('h3', {}, convTitle(study.knob)),
         el('p', { class: 'muted' }, `Finest: ${convLabel(study, study.finest)} (★). |Deviation| from it against the cost relative to it; bars: standard error of the bias from paired seeds; filled: bias detectable; dashed: realisation noise of the answer (below it, a user's answer does not change beyond its noise).`),
         el('div', { class: 'plot', id: pid }), convTable(study)),
     };
