@@ -18,6 +18,8 @@
 //! The crate does no I/O, no async and no logging: long computations take a [`Control`]
 //! with a progress callback and a cancel flag.
 
+#![warn(missing_docs)]
+
 pub mod analysis;
 pub mod bench;
 pub mod contact;
