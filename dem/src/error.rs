@@ -97,7 +97,7 @@ pub enum DemError {
     /// A position, velocity or force became NaN or infinite.
     #[error("unstable: non-finite {quantity} of grain {grain} at step {step} (t = {time:.6} t_g)")]
     NonFinite {
-        /// Which quantity ("position", "velocity", "force").
+        /// Which quantity ("position", "velocity", "plate force").
         quantity: &'static str,
         /// The grain's index [-].
         grain: usize,
