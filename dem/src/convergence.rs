@@ -3,6 +3,8 @@
 //! for speed, against what that saves, and whether the difference stands out of the
 //! realisation noise.
 //!
+//! One idea (the studies and their statistics, about 750 lines; the rest is their tests).
+//!
 //! Pure computation over [`RunRecord`]s (one per finished uplift test); the service builds
 //! them from its `runs` view, an offline study from [`record`]. Nothing here runs the engine.
 //!

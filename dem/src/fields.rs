@@ -9,6 +9,9 @@
 //! parameters, the JSON paths into a result), so a field added to `Scene` without its row
 //! fails `cargo test -p dem`.
 //!
+//! One idea, hence the length: two tables (one row per field, about 640 lines) and the tests
+//! that hold them to the types.
+//!
 //! Everything else derives from these tables: the service's result inserts, the columns of
 //! its runs API, CSV and fit groups, the convergence knobs
 //! ([`crate::convergence::Knob`]), and the page's form, table and axis labels (served as
