@@ -18,14 +18,18 @@
 //! The crate does no I/O, no async and no logging: long computations take a [`Control`]
 //! with a progress callback and a cancel flag.
 
+#![warn(missing_docs)]
+
 pub mod analysis;
 pub mod bench;
 pub mod contact;
 pub mod control;
 pub mod convergence;
 pub mod error;
+pub mod fields;
 pub mod grains;
 pub mod health;
+pub mod motion;
 pub mod neighbours;
 pub mod packing;
 pub mod par;
