@@ -5,7 +5,8 @@
 //! ([`CHILD_ARG`]; [`child_main`]) with the request on stdin, and reads the answer (JSON) on
 //! stdout. The child holds one read-only connection and nothing else, so:
 //! - the **time limit is hard**: the coordinator SIGKILLs the child at the limit plus
-//!   [`KILL_GRACE`], even inside a single long function call (a `LIKE` over a long string,
+//!   [`KILL_GRACE`] from the request's start (the child's start-up included), even inside a
+//!   single long function call (a `LIKE` over a long string,
 //!   anything that never returns to SQLite's virtual machine); inside the child a progress
 //!   handler stops ordinary statements at the limit with a clear message first;
 //! - the **memory ceiling is its connection's**: `sqlite3_hard_heap_limit64`, process-wide in
@@ -433,6 +434,9 @@ impl Console {
 
     /// Runs one statement with at most `max_rows` rows; answers the JSON of a [`SqlAnswer`].
     pub async fn query(&self, sql: String, max_rows: usize) -> Result<Vec<u8>, ApiError> {
+        // The time limit counts from here: starting the child is part of it.
+        let limit = Duration::from_millis(self.limits.time_limit_ms);
+        let deadline = tokio::time::Instant::now() + limit + KILL_GRACE;
         let Ok(_permit) = self.permits.clone().try_acquire_owned() else {
             return Err(ApiError::TooBusy {
                 message: format!(
@@ -472,7 +476,6 @@ impl Console {
         };
         // The rows within the cap, plus the column names and flags.
         let cap = (limits.max_bytes + (1 << 20)) as u64;
-        let limit = Duration::from_millis(limits.time_limit_ms);
         let work = async {
             stdin.write_all(&request).await?;
             drop(stdin);
@@ -485,7 +488,7 @@ impl Console {
             let status = child.wait().await?;
             Ok::<_, std::io::Error>((status, out, err))
         };
-        let outcome = tokio::time::timeout(limit + KILL_GRACE, work).await;
+        let outcome = tokio::time::timeout_at(deadline, work).await;
         let (status, out, err) = match outcome {
             Err(_) => {
                 // Dropping the future drops the child: kill_on_drop SIGKILLs it.
