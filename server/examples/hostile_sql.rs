@@ -107,8 +107,11 @@ fn main() -> Result<()> {
         .context("starting the server")?;
     let pid = child.id();
     let stdout = child.stdout.take().context("server stdout")?;
+    let mut reader = std::io::BufReader::new(stdout);
     let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(stdout), &mut line)?;
+    std::io::BufRead::read_line(&mut reader, &mut line)?;
+    // Keep reading what the server prints after its address.
+    std::thread::spawn(move || std::io::copy(&mut reader, &mut std::io::sink()));
     let url = line
         .trim()
         .strip_prefix("listening on ")

@@ -81,20 +81,20 @@ async fn serve(cli: Cli) -> Result<()> {
     let running = server::start(cli.config).await?;
     let url = format!("http://{}", running.addr);
     // The first line on stdout is the address: scripts and tests read it.
-    println!("listening on {url}");
+    say(format_args!("listening on {url}"));
     for def in definitions {
         let name = def.name.clone();
         match server::submission::submit_sweep(&running.state, def).await {
             Ok(c) => {
-                println!(
+                say(format_args!(
                     "submitted sweep {:?}: {} ({} uplift tests, {:.0} core-seconds estimated)",
                     name, c.id, c.jobs, c.estimate.core_seconds
-                );
+                ));
             }
             Err(e) => bail!("submitting {name:?}: {e}"),
         }
     }
-    println!("page: {url}/");
+    say(format_args!("page: {url}/"));
     let workers = if cli.local_workers > 0 {
         let mut wc = worker::Config::new(url.clone(), cli.local_workers);
         wc.token = token;
@@ -128,6 +128,14 @@ async fn serve(cli: Cli) -> Result<()> {
         .context("server task")?
         .context("serving")?;
     Ok(())
+}
+
+/// One line on stdout; a closed stdout (a reader that took the first line and left) is not
+/// an error of the server, so unlike `println!` this never panics.
+fn say(line: std::fmt::Arguments<'_>) {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}").and_then(|_| out.flush());
 }
 
 /// Resolves on SIGTERM or SIGINT.
