@@ -99,6 +99,12 @@ pub struct ClaimRequest {
     /// one slot [1/s]; default: the coordinator's one-core `dem bench` rate.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grain_steps_per_s: Option<f64>,
+    /// Idempotency key chosen by the worker (1 to 200 bytes), fresh for each claim it
+    /// means to make and the same on every retry of that claim: while the job it claimed is
+    /// leased under this key, a claim with it answers that lease again (same job, same
+    /// token) instead of claiming another. Without it every claim takes a new job.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub request_id: Option<String>,
 }
 
 /// A claimed job: what to run, and the lease that lets the worker report on it.
@@ -194,9 +200,15 @@ pub struct CompleteRequest {
     pub result: Option<UpliftResult>,
     /// Optional: also claim the next queued job for this worker, in the same call (saves a
     /// claim round trip). Never waits; the claim is made only when the completion is
-    /// `accepted` or `duplicate`.
+    /// `accepted`. A repeated completion (`duplicate`) answers the job that the first one
+    /// claimed, while it is still leased, and claims nothing more.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub next: Option<ClaimNext>,
+    /// Optional: the content hash of the job the result was computed for (`hash` of the
+    /// claim answer). A completion whose hash is not the job's is refused (422 naming
+    /// `job_hash`), as is a result whose time step is not the job scene's (`result.dt`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub job_hash: Option<String>,
 }
 
 /// The `next` field of a completion: who claims the next job.
@@ -317,6 +329,7 @@ mod tests {
             token: 2,
             result: None,
             next: None,
+            job_hash: None,
         };
         assert_eq!(
             serde_json::to_value(&body).unwrap(),

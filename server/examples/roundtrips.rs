@@ -96,10 +96,16 @@ async fn main() -> anyhow::Result<()> {
                         resp.json().await?
                     }
                 };
-                // Serialised straight from the result (no JSON value tree), as a real client does.
+                // The result of the job's own scene as far as the coordinator checks it (its
+                // time step and steps), serialised straight from the struct (no JSON value
+                // tree), as a real client does.
+                let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
+                let mut own = (*result).clone();
+                own.dt = scene.time_step();
+                own.steps = (scene.duration() / own.dt).ceil() as u64;
                 let body = Body {
                     token: &job["token"],
-                    result: &result,
+                    result: &own,
                     next: combined.then_some(Next { worker: &worker }),
                 };
                 let answer: Value = http

@@ -1,5 +1,8 @@
-//! Completions: a worker's result is checked against the job's lease and stored at most
-//! once; a finished packing releases the uplift tests waiting for it. The result is encoded
+//! Completions: a worker's result is checked against the job's lease and against the job
+//! itself (the content hash the worker names, and the time step, which the job's scene
+//! fixes), and stored at most once; a finished packing releases the uplift tests waiting
+//! for it. A completion with `next` claims the next job under the request id
+//! `next:<job id>:<token>`, so that its repeats answer the same next job. The result is encoded
 //! and its scene read (the job's payload never changes) before the job writer thread runs
 //! the guarded insert, so the writer only writes.
 
@@ -8,11 +11,49 @@ use protocol::{ClaimedJob, Completion};
 use rusqlite::{params, Connection, OptionalExtension};
 
 use crate::error::{ApiError, ApiResult};
-use crate::leases::{claim_on, claimed_job, lease_row, no_job};
+use crate::leases::{claim_on, claimed_before, claimed_job, lease_row, no_job, revivable, revive};
 use crate::results::PreparedResult;
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
 use crate::sweep::group_key;
+
+/// Relative tolerance of the time-step check: the same formula on the same scene gives the
+/// same bits; this allows for a worker built with other float contraction.
+const DT_TOLERANCE: f64 = 1e-9;
+
+/// Refuses a result that was not computed for the job's scene: its time step is the
+/// scene's `time_step()` (dt_fraction, E, tau, v_inf and e_r set it), and its steps are
+/// ceil(duration / dt) (v_inf, tau, stop_displacement and stop_time set the duration), or
+/// fewer when the early stop after the peak fired. One step of slack allows for a worker
+/// whose floats round differently.
+fn check_result(id: i64, scene: &Scene, result: &UpliftResult) -> ApiResult<()> {
+    let dt = scene.time_step();
+    if !((result.dt - dt).abs() <= DT_TOLERANCE * dt.abs()) {
+        return Err(ApiError::invalid(
+            "result.dt",
+            format!(
+                "job {id}: the result's time step {} is not its scene's {dt}: a result of another scene",
+                result.dt
+            ),
+        ));
+    }
+    let steps = (scene.duration() / dt).ceil();
+    let taken = result.steps as f64;
+    let fits = match result.stop_reason {
+        dem::uplift::StopReason::AfterPeak => taken <= steps + 1.0,
+        _ => (taken - steps).abs() <= 1.0,
+    };
+    if !fits {
+        return Err(ApiError::invalid(
+            "result.steps",
+            format!(
+                "job {id}: the result took {} steps, its scene takes {steps}: a result of another scene",
+                result.steps
+            ),
+        ));
+    }
+    Ok(())
+}
 
 /// An uplift job's result with what its row needs from the job: the scene and its fit group.
 struct UpliftRow {
@@ -23,18 +64,35 @@ struct UpliftRow {
 
 /// Prepares the result of job `id` for the writer; None when the job is not an uplift test
 /// (a packing job's completion carries no result) or does not exist (the writer answers 404).
-async fn prepare(db: &Db, id: i64, result: UpliftResult) -> ApiResult<Option<UpliftRow>> {
-    let job: Option<(String, String)> =
-        sqlx::query_as("SELECT kind, payload FROM jobs WHERE id = ?")
+async fn prepare(
+    db: &Db,
+    id: i64,
+    result: Option<UpliftResult>,
+    job_hash: Option<String>,
+) -> ApiResult<Option<UpliftRow>> {
+    let job: Option<(String, String, String)> =
+        sqlx::query_as("SELECT kind, hash, payload FROM jobs WHERE id = ?")
             .bind(id)
             .fetch_optional(&db.reader)
             .await?;
-    let Some((_, payload)) = job.filter(|(kind, _)| kind == "uplift") else {
+    let Some((kind, hash, payload)) = job else {
+        return Ok(None);
+    };
+    if let Some(claimed) = &job_hash {
+        if *claimed != hash {
+            return Err(ApiError::invalid(
+                "job_hash",
+                format!("job {id} has hash {hash}, not {claimed}: a result of another job"),
+            ));
+        }
+    }
+    let Some(result) = result.filter(|_| kind == "uplift") else {
         return Ok(None);
     };
     tokio::task::spawn_blocking(move || {
         let scene: Scene = serde_json::from_str(&payload)
             .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
+        check_result(id, &scene, &result)?;
         Ok(Some(UpliftRow {
             group_key: group_key(&scene),
             scene,
@@ -53,22 +111,27 @@ pub async fn complete(
     token: i64,
     result: Option<UpliftResult>,
 ) -> ApiResult<Completion> {
-    Ok(complete_and_claim(db, id, token, result, None).await?.0)
+    Ok(complete_and_claim(db, id, token, result, None, None)
+        .await?
+        .0)
 }
 
-/// [`complete`], then, when the completion is accepted or a duplicate and `next` names a
-/// worker (with its lease length [ms]), a claim of the next queued job for it (never
-/// waiting), in the same transaction.
+/// [`complete`] (with the content hash the worker names, when it does), then, when `next`
+/// names a worker (with its lease length [ms]): for an accepted completion a claim of the
+/// next queued job for it (never waiting), in the same transaction; for a duplicate the job
+/// the first completion claimed, if that worker still holds it.
 pub async fn complete_and_claim(
     db: &Db,
     id: i64,
     token: i64,
     result: Option<UpliftResult>,
+    job_hash: Option<String>,
     next: Option<(String, i64)>,
 ) -> ApiResult<(Completion, Option<ClaimedJob>)> {
-    let prepared = match result {
-        Some(result) => prepare(db, id, result).await?,
-        None => None,
+    let prepared = if result.is_some() || job_hash.is_some() {
+        prepare(db, id, result, job_hash).await?
+    } else {
+        None
     };
     let lease_ms = next.as_ref().map_or(0, |n| n.1);
     let (completion, row) = db
@@ -77,9 +140,15 @@ pub async fn complete_and_claim(
                 Ok(c) => c,
                 Err(e) => return Ok(Err(e)),
             };
-            let row = match &next {
-                Some((worker, lease_ms)) => claim_on(conn, worker, *lease_ms, None)?,
-                None => None,
+            let request = format!("next:{id}:{token}");
+            let row = match (&next, completion) {
+                (Some((worker, lease_ms)), Completion::Accepted) => {
+                    claim_on(conn, worker, *lease_ms, None, Some(&request))?
+                }
+                (Some((worker, lease_ms)), Completion::Duplicate) => {
+                    claimed_before(conn, worker, &request, *lease_ms)?
+                }
+                (None, _) => None,
             };
             Ok(Ok((completion, row)))
         })
@@ -143,6 +212,11 @@ fn complete_on(
             row.state, row.token
         );
         return stale(conn, id, row.attempts, token, message);
+    }
+    if revivable(conn, id, &row.state)? {
+        // The lease expired (its attempt refunded) and nobody claimed the job since: the
+        // attempt that delivered this result counts again.
+        revive(conn, id, token, row.attempts, row.worker.as_deref())?;
     }
     if row.kind == "uplift" {
         let Some(result) = result else {

@@ -22,7 +22,8 @@ pub struct Config {
     /// Lease length of a claimed job [s].
     #[arg(long = "lease-s", value_name = "SECONDS", default_value = "30", value_parser = seconds)]
     pub lease: Duration,
-    /// Claims after which a failure or an expired lease is final.
+    /// Attempts after which a reported failure is final (a lost lease is not charged: see
+    /// `leases`).
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(i64).range(1..))]
     pub max_attempts: i64,
     /// Most uplift tests one sweep may expand to.
@@ -41,6 +42,10 @@ pub struct Config {
     /// Longest a claim long-polls before answering 204 [s].
     #[arg(long = "max-claim-wait-s", value_name = "SECONDS", default_value = "30", value_parser = seconds)]
     pub max_claim_wait: Duration,
+    /// Most event streams (`/api/events`, `/api/sweeps/{id}/events`) open at once; past
+    /// it a new one is answered 429 with Retry-After.
+    #[arg(long, default_value_t = 1000, value_parser = stream_cap)]
+    pub max_streams: usize,
 }
 
 /// `dem bench --threads 1 --grains 1000` on the development machine gave 1.8e7 grain-steps
@@ -63,6 +68,16 @@ fn seconds(text: &str) -> Result<Duration, String> {
         ));
     }
     Ok(Duration::from_secs_f64(v))
+}
+
+/// A number of streams from 1 to 100,000.
+fn stream_cap(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(v) if (1..=100_000).contains(&v) => Ok(v),
+        _ => Err(format!(
+            "must be a whole number from 1 to 100000, got {text}"
+        )),
+    }
 }
 
 /// A positive, finite number.

@@ -59,6 +59,58 @@ pub async fn studies(db: &Db, sweep_id: &str, def: &SweepDefinition) -> ApiResul
         .map_err(|e| ApiError::Internal(e.to_string()))?
 }
 
+/// Studies already computed, by sweep, with the number of finished uplift tests they
+/// were computed from: a request recomputes only when results have landed since (the
+/// count kept in `sweep_counts` changed), one computation at a time.
+#[derive(Default)]
+pub struct Cache {
+    done: std::sync::Mutex<std::collections::HashMap<String, (i64, Vec<KnobStudy>)>>,
+    computing: tokio::sync::Mutex<()>,
+}
+
+impl Cache {
+    fn get(&self, sweep_id: &str, finished: i64) -> Option<Vec<KnobStudy>> {
+        let done = self.done.lock().ok()?;
+        done.get(sweep_id)
+            .filter(|(n, _)| *n == finished)
+            .map(|(_, s)| s.clone())
+    }
+}
+
+/// [`studies`] through the cache: computed once per change of the sweep's finished runs.
+pub async fn cached_studies(
+    db: &Db,
+    cache: &Cache,
+    sweep_id: &str,
+    def: &SweepDefinition,
+) -> ApiResult<Vec<KnobStudy>> {
+    let finished = || async {
+        let n: Option<(i64,)> = sqlx::query_as(
+            "SELECT n FROM sweep_counts WHERE sweep_id = ? AND kind = 'uplift' AND state = 'done'",
+        )
+        .bind(sweep_id)
+        .fetch_optional(&db.reader)
+        .await?;
+        Ok::<_, ApiError>(n.map_or(0, |n| n.0))
+    };
+    let n = finished().await?;
+    if let Some(s) = cache.get(sweep_id, n) {
+        return Ok(s);
+    }
+    let _one = cache.computing.lock().await;
+    // Counted before the runs are read: a run landing meanwhile makes the next request
+    // recompute rather than serve a study that lacks it.
+    let n = finished().await?;
+    if let Some(s) = cache.get(sweep_id, n) {
+        return Ok(s);
+    }
+    let out = studies(db, sweep_id, def).await?;
+    if let Ok(mut done) = cache.done.lock() {
+        done.insert(sweep_id.to_string(), (n, out.clone()));
+    }
+    Ok(out)
+}
+
 /// The studies from the rows (the work of [`studies`], off the async threads).
 fn compute(knobs: &[Knob], realizations: usize, rows: &[Row]) -> ApiResult<Vec<KnobStudy>> {
     let mut scenes = Vec::with_capacity(rows.len());

@@ -157,6 +157,17 @@ fn compute(rows: &[RunRow]) -> Vec<Fit> {
     fits
 }
 
+/// The sweep's rows of `fits` as stored (what the sweep watcher last computed), in group
+/// order. Only reads.
+pub async fn stored(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
+    Ok(
+        sqlx::query_as("SELECT * FROM fits WHERE sweep_id = ? ORDER BY group_key")
+            .bind(sweep_id)
+            .fetch_all(&db.reader)
+            .await?,
+    )
+}
+
 /// Recomputes the sweep's rows of `fits` from its runs and returns them.
 pub async fn refresh(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
     let rows: Vec<RunRow> = sqlx::query_as(

@@ -12,8 +12,12 @@
 //! Main types: [`Config`] (also the command line), [`AppState`], [`app`] (the router, for
 //! tests), [`start`] (bind, migrate, spawn the background tasks, serve).
 //!
-//! Background tasks (`tasks.rs`): the lease reaper (requeues expired leases) and the sweep
-//! watcher (marks sweeps done and refreshes their fits).
+//! Background tasks (`tasks.rs`, [`feed`]): the lease reaper (requeues expired leases), the
+//! sweep watcher (marks sweeps done, refreshes their fits as results land) and the progress
+//! feed (one snapshot of every sweep's progress for all event streams).
+//!
+//! At start-up, before serving: sweeps whose submission a crash interrupted are removed and
+//! the leases that were live get one lease period of grace ([`leases::grant_grace`]).
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
@@ -31,6 +35,7 @@ pub mod config;
 pub mod convergence;
 pub mod error;
 pub mod extract;
+pub mod feed;
 pub mod fits;
 pub mod leases;
 pub mod openapi;
@@ -67,6 +72,12 @@ pub struct Inner {
     pub stopping: AtomicBool,
     /// Woken when `stopping` is set.
     pub stop: Notify,
+    /// The progress snapshot every event stream reads.
+    pub feed: feed::Feed,
+    /// The cap on open event streams.
+    pub streams: feed::Streams,
+    /// Convergence studies, kept until the sweep's finished runs change.
+    pub studies: convergence::Cache,
 }
 
 impl std::ops::Deref for AppState {
@@ -79,12 +90,16 @@ impl std::ops::Deref for AppState {
 impl AppState {
     /// State over an opened database.
     pub fn new(db: store::Db, config: Config) -> Self {
+        let config_streams = config.max_streams;
         AppState(Arc::new(Inner {
             db,
             config,
             work: Notify::new(),
             stopping: AtomicBool::new(false),
             stop: Notify::new(),
+            feed: feed::Feed::new(),
+            streams: feed::Streams::new(config_streams),
+            studies: convergence::Cache::default(),
         }))
     }
 
@@ -138,6 +153,9 @@ pub enum StartError {
         #[source]
         source: sqlx::migrate::MigrateError,
     },
+    /// The start-up recovery (interrupted submissions, lease grace) failed.
+    #[error("database: start-up recovery: {0}")]
+    Recover(String),
     /// The address cannot be bound.
     #[error("cannot listen on {addr}: {source}")]
     Bind {
@@ -195,8 +213,17 @@ pub async fn start(config: Config) -> Result<Running, StartError> {
         addr: config.listen,
         source,
     })?;
+    let lease_ms = config.lease.as_millis() as i64;
+    let recovered = async {
+        submission::recover(&db).await?;
+        leases::grant_grace(&db, lease_ms).await
+    };
+    if let Err(e) = recovered.await {
+        return Err(StartError::Recover(e.to_string()));
+    }
     let state = AppState::new(db, config);
     tokio::spawn(tasks::reaper(state.clone()));
+    tokio::spawn(feed::run(state.clone()));
     tokio::spawn(tasks::sweep_watcher(state.clone()));
     let router = app(state.clone());
     let stopping = state.clone();

@@ -1,6 +1,11 @@
 //! What the coordinator tells about its sweeps: a sweep's stored row, its jobs counted per
 //! state with the progress and ETA, the list of every sweep, and the jobs that failed for
 //! good. Reads only (the sqlx reader pool).
+//!
+//! Counts come from `sweep_counts` (migration 0005), which the schema's triggers keep as
+//! jobs change state: a few rows per sweep, whatever its size. Only the leased jobs (as
+//! many as there are worker slots) are read for the mean progress of the running tests.
+//! Sweeps still being stored (`submitting`) are not shown.
 
 use serde::Serialize;
 use utoipa::ToSchema;
@@ -18,7 +23,7 @@ pub async fn sweep_row(db: &Db, id: &str) -> ApiResult<SweepRow> {
     sqlx::query_as(
         "SELECT name, definition, state, created_ms, finished_ms, uplift_tests, reused,
                 grain_steps, core_seconds
-         FROM sweeps WHERE id = ?",
+         FROM sweeps WHERE id = ? AND submitting = 0",
     )
     .bind(id)
     .fetch_optional(&db.reader)
@@ -42,32 +47,15 @@ pub struct SweepSummary {
     pub progress: Progress,
 }
 
-/// All sweeps with their progress: two queries whatever the number of sweeps.
+/// All sweeps with their progress: three small queries whatever the number of jobs.
 pub async fn summaries(db: &Db) -> ApiResult<Vec<SweepSummary>> {
     let sweeps: Vec<(String, String, String, i64, i64, Option<i64>)> = sqlx::query_as(
         "SELECT id, name, state, uplift_tests, created_ms, finished_ms
-         FROM sweeps ORDER BY created_ms DESC, id",
+         FROM sweeps WHERE submitting = 0 ORDER BY created_ms DESC, id",
     )
     .fetch_all(&db.reader)
     .await?;
-    let rows: Vec<SweepStateRow> = sqlx::query_as(
-        "SELECT sj.sweep_id, j.kind, j.state, COUNT(*), TOTAL(j.progress),
-                    TOTAL(j.est_grain_steps),
-                    TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
-                    MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
-                    MAX(j.finished_ms), SUM(j.expirations)
-             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
-             GROUP BY sj.sweep_id, j.kind, j.state",
-    )
-    .fetch_all(&db.reader)
-    .await?;
-    let mut by_sweep: std::collections::HashMap<String, Vec<StateRow>> = Default::default();
-    for (sweep, kind, st, n, prog, gs, new_gs, started, finished, exp) in rows {
-        by_sweep
-            .entry(sweep)
-            .or_default()
-            .push((kind, st, n, prog, gs, new_gs, started, finished, exp));
-    }
+    let mut by_sweep = kept_rows(db, None).await?;
     let now = now_ms();
     Ok(sweeps
         .into_iter()
@@ -86,6 +74,83 @@ pub async fn summaries(db: &Db) -> ApiResult<Vec<SweepSummary>> {
             }
         })
         .collect())
+}
+
+/// A row of `sweep_counts` with the progress of its leased jobs.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct KeptRow {
+    kind: String,
+    state: String,
+    n: i64,
+    grain_steps: f64,
+    new_grain_steps: f64,
+    max_grain_steps: Option<f64>,
+    first_started_ms: Option<i64>,
+    expirations: i64,
+    /// Leased rows: summed progress, and summed est_grain_steps x progress.
+    progress: f64,
+    done_grain_steps: f64,
+}
+
+type CountRow = (
+    String,
+    String,
+    String,
+    i64,
+    f64,
+    f64,
+    Option<f64>,
+    Option<i64>,
+    i64,
+);
+
+/// The kept rows of one sweep (or of all), by sweep.
+pub(crate) async fn kept_rows(
+    db: &Db,
+    sweep: Option<&str>,
+) -> ApiResult<std::collections::HashMap<String, Vec<KeptRow>>> {
+    let rows: Vec<CountRow> = sqlx::query_as(
+        "SELECT sweep_id, kind, state, n, grain_steps, new_grain_steps, max_grain_steps,
+                first_started_ms, expirations
+         FROM sweep_counts WHERE (?1 IS NULL OR sweep_id = ?1)",
+    )
+    .bind(sweep)
+    .fetch_all(&db.reader)
+    .await?;
+    // The leased jobs first (CROSS JOIN keeps that order): a handful, however large the sweep.
+    let leased: Vec<(String, String, f64, f64)> = sqlx::query_as(
+        "SELECT sj.sweep_id, j.kind, TOTAL(j.progress), TOTAL(j.progress * j.est_grain_steps)
+         FROM jobs j CROSS JOIN sweep_jobs sj ON sj.job_id = j.id
+         WHERE j.state = 'leased' AND (?1 IS NULL OR sj.sweep_id = ?1)
+         GROUP BY sj.sweep_id, j.kind",
+    )
+    .bind(sweep)
+    .fetch_all(&db.reader)
+    .await?;
+    let mut by_sweep: std::collections::HashMap<String, Vec<KeptRow>> = Default::default();
+    for (sweep, kind, state, n, gs, new_gs, max_gs, started, exp) in rows {
+        let (progress, done_grain_steps) = if state == "leased" {
+            leased
+                .iter()
+                .find(|l| l.0 == sweep && l.1 == kind)
+                .map_or((0.0, 0.0), |l| (l.2, l.3))
+        } else {
+            (0.0, 0.0)
+        };
+        by_sweep.entry(sweep).or_default().push(KeptRow {
+            kind,
+            state,
+            n,
+            grain_steps: gs,
+            new_grain_steps: new_gs,
+            max_grain_steps: max_gs,
+            first_started_ms: started,
+            expirations: exp,
+            progress,
+            done_grain_steps,
+        });
+    }
+    Ok(by_sweep)
 }
 
 /// Counts of jobs per state.
@@ -157,27 +222,39 @@ pub struct Remaining {
     pub grain_steps_per_core_second: f64,
 }
 
+/// The [`Remaining`] work of a sweep from its kept rows, at `rate` grain-steps per core
+/// second. The largest job is an upper bound: the largest that entered a pending state
+/// since that state was last empty for the sweep.
+pub(crate) fn remaining_of(rows: &[KeptRow], rate: f64) -> Remaining {
+    let mut r = Remaining {
+        grain_steps_per_core_second: rate,
+        ..Remaining::default()
+    };
+    let mut largest: f64 = 0.0;
+    for row in rows {
+        if !matches!(row.state.as_str(), "waiting" | "queued" | "leased") || row.n <= 0 {
+            continue;
+        }
+        r.jobs += row.n;
+        if row.kind == "packing" {
+            r.packing_jobs += row.n;
+        }
+        r.grain_steps += row.grain_steps - row.done_grain_steps;
+        largest = largest.max(row.max_grain_steps.unwrap_or(0.0));
+    }
+    r.grain_steps = r.grain_steps.max(0.0);
+    r.core_seconds = r.grain_steps / rate;
+    r.largest_job_core_seconds = largest / rate;
+    r
+}
+
 /// The [`Remaining`] work of sweep `id`, at `rate` grain-steps per core second.
 pub async fn remaining(db: &Db, id: &str, rate: f64) -> ApiResult<Remaining> {
-    let (jobs, packing_jobs, grain_steps, largest): (i64, i64, f64, f64) = sqlx::query_as(
-        "SELECT COUNT(*), COALESCE(SUM(j.kind = 'packing'), 0),
-                TOTAL(j.est_grain_steps * (1.0 - CASE WHEN j.state = 'leased' THEN j.progress
-                                                      ELSE 0.0 END)),
-                COALESCE(MAX(j.est_grain_steps), 0.0)
-         FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
-         WHERE sj.sweep_id = ? AND j.state IN ('waiting', 'queued', 'leased')",
-    )
-    .bind(id)
-    .fetch_one(&db.reader)
-    .await?;
-    Ok(Remaining {
-        jobs,
-        packing_jobs,
-        grain_steps,
-        core_seconds: grain_steps / rate,
-        largest_job_core_seconds: largest / rate,
-        grain_steps_per_core_second: rate,
-    })
+    let rows = kept_rows(db, Some(id))
+        .await?
+        .remove(id)
+        .unwrap_or_default();
+    Ok(remaining_of(&rows, rate))
 }
 
 /// Sweep `id` in full (404 naming `id` when there is none); `rate` [grain-steps per core
@@ -186,8 +263,12 @@ pub async fn detail(db: &Db, id: &str, rate: f64) -> ApiResult<SweepDetail> {
     let (name, definition, st, created_ms, finished_ms, uplift_tests, reused, gs, cs) =
         sweep_row(db, id).await?;
     let definition = parse_definition(&definition)?;
-    let progress = progress(db, id, st).await?;
-    let remaining = remaining(db, id, rate).await?;
+    let rows = kept_rows(db, Some(id))
+        .await?
+        .remove(id)
+        .unwrap_or_default();
+    let progress = progress_of(&rows, st, now_ms());
+    let remaining = remaining_of(&rows, rate);
     Ok(SweepDetail {
         id: id.to_string(),
         name,
@@ -208,64 +289,36 @@ pub fn parse_definition(text: &str) -> ApiResult<SweepDefinition> {
     serde_json::from_str(text).map_err(|e| ApiError::Internal(e.to_string()))
 }
 
-/// kind, state, count, summed progress, grain-steps, grain-steps not reused, first start,
-/// last finish and lease expirations of a sweep's jobs in one state.
-type StateRow = (
-    String,
-    String,
-    i64,
-    f64,
-    f64,
-    f64,
-    Option<i64>,
-    Option<i64>,
-    i64,
-);
-
-/// A [`StateRow`] preceded by its sweep id.
-type SweepStateRow = (
-    String,
-    String,
-    String,
-    i64,
-    f64,
-    f64,
-    f64,
-    Option<i64>,
-    Option<i64>,
-    i64,
-);
-
 /// Counts, progress and ETA of a sweep.
 pub async fn progress(db: &Db, id: &str, sweep_state: String) -> ApiResult<Progress> {
-    let rows: Vec<StateRow> = sqlx::query_as(
-        "SELECT j.kind, j.state, COUNT(*), TOTAL(j.progress), TOTAL(j.est_grain_steps),
-                    TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
-                    MIN(CASE WHEN sj.reused THEN NULL ELSE j.started_ms END),
-                    MAX(j.finished_ms), SUM(j.expirations)
-             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
-             WHERE sj.sweep_id = ? GROUP BY j.kind, j.state",
-    )
-    .bind(id)
-    .fetch_all(&db.reader)
-    .await?;
+    let rows = kept_rows(db, Some(id))
+        .await?
+        .remove(id)
+        .unwrap_or_default();
     Ok(progress_of(&rows, sweep_state, now_ms()))
 }
 
 /// Counts, progress and ETA from a sweep's per-state rows at time `now_ms`.
-fn progress_of(rows: &[StateRow], sweep_state: String, now_ms: i64) -> Progress {
+pub(crate) fn progress_of(rows: &[KeptRow], sweep_state: String, now_ms: i64) -> Progress {
     let mut uplift = Counts::default();
     let mut packing = Counts::default();
     let (mut leased_n, mut leased_sum) = (0i64, 0.0);
     let (mut left_gs, mut done_new_gs) = (0.0, 0.0);
     let mut first_start: Option<i64> = None;
-    for (kind, st, n, prog, gs, new_gs, started, _, expirations) in rows {
-        let c = if kind == "uplift" {
+    for row in rows {
+        let (st, n, prog, gs, new_gs) = (
+            &row.state,
+            &row.n,
+            &row.progress,
+            &row.grain_steps,
+            &row.new_grain_steps,
+        );
+        let c = if row.kind == "uplift" {
             &mut uplift
         } else {
             &mut packing
         };
-        c.expired += expirations;
+        c.expired += row.expirations;
         match st.as_str() {
             "waiting" => c.waiting = *n,
             "queued" => c.queued = *n,
@@ -275,16 +328,16 @@ fn progress_of(rows: &[StateRow], sweep_state: String, now_ms: i64) -> Progress 
             _ => c.cancelled = *n,
         }
         match st.as_str() {
-            "leased" => {
+            "leased" if *n > 0 => {
                 leased_n += n;
                 leased_sum += prog;
-                left_gs += gs * (1.0 - prog / *n as f64);
+                left_gs += (gs - row.done_grain_steps).max(0.0);
             }
             "waiting" | "queued" => left_gs += gs,
             "done" => done_new_gs += new_gs,
             _ => {}
         }
-        if let Some(s) = started {
+        if let Some(s) = &row.first_started_ms {
             first_start = Some(first_start.map_or(*s, |f: i64| f.min(*s)));
         }
     }

@@ -1,8 +1,10 @@
 //! Submitting a sweep: validation and expansion off the async threads ([`submit_sweep`],
 //! [`estimate`]), then storing it: its row, its packings and jobs (shared with earlier sweeps when their
 //! content hashes agree), and which jobs serve it. The writes run on the job writer thread
-//! ([`Db::write`]), in one call, so the sweep appears whole or not at all and the job
-//! writer stays the only writer of `jobs` and `job_events`; [`dry_run`] only reads.
+//! ([`Db::write`]), in chunks of [`SUBMIT_CHUNK`] jobs so that the lease path never waits
+//! long behind a large sweep; the sweep stays hidden until its last chunk (see [`submit`]),
+//! so it appears whole or not at all, and the job writer stays the only writer of `jobs`
+//! and `job_events`; [`dry_run`] only reads.
 //!
 //! Jobs that exist already are reused: finished uplift tests as they are, failed or
 //! cancelled ones requeued (event `resubmitted`), a leased one kept running.
@@ -18,7 +20,7 @@ use utoipa::ToSchema;
 use crate::error::{ApiError, ApiResult};
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
-use crate::sweep::{self, Expansion, SweepDefinition};
+use crate::sweep::{self, Expansion, PackingSpec, SweepDefinition, UpliftSpec};
 use crate::AppState;
 
 /// Result of a submission.
@@ -102,13 +104,20 @@ fn priority(kind: JobKind) -> i64 {
     }
 }
 
+/// A job as [`upsert_job`] left it, with what the kept counts need.
+struct Member {
+    id: i64,
+    /// State before this submission; None when new.
+    before: Option<String>,
+    /// State now.
+    state: String,
+    grain_steps: f64,
+    started_ms: Option<i64>,
+    expirations: i64,
+}
+
 /// Inserts the job if new; requeues it if an earlier sweep left it failed or cancelled.
-/// Returns (job id, state before this submission or None when new).
-fn upsert_job(
-    conn: &Connection,
-    job: &NewJob<'_>,
-    max_attempts: i64,
-) -> rusqlite::Result<(i64, Option<String>)> {
+fn upsert_job(conn: &Connection, job: &NewJob<'_>, max_attempts: i64) -> rusqlite::Result<Member> {
     let inserted: Option<i64> = conn
         .prepare_cached(
             "INSERT INTO jobs (kind, hash, packing_hash, payload, priority, state, max_attempts,
@@ -133,29 +142,110 @@ fn upsert_job(
         )
         .optional()?;
     if let Some(id) = inserted {
-        return Ok((id, None));
+        return Ok(Member {
+            id,
+            before: None,
+            state: job.initial_state.to_string(),
+            grain_steps: job.grain_steps,
+            started_ms: None,
+            expirations: 0,
+        });
     }
-    let (id, state): (i64, String) = conn
-        .prepare_cached("SELECT id, state FROM jobs WHERE kind = ? AND hash = ?")?
+    let mut m = conn
+        .prepare_cached(
+            "SELECT id, state, est_grain_steps, started_ms, expirations
+             FROM jobs WHERE kind = ? AND hash = ?",
+        )?
         .query_row(params![job.kind.as_str(), job.hash], |r| {
-            Ok((r.get(0)?, r.get(1)?))
+            let state: String = r.get(1)?;
+            Ok(Member {
+                id: r.get(0)?,
+                before: Some(state.clone()),
+                state,
+                grain_steps: r.get(2)?,
+                started_ms: r.get(3)?,
+                expirations: r.get(4)?,
+            })
         })?;
-    match state.as_str() {
+    match m.state.as_str() {
         "failed" | "cancelled" => {
             conn.prepare_cached(
                 "UPDATE jobs SET state = ?, attempts = 0, error = NULL, cancel_requested = 0,
                         finished_ms = NULL, max_attempts = ? WHERE id = ?",
             )?
-            .execute(params![job.initial_state, max_attempts, id])?;
-            events::record(conn, id, JobEvent::Resubmitted, Lease::default(), None)?;
+            .execute(params![job.initial_state, max_attempts, m.id])?;
+            events::record(conn, m.id, JobEvent::Resubmitted, Lease::default(), None)?;
+            m.state = job.initial_state.to_string();
         }
         "leased" => {
             conn.prepare_cached("UPDATE jobs SET cancel_requested = 0 WHERE id = ?")?
-                .execute([id])?;
+                .execute([m.id])?;
         }
         _ => {}
     }
-    Ok((id, Some(state)))
+    Ok(m)
+}
+
+/// What a chunk adds to one row of `sweep_counts`.
+#[derive(Default)]
+struct Tally {
+    n: i64,
+    grain_steps: f64,
+    new_grain_steps: f64,
+    max_grain_steps: f64,
+    first_started_ms: Option<i64>,
+    expirations: i64,
+}
+
+/// The kept counts a chunk adds, by (kind, state).
+#[derive(Default)]
+struct Tallies(HashMap<(&'static str, String), Tally>);
+
+impl Tallies {
+    fn add(&mut self, kind: JobKind, m: &Member, reused: bool) {
+        let t = self.0.entry((kind.as_str(), m.state.clone())).or_default();
+        t.n += 1;
+        t.grain_steps += m.grain_steps;
+        if !reused {
+            t.new_grain_steps += m.grain_steps;
+            if let Some(s) = m.started_ms {
+                t.first_started_ms = Some(t.first_started_ms.map_or(s, |f| f.min(s)));
+            }
+        }
+        t.max_grain_steps = t.max_grain_steps.max(m.grain_steps);
+        t.expirations += m.expirations;
+    }
+
+    /// Adds them to `sweep_counts`: one upsert per (kind, state).
+    fn apply(&self, conn: &Connection, sweep_id: &str) -> rusqlite::Result<()> {
+        let mut stmt = conn.prepare_cached(
+            "INSERT INTO sweep_counts (sweep_id, kind, state, n, grain_steps, new_grain_steps,
+                                       max_grain_steps, first_started_ms, expirations)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)
+             ON CONFLICT (sweep_id, kind, state) DO UPDATE SET
+                 n = n + excluded.n, grain_steps = grain_steps + excluded.grain_steps,
+                 new_grain_steps = new_grain_steps + excluded.new_grain_steps,
+                 max_grain_steps = MAX(COALESCE(max_grain_steps, excluded.max_grain_steps),
+                                       excluded.max_grain_steps),
+                 first_started_ms = COALESCE(MIN(first_started_ms, excluded.first_started_ms),
+                                             first_started_ms, excluded.first_started_ms),
+                 expirations = expirations + excluded.expirations",
+        )?;
+        for ((kind, state), t) in &self.0 {
+            stmt.execute(params![
+                sweep_id,
+                kind,
+                state,
+                t.n,
+                t.grain_steps,
+                t.new_grain_steps,
+                t.max_grain_steps,
+                t.first_started_ms,
+                t.expirations
+            ])?;
+        }
+        Ok(())
+    }
 }
 
 /// What [`submit`] stores besides the expansion.
@@ -170,44 +260,156 @@ pub struct NewSweep {
     pub grain_steps_per_core_second: f64,
 }
 
-/// Stores a validated sweep and its jobs in one call of the job writer. Jobs that exist
-/// already (same content hash) are shared, not duplicated: finished uplift tests are reused
-/// as they are.
-pub async fn submit(db: &Db, sweep: NewSweep, expansion: Arc<Expansion>) -> ApiResult<Submitted> {
-    let definition =
-        serde_json::to_string(&sweep.definition).map_err(|e| ApiError::Internal(e.to_string()))?;
-    db.write(move |conn| store(conn, &sweep, &definition, &expansion).map(Ok))
-        .await
+/// Jobs stored per call of the job writer while a sweep is stored: small enough that one
+/// call holds the writer for a few milliseconds (a few tens of microseconds per job with
+/// its membership row and indexes), so claims, heartbeats and completions queued meanwhile
+/// wait at most that long (bulk calls commit alone: [`Db::write_bulk`]).
+pub const SUBMIT_CHUNK: usize = 100;
+
+/// What one chunk of jobs stored: grain-steps and counts of the new work, the reused
+/// uplift tests and the jobs left `waiting` for [`release`].
+#[derive(Default)]
+struct Chunk {
+    grain_steps: f64,
+    new: usize,
+    reused: Vec<i64>,
+    staged: Vec<i64>,
+    /// Packings: hash and whether this sweep staged its job (created or requeued it).
+    packings: Vec<(String, bool)>,
 }
 
-fn store(
+/// Stores a validated sweep and its jobs. Jobs that exist already (same content hash) are
+/// shared, not duplicated: finished uplift tests are reused as they are.
+///
+/// The writes are cut into calls of the job writer of at most [`SUBMIT_CHUNK`] jobs each,
+/// so a 100,000-job sweep never holds the write lock for more than a few milliseconds:
+///
+/// 1. the sweep's row, marked `submitting` (hidden from lists, details, streams, the
+///    watcher and cancellation);
+/// 2. its packings, then its uplift tests, chunk by chunk. Every job this sweep creates or
+///    requeues is stored `waiting`: a packing job waits for the end of the submission, an
+///    uplift test for that or for its packing, so nothing of the sweep can be claimed yet
+///    (except uplift tests of a packing that another sweep finishes meanwhile: they were
+///    going to be claimable anyway);
+/// 3. one call clears `submitting` and writes the totals: the sweep appears whole;
+/// 4. [`release`] queues, chunk by chunk, the staged packing jobs and the staged uplift
+///    tests whose packing is done.
+///
+/// The work runs in a task of its own, so a client that leaves does not stop it halfway.
+/// A failure removes what was stored ([`abandon`]); so does the next start-up after a
+/// crash ([`recover`]).
+pub async fn submit(db: &Db, sweep: NewSweep, expansion: Arc<Expansion>) -> ApiResult<Submitted> {
+    let db = db.clone();
+    tokio::spawn(async move {
+        let id = sweep.id.clone();
+        let out = store_in_chunks(&db, sweep, expansion).await;
+        if out.is_err() {
+            if let Err(e) = abandon(&db, &id).await {
+                tracing::error!(sweep = %id, error = %e, "removing a failed submission");
+            }
+        }
+        out
+    })
+    .await
+    .map_err(|e| ApiError::Internal(format!("submission task: {e}")))?
+}
+
+async fn store_in_chunks(
+    db: &Db,
+    sweep: NewSweep,
+    expansion: Arc<Expansion>,
+) -> ApiResult<Submitted> {
+    let definition =
+        serde_json::to_string(&sweep.definition).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let id: Arc<str> = sweep.id.as_str().into();
+    let max_attempts = sweep.max_attempts;
+    {
+        let (id, name) = (id.clone(), sweep.definition.name.clone());
+        let uplift_tests = expansion.uplifts.len() as i64;
+        db.write(move |conn| {
+            conn.prepare_cached(
+                "INSERT INTO sweeps (id, name, definition, state, uplift_tests, reused,
+                                     grain_steps, core_seconds, created_ms, submitting)
+                 VALUES (?, ?, ?, 'active', ?, 0, 0, 0, ?, 1)",
+            )?
+            .execute(params![&*id, name, definition, uplift_tests, now_ms()])?;
+            Ok(Ok(()))
+        })
+        .await?;
+    }
+    let mut total = Chunk::default();
+    let mut packing_staged: HashMap<String, bool> = HashMap::new();
+    for start in (0..expansion.packings.len()).step_by(SUBMIT_CHUNK) {
+        let (id, expansion) = (id.clone(), expansion.clone());
+        let chunk = db
+            .write_bulk(move |conn| {
+                let end = (start + SUBMIT_CHUNK).min(expansion.packings.len());
+                store_packings(conn, &id, &expansion.packings[start..end], max_attempts).map(Ok)
+            })
+            .await?;
+        packing_staged.extend(chunk.packings.iter().cloned());
+        total.add(chunk);
+    }
+    let mut staged_packings = std::mem::take(&mut total.staged);
+    let packing_staged = Arc::new(packing_staged);
+    for start in (0..expansion.uplifts.len()).step_by(SUBMIT_CHUNK) {
+        let (id, expansion, staged) = (id.clone(), expansion.clone(), packing_staged.clone());
+        let chunk = db
+            .write_bulk(move |conn| {
+                let end = (start + SUBMIT_CHUNK).min(expansion.uplifts.len());
+                let uplifts = &expansion.uplifts[start..end];
+                store_uplifts(conn, &id, uplifts, &staged, max_attempts).map(Ok)
+            })
+            .await?;
+        total.add(chunk);
+    }
+    let new_uplift_tests = expansion.uplifts.len() - total.reused.len();
+    let new_packings = total.new - new_uplift_tests;
+    let (reused, grain_steps) = (total.reused.len() as i64, total.grain_steps);
+    let rate = sweep.grain_steps_per_core_second;
+    {
+        let id = id.clone();
+        db.write(move |conn| {
+            conn.prepare_cached(
+                "UPDATE sweeps SET reused = ?, grain_steps = ?, core_seconds = ?, submitting = 0
+                 WHERE id = ?",
+            )?
+            .execute(params![reused, grain_steps, grain_steps / rate, &*id])?;
+            Ok(Ok(()))
+        })
+        .await?;
+    }
+    staged_packings.append(&mut total.staged);
+    release(db, staged_packings).await?;
+    Ok(Submitted {
+        new_uplift_tests,
+        reused: total.reused,
+        new_packings,
+        grain_steps,
+    })
+}
+
+impl Chunk {
+    fn add(&mut self, other: Chunk) {
+        self.grain_steps += other.grain_steps;
+        self.new += other.new;
+        self.reused.extend(other.reused);
+        self.staged.extend(other.staged);
+    }
+}
+
+/// Stores a chunk of a sweep's packings: the packing rows, their jobs and memberships.
+fn store_packings(
     conn: &Connection,
-    sweep: &NewSweep,
-    definition: &str,
-    expansion: &Expansion,
-) -> rusqlite::Result<Submitted> {
-    let id = sweep.id.as_str();
+    sweep_id: &str,
+    packings: &[PackingSpec],
+    max_attempts: i64,
+) -> rusqlite::Result<Chunk> {
     let now = now_ms();
-    conn.prepare_cached(
-        "INSERT INTO sweeps (id, name, definition, state, uplift_tests, reused, grain_steps,
-                             core_seconds, created_ms)
-         VALUES (?, ?, ?, 'active', ?, 0, 0, 0, ?)",
-    )?
-    .execute(params![
-        id,
-        sweep.definition.name,
-        definition,
-        expansion.uplifts.len() as i64,
-        now
-    ])?;
-    let mut member = conn.prepare_cached(
-        "INSERT INTO sweep_jobs (sweep_id, job_id, point, realization, reused)
-         VALUES (?, ?, ?, ?, ?)",
-    )?;
-    let mut grain_steps = 0.0;
-    let mut new_packings = 0;
-    let mut packing_ready = HashMap::new();
-    for p in &expansion.packings {
+    let mut out = Chunk::default();
+    let mut tallies = Tallies::default();
+    let mut member = member_statement(conn)?;
+    for p in packings {
         conn.prepare_cached(
             "INSERT INTO packings (hash, params, dem_version, created_ms) VALUES (?, ?, ?, ?)
              ON CONFLICT (hash) DO NOTHING",
@@ -218,56 +420,181 @@ fn store(
             hash: &p.hash,
             packing_hash: &p.hash,
             payload: &p.params_json,
-            initial_state: "queued",
+            initial_state: "waiting",
             grain_steps: p.grain_steps,
         };
-        let (job_id, before) = upsert_job(conn, &job, sweep.max_attempts)?;
-        let done = before.as_deref() == Some("done");
+        let m = upsert_job(conn, &job, max_attempts)?;
+        let done = m.before.as_deref() == Some("done");
         if !done {
-            grain_steps += p.grain_steps;
-            new_packings += 1;
+            out.grain_steps += p.grain_steps;
+            out.new += 1;
         }
-        packing_ready.insert(p.hash.as_str(), done);
-        member.execute(params![id, job_id, None::<i64>, p.realization, done])?;
+        let staged = staged(m.before.as_deref());
+        if staged {
+            out.staged.push(m.id);
+        }
+        out.packings.push((p.hash.clone(), staged));
+        member.execute(params![sweep_id, m.id, None::<i64>, p.realization, done])?;
+        tallies.add(JobKind::Packing, &m, done);
     }
-    let mut reused = Vec::new();
-    for u in &expansion.uplifts {
-        let ready = packing_ready
-            .get(u.packing_hash.as_str())
-            .copied()
-            .unwrap_or(false);
+    tallies.apply(conn, sweep_id)?;
+    Ok(out)
+}
+
+/// Stores a chunk of a sweep's uplift tests and their memberships.
+fn store_uplifts(
+    conn: &Connection,
+    sweep_id: &str,
+    uplifts: &[UpliftSpec],
+    packing_staged: &HashMap<String, bool>,
+    max_attempts: i64,
+) -> rusqlite::Result<Chunk> {
+    let mut out = Chunk::default();
+    let mut tallies = Tallies::default();
+    let mut member = member_statement(conn)?;
+    for u in uplifts {
         let job = NewJob {
             kind: JobKind::Uplift,
             hash: &u.hash,
             packing_hash: &u.packing_hash,
             payload: &u.scene_json,
-            initial_state: if ready { "queued" } else { "waiting" },
+            initial_state: "waiting",
             grain_steps: u.grain_steps,
         };
-        let (job_id, before) = upsert_job(conn, &job, sweep.max_attempts)?;
-        let done = before.as_deref() == Some("done");
+        let m = upsert_job(conn, &job, max_attempts)?;
+        let done = m.before.as_deref() == Some("done");
         if done {
-            reused.push(job_id);
+            out.reused.push(m.id);
         } else {
-            grain_steps += u.grain_steps;
+            out.grain_steps += u.grain_steps;
+            out.new += 1;
         }
-        member.execute(params![id, job_id, u.point, u.realization, done])?;
+        // Behind a packing job this sweep staged: that job's completion releases it (it
+        // cannot complete before the release). Any other packing may be done already, or
+        // finish while the sweep is stored: [`release`] looks.
+        let behind_staged_packing = packing_staged.get(&u.packing_hash) == Some(&true);
+        if staged(m.before.as_deref()) && !behind_staged_packing {
+            out.staged.push(m.id);
+        }
+        member.execute(params![sweep_id, m.id, u.point, u.realization, done])?;
+        tallies.add(JobKind::Uplift, &m, done);
     }
+    tallies.apply(conn, sweep_id)?;
+    Ok(out)
+}
+
+fn member_statement(conn: &Connection) -> rusqlite::Result<rusqlite::CachedStatement<'_>> {
     conn.prepare_cached(
-        "UPDATE sweeps SET reused = ?, grain_steps = ?, core_seconds = ? WHERE id = ?",
-    )?
-    .execute(params![
-        reused.len() as i64,
-        grain_steps,
-        grain_steps / sweep.grain_steps_per_core_second,
-        id
-    ])?;
-    Ok(Submitted {
-        new_uplift_tests: expansion.uplifts.len() - reused.len(),
-        reused,
-        new_packings,
-        grain_steps,
+        "INSERT INTO sweep_jobs (sweep_id, job_id, point, realization, reused)
+         VALUES (?, ?, ?, ?, ?)",
+    )
+}
+
+/// Whether [`upsert_job`] left the job `waiting` for the submission: new, or requeued.
+fn staged(before: Option<&str>) -> bool {
+    matches!(before, None | Some("failed") | Some("cancelled"))
+}
+
+/// Queues the staged jobs of a stored sweep, [`SUBMIT_CHUNK`] per call: a packing job at
+/// once, an uplift test when its packing is done (otherwise the packing's completion does).
+async fn release(db: &Db, ids: Vec<i64>) -> ApiResult<()> {
+    let ids = Arc::new(ids);
+    for start in (0..ids.len()).step_by(SUBMIT_CHUNK) {
+        let ids = ids.clone();
+        db.write_bulk(move |conn| {
+            let mut stmt = conn.prepare_cached(
+                "UPDATE jobs SET state = 'queued'
+                 WHERE id = ? AND state = 'waiting'
+                   AND (kind = 'packing' OR EXISTS (
+                        SELECT 1 FROM jobs p WHERE p.kind = 'packing'
+                          AND p.hash = jobs.packing_hash AND p.state = 'done'))",
+            )?;
+            for id in &ids[start..(start + SUBMIT_CHUNK).min(ids.len())] {
+                stmt.execute([id])?;
+            }
+            Ok(Ok(()))
+        })
+        .await?;
+    }
+    Ok(())
+}
+
+/// Removes a sweep whose submission did not finish, [`SUBMIT_CHUNK`] memberships per call:
+/// its jobs that serve no other sweep and have not run are cancelled (a leased one is told
+/// to stop), then its row goes.
+pub async fn abandon(db: &Db, id: &str) -> ApiResult<()> {
+    let id: Arc<str> = id.into();
+    loop {
+        let sweep = id.clone();
+        let removed = db
+            .write_bulk(move |conn| {
+                let jobs: Vec<i64> = conn
+                    .prepare_cached(
+                        "DELETE FROM sweep_jobs WHERE rowid IN (
+                             SELECT rowid FROM sweep_jobs WHERE sweep_id = ? LIMIT ?)
+                         RETURNING job_id",
+                    )?
+                    .query_map(params![&*sweep, SUBMIT_CHUNK as i64], |r| r.get(0))?
+                    .collect::<rusqlite::Result<_>>()?;
+                let orphan = "id = ?1 AND NOT EXISTS (SELECT 1 FROM sweep_jobs WHERE job_id = ?1)";
+                for job in &jobs {
+                    conn.prepare_cached(&format!(
+                        "UPDATE jobs SET state = 'cancelled', finished_ms = ?2
+                         WHERE state IN ('waiting', 'queued') AND {orphan}"
+                    ))?
+                    .execute(params![job, now_ms()])?;
+                    conn.prepare_cached(&format!(
+                        "UPDATE jobs SET cancel_requested = 1 WHERE state = 'leased' AND {orphan}"
+                    ))?
+                    .execute(params![job])?;
+                    // A packing job staged here that another sweep shares: queue it.
+                    conn.prepare_cached(
+                        "UPDATE jobs SET state = 'queued'
+                         WHERE id = ? AND kind = 'packing' AND state = 'waiting'",
+                    )?
+                    .execute(params![job])?;
+                }
+                Ok(Ok(jobs.len()))
+            })
+            .await?;
+        if removed == 0 {
+            break;
+        }
+    }
+    db.write(move |conn| {
+        conn.execute("DELETE FROM sweep_counts WHERE sweep_id = ?", [&*id])?;
+        conn.execute("DELETE FROM fits WHERE sweep_id = ?", [&*id])?;
+        conn.execute("DELETE FROM sweeps WHERE id = ?", [&*id])?;
+        Ok(Ok(()))
     })
+    .await
+}
+
+/// At start-up, before anything is served: removes the sweeps whose submission a crash
+/// interrupted ([`abandon`]) and queues what a completed submission had not released yet
+/// (packing jobs left `waiting`, uplift tests waiting for a packing that is done).
+pub async fn recover(db: &Db) -> ApiResult<()> {
+    let unfinished: Vec<(String,)> = sqlx::query_as("SELECT id FROM sweeps WHERE submitting = 1")
+        .fetch_all(&db.reader)
+        .await?;
+    for (id,) in unfinished {
+        tracing::warn!(sweep = %id, "removing a sweep whose submission was interrupted");
+        abandon(db, &id).await?;
+    }
+    db.write(|conn| {
+        conn.execute(
+            "UPDATE jobs SET state = 'queued' WHERE kind = 'packing' AND state = 'waiting'",
+            [],
+        )?;
+        conn.execute(
+            "UPDATE jobs SET state = 'queued'
+             WHERE kind = 'uplift' AND state = 'waiting' AND packing_hash IN (
+                 SELECT hash FROM jobs WHERE kind = 'packing' AND state = 'done')",
+            [],
+        )?;
+        Ok(Ok(()))
+    })
+    .await
 }
 
 /// What a sweep will cost.
@@ -332,7 +659,9 @@ fn estimate_of(state: &AppState, expansion: &Expansion, submitted: &Submitted) -
 /// and `server --submit`).
 pub async fn submit_sweep(state: &AppState, definition: SweepDefinition) -> ApiResult<Created> {
     let config = &state.config;
+    let t = std::time::Instant::now();
     let expansion = expand(state, &definition).await?;
+    let expand_s = t.elapsed().as_secs_f64();
     let id = uuid::Uuid::new_v4().hyphenated().to_string();
     let sweep = NewSweep {
         id: id.clone(),
@@ -340,10 +669,12 @@ pub async fn submit_sweep(state: &AppState, definition: SweepDefinition) -> ApiR
         max_attempts: config.max_attempts,
         grain_steps_per_core_second: config.grain_steps_per_core_second,
     };
+    let t = std::time::Instant::now();
     let submitted = submit(&state.db, sweep, expansion.clone()).await?;
     state.work.notify_waiters();
     tracing::info!(sweep = %id, uplift_tests = expansion.uplifts.len(),
-                   reused = submitted.reused.len(), "sweep submitted");
+                   reused = submitted.reused.len(), expand_s, store_s = t.elapsed().as_secs_f64(),
+                   "sweep submitted");
     let estimate = estimate_of(state, &expansion, &submitted);
     Ok(Created {
         id,

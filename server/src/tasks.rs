@@ -1,6 +1,8 @@
-//! The coordinator's background tasks: the lease reaper and the sweep watcher.
+//! The coordinator's background tasks: the lease reaper and the sweep watcher (the
+//! progress feed is [`crate::feed`]).
 
-use std::time::Duration;
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
 
 use crate::error::ApiError;
 use crate::store::now_ms;
@@ -13,7 +15,7 @@ pub(crate) async fn reaper(state: AppState) {
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     while !state.is_stopping() {
         tick.tick().await;
-        match leases::reap_expired(&state.db).await {
+        match leases::reap_expired(&state.db, state.config.lease.as_millis() as i64).await {
             Ok(0) => {}
             Ok(_) => state.work.notify_waiters(),
             Err(e) => tracing::error!(error = %e, "lease reaper"),
@@ -21,23 +23,67 @@ pub(crate) async fn reaper(state: AppState) {
     }
 }
 
-/// Marks sweeps whose jobs have all ended as done and refreshes their fits.
+/// When the fits of a running sweep were last computed, and from how many runs.
+struct Refreshed {
+    runs: i64,
+    at: Instant,
+    took: Duration,
+}
+
+/// Marks sweeps whose jobs have all ended as done (with their final fits), and refreshes the
+/// fits of running sweeps as their results land: at most once per max(2 s, 20 x the time
+/// the last refresh took), so a 100,000-run sweep is not re-read on every result.
 pub(crate) async fn sweep_watcher(state: AppState) {
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut refreshed: HashMap<String, Refreshed> = HashMap::new();
     while !state.is_stopping() {
         tick.tick().await;
         if let Err(e) = finish_sweeps(&state).await {
             tracing::error!(error = %e, "sweep watcher");
         }
+        if let Err(e) = refresh_running(&state, &mut refreshed).await {
+            tracing::error!(error = %e, "sweep watcher: fits");
+        }
     }
+}
+
+async fn refresh_running(
+    state: &AppState,
+    refreshed: &mut HashMap<String, Refreshed>,
+) -> Result<(), ApiError> {
+    let snapshot = state.feed.rx.borrow().clone();
+    refreshed.retain(|id, _| snapshot.sweep(id).is_some_and(|s| s.state == "active"));
+    for s in snapshot.list.iter().filter(|s| s.state == "active") {
+        let runs = s.progress.uplift.done;
+        let due = match refreshed.get(&s.id) {
+            None => runs > 0,
+            Some(r) => {
+                r.runs != runs && r.at.elapsed() >= (r.took * 20).max(Duration::from_secs(2))
+            }
+        };
+        if !due {
+            continue;
+        }
+        let t = Instant::now();
+        fits::refresh(&state.db, &s.id).await?;
+        refreshed.insert(
+            s.id.clone(),
+            Refreshed {
+                runs,
+                at: Instant::now(),
+                took: t.elapsed(),
+            },
+        );
+    }
+    Ok(())
 }
 
 async fn finish_sweeps(state: &AppState) -> Result<(), ApiError> {
     let ended: Vec<(String,)> = sqlx::query_as(
-        "SELECT s.id FROM sweeps s WHERE s.state = 'active' AND NOT EXISTS (
-             SELECT 1 FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
-             WHERE sj.sweep_id = s.id AND j.state IN ('waiting', 'queued', 'leased'))",
+        "SELECT s.id FROM sweeps s WHERE s.state = 'active' AND s.submitting = 0
+           AND NOT EXISTS (SELECT 1 FROM sweep_counts c WHERE c.sweep_id = s.id
+                             AND c.state IN ('waiting', 'queued', 'leased') AND c.n > 0)",
     )
     .fetch_all(&state.db.reader)
     .await?;

@@ -309,6 +309,21 @@ impl Server {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+
+    /// SIGTERM; waits up to `timeout` for the exit and returns how long it took.
+    pub fn terminate(&mut self, timeout: Duration) -> Result<Duration> {
+        let t = Instant::now();
+        let status = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()?;
+        if !status.success() {
+            bail!("kill -TERM failed");
+        }
+        wait_for("the server to exit", timeout, || {
+            self.child.try_wait().ok().flatten()
+        })?;
+        Ok(t.elapsed())
+    }
 }
 
 impl Drop for Server {

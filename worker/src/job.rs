@@ -301,6 +301,7 @@ async fn run_watched(
                         token: job.token,
                         result: None,
                         next: None,
+                        job_hash: Some(job.hash.clone()),
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }
@@ -312,6 +313,7 @@ async fn run_watched(
                 token: job.token,
                 result: Some(*result),
                 next: None,
+                job_hash: Some(job.hash.clone()),
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }

@@ -331,9 +331,30 @@ impl Backoff {
     }
 }
 
+/// A fresh claim request id: the worker's name, a per-process nonce and a counter.
+fn new_request_id(name: &str) -> String {
+    static NEXT: AtomicUsize = AtomicUsize::new(0);
+    static NONCE: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    let nonce = NONCE.get_or_init(|| {
+        let t = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        t ^ (u64::from(std::process::id()) << 32)
+    });
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    let mut id = format!("{name}/{nonce:016x}/{n}");
+    if id.len() > 200 {
+        id = format!("{nonce:016x}/{n}");
+    }
+    id
+}
+
 async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
     let mut backoff = Backoff::new();
     let mut unreachable = false;
+    // The id of the claim being made: kept across retries (an answer lost on the way is
+    // answered again with the same lease), renewed once an answer arrived.
+    let mut request_id: Option<String> = None;
     while !shared.stopping() {
         let sent = Instant::now();
         let seconds_left = shared.seconds_left();
@@ -346,6 +367,11 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
             wait_s: Some(wait_s),
             seconds_left,
             grain_steps_per_s: seconds_left.and(shared.rate()),
+            request_id: Some(
+                request_id
+                    .get_or_insert_with(|| new_request_id(&shared.config.name))
+                    .clone(),
+            ),
         };
         let call = shared
             .client
@@ -358,6 +384,9 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
             r = call => r,
             _ = woken => break,
         };
+        if matches!(&resp, Ok(r) if !r.status().is_server_error()) {
+            request_id = None;
+        }
         let job: ClaimedJob = match resp {
             Ok(r) if r.status() == StatusCode::NO_CONTENT => {
                 backoff = Backoff::new();

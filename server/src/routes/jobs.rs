@@ -79,6 +79,11 @@ pub async fn claim(
     ApiJson(req): ApiJson<ClaimRequest>,
 ) -> ApiResult<Response> {
     check_worker(&req.worker)?;
+    if let Some(r) = &req.request_id {
+        if r.is_empty() || r.len() > 200 {
+            return Err(ApiError::invalid("request_id", "an id of 1 to 200 bytes"));
+        }
+    }
     let wait = match req.wait_s {
         None => Duration::from_secs(20),
         Some(w) if w.is_finite() && w >= 0.0 => Duration::from_secs_f64(w),
@@ -91,8 +96,14 @@ pub async fn claim(
         let notified = state.work.notified();
         tokio::pin!(notified);
         notified.as_mut().enable();
-        if let Some(job) =
-            leases::claim(&state.db, &req.worker, lease_ms(&state), max_grain_steps).await?
+        if let Some(job) = leases::claim(
+            &state.db,
+            &req.worker,
+            lease_ms(&state),
+            max_grain_steps,
+            req.request_id.as_deref(),
+        )
+        .await?
         {
             tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %req.worker,
                            token = job.token, attempt = job.attempt, "claimed");
@@ -136,7 +147,8 @@ pub async fn heartbeat(
     params(("id" = i64, Path, description = "job id")),
     responses((status = 200, body = CompleteResponse), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
-              (status = 409, body = ErrorBody), (status = 413, body = ErrorBody)))]
+              (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
+              (status = 422, body = ErrorBody, description = "the result is not the job's (job_hash, result.dt)")))]
 /// Completes a job (idempotent for the same lease; a stale token gets 409). With `next`, also
 /// claims the next queued job for that worker (without waiting) and returns it in `next`.
 pub async fn complete(
@@ -159,6 +171,7 @@ pub async fn complete(
         id,
         req.token,
         req.result,
+        req.job_hash,
         next.filter(|_| claim),
     )
     .await?;

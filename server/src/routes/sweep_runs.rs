@@ -72,14 +72,15 @@ pub async fn failed(
 
 #[utoipa::path(get, path = "/api/sweeps/{id}/fits", params(("id" = String, Path, description = "sweep id (UUID)")),
     responses((status = 200, body = Vec<Fit>), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
-/// Fits per group of the sweep, recomputed from its finished runs.
+/// Fits per group of the sweep, as stored in `fits`: computed by the sweep watcher when
+/// results land (within a few seconds while the sweep runs) and when it ends. Only reads.
 pub async fn fits(
     State(state): State<AppState>,
     Path(raw): Path<String>,
 ) -> ApiResult<Json<Vec<Fit>>> {
     let id = super::sweep_id(&raw)?;
     status::sweep_row(&state.db, &id).await?;
-    Ok(Json(crate::fits::refresh(&state.db, &id).await?))
+    Ok(Json(crate::fits::stored(&state.db, &id).await?))
 }
 
 /// The convergence studies of a sweep.
@@ -115,7 +116,8 @@ pub async fn convergence(
     let id = super::sweep_id(&raw)?;
     let (_, definition, ..) = status::sweep_row(&state.db, &id).await?;
     let definition = status::parse_definition(&definition)?;
-    let knobs = crate::convergence::studies(&state.db, &id, &definition).await?;
+    let knobs =
+        crate::convergence::cached_studies(&state.db, &state.studies, &id, &definition).await?;
     Ok(Json(Convergence {
         sweep_id: id,
         knobs,

@@ -1,6 +1,6 @@
 //! The one writer of `job_events`, the audit trail of every job: a row per claim, expiry,
-//! completion, duplicate, stale report, retry, failure, release, cancellation and
-//! resubmission.
+//! completion, duplicate, stale report, retry, failure, release, cancellation,
+//! resubmission and revival.
 //!
 //! Rows are written here, on the job writer thread's connection (the only rusqlite
 //! connection that writes, so nothing else can call this), or by the schema's triggers
@@ -31,6 +31,9 @@ pub enum JobEvent {
     Expired,
     /// Queued again by a new sweep after an earlier one left it failed or cancelled.
     Resubmitted,
+    /// An expired lease, not claimed since, taken up again by its holder's heartbeat or
+    /// completion (same token).
+    Revived,
 }
 
 impl JobEvent {
@@ -46,6 +49,7 @@ impl JobEvent {
             JobEvent::Cancelled => "cancelled",
             JobEvent::Expired => "expired",
             JobEvent::Resubmitted => "resubmitted",
+            JobEvent::Revived => "revived",
         }
     }
 }

@@ -50,6 +50,8 @@ fn options(path: &Path) -> Result<SqliteConnectOptions, sqlx::Error> {
             // power loss may drop the last transactions.
             .synchronous(SqliteSynchronous::Normal)
             .busy_timeout(Duration::from_secs(10))
+            // Checkpoints run on the job writer's checkpointer thread, never in a commit.
+            .pragma("wal_autocheckpoint", "0")
             .foreign_keys(true),
     )
 }

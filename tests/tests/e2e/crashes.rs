@@ -40,7 +40,9 @@ fn a_worker_killed_mid_job_has_its_job_released_after_the_lease() -> Result<()> 
         "SELECT attempts, expirations, token, (SELECT worker FROM results WHERE job_id = {job})
          FROM jobs WHERE id = {job}"
     ))?;
-    assert_eq!(row[0], vec![json!(2), json!(1), json!(2), json!("b")]);
+    // The lost worker's lease is not charged (before issue 12: attempts 2): one attempt,
+    // one expiry, two claims.
+    assert_eq!(row[0], vec![json!(1), json!(1), json!(2), json!("b")]);
     let events = server.sql(&format!(
         "SELECT event, worker FROM job_events WHERE job_id = {job} ORDER BY id"
     ))?;
@@ -115,6 +117,56 @@ fn the_coordinator_killed_mid_sweep_restarts_on_the_same_file_and_finishes() -> 
     }
     let fits = server.get(&format!("/api/sweeps/{id}/fits"))?.body;
     assert_eq!(fits.as_array().map(Vec::len), Some(1));
+    worker.terminate()?;
+    Ok(())
+}
+
+#[test]
+fn a_coordinator_down_longer_than_the_lease_keeps_the_running_job() -> Result<()> {
+    let dir = TempDir::new("down-past-lease");
+    let mut server = Server::start(&dir, &["--lease-s", "2"])?;
+    let mut scene = slow_scene();
+    scene["stop_displacement"] = json!(6);
+    let created = server.submit(&json!({"scene": scene, "grid": {"v_inf": [0.02]}}))?;
+    let id = created["id"].as_str().unwrap().to_string();
+    let worker = Worker::start(&dir, &server, "w", 1)?;
+    let job = wait_for(
+        "the uplift test to be leased",
+        Duration::from_secs(30),
+        || {
+            let rows = server
+                .sql("SELECT id FROM jobs WHERE kind = 'uplift' AND state = 'leased'")
+                .ok()?;
+            rows.first().and_then(|r| r[0].as_i64())
+        },
+    )?;
+    std::thread::sleep(Duration::from_millis(500));
+    server.kill9();
+    // Down for 1.5 leases while the worker keeps computing.
+    std::thread::sleep(Duration::from_secs(3));
+    let server = Server::start_on(
+        &dir,
+        &format!("127.0.0.1:{}", server.port()),
+        &["--lease-s", "2"],
+    )?;
+    let detail = server.wait_sweep(&id, Duration::from_secs(120))?;
+    assert_eq!(detail["progress"]["uplift"]["done"], 1, "{detail}");
+    let row = server.sql(&format!(
+        "SELECT attempts, expirations, token, (SELECT token FROM results WHERE job_id = {job})
+         FROM jobs WHERE id = {job}"
+    ))?;
+    // Before issue 12: expired at start-up, the worker's heartbeat refused (409), the test
+    // thrown away and run again as attempt 2.
+    assert_eq!(
+        row[0],
+        vec![json!(1), json!(0), json!(1), json!(1)],
+        "the running test finished under its first lease"
+    );
+    let events = server.sql(&format!(
+        "SELECT event FROM job_events WHERE job_id = {job} ORDER BY id"
+    ))?;
+    let events: Vec<&str> = events.iter().filter_map(|r| r[0].as_str()).collect();
+    assert_eq!(events, ["claimed", "done"]);
     worker.terminate()?;
     Ok(())
 }

@@ -148,12 +148,15 @@ fn a_completion_can_claim_the_next_job_in_the_same_call() -> Result<()> {
     assert_eq!(done.body["status"], "accepted");
     let a = done.body["next"].clone();
     assert_eq!(a["kind"], "uplift", "{:?}", done.body);
-    let scene: dem::Scene = serde_json::from_value(a["payload"].clone())?;
-    let result = dem::uplift::run(&scene, &packing, &dem::Control::none())?;
-    let complete = |job: &Value, token: &Value| {
+    // Each job's own result (a completion is checked against its job's scene).
+    let result_of = |job: &Value| -> Result<dem::UpliftResult> {
+        let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
+        Ok(dem::uplift::run(&scene, &packing, &dem::Control::none())?)
+    };
+    let complete = |job: &Value, token: &Value| -> Result<tests::Answer> {
         server.post(
             &format!("/api/jobs/{}/complete", job["id"]),
-            &json!({"token": token, "result": result, "next": next}),
+            &json!({"token": token, "result": result_of(job)?, "next": next}),
         )
     };
 
@@ -162,10 +165,19 @@ fn a_completion_can_claim_the_next_job_in_the_same_call() -> Result<()> {
     let b = ok.body["next"].clone();
     assert_eq!(b["kind"], "uplift", "{:?}", ok.body);
     assert_ne!(a["id"], b["id"]);
-    // A duplicate is answered as such; the queue is empty, so no next job.
-    let again = complete(&a, &a["token"])?;
-    assert_eq!(again.body["status"], "duplicate", "{:?}", again.body);
-    assert!(again.body.get("next").is_none(), "{:?}", again.body);
+    // A repeat (its answer lost, say) is a duplicate and answers the same next job, same
+    // lease: it claims nothing more. (Before issue 12 it claimed one more job per repeat;
+    // here the queue is empty, which used to hide that.)
+    for _ in 0..2 {
+        let again = complete(&a, &a["token"])?;
+        assert_eq!(again.body["status"], "duplicate", "{:?}", again.body);
+        assert_eq!(
+            (&again.body["next"]["id"], &again.body["next"]["token"]),
+            (&b["id"], &b["token"]),
+            "{:?}",
+            again.body
+        );
+    }
     // A stale token is refused and claims nothing: b keeps its lease.
     let stale = complete(&b, &json!(b["token"].as_i64().unwrap() - 1))?;
     assert_eq!(
@@ -216,5 +228,173 @@ fn a_job_fails_for_good_after_its_attempts_with_its_error_kept() -> Result<()> {
     // Nothing is left to claim.
     let a = server.post("/api/jobs/claim", &json!({"worker": "hand", "wait_s": 0}))?;
     assert_eq!(a.status, 204);
+    Ok(())
+}
+
+#[test]
+fn claims_and_completions_with_next_are_idempotent() -> Result<()> {
+    let dir = TempDir::new("idempotent");
+    let server = Server::start(&dir, &[])?;
+    server.submit(&json!({"scene": tiny_scene(), "grid": {"v_inf": [1.0, 2.0, 3.0, 4.0]}}))?;
+    let claim_with = |request: &str| {
+        server.post(
+            "/api/jobs/claim",
+            &json!({"worker": "hand", "wait_s": 1, "request_id": request}),
+        )
+    };
+    // A claim whose answer was lost, retried with the same request id: the same lease.
+    let first = claim_with("r-1")?;
+    assert_eq!(first.status, 200, "{:?}", first.body);
+    for _ in 0..2 {
+        let again = claim_with("r-1")?;
+        assert_eq!(
+            (&again.body["id"], &again.body["token"]),
+            (&first.body["id"], &first.body["token"])
+        );
+    }
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM job_events WHERE event = 'claimed'")?,
+        1,
+        "three claims with one request id are one claim"
+    );
+    // Another worker cannot take that lease by guessing the id.
+    let other = server.post(
+        "/api/jobs/claim",
+        &json!({"worker": "thief", "wait_s": 0, "request_id": "r-1"}),
+    )?;
+    assert_eq!(other.status, 204, "{:?}", other.body);
+    let bad = server.post(
+        "/api/jobs/claim",
+        &json!({"worker": "hand", "wait_s": 0, "request_id": ""}),
+    )?;
+    assert_eq!((bad.status, bad.field()), (422, "request_id"));
+
+    // The packing, then a completion with next sent three times: one next job.
+    let job = first.body;
+    assert_eq!(job["kind"], "packing");
+    let params: dem::PackingParams = serde_json::from_value(job["payload"].clone())?;
+    let packing = dem::packing::prepare(&params, &dem::Control::none())?;
+    let hash = job["packing_hash"].as_str().context("hash")?;
+    assert_eq!(
+        server
+            .put_bytes(&format!("/api/packings/{hash}"), packing.to_bytes())?
+            .status,
+        204
+    );
+    let body = json!({"token": job["token"], "next": {"worker": "hand"}});
+    let answers: Vec<Value> = (0..3)
+        .map(|_| {
+            server
+                .post(&format!("/api/jobs/{}/complete", job["id"]), &body)
+                .map(|a| a.body)
+        })
+        .collect::<Result<_>>()?;
+    assert_eq!(answers[0]["status"], "accepted");
+    for a in &answers[1..] {
+        assert_eq!(a["status"], "duplicate");
+        assert_eq!(
+            (&a["next"]["id"], &a["next"]["token"]),
+            (&answers[0]["next"]["id"], &answers[0]["next"]["token"])
+        );
+    }
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM jobs WHERE state = 'leased'")?,
+        1,
+        "three completions with next leased one job"
+    );
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM jobs WHERE kind = 'uplift' AND state = 'queued'")?,
+        3
+    );
+    Ok(())
+}
+
+#[test]
+fn an_expired_lease_is_revived_by_its_heartbeat_and_not_charged() -> Result<()> {
+    let dir = TempDir::new("revive");
+    let server = Server::start(&dir, &["--lease-s", "0.5", "--max-attempts", "1"])?;
+    server.submit(&json!({"scene": tiny_scene(), "grid": {"v_inf": [1.0]}}))?;
+    let job = claim(&server)?;
+    let id = job["id"].as_i64().context("id")?;
+    let row = || {
+        server.sql(&format!(
+            "SELECT state, attempts, expirations FROM jobs WHERE id = {id}"
+        ))
+    };
+    // The worker goes silent past its lease: the job is queued again, the attempt refunded
+    // (with --max-attempts 1 a charged expiry would have failed it for good).
+    wait_for("the lease to expire", Duration::from_secs(10), || {
+        let r = row().ok()?;
+        (r[0][0] == "queued").then_some(())
+    })?;
+    assert_eq!(row()?[0], vec![json!("queued"), json!(0), json!(1)]);
+    // Its heartbeat comes back before anyone claimed it: the lease lives again.
+    let hb = server.post(
+        &format!("/api/jobs/{id}/heartbeat"),
+        &json!({"token": job["token"], "progress": 0.5}),
+    )?;
+    assert_eq!(hb.status, 200, "{:?}", hb.body);
+    assert_eq!(row()?[0], vec![json!("leased"), json!(1), json!(1)]);
+    let events = server.sql(&format!(
+        "SELECT event FROM job_events WHERE job_id = {id} ORDER BY id"
+    ))?;
+    let events: Vec<&str> = events.iter().filter_map(|r| r[0].as_str()).collect();
+    assert_eq!(events, ["claimed", "expired", "revived"]);
+    // A stale token never revives.
+    let stale = server.post(
+        &format!("/api/jobs/{id}/heartbeat"),
+        &json!({"token": job["token"].as_i64().unwrap_or(0) - 1, "progress": 0.5}),
+    )?;
+    assert_eq!(stale.status, 409);
+    Ok(())
+}
+
+#[test]
+fn a_completion_for_another_job_or_scene_is_refused() -> Result<()> {
+    let dir = TempDir::new("mismatch");
+    let server = Server::start(&dir, &[])?;
+    server.submit(&json!({"scene": tiny_scene(), "grid": {"v_inf": [1.0, 2.0]}}))?;
+    prepare_packing(&server)?;
+    let a = claim(&server)?;
+    let b = claim(&server)?;
+    let hash = a["packing_hash"].as_str().context("hash")?;
+    let bytes = server
+        .client()
+        .get(format!("{}/api/packings/{hash}", server.url))
+        .send()?
+        .bytes()?;
+    let packing = dem::Packing::from_bytes(&bytes)?;
+    let scene_b: dem::Scene = serde_json::from_value(b["payload"].clone())?;
+    let result_b = dem::uplift::run(&scene_b, &packing, &dem::Control::none())?;
+    // b's result posted as a's: it took the steps of b's scene (v_inf 2 reaches the stop
+    // displacement sooner), not a's.
+    let wrong = server.post(
+        &format!("/api/jobs/{}/complete", a["id"]),
+        &json!({"token": a["token"], "result": result_b}),
+    )?;
+    assert_eq!(
+        (wrong.status, wrong.field()),
+        (422, "result.steps"),
+        "{:?}",
+        wrong.body
+    );
+    // A completion naming another job's hash.
+    let wrong = server.post(
+        &format!("/api/jobs/{}/complete", b["id"]),
+        &json!({"token": b["token"], "result": result_b, "job_hash": a["hash"]}),
+    )?;
+    assert_eq!(
+        (wrong.status, wrong.field()),
+        (422, "job_hash"),
+        "{:?}",
+        wrong.body
+    );
+    assert_eq!(server.sql_i64("SELECT COUNT(*) FROM results")?, 0);
+    // The right one is taken.
+    let ok = server.post(
+        &format!("/api/jobs/{}/complete", b["id"]),
+        &json!({"token": b["token"], "result": result_b, "job_hash": b["hash"]}),
+    )?;
+    assert_eq!(ok.body["status"], "accepted", "{:?}", ok.body);
     Ok(())
 }

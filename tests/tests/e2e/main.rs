@@ -3,6 +3,7 @@
 
 mod auth;
 mod bad_input;
+mod campaign;
 mod convergence;
 mod crashes;
 mod deadline;
