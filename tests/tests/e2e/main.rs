@@ -7,6 +7,7 @@ mod campaign;
 mod convergence;
 mod crashes;
 mod deadline;
+mod fields;
 mod k8s;
 mod leases;
 mod slurm;
