@@ -362,7 +362,7 @@ async fn streams(server: &Coordinator, id: &str) -> Result<()> {
     for target in [0usize, 50, 500] {
         while open.len() < target {
             let i = open.len();
-            let path = if i % 2 == 0 {
+            let path = if i.is_multiple_of(2) {
                 format!("{url}/api/events")
             } else {
                 format!("{url}/api/sweeps/{id}/events")

@@ -32,7 +32,8 @@ const DT_TOLERANCE: f64 = 1e-9;
 /// whose floats round differently.
 fn check_result(id: i64, scene: &Scene, result: &UpliftResult) -> ApiResult<()> {
     let dt = scene.time_step();
-    if !((result.dt - dt).abs() <= DT_TOLERANCE * dt.abs()) {
+    let close = (result.dt - dt).abs() <= DT_TOLERANCE * dt.abs();
+    if !close {
         return Err(ApiError::invalid(
             "result.dt",
             format!(

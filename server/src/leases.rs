@@ -90,7 +90,7 @@ pub(crate) fn claim_on(
     )?
     .query_row(
         params![worker, now_ms(), lease_ms, max_grain_steps, request],
-        |r| claim_row(r),
+        claim_row,
     )
     .optional()
 }

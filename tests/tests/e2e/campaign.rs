@@ -99,7 +99,7 @@ fn a_100k_job_sweep_is_stored_while_heartbeats_answer_and_reads_stay_fast() -> R
         let a = server.post(&hb_path, &hb_body)?;
         beats.push(ms(t));
         statuses.push(a.status);
-        if beats.len() % 10 == 0 {
+        if beats.len().is_multiple_of(10) {
             // The list never shows the sweep half stored.
             for s in server.get("/api/sweeps")?.body.as_array().context("list")? {
                 if s["uplift_tests"] == 100_000 {
@@ -135,8 +135,8 @@ fn a_100k_job_sweep_is_stored_while_heartbeats_answer_and_reads_stay_fast() -> R
     // Reads with 100 event streams open come from the kept counts.
     let id = created["id"].as_str().context("id")?.to_string();
     let mut streams = Vec::new();
-    for i in 0..100 {
-        let path = if i % 2 == 0 {
+    for i in 0..100usize {
+        let path = if i.is_multiple_of(2) {
             "/api/events".to_string()
         } else {
             format!("/api/sweeps/{id}/events")
