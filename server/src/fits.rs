@@ -148,6 +148,64 @@ fn compute(rows: &[RunRow]) -> ApiResult<Vec<Fit>> {
     Ok(fits)
 }
 
+/// A stored row of `fits` less its group fields (rebuilt from `group_key`).
+#[derive(sqlx::FromRow)]
+struct StoredFit {
+    group_key: String,
+    runs: i64,
+    velocities: i64,
+    realizations: i64,
+    f_s: f64,
+    alpha: Option<f64>,
+    alpha_error: Option<f64>,
+    alpha_free: Option<f64>,
+    intercept_free: Option<f64>,
+    alpha_free_error: Option<f64>,
+    alpha_spread: Option<f64>,
+    m_h: f64,
+    t_w: f64,
+    model_alpha: f64,
+    beta: Option<f64>,
+    model_alpha_beta: Option<f64>,
+}
+
+/// The sweep's rows of `fits` as stored (what the sweep watcher last computed, see
+/// `tasks.rs`), in group order. Only reads.
+pub async fn stored(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
+    let rows: Vec<StoredFit> = sqlx::query_as(&format!(
+        "SELECT group_key, {} FROM fits WHERE sweep_id = ? ORDER BY group_key",
+        STATS.join(", ")
+    ))
+    .bind(sweep_id)
+    .fetch_all(&db.reader)
+    .await?;
+    rows.into_iter()
+        .map(|r| {
+            let group = columns::group_values(&r.group_key)
+                .map_err(|e| ApiError::Internal(format!("group_key {}: {e}", r.group_key)))?;
+            Ok(Fit {
+                group_key: r.group_key,
+                group,
+                runs: r.runs,
+                velocities: r.velocities,
+                realizations: r.realizations,
+                f_s: r.f_s,
+                alpha: r.alpha,
+                alpha_error: r.alpha_error,
+                alpha_free: r.alpha_free,
+                intercept_free: r.intercept_free,
+                alpha_free_error: r.alpha_free_error,
+                alpha_spread: r.alpha_spread,
+                m_h: r.m_h,
+                t_w: r.t_w,
+                model_alpha: r.model_alpha,
+                beta: r.beta,
+                model_alpha_beta: r.model_alpha_beta,
+            })
+        })
+        .collect()
+}
+
 /// The insert of one row of `fits`: the sweep, the group's key and scene fields (every
 /// group field of `dem::fields`), its statistics and the time.
 fn insert_sql() -> &'static str {

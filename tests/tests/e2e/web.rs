@@ -370,7 +370,8 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
 /// Claims and completes every job of the server by hand: packings are prepared with `dem`,
 /// the first uplift test is run with `dem` and its result is the template of the others,
 /// whose F0, t_peak and F_post are set from the model (alpha with beta = 2, the t_peak
-/// guide) with a little scatter per seed. The results go through the server's own
+/// guide) with a little scatter per seed, and dt and steps of the job's own scene (which the
+/// coordinator checks). The results go through the server's own
 /// `/api/jobs/{id}/complete`, so they land in `results`, `runs` and `fits` as real ones do.
 fn complete_synthetically(server: &Server, jobs: usize) -> Result<()> {
     let mut template: Option<Value> = None;
@@ -413,6 +414,10 @@ fn complete_synthetically(server: &Server, jobs: usize) -> Result<()> {
             r["f0"] = json!(f_s + alpha * scene.v_inf * scatter);
             r["t_peak"] = json!(scene.tau / (1.0 + scene.tau) * scatter);
             r["f_post"] = json!(f_s * 0.5 + 0.2 * alpha * scene.v_inf * scatter);
+            // The coordinator checks a result's time step and steps against its job's scene.
+            let dt = scene.time_step();
+            r["dt"] = json!(dt);
+            r["steps"] = json!((scene.duration() / dt).ceil() as u64);
             completed += 1;
             Some(r)
         };
