@@ -75,6 +75,22 @@ impl Kick<'_> {
     #[inline(always)]
     fn grain(
         &self,
+        force: (DVec2, f64),
+        props: (f64, f64, f64),
+        m: &Motion,
+        out: (&mut DVec2, &mut f64, &mut DVec2, &mut f64),
+    ) {
+        if self.kick {
+            self.grain_as::<true>(force, props, m, out);
+        } else {
+            self.grain_as::<false>(force, props, m, out);
+        }
+    }
+
+    /// [`Kick::grain`] with `self.kick` known at compile time.
+    #[inline(always)]
+    fn grain_as<const KICK: bool>(
+        &self,
         (f, t): (DVec2, f64),
         (im, ii, r): (f64, f64, f64),
         m: &Motion,
@@ -85,7 +101,7 @@ impl Kick<'_> {
         let alpha = t * r * ii - self.spin_drag * m.spin;
         *acc = a;
         *ang = alpha;
-        if self.kick {
+        if KICK {
             *v = m.half_v + a * self.h;
             *w = m.half_w + alpha * self.h;
         }
@@ -94,9 +110,34 @@ impl Kick<'_> {
     /// [`Kick::apply`] for grains g0.. of a block, whose forces are firsts + seconds (their
     /// listed forces already added to the seconds), which it leaves zero; with `CHECK`, not
     /// for those `skip` marks.
+    ///
+    /// Not inlined: on its own the loop keeps its slices and constants in registers (inlined
+    /// into the chunk's loop it reloaded them from the stack for every grain); it runs once
+    /// per block.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn block<const CHECK: bool>(
+        &self,
+        g0: usize,
+        firsts: &mut [(DVec2, f64)],
+        second: &mut [(DVec2, f64)],
+        skip: &[bool],
+        vel: &mut [DVec2],
+        spin: &mut [f64],
+        accel: &mut [DVec2],
+        angular: &mut [f64],
+    ) {
+        if self.kick {
+            self.block_as::<CHECK, true>(g0, firsts, second, skip, vel, spin, accel, angular);
+        } else {
+            self.block_as::<CHECK, false>(g0, firsts, second, skip, vel, spin, accel, angular);
+        }
+    }
+
+    /// [`Kick::block`] with `self.kick` known at compile time.
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn block<const CHECK: bool>(
+    fn block_as<const CHECK: bool, const KICK: bool>(
         &self,
         g0: usize,
         firsts: &mut [(DVec2, f64)],
@@ -125,7 +166,7 @@ impl Kick<'_> {
             // Left zero for the next evaluation.
             let (f, t) = std::mem::take(&mut firsts[k]);
             let (sf, st) = std::mem::take(&mut second[k]);
-            self.grain(
+            self.grain_as::<KICK>(
                 (f + sf, t + st),
                 (im[k], ii[k], r[k]),
                 &motion[k],
@@ -360,64 +401,124 @@ impl Default for Batch {
     }
 }
 
-/// The block's pairs in list order with the law batched: the squared-distance test per pair,
-/// touching pairs collected into `batch`, and [`flush`] whenever it is full, before an opened
-/// contact adds its released energy (so that `dissipated_tangential` keeps pair order), and
-/// at the end.
+/// The block's pairs in list order with the law batched: the squared-distance test two pairs
+/// at a time, touching pairs collected into `batch`, and [`flush`] whenever it is full, before
+/// an opened contact adds its released energy (so that `dissipated_tangential` keeps pair
+/// order), and at the end.
+///
+/// Two pairs share one horizontal add (the two squared distances, each x*x + y*y as
+/// `length_squared` adds them) and one packed compare of (d2_a, d2_b, 0, 0) against
+/// (reach2_a, reach2_b, |xi_a|, |xi_b|), so that the loop, its bounds and its rare-event test
+/// are paid once per two listed pairs. When one of the two opened (apart, with a stretch left),
+/// both run through [`one_pair`], the sequential path, in order.
+///
+/// Not inlined: on its own the loop keeps its pointers in registers (inlined into the chunk's
+/// loop it reloaded them from the stack every iteration); it runs once per block.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(never)]
 fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut Sums) {
-    let law = &kernel.law;
+    use std::arch::x86_64::*;
     let mut n = 0;
-    for k in 0..pairs.len() {
-        let pair = &pairs[k];
-        let (i, j) = (pair.i as usize, pair.j as usize);
-        debug_assert!(i < kernel.pos.len() && j < kernel.pos.len());
+    let np = pairs.len();
+    let mut k = 0;
+    // Invariant at the top of the loop: n <= BATCH - 2, room for both pairs.
+    while k + 2 <= np {
+        // SAFETY: k + 1 < np = pairs.len().
+        let (a, b) = unsafe { (pairs.get_unchecked(k), pairs.get_unchecked(k + 1)) };
+        let (ia, ja, ib, jb) = (a.i as usize, a.j as usize, b.i as usize, b.j as usize);
+        debug_assert!(ia.max(ja).max(ib).max(jb) < kernel.pos.len());
         // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
-        // built from the grains), and `Kernel::new` asserts that `pos` has grains.len()
-        // entries.
-        let (pi, pj) = unsafe { (*kernel.pos.get_unchecked(i), *kernel.pos.get_unchecked(j)) };
-        let d = pair.separation(pi, pj);
-        let xi = pair.stretch;
-        // Both tests in one compare, so that the compiler cannot split the rare branch below
-        // into two data-dependent ones. NGE_UQ(a, b) is !(a >= b): bit 0 is
-        // !(d2 >= reach2), touching, as the scalar law tests it (a NaN distance goes to the
-        // law); bit 1 is !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
-        // SAFETY: SSE2 is part of x86_64.
-        let tests = unsafe {
-            use std::arch::x86_64::*;
-            _mm_movemask_pd(_mm_cmp_pd::<_CMP_NGE_UQ>(
-                _mm_set_pd(0.0, d.length_squared()),
-                _mm_set_pd(xi.abs(), pair.reach2),
-            ))
+        // built from the grains), and `Kernel::new` asserts that `pos` and `motion` have
+        // grains.len() entries; AVX2 is enabled at compile time (cfg above); a prefetch never
+        // faults and changes nothing but the cache.
+        let (da, db, tests) = unsafe {
+            let pos = kernel.pos.as_ptr();
+            let da = a.separation(*pos.add(ia), *pos.add(ja));
+            let db = b.separation(*pos.add(ib), *pos.add(jb));
+            let (va, vb): (__m128d, __m128d) = (std::mem::transmute(da), std::mem::transmute(db));
+            // NGE_UQ(a, b) is !(a >= b): bits 0, 1 are !(d2 >= reach2), touching, as the
+            // scalar law tests it (a NaN distance goes to the law); bits 2, 3 are
+            // !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
+            let d2 = _mm_hadd_pd(_mm_mul_pd(va, va), _mm_mul_pd(vb, vb));
+            let reach = _mm_set_pd(b.reach2, a.reach2);
+            let xi = _mm_andnot_pd(_mm_set1_pd(-0.0), _mm_set_pd(b.stretch, a.stretch));
+            let tests = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(
+                _mm256_set_m128d(_mm_setzero_pd(), d2),
+                _mm256_set_m128d(xi, reach),
+            ));
+            let motion = kernel.motion.as_ptr();
+            _mm_prefetch::<_MM_HINT_T0>(motion.add(ja) as *const i8);
+            _mm_prefetch::<_MM_HINT_T0>(motion.add(jb) as *const i8);
+            (da, db, tests)
         };
-        // Every pair is written to slot n and only a touching one advances n: no branch on
-        // the distance test, which a flowing packing makes hard to predict. n < BATCH here;
-        // the mask only spares the bounds checks.
-        let e = n & (BATCH - 1);
-        batch.d[e] = d;
-        batch.idx[e] = k as u32;
-        // SAFETY: j < motion.len() (as for `pos` above); a prefetch never faults and
-        // changes nothing but the cache; SSE is part of x86_64.
-        unsafe {
-            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            _mm_prefetch::<_MM_HINT_T0>(kernel.motion.as_ptr().add(j) as *const i8);
+        // A contact that opened: bit 2 + l set (stretch left) and bit l clear (apart).
+        if (tests >> 2) & !tests & 3 != 0 {
+            n = one_pair(kernel, pairs, batch, k, n, acc);
+            n = one_pair(kernel, pairs, batch, k + 1, n, acc);
+        } else {
+            // Every pair is written to slot n and only a touching one advances n: no branch
+            // on the distance test, which a flowing packing makes hard to predict. The
+            // masks only spare the bounds checks (n + 1 < BATCH here).
+            let e = n & (BATCH - 1);
+            batch.d[e] = da;
+            batch.idx[e] = k as u32;
+            n += (tests & 1) as usize;
+            let e = n & (BATCH - 1);
+            batch.d[e] = db;
+            batch.idx[e] = (k + 1) as u32;
+            n += ((tests >> 1) & 1) as usize;
         }
-        n += (tests & 1) as usize;
-        // One rarely taken branch for the rare event: a contact that opened (apart, with a
-        // stretch left from the last step).
-        if tests == 2 {
+        if n >= BATCH - 1 {
+            flush(kernel, pairs, batch, n, acc);
+            n = 0;
+        }
+        k += 2;
+    }
+    if k < np {
+        n = one_pair(kernel, pairs, batch, k, n, acc);
+    }
+    flush(kernel, pairs, batch, n, acc);
+}
+
+/// Pair k of the block on its own, as [`run_batched`] does two: appended to `batch` at slot
+/// `n` (n < BATCH) when touching, or, when its contact opened, the batch flushed and the
+/// released spring energy added. Returns the new slot count, flushed when the batch is full.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(never)]
+fn one_pair(
+    kernel: &Kernel,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    k: usize,
+    mut n: usize,
+    acc: &mut Sums,
+) -> usize {
+    let pair = &pairs[k];
+    let (i, j) = (pair.i as usize, pair.j as usize);
+    debug_assert!(i < kernel.pos.len() && j < kernel.pos.len());
+    // SAFETY: as in `run_batched`.
+    let (pi, pj) = unsafe { (*kernel.pos.get_unchecked(i), *kernel.pos.get_unchecked(j)) };
+    let d = pair.separation(pi, pj);
+    let xi = pair.stretch;
+    if d.length_squared() >= pair.reach2 {
+        if xi != 0.0 {
             flush(kernel, pairs, batch, n, acc);
             n = 0;
             // The contact opened: its tangential spring energy is released (lost).
-            acc.s.dissipated_tangential += 0.5 * law.k_t * xi * xi;
+            acc.s.dissipated_tangential += 0.5 * kernel.law.k_t * xi * xi;
             pairs[k].stretch = 0.0;
         }
-        if n == BATCH {
-            flush(kernel, pairs, batch, n, acc);
-            n = 0;
-        }
+        return n;
     }
-    flush(kernel, pairs, batch, n, acc);
+    let e = n & (BATCH - 1);
+    batch.d[e] = d;
+    batch.idx[e] = k as u32;
+    n += 1;
+    if n == BATCH {
+        flush(kernel, pairs, batch, n, acc);
+        n = 0;
+    }
+    n
 }
 
 /// Runs the law over the first `n` pairs of `batch` 4 at a time, the last group padded with
