@@ -18,7 +18,7 @@ use crate::neighbours::{Domain, Pair, PairList};
 use crate::par;
 
 mod force_loop;
-use force_loop::{take, total, Batch, ChunkTask, Kernel, Kick, Listed, Motion};
+use force_loop::{take, total, Batch, ChunkTask, ForceSum, Kernel, Kick, Listed, Motion};
 
 /// Verlet skin [d]: pairs closer than this gap are listed (the LAMMPS reference uses 0.3 d).
 pub const DEFAULT_SKIN: f64 = 0.3;
@@ -113,10 +113,10 @@ pub struct System {
     /// Contact force and sum of the tangential forces on each free grain as the first grain
     /// of its pairs [mg]; the torque is R times the tangential sum. Zero outside
     /// [`System::forces`], whose kick leaves it so.
-    firsts: Vec<(DVec2, f64)>,
+    firsts: Vec<ForceSum>,
     /// Force and tangential force received as the second grain of pairs of the grain's own
     /// block [mg]; zero outside [`System::forces`], as `firsts`.
-    second: Vec<(DVec2, f64)>,
+    second: Vec<ForceSum>,
     /// Force and tangential force received from the pairs of one earlier block [mg]; zero
     /// outside [`System::forces`].
     partial: Vec<(DVec2, f64)>,
@@ -189,8 +189,8 @@ impl System {
                 velocity: 0.0,
             },
             plate_at_build: 0.0,
-            firsts: vec![(DVec2::ZERO, 0.0); n_free],
-            second: vec![(DVec2::ZERO, 0.0); n_free],
+            firsts: vec![ForceSum::default(); n_free],
+            second: vec![ForceSum::default(); n_free],
             listed: vec![(DVec2::ZERO, 0.0); n_free],
             partial: vec![(DVec2::ZERO, 0.0); n_free],
             accel: vec![DVec2::ZERO; n_free],
@@ -531,12 +531,8 @@ impl System {
             .resize(chunks.max(self.deferred_listed.len()), Vec::new());
         self.deferred_listed.iter_mut().for_each(Vec::clear);
         let mut deferred_listed: &mut [Vec<(u32, Listed)>] = &mut self.deferred_listed;
-        let mut parts = [
-            &mut self.firsts[..n_free],
-            &mut self.second[..n_free],
-            &mut self.listed[..n_free],
-            &mut self.partial[..n_free],
-        ];
+        let mut sums = [&mut self.firsts[..n_free], &mut self.second[..n_free]];
+        let mut parts = [&mut self.listed[..n_free], &mut self.partial[..n_free]];
         let mut vel: &mut [DVec2] = &mut vel_all[..n_free];
         let mut spin: &mut [f64] = &mut spin_all[..n_free];
         let mut accel: &mut [DVec2] = &mut self.accel[..n_free];
@@ -544,7 +540,8 @@ impl System {
         for c in 0..chunks {
             let (b0, b1) = (bounds[c], bounds[c + 1]);
             let (g0, g1) = (b0 * BLOCK, (b1 * BLOCK).min(n_free));
-            let [f, sc, l, pt] = parts.each_mut().map(|s| take(s, g1 - g0));
+            let [f, sc] = sums.each_mut().map(|s| take(s, g1 - g0));
+            let [l, pt] = parts.each_mut().map(|s| take(s, g1 - g0));
             tasks.push(ChunkTask {
                 b0,
                 g0,
@@ -608,7 +605,7 @@ impl System {
             let g = g as usize;
             let listed = std::mem::take(&mut self.listed[g]);
             let (first, second) = (&mut self.firsts[g], &mut self.second[g]);
-            let force = total(std::mem::take(first), std::mem::take(second), listed);
+            let force = total(first.take(), second.take(), listed);
             kick.apply(
                 g,
                 force,

@@ -15,6 +15,29 @@ use crate::neighbours::Pair;
 /// [mg], tangential force [mg]).
 pub(super) type Listed = (u32, DVec2, f64);
 
+/// A force sum on a free grain: force F [mg] and sum of the tangential forces [mg] (the torque
+/// is R times it), padded to 32 bytes so that the batched law adds a contact's (F_x, F_y, f_t)
+/// with one 4-wide add (the pad receives zeros).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(32))]
+pub(super) struct ForceSum {
+    /// Force [mg].
+    pub(super) f: DVec2,
+    /// Sum of the tangential forces [mg].
+    pub(super) t: f64,
+    /// Always zero.
+    pad: f64,
+}
+
+impl ForceSum {
+    /// The force and tangential sum, leaving the sum zero.
+    #[inline(always)]
+    pub(super) fn take(&mut self) -> (DVec2, f64) {
+        let ForceSum { f, t, .. } = std::mem::take(self);
+        (f, t)
+    }
+}
+
 /// The first `n` items of `s`, which keeps the rest.
 pub(super) fn take<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (a, rest) = std::mem::take(s).split_at_mut(n);
@@ -119,8 +142,8 @@ impl Kick<'_> {
     fn block<const CHECK: bool>(
         &self,
         g0: usize,
-        firsts: &mut [(DVec2, f64)],
-        second: &mut [(DVec2, f64)],
+        firsts: &mut [ForceSum],
+        second: &mut [ForceSum],
         skip: &[bool],
         vel: &mut [DVec2],
         spin: &mut [f64],
@@ -140,8 +163,8 @@ impl Kick<'_> {
     fn block_as<const CHECK: bool, const KICK: bool>(
         &self,
         g0: usize,
-        firsts: &mut [(DVec2, f64)],
-        second: &mut [(DVec2, f64)],
+        firsts: &mut [ForceSum],
+        second: &mut [ForceSum],
         skip: &[bool],
         vel: &mut [DVec2],
         spin: &mut [f64],
@@ -164,8 +187,8 @@ impl Kick<'_> {
                 continue;
             }
             // Left zero for the next evaluation.
-            let (f, t) = std::mem::take(&mut firsts[k]);
-            let (sf, st) = std::mem::take(&mut second[k]);
+            let (f, t) = firsts[k].take();
+            let (sf, st) = second[k].take();
             self.grain_as::<KICK>(
                 (f + sf, t + st),
                 (im[k], ii[k], r[k]),
@@ -189,8 +212,8 @@ pub(super) struct ChunkTask<'a> {
     /// The forces its blocks list on deferred grains, with the source block, in block and
     /// pair order (empty on entry).
     pub(super) deferred_out: &'a mut Vec<(u32, Listed)>,
-    pub(super) firsts: &'a mut [(DVec2, f64)],
-    pub(super) second: &'a mut [(DVec2, f64)],
+    pub(super) firsts: &'a mut [ForceSum],
+    pub(super) second: &'a mut [ForceSum],
     pub(super) listed: &'a mut [(DVec2, f64)],
     pub(super) partial: &'a mut [(DVec2, f64)],
     pub(super) vel: &'a mut [DVec2],
@@ -267,8 +290,8 @@ impl ChunkTask<'_> {
                 let l = j as usize - g0;
                 let (lf, lt) = std::mem::take(&mut self.listed[l]);
                 let e = &mut self.second[l];
-                e.0 += lf;
-                e.1 += lt;
+                e.f += lf;
+                e.t += lt;
             }
             let (f, sc) = (&mut self.firsts[l0..l1], &mut self.second[l0..l1]);
             let (v, w) = (&mut self.vel[l0..l1], &mut self.spin[l0..l1]);
@@ -290,10 +313,10 @@ struct BlockTask<'a> {
     /// The block's buffer for the batched law.
     batch: &'a mut Batch,
     /// Force and tangential force on the block's grains as first grains [mg] (zero on entry).
-    firsts: &'a mut [(DVec2, f64)],
+    firsts: &'a mut [ForceSum],
     /// Force and tangential force on the block's grains as second grains of its own pairs
     /// (zero on entry).
-    second: &'a mut [(DVec2, f64)],
+    second: &'a mut [ForceSum],
     /// The forces it lists on grains of later blocks, in pair order (empty on entry).
     foreign: &'a mut Vec<Listed>,
 }
@@ -338,8 +361,8 @@ impl BlockTask<'_> {
 struct Sums<'a> {
     g0: usize,
     n_free: usize,
-    firsts: &'a mut [(DVec2, f64)],
-    second: &'a mut [(DVec2, f64)],
+    firsts: &'a mut [ForceSum],
+    second: &'a mut [ForceSum],
     foreign: &'a mut Vec<Listed>,
     s: &'a mut StepSums,
 }
@@ -351,19 +374,54 @@ impl Sums<'_> {
     fn add(&mut self, i: u32, j: u32, on_i: DVec2, f_t: f64, kernel: &Kernel) {
         let g0 = self.g0;
         let e = &mut self.firsts[i as usize - g0];
-        e.0 += on_i;
-        e.1 += f_t;
+        e.f += on_i;
+        e.t += f_t;
         let j = j as usize;
         // j > i >= g0, so the wrapped difference is below the block's length exactly when j
         // is in this block.
         if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
-            e.0 -= on_i;
-            e.1 += f_t;
+            e.f -= on_i;
+            e.t += f_t;
         } else if j < self.n_free {
             self.foreign.push((j as u32, on_i, f_t));
         } else if kernel.kind[j] == Kind::Plate {
             // The plate force F sums the plate pairs in pair order.
             self.s.plate_force += on_i.y;
+        }
+    }
+
+    /// [`Sums::add`] with the force and tangential force as one vector (F_x, F_y, f_t, 0)
+    /// [mg]: one 4-wide add into i's firsts and one into j's seconds, of (-F_x, -F_y, f_t, 0)
+    /// (x - y and x + (-y) are the same IEEE operation, so every sum is the scalar one's).
+    ///
+    /// # Safety
+    /// Needs AVX, enabled at compile time (the cfg gate).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    unsafe fn add4(&mut self, i: u32, j: u32, v: std::arch::x86_64::__m256d, kernel: &Kernel) {
+        use std::arch::x86_64::*;
+        let g0 = self.g0;
+        // SAFETY: a ForceSum is 4 f64, 32-byte aligned (repr(C, align(32))).
+        let e = &mut self.firsts[i as usize - g0] as *mut ForceSum as *mut f64;
+        unsafe { _mm256_store_pd(e, _mm256_add_pd(_mm256_load_pd(e), v)) };
+        let j = j as usize;
+        // As in `add`: j is in this block exactly when the wrapped difference is below its
+        // length.
+        if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
+            let e = e as *mut ForceSum as *mut f64;
+            let flip = _mm256_set_pd(0.0, 0.0, -0.0, -0.0);
+            // SAFETY: as above.
+            unsafe { _mm256_store_pd(e, _mm256_add_pd(_mm256_load_pd(e), _mm256_xor_pd(v, flip))) };
+        } else {
+            let mut x = [0.0; 4];
+            // SAFETY: 4 f64 into an array of 4.
+            unsafe { _mm256_storeu_pd(x.as_mut_ptr(), v) };
+            if j < self.n_free {
+                self.foreign.push((j as u32, DVec2::new(x[0], x[1]), x[2]));
+            } else if kernel.kind[j] == Kind::Plate {
+                // The plate force F sums the plate pairs in pair order.
+                self.s.plate_force += x[1];
+            }
         }
     }
 }
@@ -741,24 +799,24 @@ unsafe fn law4(
             }
         }
     }
-    // SAFETY (here and for the store at the end): two f64 from and to an array of two.
+    // SAFETY (here and for the stores below): f64 from and to arrays of as many.
     let mut sums = _mm_loadu_pd(dd.as_ptr());
     let energy = rows2(damped, slid);
-    let force = rows2(on_x, on_y);
-    let tangential = rows2(f_t, stretch);
+    // Lane l's (F_x, F_y, f_t, 0).
+    let force = columns4([on_x, on_y, f_t, zero]);
+    let mut stretched = [0.0; 4];
+    _mm256_storeu_pd(stretched.as_mut_ptr(), stretch);
     for l in 0..4 {
         if l >= valid {
             break;
         }
         sums = _mm_add_pd(sums, energy[l]);
         let (i, j) = ij[l];
-        // SAFETY: pair[l] points to a pair of `pairs` (the function's contract); a DVec2 is
-        // two f64 (repr(C)).
-        let on_i = unsafe {
-            _mm_storeh_pd(&mut (*pair[l]).stretch, tangential[l]);
-            std::mem::transmute::<__m128d, DVec2>(force[l])
-        };
-        acc.add(i, j, on_i, _mm_cvtsd_f64(tangential[l]), kernel);
+        // SAFETY: pair[l] points to a pair of `pairs` (the function's contract).
+        unsafe {
+            (*pair[l]).stretch = stretched[l];
+            acc.add4(i, j, force[l], kernel);
+        }
     }
     _mm_storeu_pd(dd.as_mut_ptr(), sums);
 }
