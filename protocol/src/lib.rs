@@ -197,6 +197,14 @@ pub struct CompleteRequest {
     /// `accepted` or `duplicate`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub next: Option<ClaimNext>,
+    /// Optional: the threads (cores) the job ran on [-]; with `dem_s`, the job's cost in
+    /// core-seconds. The worker chooses them by the job's grain count.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub threads: Option<u32>,
+    /// Optional: seconds the job spent inside dem (packing preparation or uplift test;
+    /// fetching and uploading excluded) [s].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dem_s: Option<f64>,
 }
 
 /// The `next` field of a completion: who claims the next job.
@@ -317,6 +325,8 @@ mod tests {
             token: 2,
             result: None,
             next: None,
+            threads: None,
+            dem_s: None,
         };
         assert_eq!(
             serde_json::to_value(&body).unwrap(),

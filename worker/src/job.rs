@@ -14,7 +14,8 @@ use protocol::{
 use reqwest::StatusCode;
 use tracing::{info, warn, Instrument};
 
-use crate::{Backoff, Shared, PACKING_CACHE};
+use crate::threads::Held;
+use crate::{Backoff, Pools, Shared, PACKING_CACHE};
 
 /// How a claimed job ended for this worker.
 pub(crate) enum Outcome {
@@ -204,7 +205,8 @@ pub(crate) async fn report_unreadable(shared: &Arc<Shared>, job: UnreadableJob) 
 /// Runs one job to an acknowledged outcome (or hands it back while draining).
 pub(crate) async fn run_job(
     shared: &Arc<Shared>,
-    pool: &Arc<rayon::ThreadPool>,
+    pools: &mut Pools,
+    held: Held,
     job: ClaimedJob,
 ) -> Outcome {
     let started = Instant::now();
@@ -219,7 +221,7 @@ pub(crate) async fn run_job(
     if let Ok(mut r) = shared.running.lock() {
         r.insert(job.id, watch.clone());
     }
-    let outcome = run_watched(shared, pool, job, &watch, started).await;
+    let outcome = run_watched(shared, pools, held, job, &watch, started).await;
     if let Ok(mut r) = shared.running.lock() {
         r.remove(&watch.id);
     }
@@ -228,7 +230,8 @@ pub(crate) async fn run_job(
 
 async fn run_watched(
     shared: &Arc<Shared>,
-    pool: &Arc<rayon::ThreadPool>,
+    pools: &mut Pools,
+    held: Held,
     job: ClaimedJob,
     watch: &Arc<JobWatch>,
     started: Instant,
@@ -243,9 +246,9 @@ async fn run_watched(
         )
         .instrument(tracing::Span::current()),
     );
-    let computed = compute(shared, pool, &job, watch).await;
+    let computed = compute(shared, pools, held, &job, watch).await;
     heartbeat.abort();
-    let (result, dem_s) = match computed {
+    let (result, dem_s, threads) = match computed {
         Ok(x) => x,
         Err(message) => {
             let reason = watch.reason();
@@ -301,6 +304,8 @@ async fn run_watched(
                         token: job.token,
                         result: None,
                         next: None,
+                        threads: Some(threads as u32),
+                        dem_s: Some(dem_s),
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }
@@ -312,6 +317,8 @@ async fn run_watched(
                 token: job.token,
                 result: Some(*result),
                 next: None,
+                threads: Some(threads as u32),
+                dem_s: Some(dem_s),
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
@@ -321,6 +328,7 @@ async fn run_watched(
         Ok(_) => {
             info!(
                 dem_s,
+                threads,
                 total_s = total,
                 overhead_pct = 100.0 * (1.0 - dem_s / total.max(1e-9)),
                 "job done"
@@ -335,18 +343,24 @@ async fn run_watched(
     }
 }
 
-/// Runs dem for the job on the slot's pool, off the async runtime.
+/// Runs dem for the job on the slot's pool, off the async runtime, on as many threads as the
+/// job's grain count calls for (holding as many of the worker's cores); returns what it
+/// produced, the seconds inside dem and the threads it ran on.
 async fn compute(
     shared: &Arc<Shared>,
-    pool: &Arc<rayon::ThreadPool>,
+    pools: &mut Pools,
+    held: Held,
     job: &ClaimedJob,
     watch: &Arc<JobWatch>,
-) -> Result<(Output, f64), String> {
+) -> Result<(Output, f64, usize), String> {
     match &job.work {
         Work::Packing(params) => {
             let params = params.clone();
+            let grains = params.free_grain_count();
+            let (pool, held, threads) = cores_for(shared, pools, held, grains, watch).await?;
             let (out, dem_s) =
-                on_pool(pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
+                on_pool(&pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
+            drop(held);
             let packing = Arc::new(out.map_err(describe)?);
             // Serialising is the worker's work, not dem's: off the timed part, still off the
             // async threads.
@@ -354,15 +368,56 @@ async fn compute(
             let bytes = tokio::task::spawn_blocking(move || to_encode.to_bytes())
                 .await
                 .map_err(|e| format!("worker thread: {e}"))?;
-            Ok((Output::Packing(packing, bytes), dem_s))
+            Ok((Output::Packing(packing, bytes), dem_s, threads))
         }
         Work::Uplift(scene) => {
             let scene = scene.clone();
             let packing = packing_for(shared, &job.packing_hash).await?;
+            let grains = packing.grains.n_free;
+            let (pool, held, threads) = cores_for(shared, pools, held, grains, watch).await?;
             let (out, dem_s) =
-                on_pool(pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;
+                on_pool(&pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;
+            drop(held);
             let result = out.map_err(describe)?;
-            Ok((Output::Uplift(Box::new(result)), dem_s))
+            Ok((Output::Uplift(Box::new(result)), dem_s, threads))
+        }
+    }
+}
+
+/// The cores and the slot's pool for a job of `grains` free grains: `held` traded for
+/// [`Shared::threads_for`] cores (waiting, first come first served, for the jobs before it to
+/// end), unless the job is cancelled meanwhile; and the threads the pool has.
+async fn cores_for(
+    shared: &Arc<Shared>,
+    pools: &mut Pools,
+    held: Held,
+    grains: usize,
+    watch: &Arc<JobWatch>,
+) -> Result<(Arc<rayon::ThreadPool>, Held, usize), String> {
+    let want = shared.threads_for(grains);
+    let held = if want > held.count {
+        let cancelled = async {
+            while !watch.cancel.load(Ordering::SeqCst) {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+        };
+        tokio::select! {
+            h = shared.cores.grow(held, want) => h,
+            _ = cancelled => return Err("cancelled while waiting for cores".into()),
+        }
+    } else {
+        held
+    };
+    // A pool that cannot be built (out of threads): run on the one built at start.
+    match pools.get(held.count) {
+        Ok(pool) => {
+            let threads = held.count;
+            Ok((pool, held, threads))
+        }
+        Err(e) => {
+            warn!(error = %e, threads = held.count, "cannot build a pool; running on one thread");
+            let pool = pools.get(1).map_err(|e| format!("worker pool: {e}"))?;
+            Ok((pool, held, 1))
         }
     }
 }

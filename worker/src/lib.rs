@@ -8,9 +8,11 @@
 //! coordinator and `sbatch`). The wire types are the `protocol` crate's, shared with the
 //! server.
 //!
-//! Each slot runs one job at a time on its own rayon pool of `threads_per_slot` threads, so
-//! slots x threads stays within the cores. A finished result is retried until the
-//! coordinator acknowledges it (or rejects it as stale): a brief outage never loses work.
+//! Each slot runs one job at a time on a rayon pool of its own. The slots share the worker's
+//! cores ([`threads::Cores`]): a job holds one core per thread and waits for them, and runs on
+//! the threads `--threads` fixes or, by default, on as many as its grain count calls for
+//! ([`threads::for_grains`]: one for a small test, the cores for a large one). A finished
+//! result is retried until the coordinator acknowledges it (or rejects it as stale): a brief outage never loses work.
 //! With a deadline (the end of a Slurm allocation) a slot claims only jobs whose estimate
 //! fits in the time left. The worker stops claiming on SIGTERM, at its deadline less
 //! `drain_before`, or after `exit_when_idle` without work; then it drains (see [`drain`]):
@@ -37,6 +39,7 @@ mod job;
 pub mod sbatch;
 pub mod slurm;
 pub mod submit;
+pub mod threads;
 
 use drain::Stop;
 use job::{report_unreadable, run_job, JobWatch, Outcome};
@@ -48,8 +51,10 @@ pub struct Config {
     pub server: String,
     /// Jobs run at once.
     pub slots: usize,
-    /// Rayon threads per slot.
-    pub threads_per_slot: usize,
+    /// Cores the slots share: a job holds one per thread [-].
+    pub cores: usize,
+    /// Threads per job: fixed, or `None` for [`threads::for_grains`] of the job's grains.
+    pub threads_per_job: Option<usize>,
     /// Bearer token, when the coordinator has one.
     pub token: Option<String>,
     /// PEM file of CA certificates trusted besides the system's (for https).
@@ -73,14 +78,15 @@ pub struct Config {
 }
 
 impl Config {
-    /// A config for `slots` slots sharing the machine's cores.
+    /// A config for `slots` slots sharing the machine's cores, threads per job by grain
+    /// count.
     pub fn new(server: impl Into<String>, slots: usize) -> Self {
         let slots = slots.max(1);
-        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         Config {
             server: server.into().trim_end_matches('/').to_string(),
             slots,
-            threads_per_slot: (cores / slots).max(1),
+            cores: available_cores(),
+            threads_per_job: None,
             token: None,
             ca_file: None,
             name: default_name(),
@@ -92,6 +98,11 @@ impl Config {
             rate: None,
         }
     }
+}
+
+/// The cores this process may use (1 when unknown).
+pub fn available_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// The host name, from /etc/hostname (`worker` when unknown).
@@ -170,6 +181,42 @@ struct Shared {
     idle_since: Mutex<Instant>,
     /// Measured speed of one slot [estimated grain-steps/s]: a running mean of finished jobs.
     measured_rate: Mutex<Option<f64>>,
+    /// The cores the slots share.
+    cores: threads::Cores,
+}
+
+/// A slot's rayon pools, one per thread count it has run a job on (built when first needed).
+pub(crate) struct Pools {
+    slot: usize,
+    by_threads: HashMap<usize, Arc<rayon::ThreadPool>>,
+}
+
+impl Pools {
+    fn new(slot: usize) -> Self {
+        Pools {
+            slot,
+            by_threads: HashMap::new(),
+        }
+    }
+
+    /// The slot's pool of `threads` threads.
+    pub(crate) fn get(
+        &mut self,
+        threads: usize,
+    ) -> Result<Arc<rayon::ThreadPool>, rayon::ThreadPoolBuildError> {
+        if let Some(p) = self.by_threads.get(&threads) {
+            return Ok(p.clone());
+        }
+        let slot = self.slot;
+        let pool = Arc::new(
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(move |i| format!("dem-{slot}-{threads}-{i}"))
+                .build()?,
+        );
+        self.by_threads.insert(threads, pool.clone());
+        Ok(pool)
+    }
 }
 
 /// Most packings kept in memory.
@@ -198,21 +245,20 @@ pub async fn run(
         busy: AtomicUsize::new(0),
         idle_since: Mutex::new(Instant::now()),
         measured_rate: Mutex::new(None),
+        cores: threads::Cores::new(config.cores),
     });
     let mut slots = Vec::new();
     for slot in 0..config.slots {
-        let pool = Arc::new(
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(config.threads_per_slot)
-                .thread_name(move |i| format!("dem-{slot}-{i}"))
-                .build()?,
-        );
+        let mut pools = Pools::new(slot);
+        // The pool most jobs run on, built now so that a failure shows at start.
+        pools.get(config.threads_per_job.unwrap_or(1).min(config.cores.max(1)))?;
         let shared = shared.clone();
         slots.push(tokio::spawn(
-            slot_loop(shared, pool).instrument(info_span!("slot", slot)),
+            slot_loop(shared, pools).instrument(info_span!("slot", slot)),
         ));
     }
-    info!(server = %config.server, slots = config.slots, threads_per_slot = config.threads_per_slot,
+    info!(server = %config.server, slots = config.slots, cores = config.cores,
+          threads_per_job = config.threads_per_job.map_or("by grain count".to_string(), |t| t.to_string()),
           name = %config.name,
           deadline_in_s = config.deadline.map(|d| d.saturating_duration_since(Instant::now()).as_secs_f64()),
           drain_before_s = config.drain_before.as_secs_f64(),
@@ -288,6 +334,15 @@ impl Shared {
     fn abandoning(&self) -> bool {
         self.shutdown.abandon.load(Ordering::SeqCst)
     }
+    /// Threads for a job of `grains` free grains: fixed, or by grain count
+    /// ([`threads::for_grains`]), within the worker's cores.
+    fn threads_for(&self, grains: usize) -> usize {
+        let cores = self.cores.total();
+        match self.config.threads_per_job {
+            Some(t) => t.clamp(1, cores),
+            None => threads::for_grains(grains, cores),
+        }
+    }
     /// The speed used for deadline-aware claims: given, else measured [grain-steps/s].
     fn rate(&self) -> Option<f64> {
         self.config
@@ -331,10 +386,20 @@ impl Backoff {
     }
 }
 
-async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
+async fn slot_loop(shared: Arc<Shared>, mut pools: Pools) {
     let mut backoff = Backoff::new();
     let mut unreachable = false;
     while !shared.stopping() {
+        // A core before claiming, so that a claimed job never waits for its first one (a
+        // job that needs more trades it for them once its grain count is known).
+        let woken = shared.shutdown.wake.notified();
+        let held = tokio::select! {
+            h = shared.cores.acquire(shared.config.threads_per_job.unwrap_or(1)) => h,
+            _ = woken => break,
+        };
+        if shared.stopping() {
+            break;
+        }
         let sent = Instant::now();
         let seconds_left = shared.seconds_left();
         let mut wait_s = shared.config.claim_wait_s;
@@ -418,7 +483,9 @@ async fn slot_loop(shared: Arc<Shared>, pool: Arc<rayon::ThreadPool>) {
             kind = job.kind().as_str(),
             attempt = job.attempt
         );
-        let outcome = run_job(&shared, &pool, job).instrument(span).await;
+        let outcome = run_job(&shared, &mut pools, held, job)
+            .instrument(span)
+            .await;
         if let Ok(mut t) = shared.idle_since.lock() {
             *t = Instant::now();
         }

@@ -38,9 +38,13 @@ struct RunArgs {
     /// Base URL of the coordinator, e.g. http://127.0.0.1:8080 or https://login1:8443.
     #[arg(long, required = true)]
     server: Option<String>,
-    /// Jobs run at once; the cores are shared among them.
-    #[arg(long, default_value_t = 1)]
-    slots: usize,
+    /// Jobs run at once; they share the cores (default: the cores, or 1 with --threads).
+    #[arg(long)]
+    slots: Option<usize>,
+    /// Cores the worker uses (default: all this process may use; with --threads, slots x
+    /// threads).
+    #[arg(long)]
+    cores: Option<usize>,
     /// Bearer token of the coordinator (or set SWEEP_TOKEN; a command line shows in `ps`,
     /// prefer the variable or --token-file).
     #[arg(long, env = "SWEEP_TOKEN", hide_env_values = true)]
@@ -51,7 +55,12 @@ struct RunArgs {
     /// PEM file of CA certificates to trust besides the system's (an https proxy's own CA).
     #[arg(long)]
     ca_file: Option<PathBuf>,
-    /// Rayon threads per slot (default: cores / slots).
+    /// Threads per job, fixed. Default: chosen per job by its grain count, as measured on a
+    /// 2-core machine (docs/performance.md, "Threads per slot"): one thread per 20,000
+    /// grains, at least 1, at most --cores. Below 40,000 grains two tests side by side, one
+    /// core each, finish 1.1-1.6x more tests per hour than one after the other on both; from
+    /// there one test on both cores wins. A job holds one core per thread and waits for
+    /// them.
     #[arg(long)]
     threads: Option<usize>,
     /// Name reported to the coordinator (default: host-pid, or host-slurm-JOB_TASK in a
@@ -277,10 +286,20 @@ fn run_main(cli: RunArgs) -> ExitCode {
             "deadline"
         );
     }
-    let mut config = worker::Config::new(server, cli.slots);
-    if let Some(t) = cli.threads {
-        config.threads_per_slot = t.max(1);
+    let fixed = cli.threads.map(|t| t.max(1));
+    let cores = match (cli.cores, fixed) {
+        (Some(0), _) => return usage("--cores must be at least 1"),
+        (Some(c), _) => c,
+        (None, Some(t)) => cli.slots.unwrap_or(1).max(1) * t,
+        (None, None) => worker::available_cores(),
+    };
+    let slots = cli.slots.unwrap_or(if fixed.is_some() { 1 } else { cores });
+    if slots == 0 {
+        return usage("--slots must be at least 1");
     }
+    let mut config = worker::Config::new(server, slots);
+    config.cores = cores;
+    config.threads_per_job = fixed;
     if let Some(n) = cli.name {
         config.name = n;
     }

@@ -493,7 +493,8 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
             let pos = kernel.pos.as_ptr();
             let da = a.separation(*pos.add(ia), *pos.add(ja));
             let db = b.separation(*pos.add(ib), *pos.add(jb));
-            let (va, vb): (__m128d, __m128d) = (std::mem::transmute(da), std::mem::transmute(db));
+            let va = std::mem::transmute::<DVec2, __m128d>(da);
+            let vb = std::mem::transmute::<DVec2, __m128d>(db);
             // NGE_UQ(a, b) is !(a >= b): bits 0, 1 are !(d2 >= reach2), touching, as the
             // scalar law tests it (a NaN distance goes to the law); bits 2, 3 are
             // !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
