@@ -57,10 +57,9 @@ struct RunArgs {
     ca_file: Option<PathBuf>,
     /// Threads per job, fixed. Default: chosen per job by its grain count, as measured on a
     /// 2-core machine (docs/performance.md, "Threads per slot"): one thread per 20,000
-    /// grains, at least 1, at most --cores. Below 40,000 grains two tests side by side, one
-    /// core each, finish 1.1-1.6x more tests per hour than one after the other on both; from
-    /// there one test on both cores wins. A job holds one core per thread and waits for
-    /// them.
+    /// grains, at least 1, at most --cores. Up to 22,000 grains two tests side by side, one
+    /// core each, finish 1.16-1.69x the tests per hour of one after the other on both cores;
+    /// they break even near 40,000. A job holds one core per thread and waits for them.
     #[arg(long)]
     threads: Option<usize>,
     /// Name reported to the coordinator (default: host-pid, or host-slurm-JOB_TASK in a

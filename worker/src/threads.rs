@@ -8,9 +8,10 @@
 //!
 //! The rule is measured (`bench/threads-per-slot.sh`, docs/performance.md "Threads per
 //! slot"): tests per hour of 2 slots x 1 thread against 1 slot x 2 threads, same uplift tests,
-//! on a 2-core machine. Two tests side by side win below about 40,000 grains (by 1.4-1.6x at
-//! 1,800-5,700 grains, 1.2-1.3x at 15,000, 1.1-1.3x at 22,600), one test on both cores wins
-//! from about 40,000 grains on. So every test of the paper's Table 1 (1,800-15,000 grains)
+//! on a 2-core machine. Two tests side by side win below about 40,000 grains (1.35-1.69x the
+//! tests per hour at 1,800-5,700 grains, 1.16-1.25x at 15,100, 1.18-1.28x at 22,400; the
+//! engine's thread scaling is below 2 and two processes share nothing but the caches), and
+//! break even around 40,000 (0.96-1.11x at 39,600, 0.91-1.01x at 61,600). So every test of the paper's Table 1 (1,800-15,000 grains)
 //! runs on one thread. Results do not depend on the thread count (the engine's sums are cut
 //! by fixed blocks of grains), so the rule changes only speed.
 
@@ -104,12 +105,12 @@ mod tests {
     #[test]
     fn tests_run_on_one_thread_below_40_000_grains_and_on_more_above() {
         // Table 1's tests, B = 10 (1,800-4,300 grains) to B = 30, H/B = 1 (15,100): one
-        // thread each, two side by side on a 2-core worker (1.2-1.6x the tests per hour of
+        // thread each, two side by side on a 2-core worker (1.16-1.69x the tests per hour of
         // one after the other on both cores, as measured).
-        for grains in [1_783, 3_405, 5_716, 6_810, 10_054, 15_080, 22_613] {
+        for grains in [1_783, 3_405, 5_716, 6_810, 10_054, 15_080, 22_379] {
             assert_eq!(for_grains(grains, 2), 1, "{grains} grains on 2 cores");
         }
-        // From 40,000 grains (measured: 0.90-1.04x at 39,600, see the module doc) both cores.
+        // From 40,000 grains (measured: break-even at 39,600, see the module doc) both cores.
         assert_eq!(for_grains(39_999, 2), 1);
         assert_eq!(for_grains(40_000, 2), 2);
         assert_eq!(for_grains(170_000, 2), 2);

@@ -459,16 +459,16 @@ impl Default for Batch {
     }
 }
 
-/// The block's pairs in list order with the law batched: the squared-distance test two pairs
+/// The block's pairs in list order with the law batched: the squared-distance test four pairs
 /// at a time, touching pairs collected into `batch`, and [`flush`] whenever it is full, before
 /// an opened contact adds its released energy (so that `dissipated_tangential` keeps pair
 /// order), and at the end.
 ///
-/// Two pairs share one horizontal add (the two squared distances, each x*x + y*y as
-/// `length_squared` adds them) and one packed compare of (d2_a, d2_b, 0, 0) against
-/// (reach2_a, reach2_b, |xi_a|, |xi_b|), so that the loop, its bounds and its rare-event test
-/// are paid once per two listed pairs. When one of the two opened (apart, with a stretch left),
-/// both run through [`one_pair`], the sequential path, in order.
+/// Four pairs share two horizontal adds (the squared distances, each x*x + y*y as
+/// `length_squared` adds them) and two packed compares, of the squared distances against the
+/// reach2 and of 0 against the |xi|, so that the loop, its bounds and its rare-event test are
+/// paid once per four listed pairs. When one of the four opened (apart, with a stretch left),
+/// all four run through [`one_pair`], the sequential path, in order.
 ///
 /// Not inlined: on its own the loop keeps its pointers in registers (inlined into the chunk's
 /// loop it reloaded them from the stack every iteration); it runs once per block.
@@ -479,67 +479,78 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
     let mut n = 0;
     let np = pairs.len();
     let mut k = 0;
-    // Invariant at the top of the loop: n <= BATCH - 2, room for both pairs.
-    while k + 2 <= np {
-        // SAFETY: k + 1 < np = pairs.len().
-        let (a, b) = unsafe { (pairs.get_unchecked(k), pairs.get_unchecked(k + 1)) };
-        let (ia, ja, ib, jb) = (a.i as usize, a.j as usize, b.i as usize, b.j as usize);
-        debug_assert!(ia.max(ja).max(ib).max(jb) < kernel.pos.len());
+    // Invariant at the top of the loop: n <= BATCH - 4, room for all four pairs.
+    while k + 4 <= np {
+        // SAFETY: k + 3 < np = pairs.len().
+        let p = unsafe {
+            [
+                pairs.get_unchecked(k),
+                pairs.get_unchecked(k + 1),
+                pairs.get_unchecked(k + 2),
+                pairs.get_unchecked(k + 3),
+            ]
+        };
+        debug_assert!(p.iter().all(|q| (q.i.max(q.j) as usize) < kernel.pos.len()));
         // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
         // built from the grains), and `Kernel::new` asserts that `pos` and `motion` have
         // grains.len() entries; AVX2 is enabled at compile time (cfg above); a prefetch never
         // faults and changes nothing but the cache.
-        let (da, db, tests) = unsafe {
+        let (d, tests) = unsafe {
             let pos = kernel.pos.as_ptr();
-            let da = a.separation(*pos.add(ia), *pos.add(ja));
-            let db = b.separation(*pos.add(ib), *pos.add(jb));
-            let va = std::mem::transmute::<DVec2, __m128d>(da);
-            let vb = std::mem::transmute::<DVec2, __m128d>(db);
-            // NGE_UQ(a, b) is !(a >= b): bits 0, 1 are !(d2 >= reach2), touching, as the
-            // scalar law tests it (a NaN distance goes to the law); bits 2, 3 are
-            // !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
-            let d2 = _mm_hadd_pd(_mm_mul_pd(va, va), _mm_mul_pd(vb, vb));
-            let reach = _mm_set_pd(b.reach2, a.reach2);
-            let xi = _mm_andnot_pd(_mm_set1_pd(-0.0), _mm_set_pd(b.stretch, a.stretch));
-            let tests = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(
-                _mm256_set_m128d(_mm_setzero_pd(), d2),
-                _mm256_set_m128d(xi, reach),
-            ));
             let motion = kernel.motion.as_ptr();
-            _mm_prefetch::<_MM_HINT_T0>(motion.add(ja) as *const i8);
-            _mm_prefetch::<_MM_HINT_T0>(motion.add(jb) as *const i8);
-            (da, db, tests)
+            let d = p.map(|q| q.separation(*pos.add(q.i as usize), *pos.add(q.j as usize)));
+            let v = d.map(|x| {
+                let v = std::mem::transmute::<DVec2, __m128d>(x);
+                _mm_mul_pd(v, v)
+            });
+            // Each lane x*x + y*y, as `length_squared` adds them.
+            let d2 = _mm256_set_m128d(_mm_hadd_pd(v[2], v[3]), _mm_hadd_pd(v[0], v[1]));
+            let reach = _mm256_set_pd(p[3].reach2, p[2].reach2, p[1].reach2, p[0].reach2);
+            let xi = _mm256_andnot_pd(
+                _mm256_set1_pd(-0.0),
+                _mm256_set_pd(p[3].stretch, p[2].stretch, p[1].stretch, p[0].stretch),
+            );
+            // NGE_UQ(a, b) is !(a >= b): bits 0-3 are !(d2 >= reach2), touching, as the
+            // scalar law tests it (a NaN distance goes to the law); bits 4-7 are
+            // !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
+            let touching = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(d2, reach));
+            let stretched =
+                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(_mm256_setzero_pd(), xi));
+            for q in p {
+                _mm_prefetch::<_MM_HINT_T0>(motion.add(q.j as usize) as *const i8);
+            }
+            (d, touching | stretched << 4)
         };
-        // A contact that opened: bit 2 + l set (stretch left) and bit l clear (apart).
-        if (tests >> 2) & !tests & 3 != 0 {
-            n = one_pair(kernel, pairs, batch, k, n, acc);
-            n = one_pair(kernel, pairs, batch, k + 1, n, acc);
+        // A contact that opened: bit 4 + l set (stretch left) and bit l clear (apart).
+        if (tests >> 4) & !tests & 0xf != 0 {
+            for l in 0..4 {
+                n = one_pair(kernel, pairs, batch, k + l, n, acc);
+            }
         } else {
             // Every pair is written to slot n and only a touching one advances n: no branch
             // on the distance test, which a flowing packing makes hard to predict. The
-            // masks only spare the bounds checks (n + 1 < BATCH here).
-            let e = n & (BATCH - 1);
-            batch.d[e] = da;
-            batch.idx[e] = k as u32;
-            n += (tests & 1) as usize;
-            let e = n & (BATCH - 1);
-            batch.d[e] = db;
-            batch.idx[e] = (k + 1) as u32;
-            n += ((tests >> 1) & 1) as usize;
+            // masks only spare the bounds checks (n + 3 < BATCH here).
+            for (l, &d) in d.iter().enumerate() {
+                let e = n & (BATCH - 1);
+                batch.d[e] = d;
+                batch.idx[e] = (k + l) as u32;
+                n += ((tests >> l) & 1) as usize;
+            }
         }
-        if n >= BATCH - 1 {
+        if n > BATCH - 4 {
             flush(kernel, pairs, batch, n, acc);
             n = 0;
         }
-        k += 2;
+        k += 4;
     }
-    if k < np {
+    while k < np {
         n = one_pair(kernel, pairs, batch, k, n, acc);
+        k += 1;
     }
     flush(kernel, pairs, batch, n, acc);
 }
 
-/// Pair k of the block on its own, as [`run_batched`] does two: appended to `batch` at slot
+/// Pair k of the block on its own, as [`run_batched`] does four: appended to `batch` at slot
 /// `n` (n < BATCH) when touching, or, when its contact opened, the batch flushed and the
 /// released spring energy added. Returns the new slot count, flushed when the batch is full.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
