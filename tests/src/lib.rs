@@ -327,10 +327,22 @@ pub struct Worker {
 impl Worker {
     /// Starts `worker --server URL --slots N --threads 1 --name NAME [--token T]`.
     pub fn start(dir: &TempDir, server: &Server, name: &str, slots: usize) -> Result<Worker> {
+        let slots = slots.to_string();
+        Worker::start_args(dir, server, name, &["--slots", &slots, "--threads", "1"])
+    }
+
+    /// Starts `worker --server URL ARGS --name NAME [--token T]`.
+    pub fn start_args(
+        dir: &TempDir,
+        server: &Server,
+        name: &str,
+        args: &[&str],
+    ) -> Result<Worker> {
         let log = dir.join(&format!("worker-{name}.log"));
         let mut cmd = Command::new(bin("worker"));
-        cmd.args(["--server", &server.url, "--slots", &slots.to_string()])
-            .args(["--threads", "1", "--name", name, "--grace-s", "20"])
+        cmd.args(["--server", &server.url])
+            .args(args)
+            .args(["--name", name, "--grace-s", "20"])
             .env_remove("SWEEP_TOKEN")
             .env("RUST_LOG", "info")
             .stdin(Stdio::null())

@@ -12,6 +12,7 @@ mod leases;
 mod slurm;
 mod sql;
 mod sweep;
+mod threads;
 mod tls;
 mod web;
 mod web_api;
