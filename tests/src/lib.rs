@@ -332,12 +332,7 @@ impl Worker {
     }
 
     /// Starts `worker --server URL ARGS --name NAME [--token T]`.
-    pub fn start_args(
-        dir: &TempDir,
-        server: &Server,
-        name: &str,
-        args: &[&str],
-    ) -> Result<Worker> {
+    pub fn start_args(dir: &TempDir, server: &Server, name: &str, args: &[&str]) -> Result<Worker> {
         let log = dir.join(&format!("worker-{name}.log"));
         let mut cmd = Command::new(bin("worker"));
         cmd.args(["--server", &server.url])
