@@ -306,6 +306,7 @@ async fn run_watched(
                         next: None,
                         threads: Some(threads as u32),
                         dem_s: Some(dem_s),
+                        job_hash: Some(job.hash.clone()),
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }
@@ -319,6 +320,7 @@ async fn run_watched(
                 next: None,
                 threads: Some(threads as u32),
                 dem_s: Some(dem_s),
+                job_hash: Some(job.hash.clone()),
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
