@@ -15,6 +15,29 @@ use crate::neighbours::Pair;
 /// [mg], tangential force [mg]).
 pub(super) type Listed = (u32, DVec2, f64);
 
+/// A force sum on a free grain: force F [mg] and sum of the tangential forces [mg] (the torque
+/// is R times it), padded to 32 bytes so that the batched law adds a contact's (F_x, F_y, f_t)
+/// with one 4-wide add (the pad receives zeros).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[repr(C, align(32))]
+pub(super) struct ForceSum {
+    /// Force [mg].
+    pub(super) f: DVec2,
+    /// Sum of the tangential forces [mg].
+    pub(super) t: f64,
+    /// Always zero.
+    pad: f64,
+}
+
+impl ForceSum {
+    /// The force and tangential sum, leaving the sum zero.
+    #[inline(always)]
+    pub(super) fn take(&mut self) -> (DVec2, f64) {
+        let ForceSum { f, t, .. } = std::mem::take(self);
+        (f, t)
+    }
+}
+
 /// The first `n` items of `s`, which keeps the rest.
 pub(super) fn take<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (a, rest) = std::mem::take(s).split_at_mut(n);
@@ -75,6 +98,22 @@ impl Kick<'_> {
     #[inline(always)]
     fn grain(
         &self,
+        force: (DVec2, f64),
+        props: (f64, f64, f64),
+        m: &Motion,
+        out: (&mut DVec2, &mut f64, &mut DVec2, &mut f64),
+    ) {
+        if self.kick {
+            self.grain_as::<true>(force, props, m, out);
+        } else {
+            self.grain_as::<false>(force, props, m, out);
+        }
+    }
+
+    /// [`Kick::grain`] with `self.kick` known at compile time.
+    #[inline(always)]
+    fn grain_as<const KICK: bool>(
+        &self,
         (f, t): (DVec2, f64),
         (im, ii, r): (f64, f64, f64),
         m: &Motion,
@@ -85,7 +124,7 @@ impl Kick<'_> {
         let alpha = t * r * ii - self.spin_drag * m.spin;
         *acc = a;
         *ang = alpha;
-        if self.kick {
+        if KICK {
             *v = m.half_v + a * self.h;
             *w = m.half_w + alpha * self.h;
         }
@@ -94,13 +133,38 @@ impl Kick<'_> {
     /// [`Kick::apply`] for grains g0.. of a block, whose forces are firsts + seconds (their
     /// listed forces already added to the seconds), which it leaves zero; with `CHECK`, not
     /// for those `skip` marks.
+    ///
+    /// Not inlined: on its own the loop keeps its slices and constants in registers (inlined
+    /// into the chunk's loop it reloaded them from the stack for every grain); it runs once
+    /// per block.
     #[allow(clippy::too_many_arguments)]
-    #[inline(always)]
+    #[inline(never)]
     fn block<const CHECK: bool>(
         &self,
         g0: usize,
-        firsts: &mut [(DVec2, f64)],
-        second: &mut [(DVec2, f64)],
+        firsts: &mut [ForceSum],
+        second: &mut [ForceSum],
+        skip: &[bool],
+        vel: &mut [DVec2],
+        spin: &mut [f64],
+        accel: &mut [DVec2],
+        angular: &mut [f64],
+    ) {
+        if self.kick {
+            self.block_as::<CHECK, true>(g0, firsts, second, skip, vel, spin, accel, angular);
+        } else {
+            self.block_as::<CHECK, false>(g0, firsts, second, skip, vel, spin, accel, angular);
+        }
+    }
+
+    /// [`Kick::block`] with `self.kick` known at compile time.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn block_as<const CHECK: bool, const KICK: bool>(
+        &self,
+        g0: usize,
+        firsts: &mut [ForceSum],
+        second: &mut [ForceSum],
         skip: &[bool],
         vel: &mut [DVec2],
         spin: &mut [f64],
@@ -123,9 +187,9 @@ impl Kick<'_> {
                 continue;
             }
             // Left zero for the next evaluation.
-            let (f, t) = std::mem::take(&mut firsts[k]);
-            let (sf, st) = std::mem::take(&mut second[k]);
-            self.grain(
+            let (f, t) = firsts[k].take();
+            let (sf, st) = second[k].take();
+            self.grain_as::<KICK>(
                 (f + sf, t + st),
                 (im[k], ii[k], r[k]),
                 &motion[k],
@@ -148,8 +212,8 @@ pub(super) struct ChunkTask<'a> {
     /// The forces its blocks list on deferred grains, with the source block, in block and
     /// pair order (empty on entry).
     pub(super) deferred_out: &'a mut Vec<(u32, Listed)>,
-    pub(super) firsts: &'a mut [(DVec2, f64)],
-    pub(super) second: &'a mut [(DVec2, f64)],
+    pub(super) firsts: &'a mut [ForceSum],
+    pub(super) second: &'a mut [ForceSum],
     pub(super) listed: &'a mut [(DVec2, f64)],
     pub(super) partial: &'a mut [(DVec2, f64)],
     pub(super) vel: &'a mut [DVec2],
@@ -226,8 +290,8 @@ impl ChunkTask<'_> {
                 let l = j as usize - g0;
                 let (lf, lt) = std::mem::take(&mut self.listed[l]);
                 let e = &mut self.second[l];
-                e.0 += lf;
-                e.1 += lt;
+                e.f += lf;
+                e.t += lt;
             }
             let (f, sc) = (&mut self.firsts[l0..l1], &mut self.second[l0..l1]);
             let (v, w) = (&mut self.vel[l0..l1], &mut self.spin[l0..l1]);
@@ -249,10 +313,10 @@ struct BlockTask<'a> {
     /// The block's buffer for the batched law.
     batch: &'a mut Batch,
     /// Force and tangential force on the block's grains as first grains [mg] (zero on entry).
-    firsts: &'a mut [(DVec2, f64)],
+    firsts: &'a mut [ForceSum],
     /// Force and tangential force on the block's grains as second grains of its own pairs
     /// (zero on entry).
-    second: &'a mut [(DVec2, f64)],
+    second: &'a mut [ForceSum],
     /// The forces it lists on grains of later blocks, in pair order (empty on entry).
     foreign: &'a mut Vec<Listed>,
 }
@@ -297,8 +361,8 @@ impl BlockTask<'_> {
 struct Sums<'a> {
     g0: usize,
     n_free: usize,
-    firsts: &'a mut [(DVec2, f64)],
-    second: &'a mut [(DVec2, f64)],
+    firsts: &'a mut [ForceSum],
+    second: &'a mut [ForceSum],
     foreign: &'a mut Vec<Listed>,
     s: &'a mut StepSums,
 }
@@ -310,19 +374,54 @@ impl Sums<'_> {
     fn add(&mut self, i: u32, j: u32, on_i: DVec2, f_t: f64, kernel: &Kernel) {
         let g0 = self.g0;
         let e = &mut self.firsts[i as usize - g0];
-        e.0 += on_i;
-        e.1 += f_t;
+        e.f += on_i;
+        e.t += f_t;
         let j = j as usize;
         // j > i >= g0, so the wrapped difference is below the block's length exactly when j
         // is in this block.
         if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
-            e.0 -= on_i;
-            e.1 += f_t;
+            e.f -= on_i;
+            e.t += f_t;
         } else if j < self.n_free {
             self.foreign.push((j as u32, on_i, f_t));
         } else if kernel.kind[j] == Kind::Plate {
             // The plate force F sums the plate pairs in pair order.
             self.s.plate_force += on_i.y;
+        }
+    }
+
+    /// [`Sums::add`] with the force and tangential force as one vector (F_x, F_y, f_t, 0)
+    /// [mg]: one 4-wide add into i's firsts and one into j's seconds, of (-F_x, -F_y, f_t, 0)
+    /// (x - y and x + (-y) are the same IEEE operation, so every sum is the scalar one's).
+    ///
+    /// # Safety
+    /// Needs AVX, enabled at compile time (the cfg gate).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    unsafe fn add4(&mut self, i: u32, j: u32, v: std::arch::x86_64::__m256d, kernel: &Kernel) {
+        use std::arch::x86_64::*;
+        let g0 = self.g0;
+        // SAFETY: a ForceSum is 4 f64, 32-byte aligned (repr(C, align(32))).
+        let e = &mut self.firsts[i as usize - g0] as *mut ForceSum as *mut f64;
+        unsafe { _mm256_store_pd(e, _mm256_add_pd(_mm256_load_pd(e), v)) };
+        let j = j as usize;
+        // As in `add`: j is in this block exactly when the wrapped difference is below its
+        // length.
+        if let Some(e) = self.second.get_mut(j.wrapping_sub(g0)) {
+            let e = e as *mut ForceSum as *mut f64;
+            let flip = _mm256_set_pd(0.0, 0.0, -0.0, -0.0);
+            // SAFETY: as above.
+            unsafe { _mm256_store_pd(e, _mm256_add_pd(_mm256_load_pd(e), _mm256_xor_pd(v, flip))) };
+        } else {
+            let mut x = [0.0; 4];
+            // SAFETY: 4 f64 into an array of 4.
+            unsafe { _mm256_storeu_pd(x.as_mut_ptr(), v) };
+            if j < self.n_free {
+                self.foreign.push((j as u32, DVec2::new(x[0], x[1]), x[2]));
+            } else if kernel.kind[j] == Kind::Plate {
+                // The plate force F sums the plate pairs in pair order.
+                self.s.plate_force += x[1];
+            }
         }
     }
 }
@@ -360,64 +459,136 @@ impl Default for Batch {
     }
 }
 
-/// The block's pairs in list order with the law batched: the squared-distance test per pair,
-/// touching pairs collected into `batch`, and [`flush`] whenever it is full, before an opened
-/// contact adds its released energy (so that `dissipated_tangential` keeps pair order), and
-/// at the end.
+/// The block's pairs in list order with the law batched: the squared-distance test four pairs
+/// at a time, touching pairs collected into `batch`, and [`flush`] whenever it is full, before
+/// an opened contact adds its released energy (so that `dissipated_tangential` keeps pair
+/// order), and at the end.
+///
+/// Four pairs share two horizontal adds (the squared distances, each x*x + y*y as
+/// `length_squared` adds them) and two packed compares, of the squared distances against the
+/// reach2 and of 0 against the |xi|, so that the loop, its bounds and its rare-event test are
+/// paid once per four listed pairs. When one of the four opened (apart, with a stretch left),
+/// all four run through [`one_pair`], the sequential path, in order.
+///
+/// Not inlined: on its own the loop keeps its pointers in registers (inlined into the chunk's
+/// loop it reloaded them from the stack every iteration); it runs once per block.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(never)]
 fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut Sums) {
-    let law = &kernel.law;
+    use std::arch::x86_64::*;
     let mut n = 0;
-    for k in 0..pairs.len() {
-        let pair = &pairs[k];
-        let (i, j) = (pair.i as usize, pair.j as usize);
-        debug_assert!(i < kernel.pos.len() && j < kernel.pos.len());
-        // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
-        // built from the grains), and `Kernel::new` asserts that `pos` has grains.len()
-        // entries.
-        let (pi, pj) = unsafe { (*kernel.pos.get_unchecked(i), *kernel.pos.get_unchecked(j)) };
-        let d = pair.separation(pi, pj);
-        let xi = pair.stretch;
-        // Both tests in one compare, so that the compiler cannot split the rare branch below
-        // into two data-dependent ones. NGE_UQ(a, b) is !(a >= b): bit 0 is
-        // !(d2 >= reach2), touching, as the scalar law tests it (a NaN distance goes to the
-        // law); bit 1 is !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
-        // SAFETY: SSE2 is part of x86_64.
-        let tests = unsafe {
-            use std::arch::x86_64::*;
-            _mm_movemask_pd(_mm_cmp_pd::<_CMP_NGE_UQ>(
-                _mm_set_pd(0.0, d.length_squared()),
-                _mm_set_pd(xi.abs(), pair.reach2),
-            ))
+    let np = pairs.len();
+    let mut k = 0;
+    // Invariant at the top of the loop: n <= BATCH - 4, room for all four pairs.
+    while k + 4 <= np {
+        // SAFETY: k + 3 < np = pairs.len().
+        let p = unsafe {
+            [
+                pairs.get_unchecked(k),
+                pairs.get_unchecked(k + 1),
+                pairs.get_unchecked(k + 2),
+                pairs.get_unchecked(k + 3),
+            ]
         };
-        // Every pair is written to slot n and only a touching one advances n: no branch on
-        // the distance test, which a flowing packing makes hard to predict. n < BATCH here;
-        // the mask only spares the bounds checks.
-        let e = n & (BATCH - 1);
-        batch.d[e] = d;
-        batch.idx[e] = k as u32;
-        // SAFETY: j < motion.len() (as for `pos` above); a prefetch never faults and
-        // changes nothing but the cache; SSE is part of x86_64.
-        unsafe {
-            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            _mm_prefetch::<_MM_HINT_T0>(kernel.motion.as_ptr().add(j) as *const i8);
+        debug_assert!(p.iter().all(|q| (q.i.max(q.j) as usize) < kernel.pos.len()));
+        // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
+        // built from the grains), and `Kernel::new` asserts that `pos` and `motion` have
+        // grains.len() entries; AVX2 is enabled at compile time (cfg above); a prefetch never
+        // faults and changes nothing but the cache.
+        let (d, tests) = unsafe {
+            let pos = kernel.pos.as_ptr();
+            let motion = kernel.motion.as_ptr();
+            let d = p.map(|q| q.separation(*pos.add(q.i as usize), *pos.add(q.j as usize)));
+            let v = d.map(|x| {
+                let v = std::mem::transmute::<DVec2, __m128d>(x);
+                _mm_mul_pd(v, v)
+            });
+            // Each lane x*x + y*y, as `length_squared` adds them.
+            let d2 = _mm256_set_m128d(_mm_hadd_pd(v[2], v[3]), _mm_hadd_pd(v[0], v[1]));
+            let reach = _mm256_set_pd(p[3].reach2, p[2].reach2, p[1].reach2, p[0].reach2);
+            let xi = _mm256_andnot_pd(
+                _mm256_set1_pd(-0.0),
+                _mm256_set_pd(p[3].stretch, p[2].stretch, p[1].stretch, p[0].stretch),
+            );
+            // NGE_UQ(a, b) is !(a >= b): bits 0-3 are !(d2 >= reach2), touching, as the
+            // scalar law tests it (a NaN distance goes to the law); bits 4-7 are
+            // !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
+            let touching = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(d2, reach));
+            let stretched =
+                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(_mm256_setzero_pd(), xi));
+            for q in p {
+                _mm_prefetch::<_MM_HINT_T0>(motion.add(q.j as usize) as *const i8);
+            }
+            (d, touching | stretched << 4)
+        };
+        // A contact that opened: bit 4 + l set (stretch left) and bit l clear (apart).
+        if (tests >> 4) & !tests & 0xf != 0 {
+            for l in 0..4 {
+                n = one_pair(kernel, pairs, batch, k + l, n, acc);
+            }
+        } else {
+            // Every pair is written to slot n and only a touching one advances n: no branch
+            // on the distance test, which a flowing packing makes hard to predict. The
+            // masks only spare the bounds checks (n + 3 < BATCH here).
+            for (l, &d) in d.iter().enumerate() {
+                let e = n & (BATCH - 1);
+                batch.d[e] = d;
+                batch.idx[e] = (k + l) as u32;
+                n += ((tests >> l) & 1) as usize;
+            }
         }
-        n += (tests & 1) as usize;
-        // One rarely taken branch for the rare event: a contact that opened (apart, with a
-        // stretch left from the last step).
-        if tests == 2 {
+        if n > BATCH - 4 {
+            flush(kernel, pairs, batch, n, acc);
+            n = 0;
+        }
+        k += 4;
+    }
+    while k < np {
+        n = one_pair(kernel, pairs, batch, k, n, acc);
+        k += 1;
+    }
+    flush(kernel, pairs, batch, n, acc);
+}
+
+/// Pair k of the block on its own, as [`run_batched`] does four: appended to `batch` at slot
+/// `n` (n < BATCH) when touching, or, when its contact opened, the batch flushed and the
+/// released spring energy added. Returns the new slot count, flushed when the batch is full.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(never)]
+fn one_pair(
+    kernel: &Kernel,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    k: usize,
+    mut n: usize,
+    acc: &mut Sums,
+) -> usize {
+    let pair = &pairs[k];
+    let (i, j) = (pair.i as usize, pair.j as usize);
+    debug_assert!(i < kernel.pos.len() && j < kernel.pos.len());
+    // SAFETY: as in `run_batched`.
+    let (pi, pj) = unsafe { (*kernel.pos.get_unchecked(i), *kernel.pos.get_unchecked(j)) };
+    let d = pair.separation(pi, pj);
+    let xi = pair.stretch;
+    if d.length_squared() >= pair.reach2 {
+        if xi != 0.0 {
             flush(kernel, pairs, batch, n, acc);
             n = 0;
             // The contact opened: its tangential spring energy is released (lost).
-            acc.s.dissipated_tangential += 0.5 * law.k_t * xi * xi;
+            acc.s.dissipated_tangential += 0.5 * kernel.law.k_t * xi * xi;
             pairs[k].stretch = 0.0;
         }
-        if n == BATCH {
-            flush(kernel, pairs, batch, n, acc);
-            n = 0;
-        }
+        return n;
     }
-    flush(kernel, pairs, batch, n, acc);
+    let e = n & (BATCH - 1);
+    batch.d[e] = d;
+    batch.idx[e] = k as u32;
+    n += 1;
+    if n == BATCH {
+        flush(kernel, pairs, batch, n, acc);
+        n = 0;
+    }
+    n
 }
 
 /// Runs the law over the first `n` pairs of `batch` 4 at a time, the last group padded with
@@ -640,24 +811,24 @@ unsafe fn law4(
             }
         }
     }
-    // SAFETY (here and for the store at the end): two f64 from and to an array of two.
+    // SAFETY (here and for the stores below): f64 from and to arrays of as many.
     let mut sums = _mm_loadu_pd(dd.as_ptr());
     let energy = rows2(damped, slid);
-    let force = rows2(on_x, on_y);
-    let tangential = rows2(f_t, stretch);
+    // Lane l's (F_x, F_y, f_t, 0).
+    let force = columns4([on_x, on_y, f_t, zero]);
+    let mut stretched = [0.0; 4];
+    _mm256_storeu_pd(stretched.as_mut_ptr(), stretch);
     for l in 0..4 {
         if l >= valid {
             break;
         }
         sums = _mm_add_pd(sums, energy[l]);
         let (i, j) = ij[l];
-        // SAFETY: pair[l] points to a pair of `pairs` (the function's contract); a DVec2 is
-        // two f64 (repr(C)).
-        let on_i = unsafe {
-            _mm_storeh_pd(&mut (*pair[l]).stretch, tangential[l]);
-            std::mem::transmute::<__m128d, DVec2>(force[l])
-        };
-        acc.add(i, j, on_i, _mm_cvtsd_f64(tangential[l]), kernel);
+        // SAFETY: pair[l] points to a pair of `pairs` (the function's contract).
+        unsafe {
+            (*pair[l]).stretch = stretched[l];
+            acc.add4(i, j, force[l], kernel);
+        }
     }
     _mm_storeu_pd(dd.as_mut_ptr(), sums);
 }

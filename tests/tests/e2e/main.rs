@@ -17,6 +17,7 @@ mod slurm;
 mod sql;
 mod sql_limits;
 mod sweep;
+mod threads;
 mod tls;
 mod validation_cost;
 mod web;
