@@ -55,6 +55,13 @@ pub struct Scene {
     /// no F_post; one that finds a later, larger maximum goes on.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stop_after_peak: Option<f64>,
+    /// Guard of the early stop [t_g]: `stop_after_peak` does not fire before this time, so
+    /// that an early transient maximum (the impact of a fast start, the first pass of the
+    /// elastic wave) is not taken for the peak while the plate is still accelerating.
+    /// `None` (default): no guard. Needs `stop_after_peak`. The service derives it as
+    /// [`PEAK_GUARD_FACTOR`] x [`Scene::expected_peak_time`] when it chooses the early stop.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stop_after_peak_not_before: Option<f64>,
     /// Record the grains (position, velocity, spin) and the contact force network at t_peak,
     /// as in the paper's Figs. 8 and 11. Default false: the snapshot costs a second run up to
     /// the peak and a few hundred bytes per grain.
@@ -90,6 +97,7 @@ impl Default for Scene {
             stop_time: None,
             sample_interval: None,
             stop_after_peak: None,
+            stop_after_peak_not_before: None,
             snapshot_at_peak: false,
             allow_unsafe: false,
         }
@@ -156,6 +164,11 @@ pub fn stability_limit(e_r: f64, p: f64) -> f64 {
     };
     base * ((1.0 - p) / 0.7).min(1.0)
 }
+
+/// Factor on [`Scene::expected_peak_time`] of the early stop's guard that the service derives
+/// (`stop_after_peak_not_before`) [-]: the measured t_peak is at most 0.78 of t_w + tau on
+/// average (Fig. 12), so twice the scale leaves room for its scatter.
+pub const PEAK_GUARD_FACTOR: f64 = 2.0;
 
 /// Named settings of the fidelity knobs; docs/accuracy.md measures what each gives up.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -397,6 +410,43 @@ impl Scene {
         }
     }
 
+    /// Time scale by which the drag peaks [t_g]: t_w + tau, the elastic wave's travel to the
+    /// surface plus the acceleration time of the plate. The measured t_peak lies below it
+    /// (docs/validation.md, Fig. 12, B = 30 d, H/B = 1, t_w = 0.3 t_g: mean t_peak 0.09 t_g
+    /// at tau = 0.01 up to 1.8 t_g at tau = 4, i.e. 0.28-0.78 of t_w + tau).
+    pub fn expected_peak_time(&self) -> f64 {
+        self.wave_time() + self.tau
+    }
+
+    /// Expected duration of the test [t_g]: [`Scene::duration`], or with `stop_after_peak`
+    /// the time the plate has risen that far past its displacement at
+    /// [`Scene::expected_peak_time`], and not before `stop_after_peak_not_before`. An
+    /// estimate for planning (the peak time scatters); [`Scene::duration`] bounds it.
+    pub fn expected_duration(&self) -> f64 {
+        let full = self.duration();
+        let Some(after) = self.stop_after_peak else {
+            return full;
+        };
+        if self.v_inf <= 0.0 {
+            return full;
+        }
+        let motion = crate::uplift::PlateMotion::new(self.v_inf, self.tau);
+        let peak = self.expected_peak_time().min(full);
+        let stop = motion.time_at(motion.displacement(peak) + after);
+        stop.max(self.stop_after_peak_not_before.unwrap_or(0.0))
+            .min(full)
+    }
+
+    /// Expected time steps of the test [-]: [`Scene::expected_duration`] / dt.
+    pub fn expected_steps(&self) -> u64 {
+        let steps = (self.expected_duration() / self.time_step()).ceil();
+        if steps.is_finite() {
+            steps as u64
+        } else {
+            u64::MAX
+        }
+    }
+
     /// Grains and steps this scene needs, estimated without building anything.
     pub fn estimate(&self) -> Estimate {
         let p = self.packing_params();
@@ -547,6 +597,15 @@ impl Scene {
         }
         if let Some(a) = self.stop_after_peak {
             positive("stop_after_peak", a, 1e4)?;
+        }
+        if let Some(t) = self.stop_after_peak_not_before {
+            range("stop_after_peak_not_before", t, 0.0, 1e6, "[0, 1e6] t_g")?;
+            if self.stop_after_peak.is_none() {
+                return Err(E::Missing {
+                    field: "stop_after_peak",
+                    why: "stop_after_peak_not_before guards the early stop, which is off",
+                });
+            }
         }
         if let Some(s) = self.sample_interval {
             range("sample_interval", s, 0.0, 1e6, "[0, 1e6] t_g")?;

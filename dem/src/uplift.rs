@@ -369,7 +369,8 @@ pub(crate) fn resettle(sys: &mut System, ctl: &Control) -> Result<(), DemError> 
 /// Runs the uplift test of `scene` on its settled `packing`.
 ///
 /// The test ends at `stop_displacement`, at `stop_time`, or, when `stop_after_peak` is set,
-/// once the plate has risen that far past the largest drag so far. With `snapshot_at_peak`
+/// once the plate has risen that far past the largest drag so far (and not before
+/// `stop_after_peak_not_before`). With `snapshot_at_peak`
 /// the test is replayed (bit-identically) up to the peak step to record the snapshot.
 /// The scene must be valid ([`Scene::validate`]) and the packing prepared for it.
 pub fn run(scene: &Scene, packing: &Packing, ctl: &Control) -> Result<UpliftResult, DemError> {
@@ -442,7 +443,8 @@ pub fn run_with(
         max_overlap = max_overlap.max(sys.sums.max_overlap);
         let early = scene
             .stop_after_peak
-            .is_some_and(|a| s.delta_y - peak.delta_y >= a);
+            .is_some_and(|a| s.delta_y - peak.delta_y >= a)
+            && scene.stop_after_peak_not_before.is_none_or(|t0| t >= t0);
         if n % sample_every == 0 || ((n == steps || early) && interval > 0.0) {
             series.push(s);
         }
