@@ -123,6 +123,10 @@ pub struct ClaimedJob {
     /// The coordinator's estimate of the job's grain-steps (`jobs.est_grain_steps`) [-].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub est_grain_steps: Option<f64>,
+    /// True when the coordinator takes [`Measured`] with the completion (a coordinator of
+    /// the first version refuses unknown fields, so a worker sends it only when asked).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub report_measured: bool,
 }
 
 impl ClaimedJob {
@@ -197,6 +201,52 @@ pub struct CompleteRequest {
     /// `accepted` or `duplicate`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub next: Option<ClaimNext>,
+    /// What the job took, measured by the worker (sent when the claim answer set
+    /// `report_measured`): the coordinator learns its rates from it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub measured: Option<Measured>,
+}
+
+/// The work a job took, as the worker measured it.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Measured {
+    /// Grain-steps done: steps x grains (uplift: `UpliftResult::steps` x `grains`, the
+    /// snapshot's replay included; packing: settle steps x grains) [-].
+    pub grain_steps: f64,
+    /// Grains of the job, free and fixed [-].
+    pub grains: u64,
+    /// CPU time of the slot's threads over the job [core s] (their thread CPU clocks; wall
+    /// x threads where those cannot be read).
+    pub core_seconds: f64,
+    /// Wall time in dem [s].
+    pub wall_seconds: f64,
+    /// Threads of the slot's pool [-].
+    pub threads: u32,
+}
+
+impl Measured {
+    /// Checks the figures are finite and not negative, at most 1e18 grain-steps, 1e8 s and
+    /// 4096 threads; names the field that is not.
+    pub fn check(&self) -> Result<(), &'static str> {
+        let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
+        if !ok(self.grain_steps, 1e18) {
+            return Err("measured.grain_steps");
+        }
+        if self.grains > 1 << 40 {
+            return Err("measured.grains");
+        }
+        if !ok(self.core_seconds, 1e8) {
+            return Err("measured.core_seconds");
+        }
+        if !ok(self.wall_seconds, 1e8) {
+            return Err("measured.wall_seconds");
+        }
+        if self.threads == 0 || self.threads > 4096 {
+            return Err("measured.threads");
+        }
+        Ok(())
+    }
 }
 
 /// The `next` field of a completion: who claims the next job.
@@ -264,6 +314,7 @@ mod tests {
             attempt: 1,
             lease_s: 30.0,
             est_grain_steps: None,
+            report_measured: false,
         }
     }
 
@@ -317,6 +368,7 @@ mod tests {
             token: 2,
             result: None,
             next: None,
+            measured: None,
         };
         assert_eq!(
             serde_json::to_value(&body).unwrap(),

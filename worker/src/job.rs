@@ -8,13 +8,13 @@ use std::time::{Duration, Instant};
 
 use dem::{packing, uplift, Control, DemError, Packing};
 use protocol::{
-    ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse, UnreadableJob,
-    Work,
+    ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse, Measured,
+    UnreadableJob, Work,
 };
 use reqwest::StatusCode;
 use tracing::{info, warn, Instrument};
 
-use crate::{Backoff, Shared, PACKING_CACHE};
+use crate::{cputime, Backoff, Shared, PACKING_CACHE};
 
 /// How a claimed job ended for this worker.
 pub(crate) enum Outcome {
@@ -245,7 +245,7 @@ async fn run_watched(
     );
     let computed = compute(shared, pool, &job, watch).await;
     heartbeat.abort();
-    let (result, dem_s) = match computed {
+    let (result, ran) = match computed {
         Ok(x) => x,
         Err(message) => {
             let reason = watch.reason();
@@ -281,6 +281,8 @@ async fn run_watched(
             };
         }
     };
+    let dem_s = ran.wall_s;
+    let measured = job.report_measured.then(|| measured_of(&result, &ran));
     let url = shared.url(&format!("/api/jobs/{}/complete", job.id));
     let acked = match result {
         Output::Packing(packing, bytes) => {
@@ -301,6 +303,7 @@ async fn run_watched(
                         token: job.token,
                         result: None,
                         next: None,
+                        measured,
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }
@@ -312,6 +315,7 @@ async fn run_watched(
                 token: job.token,
                 result: Some(*result),
                 next: None,
+                measured,
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
@@ -335,17 +339,52 @@ async fn run_watched(
     }
 }
 
+/// What running dem on a job took.
+#[derive(Clone, Copy, Debug)]
+struct Ran {
+    /// Wall time [s].
+    wall_s: f64,
+    /// CPU time of the pool's threads [s]; None where the thread clocks cannot be read.
+    cpu_s: Option<f64>,
+    /// Threads of the pool.
+    threads: usize,
+}
+
+/// The measurement a completion reports: grain-steps from what dem did (an uplift test's
+/// steps, plus the replay to the peak when it took a snapshot; a packing's settling steps)
+/// and the pool's CPU time (wall x threads where the clocks cannot be read).
+fn measured_of(output: &Output, ran: &Ran) -> Measured {
+    let (grains, steps) = match output {
+        Output::Packing(p, _) => (p.grains.len() as f64, p.stats.settle_steps as f64),
+        Output::Uplift(r) => {
+            let replay = if r.snapshot.is_some() && r.dt > 0.0 {
+                (r.t_peak / r.dt).round()
+            } else {
+                0.0
+            };
+            (r.grains as f64, r.steps as f64 + replay)
+        }
+    };
+    Measured {
+        grain_steps: grains * steps,
+        grains: grains as u64,
+        core_seconds: ran.cpu_s.unwrap_or(ran.wall_s * ran.threads as f64),
+        wall_seconds: ran.wall_s,
+        threads: u32::try_from(ran.threads).unwrap_or(u32::MAX),
+    }
+}
+
 /// Runs dem for the job on the slot's pool, off the async runtime.
 async fn compute(
     shared: &Arc<Shared>,
     pool: &Arc<rayon::ThreadPool>,
     job: &ClaimedJob,
     watch: &Arc<JobWatch>,
-) -> Result<(Output, f64), String> {
+) -> Result<(Output, Ran), String> {
     match &job.work {
         Work::Packing(params) => {
             let params = params.clone();
-            let (out, dem_s) =
+            let (out, ran) =
                 on_pool(pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
             let packing = Arc::new(out.map_err(describe)?);
             // Serialising is the worker's work, not dem's: off the timed part, still off the
@@ -354,29 +393,30 @@ async fn compute(
             let bytes = tokio::task::spawn_blocking(move || to_encode.to_bytes())
                 .await
                 .map_err(|e| format!("worker thread: {e}"))?;
-            Ok((Output::Packing(packing, bytes), dem_s))
+            Ok((Output::Packing(packing, bytes), ran))
         }
         Work::Uplift(scene) => {
             let scene = scene.clone();
             let packing = packing_for(shared, &job.packing_hash).await?;
-            let (out, dem_s) =
+            let (out, ran) =
                 on_pool(pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;
             let result = out.map_err(describe)?;
-            Ok((Output::Uplift(Box::new(result)), dem_s))
+            Ok((Output::Uplift(Box::new(result)), ran))
         }
     }
 }
 
 /// Runs `work` on the job's rayon pool from a blocking thread, with a [`Control`] that reports
-/// progress into `watch` and honours its cancel flag; returns what `work` returned and the
-/// seconds it took [s].
+/// progress into `watch` and honours its cancel flag; returns what `work` returned and what
+/// it took ([`Ran`]: wall seconds, the pool threads' CPU seconds).
 async fn on_pool<T: Send + 'static>(
     pool: &Arc<rayon::ThreadPool>,
     watch: &Arc<JobWatch>,
     work: impl FnOnce(&Control) -> T + Send + 'static,
-) -> Result<(T, f64), String> {
+) -> Result<(T, Ran), String> {
     let (pool, watch) = (pool.clone(), watch.clone());
     tokio::task::spawn_blocking(move || {
+        let cpu_before = cputime::pool_cpu_seconds(&pool);
         let t = Instant::now();
         if let Ok(mut s) = watch.dem_started.lock() {
             *s = Some(t);
@@ -389,7 +429,16 @@ async fn on_pool<T: Send + 'static>(
             };
             work(&ctl)
         });
-        (out, t.elapsed().as_secs_f64())
+        let wall_s = t.elapsed().as_secs_f64();
+        let cpu_s = cputime::pool_cpu_seconds(&pool)
+            .zip(cpu_before)
+            .map(|(after, before)| (after - before).max(0.0));
+        let ran = Ran {
+            wall_s,
+            cpu_s,
+            threads: pool.current_num_threads(),
+        };
+        (out, ran)
     })
     .await
     .map_err(|e| format!("worker thread: {e}"))

@@ -31,6 +31,7 @@ use serde::Serialize;
 use tokio::sync::Notify;
 use tracing::{info, info_span, warn, Instrument};
 
+mod cputime;
 pub mod drain;
 pub mod http;
 mod job;
