@@ -117,6 +117,17 @@ const PALETTE = ['#1f77b4', '#d62728', '#2ca02c', '#9467bd', '#ff7f0e', '#17becf
 
 const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ['select2d', 'lasso2d'] };
 
+/** A layout with no axes and a message in the middle: a plot with nothing to draw says why. */
+function emptyLayout(message) {
+  return {
+    margin: { l: 12, r: 12, t: 10, b: 12 },
+    xaxis: { visible: false }, yaxis: { visible: false },
+    annotations: [{ text: message, showarrow: false, xref: 'paper', yref: 'paper', x: 0.5, y: 0.5, font: { size: 13, color: '#555' } }],
+    font: { family: 'system-ui, sans-serif', size: 12 },
+    paper_bgcolor: '#fff', plot_bgcolor: '#fff',
+  };
+}
+
 function baseLayout(xTitle, yTitle, extra) {
   return Object.assign({
     margin: { l: 64, r: 12, t: 10, b: 52 },
@@ -230,6 +241,26 @@ function listView(view) {
 // ---------------------------------------------------------------------------------------
 // View: one sweep
 
+/** The outputs a sweep requires and each setting derived from them, with why and what it saves. */
+function settingsCard(d) {
+  const settings = d.settings || [];
+  return el('div', { class: 'card', id: 'settings' },
+    el('div', {}, 'requires: ', el('b', { id: 'requires' }, (d.requires || []).join(', '))),
+    settings.length
+      ? el('ul', { class: 'settings' }, ...settings.map((s) => el('li', { 'data-field': s.field, 'data-source': s.source }, s.summary)))
+      : el('p', { class: 'muted' }, 'No setting derived: the tests run the scene as given.'));
+}
+
+/** Predicted against measured core time, once the sweep has ended and its jobs reported. */
+function costLine(d) {
+  const a = d.actual;
+  if (!a || d.progress.state === 'active' || !a.measured_jobs) return null;
+  return el('span', { id: 'cost', 'data-predicted': a.predicted_core_seconds, 'data-actual': a.core_seconds },
+    'core time: predicted ', el('b', {}, fmtDuration(a.predicted_core_seconds)),
+    ', actual ', el('b', {}, fmtDuration(a.core_seconds)),
+    a.ratio !== null ? ` (×${fmt(a.ratio, 3)})` : ` (${a.measured_jobs} of ${a.done_jobs} finished jobs measured)`);
+}
+
 function sweepView(view, id) {
   const state = { id, detail: null, runs: [], fits: [], failed: [], sortKey: 'run_id', sortDir: 1, picked: null, plotted: false };
   const head = el('div', { id: 'sweep-head' }, el('p', { class: 'muted' }, 'Loading…'));
@@ -270,10 +301,13 @@ function sweepView(view, id) {
           el('span', {}, 'grid: ', el('b', {}, grid)),
           el('span', {}, 'realisations: ', el('b', {}, d.definition.realizations)),
           el('span', {}, 'uplift tests: ', el('b', {}, d.uplift_tests), ` (${d.reused} reused)`),
-          el('span', {}, 'estimate: ', el('b', {}, fmtDuration(d.core_seconds)), ' core time'),
+          el('span', {}, 'estimate: ', el('b', {}, fmtDuration(d.core_seconds)), ' core time',
+            d.estimate ? ` (${d.estimate.rate_source} rate)` : ''),
+          costLine(d),
           el('span', {}, 'created ', fmtTime(d.created_ms)),
           d.finished_ms ? el('span', {}, 'ended ', fmtTime(d.finished_ms)) : null,
-          el('span', { class: 'muted' }, 'id ', d.id))));
+          el('span', { class: 'muted' }, 'id ', d.id))),
+      settingsCard(d));
   };
 
   let armed = false;
@@ -316,10 +350,15 @@ function sweepView(view, id) {
     if (!alive || r.status !== 200) return;
     const run = state.runs.find((x) => x.run_id === runId) || {};
     const s = r.body;
-    Plotly.react('plot-trace', [{
-      x: s.delta_y, y: s.f, type: 'scatter', mode: 'lines', name: `run ${runId}`,
-      line: { width: 1.5, color: '#1f77b4' }, hovertemplate: 'δy %{x:.3f} d<br>F %{y:.4g} mg<extra></extra>',
-    }], baseLayout(AXIS.delta_y, AXIS.force, { showlegend: false }), PLOT_CONFIG);
+    if (!s.delta_y || s.delta_y.length === 0) {
+      const why = (state.detail.requires || []).includes('series') ? 'this run recorded no series' : 'this sweep does not require series, so its tests record none';
+      Plotly.react('plot-trace', [], emptyLayout(`No F(δ_y) series: ${why}.`), PLOT_CONFIG);
+    } else {
+      Plotly.react('plot-trace', [{
+        x: s.delta_y, y: s.f, type: 'scatter', mode: 'lines', name: `run ${runId}`,
+        line: { width: 1.5, color: '#1f77b4' }, hovertemplate: 'δy %{x:.3f} d<br>F %{y:.4g} mg<extra></extra>',
+      }], baseLayout(AXIS.delta_y, AXIS.force, { showlegend: false }), PLOT_CONFIG);
+    }
     const div = document.getElementById('plot-trace');
     div.dataset.run = String(runId);
     div.previousElementSibling.textContent = `Run ${runId}: v∞ = ${fmt(run.v_inf)} √(g d), τ = ${fmt(run.tau)} t_g, seed ${run.seed}, `
@@ -499,8 +538,15 @@ function drawPlots(state) {
     yaxis: { title: { text: AXIS.collapse_y }, type: 'log', automargin: true },
   }));
 
-  // F_post against v_inf.
-  draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(AXIS.v_inf, AXIS.f_post));
+  // F_post against v_inf; a sweep that does not require it has none to draw, and says so.
+  const requires = state.detail.requires || [];
+  if (requires.includes('f_post')) {
+    draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(AXIS.v_inf, AXIS.f_post));
+  } else {
+    const fpost = document.getElementById('plot-fpost');
+    if (fpost) fpost.dataset.empty = 'f_post not required';
+    draw('plot-fpost', [], emptyLayout('No F_post: this sweep does not require f_post, so its tests end before δ_y = 8 d (see its settings).'));
+  }
 
   // t_peak against tau with the guide.
   const byTauRuns = seriesOf(grid, ['tau']);

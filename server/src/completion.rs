@@ -4,7 +4,7 @@
 //! the guarded insert, so the writer only writes.
 
 use dem::{Scene, UpliftResult};
-use protocol::{ClaimedJob, Completion};
+use protocol::{ClaimedJob, Completion, Measured};
 use rusqlite::{params, Connection, OptionalExtension};
 
 use crate::error::{ApiError, ApiResult};
@@ -53,17 +53,21 @@ pub async fn complete(
     token: i64,
     result: Option<UpliftResult>,
 ) -> ApiResult<Completion> {
-    Ok(complete_and_claim(db, id, token, result, None).await?.0)
+    Ok(complete_and_claim(db, id, token, result, None, None)
+        .await?
+        .0)
 }
 
 /// [`complete`], then, when the completion is accepted or a duplicate and `next` names a
 /// worker (with its lease length [ms]), a claim of the next queued job for it (never
-/// waiting), in the same transaction.
+/// waiting), in the same transaction. An accepted completion stores what the worker
+/// `measured` on the job (`jobs.grain_steps`, `core_seconds`, ...: the rates' data).
 pub async fn complete_and_claim(
     db: &Db,
     id: i64,
     token: i64,
     result: Option<UpliftResult>,
+    measured: Option<Measured>,
     next: Option<(String, i64)>,
 ) -> ApiResult<(Completion, Option<ClaimedJob>)> {
     let prepared = match result {
@@ -77,6 +81,20 @@ pub async fn complete_and_claim(
                 Ok(c) => c,
                 Err(e) => return Ok(Err(e)),
             };
+            if let (Completion::Accepted, Some(m)) = (completion, measured) {
+                conn.prepare_cached(
+                    "UPDATE jobs SET grain_steps = ?, grains = ?, core_seconds = ?,
+                            wall_seconds = ?, threads = ? WHERE id = ?",
+                )?
+                .execute(params![
+                    m.grain_steps,
+                    m.grains as i64,
+                    m.core_seconds,
+                    m.wall_seconds,
+                    i64::from(m.threads),
+                    id
+                ])?;
+            }
             let row = match &next {
                 Some((worker, lease_ms)) => claim_on(conn, worker, *lease_ms, None)?,
                 None => None,

@@ -28,10 +28,14 @@ pub struct Config {
     /// Most uplift tests one sweep may expand to.
     #[arg(long, default_value_t = 100_000)]
     pub max_jobs: u64,
-    /// Rate used for core-second estimates (a `dem bench --threads 1` figure)
-    /// [grain-steps per core-second].
+    /// Prior rate of uplift tests for core-second estimates, used until finished jobs have
+    /// reported their own (`server::rates`) [grain-steps per core-second].
     #[arg(long, default_value_t = DEFAULT_GRAIN_STEPS_PER_CORE_SECOND, value_parser = positive)]
     pub grain_steps_per_core_second: f64,
+    /// Prior rate of packing preparation (estimated grain-steps of the settling), used until
+    /// finished packing jobs have reported their own [grain-steps per core-second].
+    #[arg(long, default_value_t = DEFAULT_PACKING_GRAIN_STEPS_PER_CORE_SECOND, value_parser = positive)]
+    pub packing_grain_steps_per_core_second: f64,
     /// Time limit of one /api/sql statement [s].
     #[arg(long = "sql-time-limit-s", value_name = "SECONDS", default_value = "2", value_parser = seconds)]
     pub sql_time_limit: Duration,
@@ -43,10 +47,15 @@ pub struct Config {
     pub max_claim_wait: Duration,
 }
 
-/// `dem bench --threads 1 --grains 1000` on the development machine gave 1.8e7 grain-steps
-/// per second on a dense packing; uplift tests run a little slower per grain (plate, list
-/// rebuilds), so estimates use 1.5e7. Override with `--grain-steps-per-core-second`.
-pub const DEFAULT_GRAIN_STEPS_PER_CORE_SECOND: f64 = 1.5e7;
+/// Prior of the uplift rate: one core of the development machine ran uplift tests at
+/// 3-4e7 grain-steps per core-second (docs/performance.md; `dem run` of the paper's scene,
+/// H/B = 1-2); the estimate used the fixed 1.5e7 of a `dem bench` before rates were learnt.
+/// Override with `--grain-steps-per-core-second`.
+pub const DEFAULT_GRAIN_STEPS_PER_CORE_SECOND: f64 = 3.3e7;
+
+/// Prior of the packing rate (see [`crate::rates`]): preparation measured on one core
+/// against `PackingParams::estimated_grain_steps`.
+pub const DEFAULT_PACKING_GRAIN_STEPS_PER_CORE_SECOND: f64 = 3.0e7;
 
 /// The longest duration a flag accepts (a year) [s]: beyond it a lease or a time limit is
 /// meaningless and the arithmetic on deadlines would overflow.

@@ -34,6 +34,8 @@ pub mod extract;
 pub mod fits;
 pub mod leases;
 pub mod openapi;
+pub mod rates;
+pub mod requires;
 pub mod results;
 pub mod routes;
 pub mod runs;
@@ -44,7 +46,9 @@ pub mod submission;
 pub mod sweep;
 mod tasks;
 
-pub use config::{Config, DEFAULT_GRAIN_STEPS_PER_CORE_SECOND};
+pub use config::{
+    Config, DEFAULT_GRAIN_STEPS_PER_CORE_SECOND, DEFAULT_PACKING_GRAIN_STEPS_PER_CORE_SECOND,
+};
 
 /// Body limit of ordinary JSON requests [bytes].
 pub const BODY_LIMIT: usize = 1 << 20;

@@ -6,6 +6,7 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::error::{ApiError, ApiResult};
+use crate::requires::{Output, Setting, DEFAULT_REQUIRES};
 use crate::store::{now_ms, Db};
 use crate::sweep::SweepDefinition;
 
@@ -136,6 +137,17 @@ pub struct SweepDetail {
     pub grain_steps: f64,
     pub core_seconds: f64,
     pub progress: Progress,
+    /// The outputs the sweep requires (`requires`, resolved at submission; the default for
+    /// sweeps stored before it existed).
+    pub requires: Vec<Output>,
+    /// The settings derived from them, with why and what each saves.
+    pub settings: Vec<Setting>,
+    /// The estimate answered at submission (rates and their source); null for sweeps
+    /// stored before it was kept.
+    #[schema(value_type = Object)]
+    pub estimate: Option<serde_json::Value>,
+    /// What the sweep's new work measured so far, against the prediction.
+    pub actual: Actual,
     /// The work not yet done, for sizing a batch of workers (`worker sbatch`).
     pub remaining: Remaining,
 }
@@ -149,11 +161,12 @@ pub struct Remaining {
     pub packing_jobs: i64,
     /// Estimated grain-steps left (a leased job counts for its unreported part) [-].
     pub grain_steps: f64,
-    /// `grain_steps` at the one-core rate [core s].
+    /// `grain_steps` at the uplift rate (measured when enough jobs reported, else the
+    /// prior) [core s].
     pub core_seconds: f64,
     /// The largest single job left [core s]: no worker finishes the sweep sooner.
     pub largest_job_core_seconds: f64,
-    /// The rate used (a `dem bench --threads 1` figure) [grain-steps per core second].
+    /// The rate used [grain-steps per core second].
     pub grain_steps_per_core_second: f64,
 }
 
@@ -180,6 +193,95 @@ pub async fn remaining(db: &Db, id: &str, rate: f64) -> ApiResult<Remaining> {
     })
 }
 
+/// What a sweep's new jobs (not reused from earlier sweeps) measured, as their workers
+/// reported it: the actual cost against the predicted `core_seconds`.
+#[derive(Debug, Default, Serialize, ToSchema)]
+pub struct Actual {
+    /// Finished new jobs that reported their measurements.
+    pub measured_jobs: i64,
+    /// Finished new jobs in all (older workers report no measurement).
+    pub done_jobs: i64,
+    /// Their measured grain-steps, and those predicted for the same jobs [-].
+    pub grain_steps: f64,
+    pub predicted_grain_steps: f64,
+    /// Their measured CPU time [core s], packing and uplift.
+    pub core_seconds: f64,
+    pub packing_core_seconds: f64,
+    pub uplift_core_seconds: f64,
+    /// Their wall time in dem, summed over jobs [s].
+    pub wall_seconds: f64,
+    /// The sweep's predicted core-seconds at submission [core s].
+    pub predicted_core_seconds: f64,
+    /// core_seconds / predicted_core_seconds once every new job has reported; null before.
+    pub ratio: Option<f64>,
+}
+
+/// The [`Actual`] cost of sweep `id` (predicted: `predicted_core_seconds`).
+pub async fn actual(db: &Db, id: &str, predicted_core_seconds: f64) -> ApiResult<Actual> {
+    let (measured, done, gs, pgs, cs, pcs, ucs, ws, open): (
+        i64,
+        i64,
+        f64,
+        f64,
+        f64,
+        f64,
+        f64,
+        f64,
+        i64,
+    ) = sqlx::query_as(
+        "SELECT COALESCE(SUM(j.state = 'done' AND j.core_seconds IS NOT NULL), 0),
+                    COALESCE(SUM(j.state = 'done'), 0),
+                    TOTAL(j.grain_steps),
+                    TOTAL(CASE WHEN j.core_seconds IS NOT NULL THEN j.est_grain_steps END),
+                    TOTAL(j.core_seconds),
+                    TOTAL(CASE WHEN j.kind = 'packing' THEN j.core_seconds END),
+                    TOTAL(CASE WHEN j.kind = 'uplift' THEN j.core_seconds END),
+                    TOTAL(j.wall_seconds),
+                    COALESCE(SUM(j.state != 'done' OR j.core_seconds IS NULL), 0)
+             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+             WHERE sj.sweep_id = ? AND NOT sj.reused",
+    )
+    .bind(id)
+    .fetch_one(&db.reader)
+    .await?;
+    Ok(Actual {
+        measured_jobs: measured,
+        done_jobs: done,
+        grain_steps: gs,
+        predicted_grain_steps: pgs,
+        core_seconds: cs,
+        packing_core_seconds: pcs,
+        uplift_core_seconds: ucs,
+        wall_seconds: ws,
+        predicted_core_seconds,
+        ratio: (open == 0 && measured > 0 && predicted_core_seconds > 0.0)
+            .then(|| cs / predicted_core_seconds),
+    })
+}
+
+/// The stored `requires`, settings and estimate of sweep `id` (NULL for sweeps from before
+/// migration 0006: the default requires, no settings).
+async fn requires_row(
+    db: &Db,
+    id: &str,
+) -> ApiResult<(Vec<Output>, Vec<Setting>, Option<serde_json::Value>)> {
+    let (requires, settings, estimate): (Option<String>, Option<String>, Option<String>) =
+        sqlx::query_as("SELECT requires, settings, estimate FROM sweeps WHERE id = ?")
+            .bind(id)
+            .fetch_one(&db.reader)
+            .await?;
+    let requires = match requires {
+        Some(t) => serde_json::from_str(&t).map_err(|e| ApiError::Internal(e.to_string()))?,
+        None => DEFAULT_REQUIRES.to_vec(),
+    };
+    let settings = match settings {
+        Some(t) => serde_json::from_str(&t).map_err(|e| ApiError::Internal(e.to_string()))?,
+        None => Vec::new(),
+    };
+    let estimate = estimate.and_then(|t| serde_json::from_str(&t).ok());
+    Ok((requires, settings, estimate))
+}
+
 /// Sweep `id` in full (404 naming `id` when there is none); `rate` [grain-steps per core
 /// second] prices the remaining work.
 pub async fn detail(db: &Db, id: &str, rate: f64) -> ApiResult<SweepDetail> {
@@ -188,7 +290,13 @@ pub async fn detail(db: &Db, id: &str, rate: f64) -> ApiResult<SweepDetail> {
     let definition = parse_definition(&definition)?;
     let progress = progress(db, id, st).await?;
     let remaining = remaining(db, id, rate).await?;
+    let (requires, settings, estimate) = requires_row(db, id).await?;
+    let actual = actual(db, id, cs).await?;
     Ok(SweepDetail {
+        requires,
+        settings,
+        estimate,
+        actual,
         id: id.to_string(),
         name,
         definition,

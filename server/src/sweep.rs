@@ -9,7 +9,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use dem::{Limits, PackingParams, Scene};
+use dem::{Limits, PackingParams, Preset, Scene};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 use sha2::{Digest, Sha256};
@@ -17,6 +17,7 @@ use utoipa::ToSchema;
 
 use crate::error::ApiError;
 use crate::extract::join;
+use crate::requires::{self, Output, Plan, Setting, Tally};
 
 /// What a user submits with `POST /api/sweeps`.
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
@@ -34,13 +35,29 @@ pub struct SweepDefinition {
     /// then 1 d and 0.5 d after the peak); for a required field it is refused.
     #[schema(value_type = Object)]
     pub grid: BTreeMap<String, Vec<Option<f64>>>,
-    /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...). Default 1.
-    #[serde(default = "one")]
-    pub realizations: u32,
+    /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...). Default:
+    /// the preset's (paper 5, draft 3), else 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub realizations: Option<u32>,
+    /// The outputs needed (`f0`, `t_peak`, `f_post`, `series`, `snapshot`); the service
+    /// derives the cheapest settings that deliver them ([`crate::requires`]). Default: the
+    /// preset's, else `f0`, `t_peak`, `f_post`, `series` (nothing derived).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub requires: Option<Vec<Output>>,
+    /// Named settings of the fidelity knobs (`paper`, `draft`: `dem::Preset`, measured in
+    /// docs/accuracy.md), applied to the fields not set explicitly.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<String>)]
+    pub preset: Option<Preset>,
 }
 
-fn one() -> u32 {
-    1
+impl SweepDefinition {
+    /// Realisations per grid point: `realizations`, else the preset's, else 1.
+    pub fn realization_count(&self) -> u32 {
+        self.realizations
+            .or(self.preset.map(Preset::realisations))
+            .unwrap_or(1)
+    }
 }
 
 /// Most realisations per grid point.
@@ -55,6 +72,8 @@ pub struct PackingSpec {
     pub params_json: String,
     /// Estimated grain-steps of its preparation.
     pub grain_steps: f64,
+    /// Estimated grains of the packing, free and fixed [-].
+    pub grains: usize,
     /// Realisation index of the first uplift test that uses it.
     pub realization: i64,
 }
@@ -72,8 +91,10 @@ pub struct UpliftSpec {
     pub point: i64,
     /// Realisation index.
     pub realization: i64,
-    /// Estimated grain-steps of the test.
+    /// Estimated grain-steps of the test ([`requires::uplift_grain_steps`]).
     pub grain_steps: f64,
+    /// Estimated grains of the test, free and fixed [-].
+    pub grains: usize,
 }
 
 /// A validated, expanded sweep.
@@ -83,6 +104,11 @@ pub struct Expansion {
     pub packings: Vec<PackingSpec>,
     /// Uplift tests, in grid order then realisation order.
     pub uplifts: Vec<UpliftSpec>,
+    /// The outputs the sweep requires.
+    pub requires: Vec<Output>,
+    /// The settings derived from them (or set by the preset, or left to the user), with why
+    /// and what each saves.
+    pub settings: Vec<Setting>,
 }
 
 fn hex_sha256(parts: &[&str]) -> String {
@@ -169,13 +195,12 @@ pub fn expand(
     let base = deserialize_scene(Value::Object(def.scene.clone()), "scene")?;
     base.validate(limits)
         .map_err(|e| ApiError::invalid(join("scene", e.field()), e.to_string()))?;
-    if def.realizations == 0 || def.realizations > MAX_REALIZATIONS {
+    let plan = Plan::new(def)?.realizations_explicit(def.realizations.is_some());
+    let realizations = plan.realizations(def);
+    if realizations == 0 || realizations > MAX_REALIZATIONS {
         return Err(ApiError::invalid(
             "realizations",
-            format!(
-                "must be in [1, {MAX_REALIZATIONS}], got {}",
-                def.realizations
-            ),
+            format!("must be in [1, {MAX_REALIZATIONS}], got {realizations}"),
         ));
     }
     if def.grid.is_empty() {
@@ -184,7 +209,7 @@ pub fn expand(
             "must name at least one scene field with its values",
         ));
     }
-    let mut jobs: u64 = u64::from(def.realizations);
+    let mut jobs: u64 = u64::from(realizations);
     for (field, values) in &def.grid {
         let path = join("grid", field);
         if field == "seed" {
@@ -235,6 +260,7 @@ pub fn expand(
     let mut packings: Vec<PackingSpec> = Vec::new();
     let mut packing_index: HashMap<String, usize> = HashMap::new();
     let mut uplifts = Vec::with_capacity(jobs as usize);
+    let mut tally = Tally::default();
     for point in 0..points {
         let mut obj = def.scene.clone();
         let mut rest = point;
@@ -243,14 +269,16 @@ pub fn expand(
             rest /= values.len();
         }
         let scene = deserialize_scene(Value::Object(obj), "grid")?;
-        for r in 0..def.realizations {
+        for r in 0..realizations {
             let mut scene = scene.clone();
             scene.seed = base.seed.checked_add(u64::from(r)).ok_or_else(|| {
                 ApiError::invalid("scene.seed", "scene.seed + realizations overflows")
             })?;
+            let scene = plan.apply(scene, &mut tally);
             scene
                 .validate(limits)
                 .map_err(|e| scene_error(e, &def.grid))?;
+            plan.check(&scene)?;
             let params: PackingParams = scene.packing_params();
             let params_json = canonical_json(&params);
             let p_hash = packing_hash(&params_json);
@@ -260,6 +288,7 @@ pub fn expand(
                     hash: p_hash.clone(),
                     params_json,
                     grain_steps: packing_grain_steps(&scene),
+                    grains: params.free_grain_count() + params.domain_width().ceil() as usize,
                     realization: i64::from(r),
                 });
             }
@@ -271,11 +300,17 @@ pub fn expand(
                 scene_json,
                 point: point as i64,
                 realization: i64::from(r),
-                grain_steps: est.grains as f64 * est.steps as f64,
+                grain_steps: requires::uplift_grain_steps(&scene),
+                grains: est.grains,
             });
         }
     }
-    Ok(Expansion { packings, uplifts })
+    Ok(Expansion {
+        packings,
+        uplifts,
+        settings: plan.settings(&tally),
+        requires: plan.requires,
+    })
 }
 
 #[cfg(test)]

@@ -145,6 +145,10 @@ pub async fn complete(
     ApiJson(req): ApiJson<CompleteRequest>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
+    if let Some(m) = &req.measured {
+        m.check()
+            .map_err(|field| ApiError::invalid(field, "a finite, non-negative measurement"))?;
+    }
     let next = match req.next {
         Some(n) => {
             check_worker(&n.worker)?;
@@ -159,6 +163,7 @@ pub async fn complete(
         id,
         req.token,
         req.result,
+        req.measured,
         next.filter(|_| claim),
     )
     .await?;

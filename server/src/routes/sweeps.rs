@@ -69,9 +69,8 @@ pub async fn detail(
     Path(raw): Path<String>,
 ) -> ApiResult<Json<SweepDetail>> {
     let id = super::sweep_id(&raw)?;
-    Ok(Json(
-        status::detail(&state.db, &id, state.config.grain_steps_per_core_second).await?,
-    ))
+    let rate = submission::rates(&state).await?.uplift_overall();
+    Ok(Json(status::detail(&state.db, &id, rate).await?))
 }
 
 /// Answer to a cancellation.

@@ -8,6 +8,7 @@ mod crashes;
 mod deadline;
 mod k8s;
 mod leases;
+mod requires;
 mod slurm;
 mod sql;
 mod sweep;
