@@ -299,7 +299,7 @@ function sweepView(view, id) {
         progressBar(p, d.uplift_tests), countsLine(p),
         el('div', { class: 'summary', style: 'margin-top:.5rem' },
           el('span', {}, 'grid: ', el('b', {}, grid)),
-          el('span', {}, 'realisations: ', el('b', {}, d.definition.realizations)),
+          el('span', {}, 'realisations: ', el('b', {}, d.definition.realizations ?? 1)),
           el('span', {}, 'uplift tests: ', el('b', {}, d.uplift_tests), ` (${d.reused} reused)`),
           el('span', {}, 'estimate: ', el('b', {}, fmtDuration(d.core_seconds)), ' core time',
             d.estimate ? ` (${d.estimate.rate_source} rate)` : ''),
@@ -678,6 +678,10 @@ function submitView(view) {
   const estimate = el('div', { class: 'card estimate', id: 'estimate' }, 'Fill in the grid to see the estimate.');
   const name = el('input', { id: 'f-name', name: 'name', placeholder: 'e.g. tau scan B=10', maxlength: 200 });
   const realizations = el('input', { id: 'f-realizations', name: 'realizations', type: 'number', min: 1, max: 1000, value: 2 });
+  const OUTPUTS = ['f0', 't_peak', 'f_post', 'series', 'snapshot'];
+  const DEFAULT_OUTPUTS = ['f0', 't_peak', 'f_post', 'series'];
+  const outputBoxes = OUTPUTS.map((o) => el('input', { type: 'checkbox', id: `f-requires-${o}`, 'data-output': o, checked: DEFAULT_OUTPUTS.includes(o) }));
+  const requiresEl = el('span', { id: 'f-requires' }, ...outputBoxes.flatMap((b) => [b, el('label', { for: b.id, style: 'margin-right:.8rem' }, b.dataset.output)]));
   const token = el('input', { id: 'f-token', type: 'password', placeholder: 'only if the server has one', value: localStorage.getItem('sweepToken') || '' });
   const gridEl = el('div', { class: 'form-grid' },
     el('span', { class: 'head' }, 'scene field [unit]'), el('span', { class: 'head' }, 'value (empty: default)'),
@@ -704,6 +708,7 @@ function submitView(view) {
     el('div', { class: 'card form-grid' },
       el('label', { for: 'f-name' }, 'Name'), name, el('span', {}), nameErr,
       el('label', { for: 'f-realizations' }, 'Realisations', el('small', {}, 'seeds seed, seed+1, …')), realizations, el('span', {}), realErr,
+      el('label', { for: 'f-requires-f0' }, 'Outputs required', el('small', {}, 'the service derives the cheapest settings')), requiresEl, el('span', {}), el('span', {}),
       el('label', { for: 'f-token' }, 'Access token', el('small', {}, 'kept in this browser')), token, el('span', {})),
     el('div', { class: 'card' }, gridEl),
     estimate, errorBox,
@@ -715,6 +720,8 @@ function submitView(view) {
   /** The definition, or {error, input} for what cannot be read as numbers. */
   const readForm = () => {
     const def = { name: name.value.trim(), scene: {}, grid: {}, realizations: Number(realizations.value || 1) };
+    const wanted = outputBoxes.filter((b) => b.checked).map((b) => b.dataset.output);
+    if (wanted.join() !== DEFAULT_OUTPUTS.join()) def.requires = wanted;
     // 'off' (or 'null') leaves an optional field unset.
     const off = (t) => /^(off|null)$/i.test(t);
     for (const { f, base, gridInput } of rows) {
@@ -774,7 +781,10 @@ function submitView(view) {
       estimate.replaceChildren(el('b', {}, 'Estimate: '),
         `${e.uplift_tests} uplift tests (${e.reused_uplift_tests} reused, ${e.new_uplift_tests} to run), `,
         `${e.packings} packings (${e.new_packings} to prepare), ${fmt(e.grain_steps, 3)} grain-steps ≈ `,
-        el('b', { 'data-core-seconds': e.core_seconds }, fmtDuration(e.core_seconds)), ' of one core.');
+        el('b', { 'data-core-seconds': e.core_seconds }, fmtDuration(e.core_seconds)), ` of one core (${e.rate_source} rate).`,
+        e.settings && e.settings.length
+          ? el('ul', { class: 'settings', id: 'estimate-settings' }, ...e.settings.map((x) => el('li', { 'data-field': x.field, 'data-source': x.source }, x.summary)))
+          : null);
     } else {
       estimate.className = 'card estimate error';
       estimate.textContent = 'The server refuses this sweep:';

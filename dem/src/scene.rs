@@ -165,6 +165,13 @@ pub fn stability_limit(e_r: f64, p: f64) -> f64 {
     base * ((1.0 - p) / 0.7).min(1.0)
 }
 
+/// Plate displacement by which a slow test's drag peaks [d]: the failure mechanism takes
+/// that much travel to mobilise. Measured through the service on Table 1's B = 20 d,
+/// H/B = 1, E = 1e3 sweep: delta_y at the peak 0.8-1.7 d at v_inf = 0.1, 0.84-0.93 d at 0.2,
+/// 0.5-0.67 d at 0.5 (the dynamic peak of faster tests comes earlier in time but at
+/// 0.05-1.4 d). Used for estimates only.
+pub const QUASI_STATIC_PEAK_DISPLACEMENT: f64 = 0.8;
+
 /// Factor on [`Scene::expected_peak_time`] of the early stop's guard that the service derives
 /// (`stop_after_peak_not_before`) [-]: the measured t_peak is at most 0.78 of t_w + tau on
 /// average (Fig. 12), so twice the scale leaves room for its scatter.
@@ -419,9 +426,10 @@ impl Scene {
     }
 
     /// Expected duration of the test [t_g]: [`Scene::duration`], or with `stop_after_peak`
-    /// the time the plate has risen that far past its displacement at
-    /// [`Scene::expected_peak_time`], and not before `stop_after_peak_not_before`. An
-    /// estimate for planning (the peak time scatters); [`Scene::duration`] bounds it.
+    /// the time the plate has risen that far past its displacement at the peak (that at
+    /// [`Scene::expected_peak_time`], at least [`QUASI_STATIC_PEAK_DISPLACEMENT`]), and not
+    /// before `stop_after_peak_not_before`. An estimate for planning (the peak scatters);
+    /// [`Scene::duration`] bounds it.
     pub fn expected_duration(&self) -> f64 {
         let full = self.duration();
         let Some(after) = self.stop_after_peak else {
@@ -432,7 +440,10 @@ impl Scene {
         }
         let motion = crate::uplift::PlateMotion::new(self.v_inf, self.tau);
         let peak = self.expected_peak_time().min(full);
-        let stop = motion.time_at(motion.displacement(peak) + after);
+        let peak_displacement = motion
+            .displacement(peak)
+            .max(QUASI_STATIC_PEAK_DISPLACEMENT);
+        let stop = motion.time_at(peak_displacement + after);
         stop.max(self.stop_after_peak_not_before.unwrap_or(0.0))
             .min(full)
     }

@@ -224,8 +224,18 @@ fn setting(
     saves: Option<String>,
     change: Option<f64>,
 ) -> Setting {
+    let unit = match field {
+        "stop_after_peak" => " d",
+        "sample_interval" => " t_g",
+        _ => "",
+    };
     let shown = match &value {
         Value::String(s) => s.clone(),
+        Value::Number(n) => match n.as_f64() {
+            Some(x) if x.fract() == 0.0 && x.abs() < 1e15 => format!("{}{unit}", x as i64),
+            Some(x) => format!("{x}{unit}"),
+            None => n.to_string(),
+        },
         v => v.to_string(),
     };
     let summary = match &saves {

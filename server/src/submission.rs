@@ -479,9 +479,12 @@ pub async fn rates(state: &AppState) -> ApiResult<Rates> {
 
 /// Validates, expands and stores a sweep, and wakes the waiting claims (`POST /api/sweeps`
 /// and `server --submit`).
-pub async fn submit_sweep(state: &AppState, definition: SweepDefinition) -> ApiResult<Created> {
+pub async fn submit_sweep(state: &AppState, mut definition: SweepDefinition) -> ApiResult<Created> {
     let config = &state.config;
     let expansion = expand(state, &definition).await?;
+    // Stored with the realisations it ran (the preset's when it named none).
+    let realizations = definition.realization_count();
+    definition.realizations = Some(realizations);
     let id = uuid::Uuid::new_v4().hyphenated().to_string();
     let sweep = NewSweep {
         id: id.clone(),

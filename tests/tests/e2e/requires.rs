@@ -71,7 +71,7 @@ fn requires_f0_derives_the_early_stop_and_no_series_and_an_explicit_field_wins()
         stop["summary"]
             .as_str()
             .unwrap()
-            .starts_with("stop_after_peak = 1"),
+            .starts_with("stop_after_peak = 1 d: f_post not required"),
         "{stop}"
     );
     assert!(
@@ -183,11 +183,14 @@ fn requires_f0_derives_the_early_stop_and_no_series_and_an_explicit_field_wins()
         "steps {steps_f0} against {steps_full}"
     );
     let packings = server.sql_i64(&format!(
-        "SELECT COUNT(*) FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
-         WHERE sj.sweep_id = '{}' AND j.kind = 'packing' AND sj.reused = 0",
-        ids[1]
+        "SELECT COUNT(DISTINCT j.id) FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+         WHERE sj.sweep_id IN ('{}', '{}') AND j.kind = 'packing'",
+        ids[0], ids[1]
     ))?;
-    assert_eq!(packings, 0, "the f0 sweep reuses the full sweep's packings");
+    assert_eq!(
+        packings, 2,
+        "the f0 sweep shares the full sweep's two packings"
+    );
 
     // The explicit sweep kept the user's stop rule (2 d, no guard) and its series.
     let rows = server.sql(&format!(

@@ -486,3 +486,98 @@ fn a_sweep_of_1000_runs_is_plotted_quickly() -> Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn page_shows_what_a_sweep_requires_and_says_why_a_plot_is_empty() -> Result<()> {
+    let dir = TempDir::new("web-requires");
+    let server = Server::start(&dir, &[])?;
+    let _worker = Worker::start(&dir, &server, "w1", 2)?;
+    let scene = json!({"plate_width": 4, "depth_ratio": 1, "width_ratio": 3,
+                       "youngs_modulus": 1000});
+    let created = server.submit(&json!({"name": "f0 only", "scene": scene,
+        "grid": {"v_inf": [1.0, 2.0]}, "realizations": 2, "requires": ["f0"]}))?;
+    let id = created["id"].as_str().context("id")?.to_string();
+    server.wait_sweep(&id, Duration::from_secs(120))?;
+    let detail = server.get(&format!("/api/sweeps/{id}"))?.body;
+
+    let browser = Browser::start(1280, 2600)?;
+    browser.goto(&format!("{}/#/sweep/{id}", server.url))?;
+    browser.wait_until(
+        "the plots",
+        "document.getElementById('view').dataset.plottedRuns === '4'",
+        Duration::from_secs(20),
+    )?;
+    // The outputs required and each derived setting, with why and what it saves.
+    let requires = browser.eval("document.getElementById('requires').textContent")?;
+    ensure!(requires == json!("f0"), "requires shown: {requires}");
+    let items = browser.eval(
+        "[...document.querySelectorAll('#settings li')].map(li => [li.dataset.field, li.textContent])",
+    )?;
+    let summaries: Vec<Value> = detail["settings"]
+        .as_array()
+        .context("settings")?
+        .iter()
+        .map(|s| json!([s["field"], s["summary"]]))
+        .collect();
+    ensure!(
+        items == json!(summaries),
+        "settings on the page {items} against the API's {summaries:?}"
+    );
+    let stop = items[0][1].as_str().unwrap_or("");
+    ensure!(
+        stop.starts_with("stop_after_peak = 1 d: f_post not required")
+            && stop.contains("% grain-steps"),
+        "{stop}"
+    );
+    // Predicted against actual core time, as the API measured it.
+    let cost = browser.eval(
+        "(e => e && [Number(e.dataset.predicted), Number(e.dataset.actual)])(document.getElementById('cost'))",
+    )?;
+    let (p, a) = (
+        detail["actual"]["predicted_core_seconds"]
+            .as_f64()
+            .context("predicted")?,
+        detail["actual"]["core_seconds"]
+            .as_f64()
+            .context("actual")?,
+    );
+    ensure!(
+        cost[0].as_f64().is_some_and(|x| (x - p).abs() <= 1e-9 * p)
+            && cost[1]
+                .as_f64()
+                .is_some_and(|x| (x - a).abs() <= 1e-9 * a.max(1e-9))
+            && a > 0.0,
+        "cost line {cost} against predicted {p}, actual {a}"
+    );
+    // No F_post: the plot says why instead of drawing empty axes.
+    let fpost = browser.wait_until(
+        "the F_post plot's message",
+        "(t => t && t.textContent)(document.querySelector('#plot-fpost .annotation-text'))",
+        Duration::from_secs(10),
+    )?;
+    ensure!(
+        fpost
+            .as_str()
+            .is_some_and(|t| t.starts_with("No F_post: this sweep does not require f_post")),
+        "{fpost}"
+    );
+    ensure!(drawn_points(&browser, "plot-fpost", "runs")? == 0);
+    let axes = browser.eval("document.querySelectorAll('#plot-fpost .xtick').length")?;
+    ensure!(axes == json!(0), "no axes drawn: {axes} ticks");
+    // The picked run has no series, and its plot says so.
+    let trace = browser.wait_until(
+        "the trace plot's message",
+        "(t => t && t.textContent)(document.querySelector('#plot-trace .annotation-text'))",
+        Duration::from_secs(10),
+    )?;
+    ensure!(
+        trace
+            .as_str()
+            .is_some_and(|t| t.contains("does not require series")),
+        "{trace}"
+    );
+    browser.screenshot(&artefacts().join("sweep-requires.png"))?;
+    let errors = console_errors(&browser)?;
+    ensure!(errors.is_empty(), "console errors: {errors:?}");
+    Ok(())
+}
