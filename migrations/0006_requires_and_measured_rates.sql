@@ -12,3 +12,23 @@ ALTER TABLE jobs ADD COLUMN core_seconds REAL;    -- measured CPU time of the jo
 ALTER TABLE jobs ADD COLUMN wall_seconds REAL;    -- wall time of the job in dem [s]
 ALTER TABLE jobs ADD COLUMN threads INTEGER;      -- threads of the slot that ran it
 CREATE INDEX jobs_measured ON jobs (kind, finished_ms) WHERE core_seconds IS NOT NULL;
+
+-- The early stop's guard, a scene field (dem::fields): a column of results, fits and runs.
+ALTER TABLE results ADD COLUMN stop_after_peak_not_before REAL; -- Scene::stop_after_peak_not_before [t_g]; NULL: no guard
+ALTER TABLE fits ADD COLUMN stop_after_peak_not_before REAL;    -- [t_g]; NULL: no guard
+
+DROP VIEW runs;
+CREATE VIEW runs AS
+SELECT sj.sweep_id, r.job_id AS run_id, sj.point, sj.realization, sj.reused,
+       r.plate_width, r.depth_ratio, r.width_ratio, r.clearance_ratio, r.youngs_modulus,
+       r.restitution, r.friction, r.polydispersity, r.v_inf, r.tau, r.dt_fraction, r.seed,
+       r.stop_displacement,
+       r.f0, r.t_peak, r.delta_y_peak, r.f_post, r.f_s, r.m_h, r.n_gamma, r.t_w, r.rho,
+       r.plate_grains, r.plate_mass, r.f_initial, r.steps, r.dt, r.grains, r.max_overlap,
+       r.wall_s, r.series_len, r.worker, r.finished_ms, r.group_key,
+       r.stop_after_peak, r.stop_reason, r.warnings,
+       r.steps * r.grains AS grain_steps,
+       r.snapshot IS NOT NULL AS has_snapshot,
+       r.stop_time, r.sample_interval, r.snapshot_at_peak, r.allow_unsafe,
+       r.stop_after_peak_not_before                 -- [t_g]; NULL: no guard
+FROM results r JOIN sweep_jobs sj ON sj.job_id = r.job_id;

@@ -221,7 +221,7 @@ fn requires_that_an_explicit_field_cannot_deliver_is_refused_naming_it() -> Resu
         (
             json!({"grid": {"v_inf": [1]}, "requires": ["f1"]}),
             400,
-            "requires",
+            "requires[0]",
         ),
         (
             json!({"scene": {"stop_displacement": 2}, "grid": {"v_inf": [1]},
