@@ -212,7 +212,8 @@ pub struct Actual {
     pub wall_seconds: f64,
     /// The sweep's predicted core-seconds at submission [core s].
     pub predicted_core_seconds: f64,
-    /// core_seconds / predicted_core_seconds once every new job has reported; null before.
+    /// core_seconds / predicted_core_seconds once every new job has ended (failed and
+    /// cancelled jobs report nothing); null before.
     pub ratio: Option<f64>,
 }
 
@@ -237,7 +238,7 @@ pub async fn actual(db: &Db, id: &str, predicted_core_seconds: f64) -> ApiResult
                     TOTAL(CASE WHEN j.kind = 'packing' THEN j.core_seconds END),
                     TOTAL(CASE WHEN j.kind = 'uplift' THEN j.core_seconds END),
                     TOTAL(j.wall_seconds),
-                    COALESCE(SUM(j.state != 'done' OR j.core_seconds IS NULL), 0)
+                    COALESCE(SUM(j.state IN ('waiting', 'queued', 'leased')), 0)
              FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
              WHERE sj.sweep_id = ? AND NOT sj.reused",
     )
