@@ -16,6 +16,8 @@ CREATE INDEX jobs_measured ON jobs (kind, finished_ms) WHERE core_seconds IS NOT
 -- The early stop's guard, a scene field (dem::fields): a column of results, fits and runs.
 ALTER TABLE results ADD COLUMN stop_after_peak_not_before REAL; -- Scene::stop_after_peak_not_before [t_g]; NULL: no guard
 ALTER TABLE fits ADD COLUMN stop_after_peak_not_before REAL;    -- [t_g]; NULL: no guard
+UPDATE results SET stop_after_peak_not_before = json_extract(group_key, '$.stop_after_peak_not_before');
+UPDATE fits SET stop_after_peak_not_before = json_extract(group_key, '$.stop_after_peak_not_before');
 
 DROP VIEW runs;
 CREATE VIEW runs AS

@@ -397,6 +397,11 @@ impl Plan {
     /// Checks that an expanded scene delivers every required output; 422 naming the field
     /// that prevents it.
     pub fn check(&self, scene: &Scene) -> Result<(), ApiError> {
+        // Without a `requires` of the user's, explicit fields simply win (a convergence
+        // study of stop_after_peak has no F_post where it stops early, as before).
+        if !self.requires_given {
+            return Ok(());
+        }
         let field = |name: &str| join(self.prefix(name), name);
         if self.requires.contains(&Output::FPost) {
             if scene.stop_displacement < 8.0 {

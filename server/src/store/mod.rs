@@ -195,7 +195,7 @@ mod tests {
             )
             .unwrap();
         }
-        for sql in migrations(4).iter().skip(3) {
+        for sql in migrations(i64::MAX).iter().skip(3) {
             conn.execute_batch(sql).unwrap();
         }
         let names: Vec<&str> = dem::fields::SCENE_FIELDS.iter().map(|f| f.name).collect();
