@@ -15,7 +15,8 @@
 //!   (the default).
 //! - A field the user sets explicitly (in `scene` or `grid`) always wins: a stop rule set by
 //!   the user (`stop_displacement`, `stop_time`, `stop_after_peak` or its guard) is kept as it
-//!   is. An explicit field that cannot deliver a required output is refused (422 naming it).
+//!   is. With a `requires` of the user's, an explicit field that cannot deliver one of its
+//!   outputs is refused (422 naming it); without, explicit fields win as before.
 //! - `preset` (`paper`, `draft`: [`dem::Preset`]) sets its knobs on the fields not set
 //!   explicitly; without `requires` a preset requires what it delivers (draft: no `f_post`).
 //!
