@@ -121,6 +121,17 @@ const PALETTE = ['#1f77b4', '#d62728', '#2ca02c', '#9467bd', '#ff7f0e', '#17becf
 
 const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ['select2d', 'lasso2d'] };
 
+/** A layout with no axes and a message in the middle: a plot with nothing to draw says why. */
+function emptyLayout(message) {
+  return {
+    margin: { l: 12, r: 12, t: 10, b: 12 },
+    xaxis: { visible: false }, yaxis: { visible: false },
+    annotations: [{ text: message, showarrow: false, xref: 'paper', yref: 'paper', x: 0.5, y: 0.5, font: { size: 13, color: '#555' } }],
+    font: { family: 'system-ui, sans-serif', size: 12 },
+    paper_bgcolor: '#fff', plot_bgcolor: '#fff',
+  };
+}
+
 function baseLayout(xTitle, yTitle, extra) {
   return Object.assign({
     margin: { l: 64, r: 12, t: 10, b: 52 },
@@ -234,6 +245,26 @@ function listView(view) {
 // ---------------------------------------------------------------------------------------
 // View: one sweep
 
+/** The outputs a sweep requires and each setting derived from them, with why and what it saves. */
+function settingsCard(d) {
+  const settings = d.settings || [];
+  return el('div', { class: 'card', id: 'settings' },
+    el('div', {}, 'requires: ', el('b', { id: 'requires' }, (d.requires || []).join(', '))),
+    settings.length
+      ? el('ul', { class: 'settings' }, ...settings.map((s) => el('li', { 'data-field': s.field, 'data-source': s.source }, s.summary)))
+      : el('p', { class: 'muted' }, 'No setting derived: the tests run the scene as given.'));
+}
+
+/** Predicted against measured core time, once the sweep has ended and its jobs reported. */
+function costLine(d) {
+  const a = d.actual;
+  if (!a || d.progress.state === 'active' || !a.measured_jobs) return null;
+  return el('span', { id: 'cost', 'data-predicted': a.predicted_core_seconds, 'data-actual': a.core_seconds },
+    'core time: predicted ', el('b', {}, fmtDuration(a.predicted_core_seconds)),
+    ', actual ', el('b', {}, fmtDuration(a.core_seconds)),
+    a.ratio !== null ? ` (×${fmt(a.ratio, 3)})` : ` (${a.measured_jobs} of ${a.done_jobs} finished jobs measured)`);
+}
+
 function sweepView(view, id) {
   const state = { id, detail: null, runs: [], fits: [], failed: [], sortKey: 'run_id', sortDir: 1, picked: null, plotted: false };
   const head = el('div', { id: 'sweep-head' }, el('p', { class: 'muted' }, 'Loading…'));
@@ -272,12 +303,15 @@ function sweepView(view, id) {
         progressBar(p, d.uplift_tests), countsLine(p),
         el('div', { class: 'summary', style: 'margin-top:.5rem' },
           el('span', {}, 'grid: ', el('b', {}, grid)),
-          el('span', {}, 'realisations: ', el('b', {}, d.definition.realizations)),
+          el('span', {}, 'realisations: ', el('b', {}, d.definition.realizations ?? 1)),
           el('span', {}, 'uplift tests: ', el('b', {}, d.uplift_tests), ` (${d.reused} reused)`),
-          el('span', {}, 'estimate: ', el('b', {}, fmtDuration(d.core_seconds)), ' core time'),
+          el('span', {}, 'estimate: ', el('b', {}, fmtDuration(d.core_seconds)), ' core time',
+            d.estimate ? ` (${d.estimate.rate_source} rate)` : ''),
+          costLine(d),
           el('span', {}, 'created ', fmtTime(d.created_ms)),
           d.finished_ms ? el('span', {}, 'ended ', fmtTime(d.finished_ms)) : null,
-          el('span', { class: 'muted' }, 'id ', d.id))));
+          el('span', { class: 'muted' }, 'id ', d.id))),
+      settingsCard(d));
   };
 
   let armed = false;
@@ -320,10 +354,15 @@ function sweepView(view, id) {
     if (!alive || r.status !== 200) return;
     const run = state.runs.find((x) => x.run_id === runId) || {};
     const s = r.body;
-    Plotly.react('plot-trace', [{
-      x: s.delta_y, y: s.f, type: 'scatter', mode: 'lines', name: `run ${runId}`,
-      line: { width: 1.5, color: '#1f77b4' }, hovertemplate: 'δy %{x:.3f} d<br>F %{y:.4g} mg<extra></extra>',
-    }], baseLayout(AXIS.delta_y, AXIS.force, { showlegend: false }), PLOT_CONFIG);
+    if (!s.delta_y || s.delta_y.length === 0) {
+      const why = (state.detail.requires || []).includes('series') ? 'this run recorded no series' : 'this sweep does not require series, so its tests record none';
+      Plotly.react('plot-trace', [], emptyLayout(`No F(δ_y) series: ${why}.`), PLOT_CONFIG);
+    } else {
+      Plotly.react('plot-trace', [{
+        x: s.delta_y, y: s.f, type: 'scatter', mode: 'lines', name: `run ${runId}`,
+        line: { width: 1.5, color: '#1f77b4' }, hovertemplate: 'δy %{x:.3f} d<br>F %{y:.4g} mg<extra></extra>',
+      }], baseLayout(AXIS.delta_y, AXIS.force, { showlegend: false }), PLOT_CONFIG);
+    }
     const div = document.getElementById('plot-trace');
     div.dataset.run = String(runId);
     div.previousElementSibling.textContent = `Run ${runId}: v∞ = ${fmt(run.v_inf)} √(g d), τ = ${fmt(run.tau)} t_g, seed ${run.seed}, `
@@ -503,8 +542,15 @@ function drawPlots(state) {
     yaxis: { title: { text: AXIS.collapse_y }, type: 'log', automargin: true },
   }));
 
-  // F_post against v_inf.
-  draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(titleOf('v_inf'), titleOf('f_post')));
+  // F_post against v_inf; a sweep that does not require it has none to draw, and says so.
+  const requires = state.detail.requires || [];
+  if (requires.includes('f_post')) {
+    draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(titleOf('v_inf'), titleOf('f_post')));
+  } else {
+    const fpost = document.getElementById('plot-fpost');
+    if (fpost) fpost.dataset.empty = 'f_post not required';
+    draw('plot-fpost', [], emptyLayout('No F_post: this sweep does not require f_post, so its tests end before δ_y = 8 d (see its settings).'));
+  }
 
   // t_peak against tau with the guide.
   const byTauRuns = seriesOf(grid, ['tau']);
@@ -641,6 +687,10 @@ function submitView(view) {
   const estimate = el('div', { class: 'card estimate', id: 'estimate' }, 'Fill in the grid to see the estimate.');
   const name = el('input', { id: 'f-name', name: 'name', placeholder: 'e.g. tau scan B=10', maxlength: 200 });
   const realizations = el('input', { id: 'f-realizations', name: 'realizations', type: 'number', min: 1, max: 1000, value: 2 });
+  const OUTPUTS = ['f0', 't_peak', 'f_post', 'series', 'snapshot'];
+  const DEFAULT_OUTPUTS = ['f0', 't_peak', 'f_post', 'series'];
+  const outputBoxes = OUTPUTS.map((o) => el('input', { type: 'checkbox', id: `f-requires-${o}`, 'data-output': o, checked: DEFAULT_OUTPUTS.includes(o) }));
+  const requiresEl = el('span', { id: 'f-requires' }, ...outputBoxes.flatMap((b) => [b, el('label', { for: b.id, style: 'margin-right:.8rem' }, b.dataset.output)]));
   const token = el('input', { id: 'f-token', type: 'password', placeholder: 'only if the server has one', value: localStorage.getItem('sweepToken') || '' });
   const gridEl = el('div', { class: 'form-grid' },
     el('span', { class: 'head' }, 'scene field [unit]'), el('span', { class: 'head' }, 'value (empty: default)'),
@@ -667,6 +717,7 @@ function submitView(view) {
     el('div', { class: 'card form-grid' },
       el('label', { for: 'f-name' }, 'Name'), name, el('span', {}), nameErr,
       el('label', { for: 'f-realizations' }, 'Realisations', el('small', {}, 'seeds seed, seed+1, …')), realizations, el('span', {}), realErr,
+      el('label', { for: 'f-requires-f0' }, 'Outputs required', el('small', {}, 'the service derives the cheapest settings')), requiresEl, el('span', {}), el('span', {}),
       el('label', { for: 'f-token' }, 'Access token', el('small', {}, 'kept in this browser')), token, el('span', {})),
     el('div', { class: 'card' }, gridEl),
     estimate, errorBox,
@@ -678,6 +729,8 @@ function submitView(view) {
   /** The definition, or {error, input} for what cannot be read as numbers. */
   const readForm = () => {
     const def = { name: name.value.trim(), scene: {}, grid: {}, realizations: Number(realizations.value || 1) };
+    const wanted = outputBoxes.filter((b) => b.checked).map((b) => b.dataset.output);
+    if (wanted.join() !== DEFAULT_OUTPUTS.join()) def.requires = wanted;
     // 'off' (or 'null') leaves an optional field unset.
     const off = (t) => /^(off|null)$/i.test(t);
     for (const { f, base, gridInput } of rows) {
@@ -737,7 +790,10 @@ function submitView(view) {
       estimate.replaceChildren(el('b', {}, 'Estimate: '),
         `${e.uplift_tests} uplift tests (${e.reused_uplift_tests} reused, ${e.new_uplift_tests} to run), `,
         `${e.packings} packings (${e.new_packings} to prepare), ${fmt(e.grain_steps, 3)} grain-steps ≈ `,
-        el('b', { 'data-core-seconds': e.core_seconds }, fmtDuration(e.core_seconds)), ' of one core.');
+        el('b', { 'data-core-seconds': e.core_seconds }, fmtDuration(e.core_seconds)), ` of one core (${e.rate_source} rate).`,
+        e.settings && e.settings.length
+          ? el('ul', { class: 'settings', id: 'estimate-settings' }, ...e.settings.map((x) => el('li', { 'data-field': x.field, 'data-source': x.source }, x.summary)))
+          : null);
     } else {
       estimate.className = 'card estimate error';
       estimate.textContent = 'The server refuses this sweep:';

@@ -337,6 +337,17 @@ pub const SCENE_FIELDS: &[SceneField] = &[
         ..REAL
     },
     SceneField {
+        name: "stop_after_peak_not_before",
+        label: "Early stop not before",
+        symbol: "t_guard",
+        unit: "t_g",
+        optional: true,
+        range: closed(0.0, 1e6),
+        doc: "guard of the early stop: stop_after_peak does not fire before this time, so that an early transient maximum is not taken for the peak (the service derives 2 (t_w + tau)); needs stop_after_peak; unset: no guard",
+        value: |s| s.stop_after_peak_not_before,
+        ..REAL
+    },
+    SceneField {
         name: "snapshot_at_peak",
         label: "Snapshot at the peak",
         symbol: "snapshot",
@@ -658,6 +669,7 @@ mod tests {
             stop_time: Some(20.0),
             sample_interval: Some(0.01),
             stop_after_peak: Some(1.0),
+            stop_after_peak_not_before: Some(2.0),
             snapshot_at_peak: true,
             allow_unsafe: true,
             ..Scene::default()

@@ -7,7 +7,7 @@
 //! the guarded insert, so the writer only writes.
 
 use dem::{Scene, UpliftResult};
-use protocol::{ClaimedJob, Completion};
+use protocol::{ClaimedJob, Completion, Measured};
 use std::sync::OnceLock;
 
 use dem::fields::{RESULT_COLUMNS, SCENE_FIELDS};
@@ -118,7 +118,7 @@ pub async fn complete(
     token: i64,
     result: Option<UpliftResult>,
 ) -> ApiResult<Completion> {
-    Ok(complete_and_claim(db, id, token, result, None, None)
+    Ok(complete_and_claim(db, id, token, result, None, None, None)
         .await?
         .0)
 }
@@ -127,12 +127,15 @@ pub async fn complete(
 /// names a worker (with its lease length [ms]): for an accepted completion a claim of the
 /// next queued job for it (never waiting), in the same transaction; for a duplicate the job
 /// the first completion claimed, if that worker still holds it.
+/// An accepted completion stores what the worker `measured` on the job (`jobs.grain_steps`,
+/// `core_seconds`, ...: the rates' data).
 pub async fn complete_and_claim(
     db: &Db,
     id: i64,
     token: i64,
     result: Option<UpliftResult>,
     job_hash: Option<String>,
+    measured: Option<Measured>,
     next: Option<(String, i64)>,
 ) -> ApiResult<(Completion, Option<ClaimedJob>)> {
     let prepared = if result.is_some() || job_hash.is_some() {
@@ -147,6 +150,20 @@ pub async fn complete_and_claim(
                 Ok(c) => c,
                 Err(e) => return Ok(Err(e)),
             };
+            if let (Completion::Accepted, Some(m)) = (completion, measured) {
+                conn.prepare_cached(
+                    "UPDATE jobs SET grain_steps = ?, grains = ?, core_seconds = ?,
+                            wall_seconds = ?, threads = ? WHERE id = ?",
+                )?
+                .execute(params![
+                    m.grain_steps,
+                    m.grains as i64,
+                    m.core_seconds,
+                    m.wall_seconds,
+                    i64::from(m.threads),
+                    id
+                ])?;
+            }
             let request = format!("next:{id}:{token}");
             let row = match (&next, completion) {
                 (Some((worker, lease_ms)), Completion::Accepted) => {

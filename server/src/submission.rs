@@ -14,10 +14,12 @@ use std::sync::Arc;
 
 use protocol::JobKind;
 use rusqlite::{params, Connection, OptionalExtension};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::error::{ApiError, ApiResult};
+use crate::rates::{Rate, RateSource, Rates};
+use crate::requires::{Output, Setting};
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
 use crate::sweep::{self, Expansion, PackingSpec, SweepDefinition, UpliftSpec};
@@ -34,6 +36,85 @@ pub struct Submitted {
     pub new_packings: usize,
     /// Estimated grain-steps of the new work.
     pub grain_steps: f64,
+    /// The new work by kind and grain count, for pricing.
+    pub work: NewWork,
+}
+
+/// The new work of a submission: grain-steps by kind and grain count.
+#[derive(Clone, Debug, Default)]
+pub struct NewWork {
+    /// Packings to prepare.
+    pub packings: usize,
+    /// Their grain-steps.
+    pub packing_grain_steps: f64,
+    /// Grain-steps of the uplift tests to run.
+    pub uplift_grain_steps: f64,
+    /// (kind, grains, grain-steps) of every new job.
+    jobs: Vec<(JobKind, usize, f64)>,
+}
+
+impl NewWork {
+    fn packing(&mut self, p: &sweep::PackingSpec) {
+        self.packings += 1;
+        self.packing_grain_steps += p.grain_steps;
+        self.jobs.push((JobKind::Packing, p.grains, p.grain_steps));
+    }
+    /// Adds the work of another chunk of the same submission.
+    fn absorb(&mut self, other: NewWork) {
+        self.packings += other.packings;
+        self.packing_grain_steps += other.packing_grain_steps;
+        self.uplift_grain_steps += other.uplift_grain_steps;
+        self.jobs.extend(other.jobs);
+    }
+    fn uplift(&mut self, u: &sweep::UpliftSpec) {
+        self.uplift_grain_steps += u.grain_steps;
+        self.jobs.push((JobKind::Uplift, u.grains, u.grain_steps));
+    }
+
+    /// Core-seconds of the packings and of the uplift tests at `rates`, and the rates used
+    /// (one per kind and band met, with the grain-steps priced at it).
+    pub fn price(&self, rates: &Rates) -> (f64, f64, Vec<RateUsed>) {
+        let (mut packing, mut uplift) = (0.0, 0.0);
+        let mut used: Vec<RateUsed> = Vec::new();
+        for &(kind, grains, gs) in &self.jobs {
+            let rate = rates.rate(kind.as_str(), grains);
+            let cs = gs / rate.grain_steps_per_core_second;
+            match kind {
+                JobKind::Packing => packing += cs,
+                JobKind::Uplift => uplift += cs,
+            }
+            match used.iter_mut().find(|u| u.rate == rate) {
+                Some(u) => {
+                    u.jobs += 1;
+                    u.grain_steps += gs;
+                    u.core_seconds += cs;
+                }
+                None => used.push(RateUsed {
+                    rate,
+                    jobs: 1,
+                    grain_steps: gs,
+                    core_seconds: cs,
+                }),
+            }
+        }
+        used.sort_by(|a, b| (&a.rate.kind, &a.rate.band).cmp(&(&b.rate.kind, &b.rate.band)));
+        (packing, uplift, used)
+    }
+}
+
+/// A rate an estimate used, with the work it priced.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RateUsed {
+    /// The rate and where it comes from.
+    #[serde(flatten)]
+    pub rate: Rate,
+    /// Jobs of this estimate priced at it (not the measured jobs behind it: `rate.jobs`).
+    #[serde(rename = "priced_jobs")]
+    pub jobs: usize,
+    /// Their grain-steps [-].
+    pub grain_steps: f64,
+    /// Their core-seconds [core s].
+    pub core_seconds: f64,
 }
 
 /// What [`submit`] would find, without storing anything: the uplift tests and packings
@@ -43,26 +124,25 @@ pub async fn dry_run(db: &Db, expansion: &Expansion) -> ApiResult<Submitted> {
     let uplift_hashes: Vec<&str> = expansion.uplifts.iter().map(|u| u.hash.as_str()).collect();
     let done_packings = done_jobs(db, JobKind::Packing, &packing_hashes).await?;
     let done_uplifts = done_jobs(db, JobKind::Uplift, &uplift_hashes).await?;
-    let mut grain_steps = 0.0;
-    let mut new_packings = 0;
+    let mut new = NewWork::default();
     for p in &expansion.packings {
         if !done_packings.contains_key(p.hash.as_str()) {
-            grain_steps += p.grain_steps;
-            new_packings += 1;
+            new.packing(p);
         }
     }
     let mut reused = Vec::new();
     for u in &expansion.uplifts {
         match done_uplifts.get(u.hash.as_str()) {
             Some(&id) => reused.push(id),
-            None => grain_steps += u.grain_steps,
+            None => new.uplift(u),
         }
     }
     Ok(Submitted {
         new_uplift_tests: expansion.uplifts.len() - reused.len(),
         reused,
-        new_packings,
-        grain_steps,
+        new_packings: new.packings,
+        grain_steps: new.packing_grain_steps + new.uplift_grain_steps,
+        work: new,
     })
 }
 
@@ -94,6 +174,7 @@ struct NewJob<'a> {
     /// `waiting` (for its packing) or `queued`.
     initial_state: &'a str,
     grain_steps: f64,
+    grains: usize,
 }
 
 /// Claim order of a kind: lower first (packings before the uplift tests that wait for them).
@@ -121,8 +202,8 @@ fn upsert_job(conn: &Connection, job: &NewJob<'_>, max_attempts: i64) -> rusqlit
     let inserted: Option<i64> = conn
         .prepare_cached(
             "INSERT INTO jobs (kind, hash, packing_hash, payload, priority, state, max_attempts,
-                               est_grain_steps, created_ms)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)
+                               est_grain_steps, grains, created_ms)
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
              ON CONFLICT (kind, hash) DO NOTHING
              RETURNING id",
         )?
@@ -136,6 +217,7 @@ fn upsert_job(conn: &Connection, job: &NewJob<'_>, max_attempts: i64) -> rusqlit
                 job.initial_state,
                 max_attempts,
                 job.grain_steps,
+                job.grains as i64,
                 now_ms()
             ],
             |r| r.get(0),
@@ -256,8 +338,8 @@ pub struct NewSweep {
     pub definition: SweepDefinition,
     /// Claims after which a failure or expiry is final.
     pub max_attempts: i64,
-    /// The rate of the core-second estimate [grain-steps per core-second].
-    pub grain_steps_per_core_second: f64,
+    /// The rates of the core-second estimate.
+    pub rates: Rates,
 }
 
 /// Jobs stored per call of the job writer while a sweep is stored: small enough that one
@@ -276,6 +358,8 @@ struct Chunk {
     staged: Vec<i64>,
     /// Packings: hash and whether this sweep staged its job (created or requeued it).
     packings: Vec<(String, bool)>,
+    /// The new work by kind and grain count, for pricing.
+    work: NewWork,
 }
 
 /// Stores a validated sweep and its jobs. Jobs that exist already (same content hash) are
@@ -298,7 +382,11 @@ struct Chunk {
 /// The work runs in a task of its own, so a client that leaves does not stop it halfway.
 /// A failure removes what was stored ([`abandon`]); so does the next start-up after a
 /// crash ([`recover`]).
-pub async fn submit(db: &Db, sweep: NewSweep, expansion: Arc<Expansion>) -> ApiResult<Submitted> {
+pub async fn submit(
+    db: &Db,
+    sweep: NewSweep,
+    expansion: Arc<Expansion>,
+) -> ApiResult<(Submitted, Estimate)> {
     let db = db.clone();
     tokio::spawn(async move {
         let id = sweep.id.clone();
@@ -318,7 +406,7 @@ async fn store_in_chunks(
     db: &Db,
     sweep: NewSweep,
     expansion: Arc<Expansion>,
-) -> ApiResult<Submitted> {
+) -> ApiResult<(Submitted, Estimate)> {
     let definition =
         serde_json::to_string(&sweep.definition).map_err(|e| ApiError::Internal(e.to_string()))?;
     let id: Arc<str> = sweep.id.as_str().into();
@@ -366,27 +454,45 @@ async fn store_in_chunks(
     let new_uplift_tests = expansion.uplifts.len() - total.reused.len();
     let new_packings = total.new - new_uplift_tests;
     let (reused, grain_steps) = (total.reused.len() as i64, total.grain_steps);
-    let rate = sweep.grain_steps_per_core_second;
-    {
-        let id = id.clone();
-        db.write(move |conn| {
-            conn.prepare_cached(
-                "UPDATE sweeps SET reused = ?, grain_steps = ?, core_seconds = ?, submitting = 0
-                 WHERE id = ?",
-            )?
-            .execute(params![reused, grain_steps, grain_steps / rate, &*id])?;
-            Ok(Ok(()))
-        })
-        .await?;
-    }
     staged_packings.append(&mut total.staged);
-    release(db, staged_packings).await?;
-    Ok(Submitted {
+    let submitted = Submitted {
         new_uplift_tests,
         reused: total.reused,
         new_packings,
         grain_steps,
-    })
+        work: total.work,
+    };
+    let estimate = Estimate::new(&expansion, &submitted, &sweep.rates);
+    let requires = serde_json::to_string(&expansion.requires)
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    let settings = serde_json::to_string(&expansion.settings)
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    let estimate_json =
+        serde_json::to_string(&estimate).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let core_seconds = estimate.core_seconds;
+    {
+        let id = id.clone();
+        db.write(move |conn| {
+            conn.prepare_cached(
+                "UPDATE sweeps SET reused = ?, grain_steps = ?, core_seconds = ?, requires = ?,
+                                   settings = ?, estimate = ?, submitting = 0
+                 WHERE id = ?",
+            )?
+            .execute(params![
+                reused,
+                grain_steps,
+                core_seconds,
+                requires,
+                settings,
+                estimate_json,
+                &*id
+            ])?;
+            Ok(Ok(()))
+        })
+        .await?;
+    }
+    release(db, staged_packings).await?;
+    Ok((submitted, estimate))
 }
 
 impl Chunk {
@@ -395,6 +501,7 @@ impl Chunk {
         self.new += other.new;
         self.reused.extend(other.reused);
         self.staged.extend(other.staged);
+        self.work.absorb(other.work);
     }
 }
 
@@ -422,12 +529,14 @@ fn store_packings(
             payload: &p.params_json,
             initial_state: "waiting",
             grain_steps: p.grain_steps,
+            grains: p.grains,
         };
         let m = upsert_job(conn, &job, max_attempts)?;
         let done = m.before.as_deref() == Some("done");
         if !done {
             out.grain_steps += p.grain_steps;
             out.new += 1;
+            out.work.packing(p);
         }
         let staged = staged(m.before.as_deref());
         if staged {
@@ -460,6 +569,7 @@ fn store_uplifts(
             payload: &u.scene_json,
             initial_state: "waiting",
             grain_steps: u.grain_steps,
+            grains: u.grains,
         };
         let m = upsert_job(conn, &job, max_attempts)?;
         let done = m.before.as_deref() == Some("done");
@@ -468,6 +578,7 @@ fn store_uplifts(
         } else {
             out.grain_steps += u.grain_steps;
             out.new += 1;
+            out.work.uplift(u);
         }
         // Behind a packing job this sweep staged: that job's completion releases it (it
         // cannot complete before the release). Any other packing may be done already, or
@@ -597,8 +708,8 @@ pub async fn recover(db: &Db) -> ApiResult<()> {
     .await
 }
 
-/// What a sweep will cost.
-#[derive(Debug, Serialize, ToSchema)]
+/// What a sweep will cost, and the settings chosen for what it requires.
+#[derive(Debug, Serialize, Deserialize, ToSchema)]
 pub struct Estimate {
     /// Uplift tests of the sweep (grid product x realizations).
     pub uplift_tests: usize,
@@ -611,10 +722,69 @@ pub struct Estimate {
     pub new_packings: usize,
     /// Estimated grain-steps of the new work (packings and uplift tests).
     pub grain_steps: f64,
-    /// grain_steps at `grain_steps_per_core_second` [core s].
+    /// Of those, the packings' preparation.
+    pub packing_grain_steps: f64,
+    /// Estimated core-seconds of the new work: each job's grain-steps at the rate of its
+    /// kind and grain count (`rates`) [core s].
     pub core_seconds: f64,
-    /// The rate used (a `dem bench --threads 1` figure).
+    /// Of those, the packings' preparation [core s].
+    pub packing_core_seconds: f64,
+    /// Of those, the uplift tests [core s].
+    pub uplift_core_seconds: f64,
+    /// The overall rate: grain_steps / core_seconds [grain-steps per core-second].
     pub grain_steps_per_core_second: f64,
+    /// Where the rates come from: `prior` (no job has reported yet), `measured` (every
+    /// job priced at a rate learnt from finished jobs) or `mixed`.
+    pub rate_source: String,
+    /// The rates used, per kind and grain-count band, with their source and the work each
+    /// priced.
+    pub rates: Vec<RateUsed>,
+    /// The outputs the sweep requires (resolved: the definition's, the preset's or the
+    /// default).
+    pub requires: Vec<Output>,
+    /// Each setting derived from `requires` (or set by the preset, or left to the user),
+    /// with why and what it saves on this sweep.
+    pub settings: Vec<Setting>,
+}
+
+impl Estimate {
+    /// The estimate of an expansion whose new work is `submitted`, priced at `rates`.
+    pub fn new(expansion: &Expansion, submitted: &Submitted, rates: &Rates) -> Estimate {
+        let (packing, uplift, used) = submitted.work.price(rates);
+        let core_seconds = packing + uplift;
+        let measured = used
+            .iter()
+            .filter(|u| u.rate.source != RateSource::Prior)
+            .count();
+        let rate_source = if measured == used.len() && !used.is_empty() {
+            "measured"
+        } else if measured == 0 {
+            "prior"
+        } else {
+            "mixed"
+        };
+        Estimate {
+            uplift_tests: expansion.uplifts.len(),
+            reused_uplift_tests: submitted.reused.len(),
+            new_uplift_tests: submitted.new_uplift_tests,
+            packings: expansion.packings.len(),
+            new_packings: submitted.new_packings,
+            grain_steps: submitted.grain_steps,
+            packing_grain_steps: submitted.work.packing_grain_steps,
+            core_seconds,
+            packing_core_seconds: packing,
+            uplift_core_seconds: uplift,
+            grain_steps_per_core_second: if core_seconds > 0.0 {
+                submitted.grain_steps / core_seconds
+            } else {
+                rates.uplift_overall()
+            },
+            rate_source: rate_source.into(),
+            rates: used,
+            requires: expansion.requires.clone(),
+            settings: expansion.settings.clone(),
+        }
+    }
 }
 
 /// Answer to a submission.
@@ -641,41 +811,39 @@ async fn expand(state: &AppState, def: &SweepDefinition) -> ApiResult<Arc<Expans
         .map(Arc::new)
 }
 
-fn estimate_of(state: &AppState, expansion: &Expansion, submitted: &Submitted) -> Estimate {
-    let rate = state.config.grain_steps_per_core_second;
-    Estimate {
-        uplift_tests: expansion.uplifts.len(),
-        reused_uplift_tests: submitted.reused.len(),
-        new_uplift_tests: submitted.new_uplift_tests,
-        packings: expansion.packings.len(),
-        new_packings: submitted.new_packings,
-        grain_steps: submitted.grain_steps,
-        core_seconds: submitted.grain_steps / rate,
-        grain_steps_per_core_second: rate,
-    }
+/// The rates of the moment: the configured priors and the measured jobs.
+pub async fn rates(state: &AppState) -> ApiResult<Rates> {
+    Rates::load(
+        &state.db,
+        state.config.grain_steps_per_core_second,
+        state.config.packing_grain_steps_per_core_second,
+    )
+    .await
 }
 
 /// Validates, expands and stores a sweep, and wakes the waiting claims (`POST /api/sweeps`
 /// and `server --submit`).
-pub async fn submit_sweep(state: &AppState, definition: SweepDefinition) -> ApiResult<Created> {
+pub async fn submit_sweep(state: &AppState, mut definition: SweepDefinition) -> ApiResult<Created> {
     let config = &state.config;
     let t = std::time::Instant::now();
     let expansion = expand(state, &definition).await?;
     let expand_s = t.elapsed().as_secs_f64();
+    // Stored with the realisations it ran (the preset's when it named none).
+    let realizations = definition.realization_count();
+    definition.realizations = Some(realizations);
     let id = uuid::Uuid::new_v4().hyphenated().to_string();
     let sweep = NewSweep {
         id: id.clone(),
         definition,
         max_attempts: config.max_attempts,
-        grain_steps_per_core_second: config.grain_steps_per_core_second,
+        rates: rates(state).await?,
     };
     let t = std::time::Instant::now();
-    let submitted = submit(&state.db, sweep, expansion.clone()).await?;
+    let (submitted, estimate) = submit(&state.db, sweep, expansion.clone()).await?;
     state.work.notify_waiters();
     tracing::info!(sweep = %id, uplift_tests = expansion.uplifts.len(),
                    reused = submitted.reused.len(), expand_s, store_s = t.elapsed().as_secs_f64(),
                    "sweep submitted");
-    let estimate = estimate_of(state, &expansion, &submitted);
     Ok(Created {
         id,
         jobs: expansion.uplifts.len(),
@@ -690,5 +858,5 @@ pub async fn submit_sweep(state: &AppState, definition: SweepDefinition) -> ApiR
 pub async fn estimate(state: &AppState, definition: &SweepDefinition) -> ApiResult<Estimate> {
     let expansion = expand(state, definition).await?;
     let submitted = dry_run(&state.db, &expansion).await?;
-    Ok(estimate_of(state, &expansion, &submitted))
+    Ok(Estimate::new(&expansion, &submitted, &rates(state).await?))
 }

@@ -8,14 +8,14 @@ use std::time::{Duration, Instant};
 
 use dem::{packing, uplift, Control, DemError, Packing};
 use protocol::{
-    ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse, UnreadableJob,
-    Work,
+    ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse, Measured,
+    UnreadableJob, Work,
 };
 use reqwest::StatusCode;
 use tracing::{info, warn, Instrument};
 
 use crate::threads::Held;
-use crate::{Backoff, Pools, Shared, PACKING_CACHE};
+use crate::{cputime, Backoff, Pools, Shared, PACKING_CACHE};
 
 /// How a claimed job ended for this worker.
 pub(crate) enum Outcome {
@@ -251,7 +251,7 @@ async fn run_watched(
     );
     let computed = compute(shared, pools, held, &job, watch).await;
     heartbeat.abort();
-    let (result, dem_s, threads) = match computed {
+    let (result, ran) = match computed {
         Ok(x) => x,
         Err(message) => {
             let reason = watch.reason();
@@ -287,6 +287,9 @@ async fn run_watched(
             };
         }
     };
+    let dem_s = ran.wall_s;
+    let threads = ran.threads;
+    let measured = job.report_measured.then(|| measured_of(&result, &ran));
     let url = shared.url(&format!("/api/jobs/{}/complete", job.id));
     let acked = match result {
         Output::Packing(packing, bytes) => {
@@ -307,9 +310,8 @@ async fn run_watched(
                         token: job.token,
                         result: None,
                         next: None,
-                        threads: Some(threads as u32),
-                        dem_s: Some(dem_s),
                         job_hash: Some(job.hash.clone()),
+                        measured,
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }
@@ -321,9 +323,8 @@ async fn run_watched(
                 token: job.token,
                 result: Some(*result),
                 next: None,
-                threads: Some(threads as u32),
-                dem_s: Some(dem_s),
                 job_hash: Some(job.hash.clone()),
+                measured,
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }
@@ -348,22 +349,57 @@ async fn run_watched(
     }
 }
 
+/// What running dem on a job took.
+#[derive(Clone, Copy, Debug)]
+struct Ran {
+    /// Wall time [s].
+    wall_s: f64,
+    /// CPU time of the pool's threads [s]; None where the thread clocks cannot be read.
+    cpu_s: Option<f64>,
+    /// Threads of the pool.
+    threads: usize,
+}
+
+/// The measurement a completion reports: grain-steps from what dem did (an uplift test's
+/// steps, plus the replay to the peak when it took a snapshot; a packing's settling steps)
+/// and the pool's CPU time (wall x threads where the clocks cannot be read).
+fn measured_of(output: &Output, ran: &Ran) -> Measured {
+    let (grains, steps) = match output {
+        Output::Packing(p, _) => (p.grains.len() as f64, p.stats.settle_steps as f64),
+        Output::Uplift(r) => {
+            let replay = if r.snapshot.is_some() && r.dt > 0.0 {
+                (r.t_peak / r.dt).round()
+            } else {
+                0.0
+            };
+            (r.grains as f64, r.steps as f64 + replay)
+        }
+    };
+    Measured {
+        grain_steps: grains * steps,
+        grains: grains as u64,
+        core_seconds: ran.cpu_s.unwrap_or(ran.wall_s * ran.threads as f64),
+        wall_seconds: ran.wall_s,
+        threads: u32::try_from(ran.threads).unwrap_or(u32::MAX),
+    }
+}
+
 /// Runs dem for the job on the slot's pool, off the async runtime, on as many threads as the
 /// job's grain count calls for (holding as many of the worker's cores); returns what it
-/// produced, the seconds inside dem and the threads it ran on.
+/// produced and what it took ([`Ran`]: its threads are the pool's).
 async fn compute(
     shared: &Arc<Shared>,
     pools: &mut Pools,
     held: Held,
     job: &ClaimedJob,
     watch: &Arc<JobWatch>,
-) -> Result<(Output, f64, usize), String> {
+) -> Result<(Output, Ran), String> {
     match &job.work {
         Work::Packing(params) => {
             let params = params.clone();
             let grains = params.free_grain_count();
-            let (pool, held, threads) = cores_for(shared, pools, held, grains, watch).await?;
-            let (out, dem_s) =
+            let (pool, held, _threads) = cores_for(shared, pools, held, grains, watch).await?;
+            let (out, ran) =
                 on_pool(&pool, watch, move |ctl| packing::prepare(&params, ctl)).await?;
             drop(held);
             let packing = Arc::new(out.map_err(describe)?);
@@ -373,18 +409,18 @@ async fn compute(
             let bytes = tokio::task::spawn_blocking(move || to_encode.to_bytes())
                 .await
                 .map_err(|e| format!("worker thread: {e}"))?;
-            Ok((Output::Packing(packing, bytes), dem_s, threads))
+            Ok((Output::Packing(packing, bytes), ran))
         }
         Work::Uplift(scene) => {
             let scene = scene.clone();
             let packing = packing_for(shared, &job.packing_hash).await?;
             let grains = packing.grains.n_free;
-            let (pool, held, threads) = cores_for(shared, pools, held, grains, watch).await?;
-            let (out, dem_s) =
+            let (pool, held, _threads) = cores_for(shared, pools, held, grains, watch).await?;
+            let (out, ran) =
                 on_pool(&pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;
             drop(held);
             let result = out.map_err(describe)?;
-            Ok((Output::Uplift(Box::new(result)), dem_s, threads))
+            Ok((Output::Uplift(Box::new(result)), ran))
         }
     }
 }
@@ -428,15 +464,16 @@ async fn cores_for(
 }
 
 /// Runs `work` on the job's rayon pool from a blocking thread, with a [`Control`] that reports
-/// progress into `watch` and honours its cancel flag; returns what `work` returned and the
-/// seconds it took [s].
+/// progress into `watch` and honours its cancel flag; returns what `work` returned and what
+/// it took ([`Ran`]: wall seconds, the pool threads' CPU seconds).
 async fn on_pool<T: Send + 'static>(
     pool: &Arc<rayon::ThreadPool>,
     watch: &Arc<JobWatch>,
     work: impl FnOnce(&Control) -> T + Send + 'static,
-) -> Result<(T, f64), String> {
+) -> Result<(T, Ran), String> {
     let (pool, watch) = (pool.clone(), watch.clone());
     tokio::task::spawn_blocking(move || {
+        let cpu_before = cputime::pool_cpu_seconds(&pool);
         let t = Instant::now();
         if let Ok(mut s) = watch.dem_started.lock() {
             *s = Some(t);
@@ -449,7 +486,16 @@ async fn on_pool<T: Send + 'static>(
             };
             work(&ctl)
         });
-        (out, t.elapsed().as_secs_f64())
+        let wall_s = t.elapsed().as_secs_f64();
+        let cpu_s = cputime::pool_cpu_seconds(&pool)
+            .zip(cpu_before)
+            .map(|(after, before)| (after - before).max(0.0));
+        let ran = Ran {
+            wall_s,
+            cpu_s,
+            threads: pool.current_num_threads(),
+        };
+        (out, ran)
     })
     .await
     .map_err(|e| format!("worker thread: {e}"))

@@ -85,7 +85,10 @@ pub async fn claim(
     check_worker("worker", &req.worker)?;
     if let Some(r) = &req.request_id {
         if r.is_empty() || r.chars().count() > 200 {
-            return Err(ApiError::invalid("request_id", "an id of 1 to 200 characters"));
+            return Err(ApiError::invalid(
+                "request_id",
+                "an id of 1 to 200 characters",
+            ));
         }
     }
     // Capped before it becomes a Duration: 1e20 s would overflow one.
@@ -169,6 +172,10 @@ pub async fn complete(
     ApiJson(req): ApiJson<CompleteRequest>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
+    if let Some(m) = &req.measured {
+        m.check()
+            .map_err(|field| ApiError::invalid(field, "a finite, non-negative measurement"))?;
+    }
     let next = match req.next {
         Some(n) => {
             check_worker("next.worker", &n.worker)?;
@@ -184,6 +191,7 @@ pub async fn complete(
         req.token,
         req.result,
         req.job_hash,
+        req.measured,
         next.filter(|_| claim),
     )
     .await?;

@@ -13,6 +13,7 @@ mod k8s;
 mod leases;
 mod numbers;
 mod openapi_fuzz;
+mod requires;
 mod slurm;
 mod sql;
 mod sql_limits;
