@@ -204,14 +204,6 @@ pub struct CompleteRequest {
     /// claimed, while it is still leased, and claims nothing more.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub next: Option<ClaimNext>,
-    /// Optional: the threads (cores) the job ran on [-]; with `dem_s`, the job's cost in
-    /// core-seconds. The worker chooses them by the job's grain count.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub threads: Option<u32>,
-    /// Optional: seconds the job spent inside dem (packing preparation or uplift test;
-    /// fetching and uploading excluded) [s].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dem_s: Option<f64>,
     /// Optional: the content hash of the job the result was computed for (`hash` of the
     /// claim answer). A completion whose hash is not the job's is refused (422 naming
     /// `job_hash`), as is a result whose time step is not the job scene's (`result.dt`).
@@ -337,8 +329,6 @@ mod tests {
             token: 2,
             result: None,
             next: None,
-            threads: None,
-            dem_s: None,
             job_hash: None,
         };
         assert_eq!(

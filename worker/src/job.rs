@@ -304,8 +304,6 @@ async fn run_watched(
                         token: job.token,
                         result: None,
                         next: None,
-                        threads: Some(threads as u32),
-                        dem_s: Some(dem_s),
                         job_hash: Some(job.hash.clone()),
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
@@ -318,8 +316,6 @@ async fn run_watched(
                 token: job.token,
                 result: Some(*result),
                 next: None,
-                threads: Some(threads as u32),
-                dem_s: Some(dem_s),
                 job_hash: Some(job.hash.clone()),
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
