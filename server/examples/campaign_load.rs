@@ -16,11 +16,13 @@
 //!   (about a thousand series samples), `CLIENTS` concurrent fake workers (default 32),
 //!   plain (claim, then complete) and combined (complete with `next`).
 //! - `chaos`: a 500-test sweep of small scenes, 4 real `worker` processes; every 2 s one is
-//!   killed (-9) and started again, and the coordinator is killed twice (once for longer
-//!   than the lease). Checks that every test ends as exactly one row and that no attempt was
+//!   killed (-9) and started again, and the coordinator is killed twice, at about 6 s and
+//!   10 s (down 0.5 s, then 3 s: longer than the 2 s lease). Checks that every test ends as exactly one row and that no attempt was
 //!   charged (every job ends with attempts = 1, no `retry` or `failed` event).
 //!
-//! Also reported: the coordinator's peak RSS (VmHWM) per part.
+//! Also reported: the coordinator's peak RSS (VmHWM) per part. `CAMPAIGN_SERVER=path` (and
+//! `CAMPAIGN_WORKER`) run a part against another build of the binaries, for a side-by-side
+//! comparison.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -46,7 +48,12 @@ fn big_sweep(a: usize, b: usize) -> Value {
     json!({"name": "campaign", "scene": tiny_scene(), "grid": {"v_inf": v_inf, "tau": tau}})
 }
 
+/// The `server` or `worker` binary: `CAMPAIGN_SERVER` / `CAMPAIGN_WORKER` when set (to run a
+/// part against another build, side by side), else the one next to this example.
 fn bin(name: &str) -> Result<PathBuf> {
+    if let Some(p) = std::env::var_os(format!("CAMPAIGN_{}", name.to_uppercase())) {
+        return Ok(PathBuf::from(p));
+    }
     let exe = std::env::current_exe()?;
     // target/release/examples/campaign_load
     let dir = exe
@@ -539,7 +546,7 @@ async fn chaos(dir: &Path) -> Result<()> {
     let url = server.url.clone();
     let http = client()?;
     let scene = json!({"plate_width": 4, "depth_ratio": 1, "width_ratio": 3,
-                       "youngs_modulus": 10000, "stop_displacement": 1});
+                       "youngs_modulus": 10000, "stop_displacement": 2});
     let v_inf: Vec<f64> = (0..50).map(|i| 0.5 + i as f64 * 0.01).collect();
     let created: Value = http
         .post(format!("{url}/api/sweeps"))
@@ -560,7 +567,7 @@ async fn chaos(dir: &Path) -> Result<()> {
     let ended = loop {
         tokio::time::sleep(Duration::from_secs(2)).await;
         let t = start.elapsed().as_secs_f64();
-        if coordinator_kills < 2 && t > 8.0 * f64::from(coordinator_kills + 1) {
+        if coordinator_kills < 2 && t > 5.0 * f64::from(coordinator_kills + 1) {
             // Once briefly, once for longer than the lease.
             let down = if coordinator_kills == 0 { 0.5 } else { 3.0 };
             server.restart(Duration::from_secs_f64(down))?;

@@ -42,8 +42,13 @@ pub async fn read_body<S: Send + Sync>(req: Request, state: &S) -> Result<Bytes,
         })
 }
 
-/// Parses JSON into `T`, naming the offending field in the error.
+/// Parses JSON into `T`, naming the offending field in the error. A body that parses takes
+/// the plain parser (the hot path: a completion carries a thousand-sample series); only a
+/// refused one is parsed again with the path tracking that names the field.
 pub fn parse_json<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, ApiError> {
+    if let Ok(value) = serde_json::from_slice(bytes) {
+        return Ok(value);
+    }
     let mut de = serde_json::Deserializer::from_slice(bytes);
     let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let inner = e.inner();

@@ -40,7 +40,7 @@ struct Op {
 type Reply = Box<dyn FnOnce(Result<(), String>) + Send>;
 
 /// Most calls committed together.
-pub const MAX_BATCH: usize = 64;
+pub const MAX_BATCH: usize = 256;
 
 /// A transaction held at least this long is logged (debug level).
 const SLOW_TRANSACTION: Duration = Duration::from_millis(10);
@@ -62,6 +62,10 @@ fn connection(path: &Path) -> rusqlite::Result<rusqlite::Connection> {
     conn.pragma_update(None, "synchronous", "NORMAL")?;
     conn.pragma_update(None, "foreign_keys", "ON")?;
     conn.pragma_update(None, "wal_autocheckpoint", 0)?;
+    // Each call's savepoint journals the pages it changes: in memory, not a temp file.
+    conn.pragma_update(None, "temp_store", "MEMORY")?;
+    // 64 MiB of page cache: the indexes of a 100,000-job campaign stay in memory.
+    conn.pragma_update(None, "cache_size", -65536)?;
     conn.set_prepared_statement_cache_capacity(64);
     Ok(conn)
 }
