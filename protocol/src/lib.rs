@@ -42,7 +42,9 @@ pub mod integral {
         }
         fn visit_f64<E: Error>(self, v: f64) -> Result<i64, E> {
             // 2^63 is the first float past i64::MAX.
-            if v.fract() == 0.0 && v >= -9.223_372_036_854_776e18 && v < 9.223_372_036_854_776e18 {
+            if v.fract() == 0.0
+                && (-9.223_372_036_854_776e18..9.223_372_036_854_776e18).contains(&v)
+            {
                 Ok(v as i64)
             } else {
                 Err(E::custom(format!(

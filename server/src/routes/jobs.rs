@@ -85,7 +85,10 @@ pub async fn claim(
     check_worker("worker", &req.worker)?;
     if let Some(r) = &req.request_id {
         if r.is_empty() || r.chars().count() > 200 {
-            return Err(ApiError::invalid("request_id", "an id of 1 to 200 characters"));
+            return Err(ApiError::invalid(
+                "request_id",
+                "an id of 1 to 200 characters",
+            ));
         }
     }
     // Capped before it becomes a Duration: 1e20 s would overflow one.
