@@ -54,6 +54,10 @@ pub struct NewWork {
 }
 
 impl NewWork {
+    /// Grain-steps of the new packings and uplift tests together [-].
+    pub fn grain_steps(&self) -> f64 {
+        self.packing_grain_steps + self.uplift_grain_steps
+    }
     fn packing(&mut self, p: &sweep::PackingSpec) {
         self.packings += 1;
         self.packing_grain_steps += p.grain_steps;
@@ -141,7 +145,7 @@ pub async fn dry_run(db: &Db, expansion: &Expansion) -> ApiResult<Submitted> {
         new_uplift_tests: expansion.uplifts.len() - reused.len(),
         reused,
         new_packings: new.packings,
-        grain_steps: new.packing_grain_steps + new.uplift_grain_steps,
+        grain_steps: new.grain_steps(),
         work: new,
     })
 }
@@ -348,12 +352,10 @@ pub struct NewSweep {
 /// wait at most that long (bulk calls commit alone: [`Db::write_bulk`]).
 pub const SUBMIT_CHUNK: usize = 100;
 
-/// What one chunk of jobs stored: grain-steps and counts of the new work, the reused
-/// uplift tests and the jobs left `waiting` for [`release`].
+/// What one chunk of jobs stored: the new work (its grain-steps and counts in `work`), the
+/// reused uplift tests and the jobs left `waiting` for [`release`].
 #[derive(Default)]
 struct Chunk {
-    grain_steps: f64,
-    new: usize,
     reused: Vec<i64>,
     staged: Vec<i64>,
     /// Packings: hash and whether this sweep staged its job (created or requeued it).
@@ -452,8 +454,8 @@ async fn store_in_chunks(
         total.add(chunk);
     }
     let new_uplift_tests = expansion.uplifts.len() - total.reused.len();
-    let new_packings = total.new - new_uplift_tests;
-    let (reused, grain_steps) = (total.reused.len() as i64, total.grain_steps);
+    let new_packings = total.work.packings;
+    let (reused, grain_steps) = (total.reused.len() as i64, total.work.grain_steps());
     staged_packings.append(&mut total.staged);
     let submitted = Submitted {
         new_uplift_tests,
@@ -497,8 +499,6 @@ async fn store_in_chunks(
 
 impl Chunk {
     fn add(&mut self, other: Chunk) {
-        self.grain_steps += other.grain_steps;
-        self.new += other.new;
         self.reused.extend(other.reused);
         self.staged.extend(other.staged);
         self.work.absorb(other.work);
@@ -534,8 +534,6 @@ fn store_packings(
         let m = upsert_job(conn, &job, max_attempts)?;
         let done = m.before.as_deref() == Some("done");
         if !done {
-            out.grain_steps += p.grain_steps;
-            out.new += 1;
             out.work.packing(p);
         }
         let staged = staged(m.before.as_deref());
@@ -576,8 +574,6 @@ fn store_uplifts(
         if done {
             out.reused.push(m.id);
         } else {
-            out.grain_steps += u.grain_steps;
-            out.new += 1;
             out.work.uplift(u);
         }
         // Behind a packing job this sweep staged: that job's completion releases it (it
