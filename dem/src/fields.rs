@@ -343,7 +343,7 @@ pub const SCENE_FIELDS: &[SceneField] = &[
         unit: "t_g",
         optional: true,
         range: closed(0.0, 1e6),
-        doc: "guard of the early stop: stop_after_peak does not fire before this time, so that an early transient maximum is not taken for the peak (the service derives 2 (t_w + tau)); needs stop_after_peak; unset: no guard",
+        doc: "guard of the early stop: stop_after_peak does not fire before this time, so that an early transient maximum is not taken for the peak (the service derives max(2 (t_w + tau), the time to rise 2.5 d)); needs stop_after_peak; unset: no guard",
         value: |s| s.stop_after_peak_not_before,
         ..REAL
     },

@@ -59,7 +59,7 @@ pub struct Scene {
     /// that an early transient maximum (the impact of a fast start, the first pass of the
     /// elastic wave) is not taken for the peak while the plate is still accelerating.
     /// `None` (default): no guard. Needs `stop_after_peak`. The service derives it as
-    /// [`PEAK_GUARD_FACTOR`] x [`Scene::expected_peak_time`] when it chooses the early stop.
+    /// [`Scene::peak_guard_time`] when it chooses the early stop.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stop_after_peak_not_before: Option<f64>,
     /// Record the grains (position, velocity, spin) and the contact force network at t_peak,
@@ -176,6 +176,15 @@ pub const QUASI_STATIC_PEAK_DISPLACEMENT: f64 = 0.8;
 /// (`stop_after_peak_not_before`) [-]: the measured t_peak is at most 0.78 of t_w + tau on
 /// average (Fig. 12), so twice the scale leaves room for its scatter.
 pub const PEAK_GUARD_FACTOR: f64 = 2.0;
+
+/// Plate displacement before which the service's early stop does not fire [d]: the second
+/// half of its guard ([`Scene::peak_guard_time`]). A slow test's drag can have a local
+/// maximum before the failure mechanism has mobilised and its real peak later: on Table 1's
+/// B = 20 d, H/B = 1, E = 1e3 system at v_inf = 0.5 the full runs peak at delta_y = 1.3-2.2 d
+/// after a maximum near 0.5 d, and the time guard alone lost 3-12 % of F0 in 7 of 9 runs;
+/// a guard at 2.0 d still lost 3.5 % once, at 2.5 d none (bench/peak-guard-study.py,
+/// docs/table1.md).
+pub const PEAK_GUARD_DISPLACEMENT: f64 = 2.5;
 
 /// Named settings of the fidelity knobs; docs/accuracy.md measures what each gives up.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -403,6 +412,21 @@ impl Scene {
     /// at tau = 0.01 up to 1.8 t_g at tau = 4, i.e. 0.28-0.78 of t_w + tau).
     pub fn expected_peak_time(&self) -> f64 {
         self.wave_time() + self.tau
+    }
+
+    /// The early stop's guard that the service derives [t_g]: the later of
+    /// [`PEAK_GUARD_FACTOR`] x [`Scene::expected_peak_time`] (the time scale of a fast test's
+    /// peak) and the time at which the plate has risen [`PEAK_GUARD_DISPLACEMENT`] (a slow
+    /// test's peak waits for the failure mechanism), delta_y(t) = v_inf (t - tau (1 -
+    /// exp(-t/tau))); never past [`Scene::duration`].
+    pub fn peak_guard_time(&self) -> f64 {
+        let by_time = PEAK_GUARD_FACTOR * self.expected_peak_time();
+        let by_travel = if self.v_inf > 0.0 {
+            crate::uplift::PlateMotion::new(self.v_inf, self.tau).time_at(PEAK_GUARD_DISPLACEMENT)
+        } else {
+            0.0
+        };
+        by_time.max(by_travel).min(self.duration())
     }
 
     /// Expected duration of the test [t_g]: [`Scene::duration`], or with `stop_after_peak`

@@ -5,9 +5,10 @@
 //!
 //! Rules (docs/service.md, "Outputs and derived settings"):
 //! - `f_post` not required (but `f0`, `t_peak` or `snapshot` are): stop 1 d after the peak
-//!   (`stop_after_peak = 1`), guarded by `stop_after_peak_not_before = 2 (t_w + tau)`
-//!   ([`dem::scene::PEAK_GUARD_FACTOR`] x [`dem::Scene::expected_peak_time`]) so that an early
-//!   transient maximum does not end the test before the real peak. accuracy.md: F0 and alpha
+//!   (`stop_after_peak = 1`), guarded by `stop_after_peak_not_before` =
+//!   max(2 (t_w + tau), t(delta_y = 2.5 d)) ([`dem::Scene::peak_guard_time`]) so that an early
+//!   transient maximum (a fast start's impact, a slow test's local maximum before the failure
+//!   mechanism has mobilised) does not end the test before the real peak. accuracy.md: F0 and alpha
 //!   within realisation noise at 26 % of the cost of running to 8 d.
 //! - `series` not required: `sample_interval = 0` (no F(t) series: the engine's time is the
 //!   same, the saving is 12 bytes a sample of storage and transfer).
@@ -374,7 +375,7 @@ impl Plan {
             Stop::Early(_) => {
                 scene.stop_after_peak = Some(DERIVED_STOP_AFTER_PEAK);
                 tally.unguarded += uplift_grain_steps(&scene);
-                let guard = dem::scene::PEAK_GUARD_FACTOR * scene.expected_peak_time();
+                let guard = scene.peak_guard_time();
                 scene.stop_after_peak_not_before = Some(guard);
                 if tally.tests == 1 || guard < tally.guard_min {
                     tally.guard_min = guard;
@@ -489,13 +490,14 @@ impl Plan {
             out.push(setting(
                 "stop_after_peak_not_before",
                 Value::String(format!(
-                    "{} (t_w + tau) per test: {:.2} to {:.2} t_g",
+                    "max({} (t_w + tau), the time to rise {} d) per test: {:.2} to {:.2} t_g",
                     dem::scene::PEAK_GUARD_FACTOR,
+                    dem::scene::PEAK_GUARD_DISPLACEMENT,
                     tally.guard_min,
                     tally.guard_max
                 )),
                 Source::Derived,
-                "the early stop's guard: an early transient maximum (a fast start's impact, the wave's first pass) must not end the test before the plate has accelerated and the peak is reached".into(),
+                "the early stop's guard: an early transient maximum (a fast start's impact, the wave's first pass, a slow test's local maximum before the failure mechanism has mobilised) must not end the test before the real peak".into(),
                 Some(format!("{} against the unguarded stop", pct(g))),
                 Some(g),
             ));

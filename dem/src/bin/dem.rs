@@ -129,6 +129,10 @@ fn read_scene_with(path: &Path, preset: Option<dem::Preset>) -> Result<Scene> {
         .with_context(|| format!("{}: invalid scene", path.display()))?;
     if let Some(p) = preset {
         p.apply(&mut scene);
+        // The draft's early stop gets the guard the service derives for it (docs/service.md).
+        if scene.stop_after_peak.is_some() && scene.stop_after_peak_not_before.is_none() {
+            scene.stop_after_peak_not_before = Some(scene.peak_guard_time());
+        }
     }
     scene
         .validate(&Limits::default())

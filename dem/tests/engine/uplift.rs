@@ -259,6 +259,49 @@ fn early_stop_after_the_peak_keeps_f0_and_saves_the_rest() {
 }
 
 #[test]
+fn the_service_guard_holds_a_slow_early_stop_until_the_plate_has_risen_its_displacement() {
+    // A slow test (v_inf = 0.5, tau = 0.1): 2 (t_w + tau) = 0.4 t_g is only 0.15 d of travel,
+    // so the guard is the time to rise PEAK_GUARD_DISPLACEMENT: the drag's local maxima
+    // before then cannot end the test.
+    let full = run(&scene(
+        serde_json::json!({"v_inf": 0.5, "tau": 0.1, "sample_interval": 0.0}),
+    ));
+    let mut guarded = scene(serde_json::json!({"v_inf": 0.5, "tau": 0.1,
+                                               "sample_interval": 0.0, "stop_after_peak": 1.0}));
+    let guard = guarded.peak_guard_time();
+    let motion = dem::uplift::PlateMotion::new(0.5, 0.1);
+    assert!(
+        (motion.displacement(guard) - dem::scene::PEAK_GUARD_DISPLACEMENT).abs() < 1e-9,
+        "guard {guard} t_g is {} d of travel",
+        motion.displacement(guard)
+    );
+    assert!(guard > 2.0 * guarded.expected_peak_time());
+    guarded.stop_after_peak_not_before = Some(guard);
+    let early = run(&guarded);
+    assert_eq!(early.stop_reason, uplift::StopReason::AfterPeak);
+    let t_stop = early.steps as f64 * early.dt;
+    assert!(t_stop >= guard - early.dt, "stopped at {t_stop} before {guard}");
+    let travelled = motion.displacement(t_stop);
+    assert!(
+        travelled >= dem::scene::PEAK_GUARD_DISPLACEMENT.max(early.delta_y_peak + 1.0) - 1e-6,
+        "stopped after {travelled} d"
+    );
+    // Same trajectory up to the stop: the full run's peak, when it came before the stop, is
+    // the guarded run's F0 to the bit; a later one is at least as large.
+    if full.delta_y_peak < travelled {
+        assert_eq!(early.f0.to_bits(), full.f0.to_bits());
+    } else {
+        assert!(early.f0 <= full.f0);
+    }
+    assert!(
+        (early.steps as f64) < 0.6 * full.steps as f64,
+        "guarded {} steps vs full {}",
+        early.steps,
+        full.steps
+    );
+}
+
+#[test]
 fn the_snapshot_at_the_peak_is_the_state_of_the_peak_step() {
     let s = scene(serde_json::json!({"v_inf": 2.0, "stop_displacement": 1.5,
                                      "snapshot_at_peak": true}));

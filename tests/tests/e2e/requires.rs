@@ -24,6 +24,22 @@ fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
 }
 
+/// Time [t_g] at which the plate pulled with v(t) = v_inf (1 - exp(-t/tau)) has risen `d`
+/// [d]: delta_y(t) = v_inf (t - tau (1 - exp(-t/tau))), solved by bisection.
+fn time_to_rise(v_inf: f64, tau: f64, d: f64) -> f64 {
+    let y = |t: f64| v_inf * (t - tau * (1.0 - (-t / tau).exp()));
+    let (mut lo, mut hi) = (0.0, d / v_inf + tau);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if y(mid) < d {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
 #[test]
 fn requires_f0_derives_the_early_stop_and_no_series_and_an_explicit_field_wins() -> Result<()> {
     let dir = TempDir::new("requires");
@@ -121,7 +137,7 @@ fn requires_f0_derives_the_early_stop_and_no_series_and_an_explicit_field_wins()
     assert_eq!(detail["settings"], est["settings"]);
 
     // The f0 sweep's runs: stopped after the peak, no series, no F_post, and never before
-    // the guard 2 (t_w + tau), t_w = H t_c = 4 d x sqrt(1/1000) t_g.
+    // the guard max(2 (t_w + tau), t(delta_y = 2.5 d)), t_w = H t_c = 4 d x sqrt(1/1000) t_g.
     let rows = server.sql(&format!(
         "SELECT r.v_inf, r.tau, r.seed, r.f0, r.steps, r.dt, r.series_len, r.f_post,
                 r.stop_reason, r.stop_after_peak, j.payload
@@ -134,10 +150,11 @@ fn requires_f0_derives_the_early_stop_and_no_series_and_an_explicit_field_wins()
     for r in &rows {
         let scene: Value = serde_json::from_str(r[10].as_str().unwrap())?;
         let guard = f(&scene["stop_after_peak_not_before"]);
+        let (v, tau) = (f(&r[0]), f(&r[1]));
+        let expected = (2.0 * (t_w + tau)).max(time_to_rise(v, tau, 2.5));
         assert!(
-            (guard - 2.0 * (t_w + f(&r[1]))).abs() < 1e-9,
-            "guard {guard} for tau {}",
-            r[1]
+            (guard - expected).abs() < 1e-6,
+            "guard {guard} for v_inf {v}, tau {tau}: expected {expected}"
         );
         assert_eq!(scene["sample_interval"], json!(0.0));
         assert_eq!(r[6], json!(0), "no series: {r:?}");
