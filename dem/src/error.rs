@@ -169,3 +169,13 @@ pub enum DemError {
         time: f64,
     },
 }
+
+impl DemError {
+    /// True when the error follows from the scene and packing alone: the engine is
+    /// deterministic, so running the same job again (on any machine or thread count) fails
+    /// the same way. False for a cancellation and for unreadable packing bytes (a transfer
+    /// can corrupt them).
+    pub fn is_deterministic(&self) -> bool {
+        !matches!(self, DemError::Cancelled { .. } | DemError::PackingFormat(_))
+    }
+}

@@ -372,6 +372,13 @@ pub struct FailRequest {
     /// True to hand the job back without counting an attempt (worker shutting down).
     #[serde(default)]
     pub release: bool,
+    /// True when the failure is a property of the job itself: the engine is deterministic
+    /// (the same scene and seed give the same run on any worker and thread count), so a
+    /// numerically unsafe scene or a packing that does not settle fails the same way on every
+    /// attempt. The job then fails for good at once instead of being retried up to
+    /// `max_attempts`. Ignored with `release`.
+    #[serde(default)]
+    pub deterministic: bool,
 }
 
 /// Answer to a failure report: the job's new state.

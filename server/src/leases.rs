@@ -299,6 +299,9 @@ fn fail_dependents(conn: &Connection, packing_hash: &str, error: &str) -> rusqli
 pub enum Failure {
     /// The job failed on this attempt: retry it until `max_attempts`.
     Failed,
+    /// The job failed in a way every attempt would repeat (a deterministic engine error):
+    /// fail it for good now.
+    Deterministic,
     /// The worker hands the job back unrun (shutting down): requeue it, no attempt counted.
     Released,
 }
@@ -327,7 +330,7 @@ pub async fn fail(
             ("cancelled", JobEvent::Cancelled)
         } else if release {
             ("queued", JobEvent::Released)
-        } else if row.attempts >= row.max_attempts {
+        } else if row.attempts >= row.max_attempts || failure == Failure::Deterministic {
             ("failed", JobEvent::Failed)
         } else {
             ("queued", JobEvent::Retry)

@@ -196,6 +196,7 @@ pub(crate) async fn report_unreadable(shared: &Arc<Shared>, job: UnreadableJob) 
         token: job.token,
         error: job.error,
         release: false,
+        deterministic: false,
     };
     let url = shared.url(&format!("/api/jobs/{}/fail", job.id));
     if let Err((status, text)) =
@@ -253,7 +254,10 @@ async fn run_watched(
     heartbeat.abort();
     let (result, ran) = match computed {
         Ok(x) => x,
-        Err(message) => {
+        Err(JobFailure {
+            message,
+            deterministic,
+        }) => {
             let reason = watch.reason();
             if reason == StopReason::LeaseLost {
                 warn!(%message, "dropped: the lease was lost");
@@ -265,6 +269,7 @@ async fn run_watched(
                 token: job.token,
                 error: message.clone(),
                 release,
+                deterministic: deterministic && !release,
             };
             let url = shared.url(&format!("/api/jobs/{}/fail", job.id));
             return match send_until_answered("report failure", || {
@@ -393,7 +398,7 @@ async fn compute(
     held: Held,
     job: &ClaimedJob,
     watch: &Arc<JobWatch>,
-) -> Result<(Output, Ran), String> {
+) -> Result<(Output, Ran), JobFailure> {
     match &job.work {
         Work::Packing(params) => {
             let params = params.clone();
@@ -501,6 +506,25 @@ async fn on_pool<T: Send + 'static>(
     .map_err(|e| format!("worker thread: {e}"))
 }
 
-fn describe(e: DemError) -> String {
-    e.to_string()
+/// Why a job produced no output: the message for `jobs.error`, and whether every attempt
+/// would fail the same way ([`DemError::is_deterministic`]).
+pub(crate) struct JobFailure {
+    message: String,
+    deterministic: bool,
+}
+
+impl From<String> for JobFailure {
+    fn from(message: String) -> Self {
+        JobFailure {
+            message,
+            deterministic: false,
+        }
+    }
+}
+
+fn describe(e: DemError) -> JobFailure {
+    JobFailure {
+        deterministic: e.is_deterministic(),
+        message: e.to_string(),
+    }
 }

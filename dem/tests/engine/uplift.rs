@@ -180,6 +180,10 @@ fn an_unstable_run_fails_loudly_naming_quantity_step_and_time() {
             | dem::DemError::NonFinite { .. }
             | dem::DemError::Escaped { .. }
     ));
+    // Deterministic: a second run fails identically, so a worker does not retry it.
+    assert!(err.is_deterministic());
+    let again = uplift::run(&s, &p, &Control::none()).expect_err("must blow up again");
+    assert_eq!(again, err);
 }
 
 #[test]

@@ -217,7 +217,8 @@ pub async fn complete(
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
               (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
               (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
-/// Reports a failure: the job is retried until `max_attempts`, then failed with its error.
+/// Reports a failure: the job is retried until `max_attempts`, then failed with its error;
+/// a deterministic failure (`deterministic`) fails it at once.
 pub async fn fail(
     State(state): State<AppState>,
     Path(raw): Path<String>,
@@ -227,6 +228,8 @@ pub async fn fail(
     let error: String = req.error.chars().take(10_000).collect();
     let failure = if req.release {
         Failure::Released
+    } else if req.deterministic {
+        Failure::Deterministic
     } else {
         Failure::Failed
     };

@@ -232,6 +232,41 @@ fn a_job_fails_for_good_after_its_attempts_with_its_error_kept() -> Result<()> {
 }
 
 #[test]
+fn a_deterministic_failure_fails_the_job_at_its_first_attempt() -> Result<()> {
+    // The engine is deterministic: a numerically unsafe scene fails the same way on every
+    // attempt, so the worker says so and the job is not retried (max_attempts 3 unused).
+    let dir = TempDir::new("deterministic");
+    let server = Server::start(&dir, &["--max-attempts", "3"])?;
+    let created = server.submit(&json!({"scene": tiny_scene(), "grid": {"v_inf": [1.0, 2.0]}}))?;
+    prepare_packing(&server)?;
+    let job = claim(&server)?;
+    assert_eq!(job["attempt"], 1);
+    let a = server.post(
+        &format!("/api/jobs/{}/fail", job["id"]),
+        &json!({"token": job["token"], "error": "unstable: overlap", "deterministic": true}),
+    )?;
+    assert_eq!(a.body["state"], "failed", "{:?}", a.body);
+    // A plain failure of the other test is still retried.
+    let other = claim(&server)?;
+    let b = server.post(
+        &format!("/api/jobs/{}/fail", other["id"]),
+        &json!({"token": other["token"], "error": "lost the packing"}),
+    )?;
+    assert_eq!(b.body["state"], "queued", "{:?}", b.body);
+    let rows = server.sql(&format!(
+        "SELECT state, attempts, error FROM jobs WHERE id = {}",
+        job["id"]
+    ))?;
+    assert_eq!(
+        rows[0],
+        vec![json!("failed"), json!(1), json!("unstable: overlap")]
+    );
+    let detail = server.get(&format!("/api/sweeps/{}", created["id"].as_str().unwrap_or("")))?;
+    assert_eq!(detail.body["progress"]["uplift"]["failed"], 1, "{}", detail.body);
+    Ok(())
+}
+
+#[test]
 fn claims_and_completions_with_next_are_idempotent() -> Result<()> {
     let dir = TempDir::new("idempotent");
     let server = Server::start(&dir, &[])?;
