@@ -86,6 +86,8 @@ pub struct Inner {
     pub streams: feed::Streams,
     /// Convergence studies, kept until the sweep's finished runs change.
     pub studies: convergence::Cache,
+    /// Each sweep's measured cost, kept between requests ([`status::ActualCache`]).
+    pub actuals: status::ActualCache,
 }
 
 impl std::ops::Deref for AppState {
@@ -124,6 +126,7 @@ impl AppState {
             feed: feed::Feed::new(),
             streams: feed::Streams::new(config_streams),
             studies: convergence::Cache::default(),
+            actuals: status::ActualCache::default(),
         }))
     }
 

@@ -272,7 +272,7 @@ pub async fn remaining(db: &Db, id: &str, rate: f64) -> ApiResult<Remaining> {
 
 /// What a sweep's new jobs (not reused from earlier sweeps) measured, as their workers
 /// reported it: the actual cost against the predicted `core_seconds`.
-#[derive(Debug, Default, Serialize, ToSchema)]
+#[derive(Clone, Debug, Default, Serialize, ToSchema)]
 pub struct Actual {
     /// Finished new jobs that reported their measurements.
     pub measured_jobs: i64,
@@ -294,7 +294,76 @@ pub struct Actual {
     pub ratio: Option<f64>,
 }
 
-/// The [`Actual`] cost of sweep `id` (predicted: `predicted_core_seconds`).
+/// The [`Actual`] cost of each sweep, kept between requests: computing it sums over every
+/// job of the sweep (100,000 rows for a campaign), which no request should wait for each
+/// time. An entry is recomputed when jobs of its sweep have ended since, and while jobs are
+/// open at most once per max(2 s, 20 x the time its last computation took) (the figures
+/// lag by that much); once no job is open the next request recomputes it, so the final
+/// ratio is exact.
+#[derive(Default)]
+pub struct ActualCache(std::sync::Mutex<std::collections::HashMap<String, CachedActual>>);
+
+struct CachedActual {
+    /// Jobs of the sweep that had ended (done, failed, cancelled) when it was computed.
+    ended: i64,
+    at: std::time::Instant,
+    took: std::time::Duration,
+    actual: Actual,
+}
+
+impl ActualCache {
+    /// The [`Actual`] of sweep `id`, whose kept rows are `rows`: from the cache when it is
+    /// current enough (see [`ActualCache`]), else computed and kept.
+    pub async fn get(
+        &self,
+        db: &Db,
+        id: &str,
+        rows: &[KeptRow],
+        predicted_core_seconds: f64,
+    ) -> ApiResult<Actual> {
+        let count = |states: &[&str]| -> i64 {
+            rows.iter()
+                .filter(|r| states.contains(&r.state.as_str()))
+                .map(|r| r.n.max(0))
+                .sum()
+        };
+        let ended = count(&["done", "failed", "cancelled"]);
+        let open = count(&["waiting", "queued", "leased"]) > 0;
+        if ended == 0 {
+            // Nothing has ended: nothing measured yet, no need to read the jobs.
+            return Ok(Actual {
+                predicted_core_seconds,
+                ..Actual::default()
+            });
+        }
+        if let Ok(map) = self.0.lock() {
+            if let Some(c) = map.get(id) {
+                let fresh = c.ended == ended
+                    || (open
+                        && c.at.elapsed() < (c.took * 20).max(std::time::Duration::from_secs(2)));
+                if fresh && c.actual.predicted_core_seconds == predicted_core_seconds {
+                    return Ok(c.actual.clone());
+                }
+            }
+        }
+        let t = std::time::Instant::now();
+        let a = actual(db, id, predicted_core_seconds).await?;
+        if let Ok(mut map) = self.0.lock() {
+            map.insert(
+                id.to_string(),
+                CachedActual {
+                    ended,
+                    at: std::time::Instant::now(),
+                    took: t.elapsed(),
+                    actual: a.clone(),
+                },
+            );
+        }
+        Ok(a)
+    }
+}
+
+/// The [`Actual`] cost of sweep `id` (predicted: `predicted_core_seconds`), read from its jobs.
 pub async fn actual(db: &Db, id: &str, predicted_core_seconds: f64) -> ApiResult<Actual> {
     let (measured, done, gs, pgs, cs, pcs, ucs, ws, open): (
         i64,
@@ -361,8 +430,13 @@ async fn requires_row(
 }
 
 /// Sweep `id` in full (404 naming `id` when there is none); `rate` [grain-steps per core
-/// second] prices the remaining work.
-pub async fn detail(db: &Db, id: &str, rate: f64) -> ApiResult<SweepDetail> {
+/// second] prices the remaining work; `actuals` keeps its measured cost between requests.
+pub async fn detail(
+    db: &Db,
+    actuals: &ActualCache,
+    id: &str,
+    rate: f64,
+) -> ApiResult<SweepDetail> {
     let (name, definition, st, created_ms, finished_ms, uplift_tests, reused, gs, cs) =
         sweep_row(db, id).await?;
     let definition = parse_definition(&definition)?;
@@ -373,7 +447,7 @@ pub async fn detail(db: &Db, id: &str, rate: f64) -> ApiResult<SweepDetail> {
     let progress = progress_of(&rows, st, now_ms());
     let remaining = remaining_of(&rows, rate);
     let (requires, settings, estimate) = requires_row(db, id).await?;
-    let actual = actual(db, id, cs).await?;
+    let actual = actuals.get(db, id, &rows, cs).await?;
     Ok(SweepDetail {
         requires,
         settings,

@@ -72,7 +72,9 @@ pub async fn detail(
 ) -> ApiResult<Json<SweepDetail>> {
     let id = super::sweep_id(&raw)?;
     let rate = submission::rates(&state).await?.uplift_overall();
-    Ok(Json(status::detail(&state.db, &id, rate).await?))
+    Ok(Json(
+        status::detail(&state.db, &state.actuals, &id, rate).await?,
+    ))
 }
 
 /// Answer to a cancellation.
