@@ -176,6 +176,9 @@ impl DemError {
     /// the same way. False for a cancellation and for unreadable packing bytes (a transfer
     /// can corrupt them).
     pub fn is_deterministic(&self) -> bool {
-        !matches!(self, DemError::Cancelled { .. } | DemError::PackingFormat(_))
+        !matches!(
+            self,
+            DemError::Cancelled { .. } | DemError::PackingFormat(_)
+        )
     }
 }

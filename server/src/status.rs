@@ -314,7 +314,7 @@ struct CachedActual {
 impl ActualCache {
     /// The [`Actual`] of sweep `id`, whose kept rows are `rows`: from the cache when it is
     /// current enough (see [`ActualCache`]), else computed and kept.
-    pub async fn get(
+    pub(crate) async fn get(
         &self,
         db: &Db,
         id: &str,
@@ -431,12 +431,7 @@ async fn requires_row(
 
 /// Sweep `id` in full (404 naming `id` when there is none); `rate` [grain-steps per core
 /// second] prices the remaining work; `actuals` keeps its measured cost between requests.
-pub async fn detail(
-    db: &Db,
-    actuals: &ActualCache,
-    id: &str,
-    rate: f64,
-) -> ApiResult<SweepDetail> {
+pub async fn detail(db: &Db, actuals: &ActualCache, id: &str, rate: f64) -> ApiResult<SweepDetail> {
     let (name, definition, st, created_ms, finished_ms, uplift_tests, reused, gs, cs) =
         sweep_row(db, id).await?;
     let definition = parse_definition(&definition)?;

@@ -284,7 +284,10 @@ fn the_service_guard_holds_a_slow_early_stop_until_the_plate_has_risen_its_displ
     let early = run(&guarded);
     assert_eq!(early.stop_reason, uplift::StopReason::AfterPeak);
     let t_stop = early.steps as f64 * early.dt;
-    assert!(t_stop >= guard - early.dt, "stopped at {t_stop} before {guard}");
+    assert!(
+        t_stop >= guard - early.dt,
+        "stopped at {t_stop} before {guard}"
+    );
     let travelled = motion.displacement(t_stop);
     assert!(
         travelled >= dem::scene::PEAK_GUARD_DISPLACEMENT.max(early.delta_y_peak + 1.0) - 1e-6,

@@ -261,8 +261,15 @@ fn a_deterministic_failure_fails_the_job_at_its_first_attempt() -> Result<()> {
         rows[0],
         vec![json!("failed"), json!(1), json!("unstable: overlap")]
     );
-    let detail = server.get(&format!("/api/sweeps/{}", created["id"].as_str().unwrap_or("")))?;
-    assert_eq!(detail.body["progress"]["uplift"]["failed"], 1, "{}", detail.body);
+    let detail = server.get(&format!(
+        "/api/sweeps/{}",
+        created["id"].as_str().unwrap_or("")
+    ))?;
+    assert_eq!(
+        detail.body["progress"]["uplift"]["failed"], 1,
+        "{}",
+        detail.body
+    );
     Ok(())
 }
 
