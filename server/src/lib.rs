@@ -36,6 +36,7 @@ pub mod completion;
 pub mod config;
 pub mod convergence;
 pub mod error;
+pub mod estimate;
 pub mod extract;
 pub mod feed;
 pub mod fits;

@@ -11,9 +11,10 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::error::{ApiResult, ErrorBody};
+use crate::estimate::{self, Estimate};
 use crate::extract::ApiJson;
 use crate::status::{self, Counts, SweepDetail, SweepSummary};
-use crate::submission::{self, Created, Estimate};
+use crate::submission::{self, Created};
 use crate::sweep::SweepDefinition;
 use crate::{auth, leases, AppState};
 
@@ -54,7 +55,7 @@ pub async fn estimate(
     State(state): State<AppState>,
     ApiJson(def): ApiJson<SweepDefinition>,
 ) -> ApiResult<Json<Estimate>> {
-    Ok(Json(submission::estimate(&state, &def).await?))
+    Ok(Json(estimate::estimate(&state, &def).await?))
 }
 
 #[utoipa::path(get, path = "/api/sweeps", responses((status = 200, body = Vec<SweepSummary>)))]
@@ -71,7 +72,7 @@ pub async fn detail(
     Path(raw): Path<String>,
 ) -> ApiResult<Json<SweepDetail>> {
     let id = super::sweep_id(&raw)?;
-    let rate = submission::rates(&state).await?.uplift_overall();
+    let rate = estimate::rates(&state).await?.uplift_overall();
     Ok(Json(
         status::detail(&state.db, &state.actuals, &id, rate).await?,
     ))
