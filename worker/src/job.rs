@@ -528,3 +528,33 @@ fn describe(e: DemError) -> JobFailure {
         message: e.to_string(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn engine_instabilities_are_reported_as_deterministic_and_the_rest_is_retried() {
+        let unstable = describe(DemError::Overlap {
+            overlap: 0.4,
+            limit: 0.35,
+            step: 12,
+            time: 0.006,
+        });
+        assert!(unstable.deterministic);
+        assert!(unstable.message.starts_with("unstable: overlap 0.4000"));
+        let cancelled = describe(DemError::Cancelled {
+            step: 3,
+            time: 0.0015,
+        });
+        assert!(
+            !cancelled.deterministic,
+            "a cancellation is not the scene's"
+        );
+        let lost = JobFailure::from("packing abc: 404 from the coordinator".to_string());
+        assert!(
+            !lost.deterministic,
+            "failures outside the engine are retried"
+        );
+    }
+}
