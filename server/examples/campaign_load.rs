@@ -14,7 +14,9 @@
 //!   stream, half the sweep's), 40 requests each.
 //! - `roundtrips`: durable claim + complete round trips per second with a real-size result
 //!   (about a thousand series samples), `CLIENTS` concurrent fake workers (default 32),
-//!   plain (claim, then complete) and combined (complete with `next`).
+//!   plain (claim, then complete) and combined (complete with `next`); with the CPU time
+//!   the coordinator and the fake clients spent per round trip (user + system, from
+//!   `/proc`), which drifts less than the rate on a shared machine.
 //! - `chaos`: a 500-test sweep of small scenes, 4 real `worker` processes; every 2 s one is
 //!   killed (-9) and started again, and the coordinator is killed twice, at about 6 s and
 //!   10 s (down 0.5 s, then 3 s: longer than the 2 s lease). Checks that every test ends as exactly one row and that no attempt was
@@ -136,6 +138,10 @@ impl Coordinator {
         *self = Coordinator::start(&self.dir, &listen, &args)?;
         Ok(())
     }
+    /// CPU time the coordinator process has used so far, user and system [s].
+    fn cpu_s(&self) -> f64 {
+        cpu_seconds(&format!("/proc/{}/stat", self.child.id()))
+    }
     /// Peak resident memory [MB].
     fn peak_rss_mb(&self) -> f64 {
         let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
@@ -151,6 +157,26 @@ impl Coordinator {
 impl Drop for Coordinator {
     fn drop(&mut self) {
         self.kill9();
+    }
+}
+
+/// CPU time (utime + stime) of the process whose `/proc/PID/stat` is `stat` [s]; NaN when
+/// it cannot be read.
+fn cpu_seconds(stat: &str) -> f64 {
+    // Clock ticks per second: 100 on every Linux this runs on (USER_HZ).
+    const TICKS_PER_S: f64 = 100.0;
+    let text = std::fs::read_to_string(stat).unwrap_or_default();
+    // The fields after the command name, which is in parentheses and may hold spaces.
+    let fields: Vec<&str> = text
+        .rsplit_once(')')
+        .map_or(vec![], |(_, rest)| rest.split_whitespace().collect());
+    // utime and stime are fields 14 and 15 of stat(5): 12 and 13 after the name.
+    match (fields.get(11), fields.get(12)) {
+        (Some(u), Some(s)) => match (u.parse::<f64>(), s.parse::<f64>()) {
+            (Ok(u), Ok(s)) => (u + s) / TICKS_PER_S,
+            _ => f64::NAN,
+        },
+        _ => f64::NAN,
     }
 }
 
@@ -446,6 +472,7 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
     let base = Arc::new(dem::uplift::run(&scene, &packing, &dem::Control::none())?);
     let done = Arc::new(AtomicU64::new(0));
     let start = Instant::now();
+    let (server_cpu0, client_cpu0) = (server.cpu_s(), cpu_seconds("/proc/self/stat"));
     let mut tasks = Vec::new();
     for c in 0..clients {
         let (url, base, done) = (url.clone(), base.clone(), done.clone());
@@ -493,6 +520,11 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
     }
     let wall = start.elapsed().as_secs_f64();
     let n = done.load(Ordering::Relaxed);
+    // CPU per round trip [us]: on a machine shared with other work the rate drifts with the
+    // load; what each side spends on a round trip does much less.
+    let per_rt_us = |cpu: f64| cpu * 1e6 / n.max(1) as f64;
+    let server_cpu_us = per_rt_us(server.cpu_s() - server_cpu0);
+    let client_cpu_us = per_rt_us(cpu_seconds("/proc/self/stat") - client_cpu0);
     let stored = sql(&http, &url, "SELECT COUNT(*) FROM results").await?[0][0]
         .as_i64()
         .unwrap_or(-1);
@@ -501,6 +533,8 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
         json!({"part": "roundtrips", "combined": combined, "clients": clients, "round_trips": n,
                "wall_s": wall, "round_trips_per_s": n as f64 / wall, "results_stored": stored,
                "series_samples": base.series.len(),
+               "server_cpu_us_per_round_trip": server_cpu_us,
+               "client_cpu_us_per_round_trip": client_cpu_us,
                "coordinator_peak_rss_mb": server.peak_rss_mb()})
     );
     Ok(())
