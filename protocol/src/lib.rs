@@ -13,7 +13,9 @@
 //! (`"packing"` or `"uplift"`) beside `payload` (the `PackingParams` or `Scene` object), a
 //! completion `{token, result, next?}`. A worker of the previous version talks to this
 //! coordinator and the other way round. Requests refuse unknown fields (a typo is a 400
-//! naming it); answers do not, so that a coordinator may add fields to them.
+//! naming it); answers do not, so that a coordinator may add fields to them. What a
+//! worker may send beyond the first version (`measured`, `series_f32`) it sends only when
+//! the claim answer asks for it (`report_measured`, `packed_series`).
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -21,6 +23,9 @@ use utoipa::ToSchema;
 pub use dem::{PackingParams, Scene, UpliftResult};
 
 mod schema;
+pub mod series;
+
+pub use series::{PackedSeries, PackedSeriesError};
 
 /// An integer field that also takes a number with no fraction (`601.0`): JSON Schema's
 /// `integer` admits those, and the OpenAPI document promises what JSON Schema says.
@@ -198,6 +203,11 @@ pub struct ClaimedJob {
     /// the first version refuses unknown fields, so a worker sends it only when asked).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub report_measured: bool,
+    /// True when the coordinator takes the result's series packed
+    /// ([`CompleteRequest::series_f32`]) instead of its JSON arrays (a coordinator that
+    /// does not say so refuses the field, so a worker packs it only when asked).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub packed_series: bool,
 }
 
 impl ClaimedJob {
@@ -285,6 +295,14 @@ pub struct CompleteRequest {
     /// `report_measured`): the coordinator learns its rates from it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub measured: Option<Measured>,
+    /// Optional (when the claim answer set `packed_series`): the result's series packed,
+    /// little-endian f32 triples (t [t_g], delta_y [d], F [mg]) a sample, as base64; the
+    /// result's own `series` is then empty. The coordinator stores these bytes as they
+    /// come: the same bytes it would store from the JSON arrays, for far less work on
+    /// both sides.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<String>, format = Byte)]
+    pub series_f32: Option<PackedSeries>,
 }
 
 /// The work a job took, as the worker measured it.
@@ -397,6 +415,7 @@ mod tests {
             lease_s: 30.0,
             est_grain_steps: None,
             report_measured: false,
+            packed_series: false,
         }
     }
 
@@ -452,6 +471,7 @@ mod tests {
             next: None,
             job_hash: None,
             measured: None,
+            series_f32: None,
         };
         assert_eq!(
             serde_json::to_value(&body).unwrap(),

@@ -239,6 +239,9 @@ struct Body<'a> {
     result: &'a dem::UpliftResult,
     #[serde(skip_serializing_if = "Option::is_none")]
     next: Option<Next<'a>>,
+    /// The series packed, as the real worker sends it when the claim answer asks for it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    series_f32: Option<protocol::PackedSeries>,
 }
 
 #[derive(serde::Serialize)]
@@ -247,13 +250,22 @@ struct Next<'a> {
 }
 
 /// The real result `base` as the result of the claimed job's scene, as far as the
-/// coordinator checks it (time step and steps).
-fn result_for(job: &Value, base: &dem::UpliftResult) -> Result<dem::UpliftResult> {
+/// coordinator checks it (time step and steps); with its series packed apart when the claim
+/// answer asks for it, as the worker does (worker/src/job.rs), for every completion.
+fn result_for(
+    job: &Value,
+    base: &dem::UpliftResult,
+) -> Result<(dem::UpliftResult, Option<protocol::PackedSeries>)> {
     let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
     let mut r = base.clone();
     r.dt = scene.time_step();
     r.steps = (scene.duration() / r.dt).ceil() as u64;
-    Ok(r)
+    let packed = (job["packed_series"] == true).then(|| {
+        let packed = protocol::PackedSeries::pack(&r.series);
+        r.series = dem::uplift::Series::default();
+        packed
+    });
+    Ok((r, packed))
 }
 
 /// Latencies of one kind of call, with the time each was sent (since `t0`) [s, ms].
@@ -343,12 +355,13 @@ async fn submit(dir: &Path, report: bool) -> Result<(Coordinator, String)> {
                     beats.record(t0, sent, r.status().as_u16());
                     tokio::time::sleep(Duration::from_millis(10)).await;
                 }
-                let result = result_for(&job, &base)?;
+                let (result, series_f32) = result_for(&job, &base)?;
                 http.post(format!("{url}/api/jobs/{}/complete", job["id"]))
                     .json(&Body {
                         token: &job["token"],
                         result: &result,
                         next: None,
+                        series_f32,
                     })
                     .send()
                     .await?
@@ -496,13 +509,14 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
                         r.json().await?
                     }
                 };
-                let result = result_for(&job, &base)?;
+                let (result, series_f32) = result_for(&job, &base)?;
                 let answer: Value = http
                     .post(format!("{url}/api/jobs/{}/complete", job["id"]))
                     .json(&Body {
                         token: &job["token"],
                         result: &result,
                         next: combined.then_some(Next { worker: &worker }),
+                        series_f32,
                     })
                     .send()
                     .await?

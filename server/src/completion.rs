@@ -7,7 +7,7 @@
 //! the guarded insert, so the writer only writes.
 
 use dem::{Scene, UpliftResult};
-use protocol::{ClaimedJob, Completion, Measured};
+use protocol::{ClaimedJob, Completion, Measured, PackedSeries};
 use std::sync::OnceLock;
 
 use dem::fields::{RESULT_COLUMNS, SCENE_FIELDS};
@@ -68,12 +68,43 @@ struct UpliftRow {
     prepared: PreparedResult,
 }
 
+/// A worker's result as it came: the result, and its series packed apart when the worker
+/// sent it so (`series_f32`; the result's own series is then empty).
+pub struct Delivered {
+    /// The result.
+    pub result: UpliftResult,
+    /// The series packed by the worker, if it was.
+    pub packed: Option<PackedSeries>,
+}
+
+impl Delivered {
+    /// The result of a completion body: its `result` and `series_f32`; 400 for a packed
+    /// series beside a result that has its own, or without a result.
+    pub fn of(
+        result: Option<UpliftResult>,
+        packed: Option<PackedSeries>,
+    ) -> ApiResult<Option<Delivered>> {
+        match (result, packed) {
+            (None, None) => Ok(None),
+            (None, Some(_)) => Err(ApiError::bad_request(
+                "series_f32",
+                "a packed series comes with the result it belongs to",
+            )),
+            (Some(r), Some(_)) if !r.series.is_empty() => Err(ApiError::bad_request(
+                "series_f32",
+                "the series is sent once: with series_f32, result.series is empty",
+            )),
+            (Some(result), packed) => Ok(Some(Delivered { result, packed })),
+        }
+    }
+}
+
 /// Prepares the result of job `id` for the writer; None when the job is not an uplift test
 /// (a packing job's completion carries no result) or does not exist (the writer answers 404).
 async fn prepare(
     db: &Db,
     id: i64,
-    result: Option<UpliftResult>,
+    result: Option<Delivered>,
     job_hash: Option<String>,
 ) -> ApiResult<Option<UpliftRow>> {
     let job: Option<(String, String, String)> =
@@ -92,14 +123,14 @@ async fn prepare(
             ));
         }
     }
-    let Some(result) = result.filter(|_| kind == "uplift") else {
+    let Some(Delivered { result, packed }) = result.filter(|_| kind == "uplift") else {
         return Ok(None);
     };
     tokio::task::spawn_blocking(move || {
         let scene: Scene = serde_json::from_str(&payload)
             .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
         check_result(id, &scene, &result)?;
-        let prepared = PreparedResult::new(result);
+        let prepared = PreparedResult::new(result, packed);
         Ok(Some(UpliftRow {
             group_key: dem::fields::group_key(&scene, None),
             columns: stored_values(&scene, &prepared.result),
@@ -118,6 +149,10 @@ pub async fn complete(
     token: i64,
     result: Option<UpliftResult>,
 ) -> ApiResult<Completion> {
+    let result = result.map(|result| Delivered {
+        result,
+        packed: None,
+    });
     Ok(complete_and_claim(db, id, token, result, None, None, None)
         .await?
         .0)
@@ -133,7 +168,7 @@ pub async fn complete_and_claim(
     db: &Db,
     id: i64,
     token: i64,
-    result: Option<UpliftResult>,
+    result: Option<Delivered>,
     job_hash: Option<String>,
     measured: Option<Measured>,
     next: Option<(String, i64)>,

@@ -113,6 +113,7 @@ pub(crate) fn claimed_job(row: ClaimRow, lease_ms: i64) -> ApiResult<ClaimedJob>
         lease_s: lease_ms as f64 / 1000.0,
         est_grain_steps: Some(est_grain_steps),
         report_measured: true,
+        packed_series: true,
     })
 }
 

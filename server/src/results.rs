@@ -1,33 +1,13 @@
-//! How a finished uplift test is stored: the F series as a compact blob, the snapshot and the
+//! How a finished uplift test is stored: the F series as a compact blob
+//! ([`protocol::PackedSeries`]: packed by the worker when it sends it so, else here), the
+//! snapshot and the
 //! rest of the result as JSON (its measurements, columns of their own, are read from it by
 //! `dem::fields::RESULT_COLUMNS` in `completion.rs`), prepared off the job writer thread so that the writer only
 //! runs the insert.
 
 use dem::uplift::Series;
 use dem::UpliftResult;
-
-/// Series as little-endian f32 triples (t, delta_y, F), 12 bytes a sample.
-pub fn encode_series(s: &Series) -> Vec<u8> {
-    let mut out = Vec::with_capacity(s.len() * 12);
-    for i in 0..s.len() {
-        for v in [s.t[i], s.delta_y[i], s.f[i]] {
-            out.extend_from_slice(&(v as f32).to_le_bytes());
-        }
-    }
-    out
-}
-
-/// Inverse of [`encode_series`].
-pub fn decode_series(bytes: &[u8]) -> Series {
-    let mut s = Series::default();
-    for c in bytes.chunks_exact(12) {
-        let f = |i: usize| f32::from_le_bytes([c[i], c[i + 1], c[i + 2], c[i + 3]]) as f64;
-        s.t.push(f(0));
-        s.delta_y.push(f(4));
-        s.f.push(f(8));
-    }
-    s
-}
+use protocol::PackedSeries;
 
 /// An uplift result ready to store: what can be computed off the writer thread is.
 pub struct PreparedResult {
@@ -44,10 +24,12 @@ pub struct PreparedResult {
 }
 
 impl PreparedResult {
-    /// Encodes `result` for storage.
-    pub fn new(mut result: UpliftResult) -> Self {
-        let series = encode_series(&result.series);
-        let series_len = result.series.len() as i64;
+    /// Encodes `result` for storage, its series from `packed` when the worker packed it
+    /// (the result's own series is then empty), else from the result.
+    pub fn new(mut result: UpliftResult, packed: Option<PackedSeries>) -> Self {
+        let packed = packed.unwrap_or_else(|| PackedSeries::pack(&result.series));
+        let series_len = packed.len() as i64;
+        let series = packed.into_bytes();
         result.series = Series::default();
         // The snapshot (hundreds of KB) has a column of its own, like the series.
         let snapshot = result
@@ -69,15 +51,37 @@ impl PreparedResult {
 mod tests {
     use super::*;
 
-    #[test]
-    fn series_round_trips_as_f32() {
-        let s = Series {
-            t: vec![0.0, 0.5],
-            delta_y: vec![0.0, 0.25],
-            f: vec![-3.0, 40.125],
+    fn result() -> UpliftResult {
+        let mut r: UpliftResult = serde_json::from_value(serde_json::json!({
+                "f0": 1.5, "t_peak": 0.25, "delta_y_peak": 0.1, "f_post": null, "f_s": 1.0,
+                "m_h": 2.0, "n_gamma": 1.2, "t_w": 0.3, "rho": 0.8,
+                "plate": {"grains": 4, "width": 4.0, "depth": 4.0, "height": 5.0, "mass": 3.0},
+                "f_initial": -3.0, "steps": 10, "dt": 0.01, "grains": 120, "list_builds": 2,
+                "max_overlap": 0.01,
+                "ledger": {"work_plate": 1.0, "energy_change": 0.5, "dissipated": 0.5,
+                           "closure": 1e-4},
+                "wall_s": 0.5,
+                "series": {"t": [], "delta_y": [], "f": []}}))
+        .unwrap();
+        r.series = Series {
+            t: vec![0.0, 0.1, 1.0 / 3.0],
+            delta_y: vec![0.0, 1e-3, 0.2],
+            f: vec![-3.0, 40.125, 2.0 / 3.0],
         };
-        let bytes = encode_series(&s);
-        assert_eq!(bytes.len(), 24);
-        assert_eq!(decode_series(&bytes), s);
+        r
+    }
+
+    #[test]
+    fn a_series_packed_by_the_worker_is_stored_as_the_one_packed_here() {
+        let from_json = PreparedResult::new(result(), None);
+        let mut sent = result();
+        let packed = PackedSeries::pack(&sent.series);
+        sent.series = Series::default();
+        let from_packed = PreparedResult::new(sent, Some(packed));
+        assert_eq!(from_json.series, from_packed.series);
+        assert_eq!(from_json.series_len, 3);
+        assert_eq!(from_json.series_len, from_packed.series_len);
+        assert_eq!(from_json.summary, from_packed.summary);
+        assert_eq!(from_json.series.len(), 36);
     }
 }

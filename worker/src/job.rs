@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use dem::{packing, uplift, Control, DemError, Packing};
 use protocol::{
     ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse, Measured,
-    UnreadableJob, Work,
+    PackedSeries, UnreadableJob, Work,
 };
 use reqwest::StatusCode;
 use tracing::{info, warn, Instrument};
@@ -312,12 +312,20 @@ async fn run_watched(
                         next: None,
                         job_hash: Some(job.hash.clone()),
                         measured,
+                        series_f32: None,
                     };
                     send_until_answered("complete", || shared.client.post(&url).json(&body)).await
                 }
             }
         }
-        Output::Uplift(result) => {
+        Output::Uplift(mut result) => {
+            // The series packed as the coordinator stores it when it takes it so: a tenth of
+            // the bytes, and no decimal floats to format here or to parse there.
+            let series_f32 = job.packed_series.then(|| {
+                let packed = PackedSeries::pack(&result.series);
+                result.series = dem::uplift::Series::default();
+                packed
+            });
             // Serialised straight from the result, without a JSON value tree.
             let body = CompleteRequest {
                 token: job.token,
@@ -325,6 +333,7 @@ async fn run_watched(
                 next: None,
                 job_hash: Some(job.hash.clone()),
                 measured,
+                series_f32,
             };
             send_until_answered("complete", || shared.client.post(&url).json(&body)).await
         }

@@ -172,6 +172,7 @@ pub async fn complete(
     ApiJson(req): ApiJson<CompleteRequest>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
+    let result = completion::Delivered::of(req.result, req.series_f32)?;
     if let Some(m) = &req.measured {
         m.check()
             .map_err(|field| ApiError::invalid(field, "a finite, non-negative measurement"))?;
@@ -189,7 +190,7 @@ pub async fn complete(
         &state.db,
         id,
         req.token,
-        req.result,
+        result,
         req.job_hash,
         req.measured,
         next.filter(|_| claim),

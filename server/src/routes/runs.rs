@@ -10,7 +10,6 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::error::{ApiError, ApiResult, ErrorBody};
-use crate::results::decode_series;
 use crate::AppState;
 
 /// Routes of this resource.
@@ -64,7 +63,7 @@ pub async fn series(
         .fetch_optional(&state.db.reader)
         .await?
         .ok_or_else(|| ApiError::not_found("id", format!("no finished run {id}")))?;
-    let s = decode_series(&blob);
+    let s = protocol::series::unpack(&blob);
     Ok(Json(SeriesBody {
         run_id: id,
         t: s.t,

@@ -398,3 +398,95 @@ fn a_completion_for_another_job_or_scene_is_refused() -> Result<()> {
     assert_eq!(ok.body["status"], "accepted", "{:?}", ok.body);
     Ok(())
 }
+
+#[test]
+fn a_series_sent_packed_is_stored_and_served_as_the_same_series_sent_as_json() -> Result<()> {
+    let dir = TempDir::new("packed");
+    let server = Server::start(&dir, &[])?;
+    // Two tests on one packing whose scenes differ only in what the coordinator does not
+    // check a result against (the sampling: not dt, steps or the packing).
+    let grid = json!({"sample_interval": [0.002, 0.003]});
+    server.submit(&json!({"scene": tiny_scene(), "grid": grid}))?;
+    prepare_packing(&server)?;
+    let a = claim(&server)?;
+    let b = claim(&server)?;
+    assert_eq!(
+        (&a["packed_series"], &b["packed_series"]),
+        (&json!(true), &json!(true)),
+        "the coordinator asks for packed series: {a}"
+    );
+    // One real result for both: once as JSON arrays, once packed.
+    let scene: dem::Scene = serde_json::from_value(a["payload"].clone())?;
+    let hash = a["packing_hash"].as_str().context("hash")?;
+    let bytes = server
+        .client()
+        .get(format!("{}/api/packings/{hash}", server.url))
+        .send()?
+        .bytes()?;
+    let packing = dem::Packing::from_bytes(&bytes)?;
+    let result = dem::uplift::run(&scene, &packing, &dem::Control::none())?;
+    assert!(result.series.len() > 100, "{}", result.series.len());
+    let packed = protocol::PackedSeries::pack(&result.series);
+    let mut bare = result.clone();
+    bare.series = dem::uplift::Series::default();
+    let complete =
+        |job: &Value, body: Value| server.post(&format!("/api/jobs/{}/complete", job["id"]), &body);
+
+    // Refused: a packed series beside the result's own, not whole samples, not base64.
+    let both = complete(
+        &b,
+        json!({"token": b["token"], "result": result, "series_f32": packed}),
+    )?;
+    assert_eq!(
+        (both.status, both.field()),
+        (400, "series_f32"),
+        "{:?}",
+        both.body
+    );
+    let ragged = json!({"token": b["token"], "result": bare, "series_f32": "AAAAAA=="});
+    let ragged = complete(&b, ragged)?;
+    assert_eq!(
+        (ragged.status, ragged.field()),
+        (400, "series_f32"),
+        "{:?}",
+        ragged.body
+    );
+    let garbage = json!({"token": b["token"], "result": bare, "series_f32": "not base64!"});
+    let garbage = complete(&b, garbage)?;
+    assert_eq!(
+        (garbage.status, garbage.field()),
+        (400, "series_f32"),
+        "{:?}",
+        garbage.body
+    );
+
+    let by_json = complete(&a, json!({"token": a["token"], "result": result}))?;
+    assert_eq!(by_json.body["status"], "accepted", "{:?}", by_json.body);
+    let by_packed = complete(
+        &b,
+        json!({"token": b["token"], "result": bare, "series_f32": packed}),
+    )?;
+    assert_eq!(by_packed.body["status"], "accepted", "{:?}", by_packed.body);
+
+    // Stored byte for byte alike: the series, its length, the rest of the result.
+    let rows = server.sql(&format!(
+        "SELECT hex(series), series_len, result, f0, steps FROM results
+         WHERE job_id IN ({}, {}) ORDER BY job_id",
+        a["id"], b["id"]
+    ))?;
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0], rows[1]);
+    assert_eq!(rows[0][1], json!(result.series.len()));
+    // Served alike: the f32 values of the series.
+    let served = |job: &Value| -> Result<Value> {
+        Ok(server.get(&format!("/api/runs/{}/series", job["id"]))?.body)
+    };
+    let (sa, sb) = (served(&a)?, served(&b)?);
+    assert_eq!(sa["f"], sb["f"]);
+    assert_eq!(sa["t"], sb["t"]);
+    // (As f32: serde_json's default float parser may miss the served f64 by an ulp.)
+    let served_f: Vec<f32> = serde_json::from_value(sb["f"].clone())?;
+    let f32s: Vec<f32> = result.series.f.iter().map(|v| *v as f32).collect();
+    assert_eq!(served_f, f32s);
+    Ok(())
+}
