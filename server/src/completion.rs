@@ -8,7 +8,7 @@
 
 use dem::{Scene, UpliftResult};
 use protocol::{ClaimedJob, Completion, Measured, PackedSeries};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 use dem::fields::{RESULT_COLUMNS, SCENE_FIELDS};
 use rusqlite::{params, params_from_iter, Connection, OptionalExtension};
@@ -16,6 +16,7 @@ use serde_json::Value;
 
 use crate::columns::to_sql;
 use crate::error::{ApiError, ApiResult};
+use crate::leased::{Leased, LeasedJob};
 use crate::leases::{claim_on, claimed_before, claimed_job, lease_row, no_job, revivable, revive};
 use crate::results::PreparedResult;
 use crate::store::events::{self, JobEvent, Lease};
@@ -101,12 +102,68 @@ impl Delivered {
 
 /// Prepares the result of job `id` for the writer; None when the job is not an uplift test
 /// (a packing job's completion carries no result) or does not exist (the writer answers 404).
+/// The job's hash and scene come from `leased` when its claim was answered by this process,
+/// else from its row.
 async fn prepare(
     db: &Db,
+    leased: &Leased,
     id: i64,
     result: Option<Delivered>,
     job_hash: Option<String>,
 ) -> ApiResult<Option<UpliftRow>> {
+    let job = match leased.get(id) {
+        Some(job) => job,
+        None => match read_job(db, id, result.is_some()).await? {
+            Some(job) => Arc::new(job),
+            None => return Ok(None),
+        },
+    };
+    if let Some(claimed) = &job_hash {
+        if *claimed != job.hash {
+            return Err(ApiError::invalid(
+                "job_hash",
+                format!(
+                    "job {id} has hash {}, not {claimed}: a result of another job",
+                    job.hash
+                ),
+            ));
+        }
+    }
+    let Some(Delivered { result, packed }) = result else {
+        return Ok(None);
+    };
+    let large = result_is_large(&job);
+    let row = move || {
+        let Some(scene) = job.scene.as_ref() else {
+            return Ok(None);
+        };
+        check_result(id, scene, &result)?;
+        let prepared = PreparedResult::new(result, packed);
+        Ok(Some(UpliftRow {
+            group_key: dem::fields::group_key(scene, None),
+            columns: stored_values(scene, &prepared.result),
+            prepared,
+        }))
+    };
+    if large {
+        tokio::task::spawn_blocking(row)
+            .await
+            .map_err(|e| ApiError::Internal(e.to_string()))?
+    } else {
+        // A few tens of microseconds: less than a hand-off to the blocking pool.
+        row()
+    }
+}
+
+/// Whether the result's encoding takes long enough to run off the async runtime: the
+/// snapshot at t_peak (hundreds of KB of JSON) when the scene asks for one.
+fn result_is_large(job: &LeasedJob) -> bool {
+    job.scene.as_ref().is_some_and(|s| s.snapshot_at_peak)
+}
+
+/// Job `id`'s hash and, for an uplift job when `with_scene`, its scene, from its row; None
+/// when there is no such job.
+async fn read_job(db: &Db, id: i64, with_scene: bool) -> ApiResult<Option<LeasedJob>> {
     let job: Option<(String, String, String)> =
         sqlx::query_as("SELECT kind, hash, payload FROM jobs WHERE id = ?")
             .bind(id)
@@ -115,47 +172,51 @@ async fn prepare(
     let Some((kind, hash, payload)) = job else {
         return Ok(None);
     };
-    if let Some(claimed) = &job_hash {
-        if *claimed != hash {
-            return Err(ApiError::invalid(
-                "job_hash",
-                format!("job {id} has hash {hash}, not {claimed}: a result of another job"),
-            ));
-        }
-    }
-    let Some(Delivered { result, packed }) = result.filter(|_| kind == "uplift") else {
-        return Ok(None);
-    };
-    tokio::task::spawn_blocking(move || {
+    let scene = if kind == "uplift" && with_scene {
         let scene: Scene = serde_json::from_str(&payload)
             .map_err(|e| ApiError::Internal(format!("job {id} scene: {e}")))?;
-        check_result(id, &scene, &result)?;
-        let prepared = PreparedResult::new(result, packed);
-        Ok(Some(UpliftRow {
-            group_key: dem::fields::group_key(&scene, None),
-            columns: stored_values(&scene, &prepared.result),
-            prepared,
-        }))
-    })
-    .await
-    .map_err(|e| ApiError::Internal(e.to_string()))?
+        Some(scene)
+    } else {
+        None
+    };
+    Ok(Some(LeasedJob { hash, scene }))
+}
+
+/// A worker's report that job `id` finished: what `POST /api/jobs/{id}/complete` carries
+/// besides `next`.
+pub struct Report {
+    /// Job id.
+    pub id: i64,
+    /// Fencing token of the lease.
+    pub token: i64,
+    /// The result: required for uplift jobs; a packing job's data is uploaded first.
+    pub result: Option<Delivered>,
+    /// The content hash of the job the worker computed the result for, when it names it.
+    pub job_hash: Option<String>,
+    /// What the job took, when the worker measured it.
+    pub measured: Option<Measured>,
 }
 
 /// Completes a job. `result` is required for uplift jobs; a packing job's data must have
 /// been uploaded first.
 pub async fn complete(
     db: &Db,
+    leased: &Leased,
     id: i64,
     token: i64,
     result: Option<UpliftResult>,
 ) -> ApiResult<Completion> {
-    let result = result.map(|result| Delivered {
-        result,
-        packed: None,
-    });
-    Ok(complete_and_claim(db, id, token, result, None, None, None)
-        .await?
-        .0)
+    let report = Report {
+        id,
+        token,
+        result: result.map(|result| Delivered {
+            result,
+            packed: None,
+        }),
+        job_hash: None,
+        measured: None,
+    };
+    Ok(complete_and_claim(db, leased, report, None).await?.0)
 }
 
 /// [`complete`] (with the content hash the worker names, when it does), then, when `next`
@@ -166,15 +227,19 @@ pub async fn complete(
 /// `core_seconds`, ...: the rates' data).
 pub async fn complete_and_claim(
     db: &Db,
-    id: i64,
-    token: i64,
-    result: Option<Delivered>,
-    job_hash: Option<String>,
-    measured: Option<Measured>,
+    leased: &Leased,
+    report: Report,
     next: Option<(String, i64)>,
 ) -> ApiResult<(Completion, Option<ClaimedJob>)> {
+    let Report {
+        id,
+        token,
+        result,
+        job_hash,
+        measured,
+    } = report;
     let prepared = if result.is_some() || job_hash.is_some() {
-        prepare(db, id, result, job_hash).await?
+        prepare(db, leased, id, result, job_hash).await?
     } else {
         None
     };

@@ -39,6 +39,7 @@ pub mod error;
 pub mod extract;
 pub mod feed;
 pub mod fits;
+pub mod leased;
 pub mod leases;
 pub mod openapi;
 pub mod rates;
@@ -86,6 +87,8 @@ pub struct Inner {
     pub streams: feed::Streams,
     /// Convergence studies, kept until the sweep's finished runs change.
     pub studies: convergence::Cache,
+    /// The jobs leased out, as their claims answered them (what completions check).
+    pub leased: leased::Leased,
 }
 
 impl std::ops::Deref for AppState {
@@ -124,6 +127,7 @@ impl AppState {
             feed: feed::Feed::new(),
             streams: feed::Streams::new(config_streams),
             studies: convergence::Cache::default(),
+            leased: leased::Leased::default(),
         }))
     }
 

@@ -115,6 +115,7 @@ pub async fn claim(
         )
         .await?
         {
+            state.leased.remember(&job);
             tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %req.worker,
                            token = job.token, attempt = job.attempt, "claimed");
             return Ok(Json(job).into_response());
@@ -186,19 +187,23 @@ pub async fn complete(
     };
     let worker = next.as_ref().map(|n| n.0.clone());
     let claim = next.is_some() && !state.is_stopping();
-    let (outcome, next) = completion::complete_and_claim(
-        &state.db,
+    let report = completion::Report {
         id,
-        req.token,
+        token: req.token,
         result,
-        req.job_hash,
-        req.measured,
-        next.filter(|_| claim),
-    )
-    .await?;
+        job_hash: req.job_hash,
+        measured: req.measured,
+    };
+    let (outcome, next) =
+        completion::complete_and_claim(&state.db, &state.leased, report, next.filter(|_| claim))
+            .await?;
     if outcome == Completion::Accepted {
+        state.leased.forget(id);
         // A finished packing may have made uplift tests claimable.
         state.work.notify_waiters();
+    }
+    if let Some(job) = &next {
+        state.leased.remember(job);
     }
     tracing::info!(job = id, token = req.token, ?outcome, "completed");
     if let (Some(job), Some(worker)) = (&next, &worker) {

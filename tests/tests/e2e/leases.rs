@@ -352,7 +352,7 @@ fn an_expired_lease_is_revived_by_its_heartbeat_and_not_charged() -> Result<()> 
 #[test]
 fn a_completion_for_another_job_or_scene_is_refused() -> Result<()> {
     let dir = TempDir::new("mismatch");
-    let server = Server::start(&dir, &[])?;
+    let mut server = Server::start(&dir, &[])?;
     server.submit(&json!({"scene": tiny_scene(), "grid": {"v_inf": [1.0, 2.0]}}))?;
     prepare_packing(&server)?;
     let a = claim(&server)?;
@@ -366,36 +366,48 @@ fn a_completion_for_another_job_or_scene_is_refused() -> Result<()> {
     let packing = dem::Packing::from_bytes(&bytes)?;
     let scene_b: dem::Scene = serde_json::from_value(b["payload"].clone())?;
     let result_b = dem::uplift::run(&scene_b, &packing, &dem::Control::none())?;
-    // b's result posted as a's: it took the steps of b's scene (v_inf 2 reaches the stop
-    // displacement sooner), not a's.
-    let wrong = server.post(
-        &format!("/api/jobs/{}/complete", a["id"]),
-        &json!({"token": a["token"], "result": result_b}),
-    )?;
-    assert_eq!(
-        (wrong.status, wrong.field()),
-        (422, "result.steps"),
-        "{:?}",
-        wrong.body
-    );
-    // A completion naming another job's hash.
-    let wrong = server.post(
-        &format!("/api/jobs/{}/complete", b["id"]),
-        &json!({"token": b["token"], "result": result_b, "job_hash": a["hash"]}),
-    )?;
-    assert_eq!(
-        (wrong.status, wrong.field()),
-        (422, "job_hash"),
-        "{:?}",
-        wrong.body
-    );
-    assert_eq!(server.sql_i64("SELECT COUNT(*) FROM results")?, 0);
+    let refuses = |server: &Server| -> Result<()> {
+        // b's result posted as a's: it took the steps of b's scene (v_inf 2 reaches the stop
+        // displacement sooner), not a's.
+        let wrong = server.post(
+            &format!("/api/jobs/{}/complete", a["id"]),
+            &json!({"token": a["token"], "result": result_b}),
+        )?;
+        assert_eq!(
+            (wrong.status, wrong.field()),
+            (422, "result.steps"),
+            "{:?}",
+            wrong.body
+        );
+        // A completion naming another job's hash.
+        let wrong = server.post(
+            &format!("/api/jobs/{}/complete", b["id"]),
+            &json!({"token": b["token"], "result": result_b, "job_hash": a["hash"]}),
+        )?;
+        assert_eq!(
+            (wrong.status, wrong.field()),
+            (422, "job_hash"),
+            "{:?}",
+            wrong.body
+        );
+        assert_eq!(server.sql_i64("SELECT COUNT(*) FROM results")?, 0);
+        Ok(())
+    };
+    // Checked against the jobs as the coordinator remembers them from their claims, then,
+    // restarted, against their rows.
+    refuses(&server)?;
+    let port = server.port();
+    server.kill9();
+    let server = Server::start_on(&dir, &format!("127.0.0.1:{port}"), &[])?;
+    refuses(&server)?;
     // The right one is taken.
     let ok = server.post(
         &format!("/api/jobs/{}/complete", b["id"]),
         &json!({"token": b["token"], "result": result_b, "job_hash": b["hash"]}),
     )?;
     assert_eq!(ok.body["status"], "accepted", "{:?}", ok.body);
+    let stored = format!("SELECT COUNT(*) FROM results WHERE job_id = {}", b["id"]);
+    assert_eq!(server.sql_i64(&stored)?, 1);
     Ok(())
 }
 
