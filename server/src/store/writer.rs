@@ -181,6 +181,12 @@ fn transaction(conn: &rusqlite::Connection, batch: Vec<Work>) {
     }
 }
 
+/// Runs `sql`, one statement without parameters, as a cached prepared statement: the
+/// savepoint of every call is parsed once, not once per call.
+fn cached(conn: &rusqlite::Connection, sql: &str) -> rusqlite::Result<()> {
+    conn.prepare_cached(sql)?.execute([]).map(|_| ())
+}
+
 impl Db {
     /// Runs `f` on the job writer thread, atomically (its own savepoint) and committed before
     /// this returns. `f`'s outer error (a database failure) rolls its work back and answers
@@ -210,10 +216,10 @@ impl Db {
     {
         let (tx, rx) = tokio::sync::oneshot::channel::<ApiResult<T>>();
         let work: Work = Box::new(move |conn| {
-            let out = match conn.execute_batch("SAVEPOINT op") {
+            let out = match cached(conn, "SAVEPOINT op") {
                 Err(e) => Err(ApiError::Internal(format!("database: {e}"))),
                 Ok(()) => match f(conn) {
-                    Ok(out) => match conn.execute_batch("RELEASE op") {
+                    Ok(out) => match cached(conn, "RELEASE op") {
                         Ok(()) => out,
                         Err(e) => Err(ApiError::Internal(format!("database: {e}"))),
                     },
