@@ -14,7 +14,9 @@
 //!   stream, half the sweep's), 40 requests each.
 //! - `roundtrips`: durable claim + complete round trips per second with a real-size result
 //!   (about a thousand series samples), `CLIENTS` concurrent fake workers (default 32),
-//!   plain (claim, then complete) and combined (complete with `next`).
+//!   plain (claim, then complete) and combined (complete with `next`); with the CPU time
+//!   the coordinator and the fake clients spent per round trip (user + system, from
+//!   `/proc`), which drifts less than the rate on a shared machine.
 //! - `chaos`: a 500-test sweep of small scenes, 4 real `worker` processes; every 2 s one is
 //!   killed (-9) and started again, and the coordinator is killed twice, at about 6 s and
 //!   10 s (down 0.5 s, then 3 s: longer than the 2 s lease). Checks that every test ends as exactly one row and that no attempt was
@@ -136,6 +138,10 @@ impl Coordinator {
         *self = Coordinator::start(&self.dir, &listen, &args)?;
         Ok(())
     }
+    /// CPU time the coordinator process has used so far, user and system [s].
+    fn cpu_s(&self) -> f64 {
+        cpu_seconds(&format!("/proc/{}/stat", self.child.id()))
+    }
     /// Peak resident memory [MB].
     fn peak_rss_mb(&self) -> f64 {
         let status = std::fs::read_to_string(format!("/proc/{}/status", self.child.id()))
@@ -151,6 +157,26 @@ impl Coordinator {
 impl Drop for Coordinator {
     fn drop(&mut self) {
         self.kill9();
+    }
+}
+
+/// CPU time (utime + stime) of the process whose `/proc/PID/stat` is `stat` [s]; NaN when
+/// it cannot be read.
+fn cpu_seconds(stat: &str) -> f64 {
+    // Clock ticks per second: 100 on every Linux this runs on (USER_HZ).
+    const TICKS_PER_S: f64 = 100.0;
+    let text = std::fs::read_to_string(stat).unwrap_or_default();
+    // The fields after the command name, which is in parentheses and may hold spaces.
+    let fields: Vec<&str> = text
+        .rsplit_once(')')
+        .map_or(vec![], |(_, rest)| rest.split_whitespace().collect());
+    // utime and stime are fields 14 and 15 of stat(5): 12 and 13 after the name.
+    match (fields.get(11), fields.get(12)) {
+        (Some(u), Some(s)) => match (u.parse::<f64>(), s.parse::<f64>()) {
+            (Ok(u), Ok(s)) => (u + s) / TICKS_PER_S,
+            _ => f64::NAN,
+        },
+        _ => f64::NAN,
     }
 }
 
@@ -213,6 +239,9 @@ struct Body<'a> {
     result: &'a dem::UpliftResult,
     #[serde(skip_serializing_if = "Option::is_none")]
     next: Option<Next<'a>>,
+    /// The series packed, as the real worker sends it when the claim answer asks for it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    series_f32: Option<protocol::PackedSeries>,
 }
 
 #[derive(serde::Serialize)]
@@ -221,13 +250,22 @@ struct Next<'a> {
 }
 
 /// The real result `base` as the result of the claimed job's scene, as far as the
-/// coordinator checks it (time step and steps).
-fn result_for(job: &Value, base: &dem::UpliftResult) -> Result<dem::UpliftResult> {
+/// coordinator checks it (time step and steps); with its series packed apart when the claim
+/// answer asks for it, as the worker does (worker/src/job.rs), for every completion.
+fn result_for(
+    job: &Value,
+    base: &dem::UpliftResult,
+) -> Result<(dem::UpliftResult, Option<protocol::PackedSeries>)> {
     let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
     let mut r = base.clone();
     r.dt = scene.time_step();
     r.steps = (scene.duration() / r.dt).ceil() as u64;
-    Ok(r)
+    let packed = (job["packed_series"] == true).then(|| {
+        let packed = protocol::PackedSeries::pack(&r.series);
+        r.series = dem::uplift::Series::default();
+        packed
+    });
+    Ok((r, packed))
 }
 
 /// Latencies of one kind of call, with the time each was sent (since `t0`) [s, ms].
@@ -317,12 +355,13 @@ async fn submit(dir: &Path, report: bool) -> Result<(Coordinator, String)> {
                     beats.record(t0, sent, r.status().as_u16());
                     tokio::time::sleep(Duration::from_millis(10)).await;
                 }
-                let result = result_for(&job, &base)?;
+                let (result, series_f32) = result_for(&job, &base)?;
                 http.post(format!("{url}/api/jobs/{}/complete", job["id"]))
                     .json(&Body {
                         token: &job["token"],
                         result: &result,
                         next: None,
+                        series_f32,
                     })
                     .send()
                     .await?
@@ -446,6 +485,7 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
     let base = Arc::new(dem::uplift::run(&scene, &packing, &dem::Control::none())?);
     let done = Arc::new(AtomicU64::new(0));
     let start = Instant::now();
+    let (server_cpu0, client_cpu0) = (server.cpu_s(), cpu_seconds("/proc/self/stat"));
     let mut tasks = Vec::new();
     for c in 0..clients {
         let (url, base, done) = (url.clone(), base.clone(), done.clone());
@@ -469,13 +509,14 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
                         r.json().await?
                     }
                 };
-                let result = result_for(&job, &base)?;
+                let (result, series_f32) = result_for(&job, &base)?;
                 let answer: Value = http
                     .post(format!("{url}/api/jobs/{}/complete", job["id"]))
                     .json(&Body {
                         token: &job["token"],
                         result: &result,
                         next: combined.then_some(Next { worker: &worker }),
+                        series_f32,
                     })
                     .send()
                     .await?
@@ -493,6 +534,11 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
     }
     let wall = start.elapsed().as_secs_f64();
     let n = done.load(Ordering::Relaxed);
+    // CPU per round trip [us]: on a machine shared with other work the rate drifts with the
+    // load; what each side spends on a round trip does much less.
+    let per_rt_us = |cpu: f64| cpu * 1e6 / n.max(1) as f64;
+    let server_cpu_us = per_rt_us(server.cpu_s() - server_cpu0);
+    let client_cpu_us = per_rt_us(cpu_seconds("/proc/self/stat") - client_cpu0);
     let stored = sql(&http, &url, "SELECT COUNT(*) FROM results").await?[0][0]
         .as_i64()
         .unwrap_or(-1);
@@ -501,6 +547,8 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
         json!({"part": "roundtrips", "combined": combined, "clients": clients, "round_trips": n,
                "wall_s": wall, "round_trips_per_s": n as f64 / wall, "results_stored": stored,
                "series_samples": base.series.len(),
+               "server_cpu_us_per_round_trip": server_cpu_us,
+               "client_cpu_us_per_round_trip": client_cpu_us,
                "coordinator_peak_rss_mb": server.peak_rss_mb()})
     );
     Ok(())

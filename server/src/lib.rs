@@ -40,6 +40,7 @@ pub mod estimate;
 pub mod extract;
 pub mod feed;
 pub mod fits;
+pub mod leased;
 pub mod leases;
 pub mod openapi;
 pub mod rates;
@@ -89,6 +90,8 @@ pub struct Inner {
     pub studies: convergence::Cache,
     /// Each sweep's measured cost, kept between requests ([`status::ActualCache`]).
     pub actuals: status::ActualCache,
+    /// The jobs leased out, as their claims answered them (what completions check).
+    pub leased: leased::Leased,
 }
 
 impl std::ops::Deref for AppState {
@@ -128,6 +131,7 @@ impl AppState {
             streams: feed::Streams::new(config_streams),
             studies: convergence::Cache::default(),
             actuals: status::ActualCache::default(),
+            leased: leased::Leased::default(),
         }))
     }
 

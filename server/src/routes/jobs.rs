@@ -115,6 +115,7 @@ pub async fn claim(
         )
         .await?
         {
+            state.leased.remember(&job);
             tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %req.worker,
                            token = job.token, attempt = job.attempt, "claimed");
             return Ok(Json(job).into_response());
@@ -172,6 +173,7 @@ pub async fn complete(
     ApiJson(req): ApiJson<CompleteRequest>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
+    let result = completion::Delivered::of(req.result, req.series_f32)?;
     if let Some(m) = &req.measured {
         m.check()
             .map_err(|field| ApiError::invalid(field, "a finite, non-negative measurement"))?;
@@ -185,19 +187,23 @@ pub async fn complete(
     };
     let worker = next.as_ref().map(|n| n.0.clone());
     let claim = next.is_some() && !state.is_stopping();
-    let (outcome, next) = completion::complete_and_claim(
-        &state.db,
+    let report = completion::Report {
         id,
-        req.token,
-        req.result,
-        req.job_hash,
-        req.measured,
-        next.filter(|_| claim),
-    )
-    .await?;
+        token: req.token,
+        result,
+        job_hash: req.job_hash,
+        measured: req.measured,
+    };
+    let (outcome, next) =
+        completion::complete_and_claim(&state.db, &state.leased, report, next.filter(|_| claim))
+            .await?;
     if outcome == Completion::Accepted {
+        state.leased.forget(id);
         // A finished packing may have made uplift tests claimable.
         state.work.notify_waiters();
+    }
+    if let Some(job) = &next {
+        state.leased.remember(job);
     }
     tracing::info!(job = id, token = req.token, ?outcome, "completed");
     if let (Some(job), Some(worker)) = (&next, &worker) {
