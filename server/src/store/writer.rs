@@ -64,8 +64,12 @@ fn connection(path: &Path) -> rusqlite::Result<rusqlite::Connection> {
     conn.pragma_update(None, "wal_autocheckpoint", 0)?;
     // Each call's savepoint journals the pages it changes: in memory, not a temp file.
     conn.pragma_update(None, "temp_store", "MEMORY")?;
-    // 64 MiB of page cache: the indexes of a 100,000-job campaign stay in memory.
-    conn.pragma_update(None, "cache_size", -65536)?;
+    // 8 MiB of page cache. Measured side by side with 64 MiB (campaign_load): 242-306
+    // against 253-347 us of coordinator CPU per round trip (4,658-4,923 against
+    // 4,249-4,687 combined round trips/s), the same claim latency while a 100,000-job sweep
+    // is stored (p99 7.0 against 7.5 ms) and 57 MB less peak RSS: the commit's page-cache
+    // upkeep grows with the cache, and the hot pages of a campaign fit in 8 MiB.
+    conn.pragma_update(None, "cache_size", -8192)?;
     conn.set_prepared_statement_cache_capacity(64);
     Ok(conn)
 }
