@@ -197,29 +197,8 @@ pub struct Report {
     pub measured: Option<Measured>,
 }
 
-/// Completes a job. `result` is required for uplift jobs; a packing job's data must have
-/// been uploaded first.
-pub async fn complete(
-    db: &Db,
-    leased: &Leased,
-    id: i64,
-    token: i64,
-    result: Option<UpliftResult>,
-) -> ApiResult<Completion> {
-    let report = Report {
-        id,
-        token,
-        result: result.map(|result| Delivered {
-            result,
-            packed: None,
-        }),
-        job_hash: None,
-        measured: None,
-    };
-    Ok(complete_and_claim(db, leased, report, None).await?.0)
-}
-
-/// [`complete`] (with the content hash the worker names, when it does), then, when `next`
+/// Completes a job (`result` is required for uplift jobs; a packing job's data must have been
+/// uploaded first), checked against the content hash the worker names when it does; then, when `next`
 /// names a worker (with its lease length [ms]): for an accepted completion a claim of the
 /// next queued job for it (never waiting), in the same transaction; for a duplicate the job
 /// the first completion claimed, if that worker still holds it.
