@@ -338,9 +338,8 @@ impl ActualCache {
         }
         if let Ok(map) = self.0.lock() {
             if let Some(c) = map.get(id) {
-                let fresh = c.ended == ended
-                    || (open
-                        && c.at.elapsed() < (c.took * 20).max(std::time::Duration::from_secs(2)));
+                let fresh =
+                    c.ended == ended || (open && !crate::tasks::recompute_due(c.at, c.took));
                 if fresh && c.actual.predicted_core_seconds == predicted_core_seconds {
                     return Ok(c.actual.clone());
                 }

@@ -23,6 +23,14 @@ pub(crate) async fn reaper(state: AppState) {
     }
 }
 
+/// Whether a summary over a running sweep's jobs, last computed at `at` in `took`, may be
+/// computed again: at most once per max(2 s, 20 x `took`), so that a 100,000-job sweep is not
+/// re-read on every result (the fits here, the measured cost in
+/// [`crate::status::ActualCache`]).
+pub(crate) fn recompute_due(at: Instant, took: Duration) -> bool {
+    at.elapsed() >= (took * 20).max(Duration::from_secs(2))
+}
+
 /// When the fits of a running sweep were last computed, and from how many runs.
 struct Refreshed {
     runs: i64,
@@ -58,9 +66,7 @@ async fn refresh_running(
         let runs = s.progress.uplift.done;
         let due = match refreshed.get(&s.id) {
             None => runs > 0,
-            Some(r) => {
-                r.runs != runs && r.at.elapsed() >= (r.took * 20).max(Duration::from_secs(2))
-            }
+            Some(r) => r.runs != runs && recompute_due(r.at, r.took),
         };
         if !due {
             continue;

@@ -6,6 +6,20 @@ use anyhow::Result;
 use serde_json::{json, Value};
 use tests::{slow_scene, wait_for, Server, TempDir, Worker};
 
+/// The id of the sweep's uplift test once a worker holds its lease (waits up to 30 s).
+fn leased_uplift(server: &Server) -> Result<i64> {
+    wait_for(
+        "the uplift test to be leased",
+        Duration::from_secs(30),
+        || {
+            let rows = server
+                .sql("SELECT id FROM jobs WHERE kind = 'uplift' AND state = 'leased'")
+                .ok()?;
+            rows.first().and_then(|r| r[0].as_i64())
+        },
+    )
+}
+
 #[test]
 fn a_worker_killed_mid_job_has_its_job_released_after_the_lease() -> Result<()> {
     let dir = TempDir::new("kill-worker");
@@ -16,16 +30,7 @@ fn a_worker_killed_mid_job_has_its_job_released_after_the_lease() -> Result<()> 
     let id = created["id"].as_str().unwrap();
 
     let mut a = Worker::start(&dir, &server, "a", 1)?;
-    let job = wait_for(
-        "the uplift test to be leased",
-        Duration::from_secs(30),
-        || {
-            let rows = server
-                .sql("SELECT id FROM jobs WHERE kind = 'uplift' AND state = 'leased'")
-                .ok()?;
-            rows.first().and_then(|r| r[0].as_i64())
-        },
-    )?;
+    let job = leased_uplift(&server)?;
     a.kill9();
     let b = Worker::start(&dir, &server, "b", 1)?;
     let detail = server.wait_sweep(id, Duration::from_secs(60))?;
@@ -130,16 +135,7 @@ fn a_coordinator_down_longer_than_the_lease_keeps_the_running_job() -> Result<()
     let created = server.submit(&json!({"scene": scene, "grid": {"v_inf": [0.02]}}))?;
     let id = created["id"].as_str().unwrap().to_string();
     let worker = Worker::start(&dir, &server, "w", 1)?;
-    let job = wait_for(
-        "the uplift test to be leased",
-        Duration::from_secs(30),
-        || {
-            let rows = server
-                .sql("SELECT id FROM jobs WHERE kind = 'uplift' AND state = 'leased'")
-                .ok()?;
-            rows.first().and_then(|r| r[0].as_i64())
-        },
-    )?;
+    let job = leased_uplift(&server)?;
     std::thread::sleep(Duration::from_millis(500));
     server.kill9();
     // Down for 1.5 leases while the worker keeps computing.

@@ -487,32 +487,19 @@ fn a_series_sent_packed_is_stored_and_served_as_the_same_series_sent_as_json() -
         |job: &Value, body: Value| server.post(&format!("/api/jobs/{}/complete", job["id"]), &body);
 
     // Refused: a packed series beside the result's own, not whole samples, not base64.
-    let both = complete(
-        &b,
+    for refused in [
         json!({"token": b["token"], "result": result, "series_f32": packed}),
-    )?;
-    assert_eq!(
-        (both.status, both.field()),
-        (400, "series_f32"),
-        "{:?}",
-        both.body
-    );
-    let ragged = json!({"token": b["token"], "result": bare, "series_f32": "AAAAAA=="});
-    let ragged = complete(&b, ragged)?;
-    assert_eq!(
-        (ragged.status, ragged.field()),
-        (400, "series_f32"),
-        "{:?}",
-        ragged.body
-    );
-    let garbage = json!({"token": b["token"], "result": bare, "series_f32": "not base64!"});
-    let garbage = complete(&b, garbage)?;
-    assert_eq!(
-        (garbage.status, garbage.field()),
-        (400, "series_f32"),
-        "{:?}",
-        garbage.body
-    );
+        json!({"token": b["token"], "result": bare, "series_f32": "AAAAAA=="}),
+        json!({"token": b["token"], "result": bare, "series_f32": "not base64!"}),
+    ] {
+        let answer = complete(&b, refused)?;
+        assert_eq!(
+            (answer.status, answer.field()),
+            (400, "series_f32"),
+            "{:?}",
+            answer.body
+        );
+    }
 
     let by_json = complete(&a, json!({"token": a["token"], "result": result}))?;
     assert_eq!(by_json.body["status"], "accepted", "{:?}", by_json.body);
