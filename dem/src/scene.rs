@@ -7,7 +7,13 @@
 use serde::{Deserialize, Serialize};
 
 use crate::contact::ContactLaw;
-use crate::error::SceneError;
+
+mod expected;
+mod validate;
+
+pub use expected::{
+    Estimate, PEAK_GUARD_DISPLACEMENT, PEAK_GUARD_FACTOR, QUASI_STATIC_PEAK_DISPLACEMENT,
+};
 
 /// One dynamic uplift test, in the reduced units of the crate (m, d, g; time in t_g).
 ///
@@ -165,27 +171,6 @@ pub fn stability_limit(e_r: f64, p: f64) -> f64 {
     base * ((1.0 - p) / 0.7).min(1.0)
 }
 
-/// Plate displacement by which a slow test's drag peaks [d]: the failure mechanism takes
-/// that much travel to mobilise. Measured through the service on Table 1's B = 20 d,
-/// H/B = 1, E = 1e3 sweep: delta_y at the peak 0.8-1.7 d at v_inf = 0.1, 0.84-0.93 d at 0.2,
-/// 0.5-0.67 d at 0.5 (the dynamic peak of faster tests comes earlier in time but at
-/// 0.05-1.4 d). Used for estimates only.
-pub const QUASI_STATIC_PEAK_DISPLACEMENT: f64 = 0.8;
-
-/// Factor on [`Scene::expected_peak_time`] of the early stop's guard that the service derives
-/// (`stop_after_peak_not_before`) [-]: the measured t_peak is at most 0.78 of t_w + tau on
-/// average (Fig. 12), so twice the scale leaves room for its scatter.
-pub const PEAK_GUARD_FACTOR: f64 = 2.0;
-
-/// Plate displacement before which the service's early stop does not fire [d]: the second
-/// half of its guard ([`Scene::peak_guard_time`]). A slow test's drag can have a local
-/// maximum before the failure mechanism has mobilised and its real peak later: on Table 1's
-/// B = 20 d, H/B = 1, E = 1e3 system at v_inf = 0.5 the full runs peak at delta_y = 1.3-2.2 d
-/// after a maximum near 0.5 d, and the time guard alone lost 3-12 % of F0 in 7 of 9 runs;
-/// a guard at 2.0 d still lost 3.5 % once, at 2.5 d none (bench/peak-guard-study.py,
-/// docs/table1.md).
-pub const PEAK_GUARD_DISPLACEMENT: f64 = 2.5;
-
 /// Named settings of the fidelity knobs; docs/accuracy.md measures what each gives up.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -306,19 +291,6 @@ impl PackingParams {
     }
 }
 
-/// What a scene will cost, known before it runs.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Estimate {
-    /// Grains in the domain, free and fixed [-].
-    pub grains: usize,
-    /// Time steps of the uplift test [-].
-    pub steps: u64,
-    /// Time step dt [t_g].
-    pub dt: f64,
-    /// Simulated duration of the uplift test [t_g].
-    pub duration: f64,
-}
-
 impl Scene {
     /// The packing parameters of this scene.
     pub fn packing_params(&self) -> PackingParams {
@@ -404,255 +376,5 @@ impl Scene {
             Some(t) => by_displacement.min(t),
             None => by_displacement,
         }
-    }
-
-    /// Time scale by which the drag peaks [t_g]: t_w + tau, the elastic wave's travel to the
-    /// surface plus the acceleration time of the plate. The measured t_peak lies below it
-    /// (docs/validation.md, Fig. 12, B = 30 d, H/B = 1, t_w = 0.3 t_g: mean t_peak 0.09 t_g
-    /// at tau = 0.01 up to 1.8 t_g at tau = 4, i.e. 0.28-0.78 of t_w + tau).
-    pub fn expected_peak_time(&self) -> f64 {
-        self.wave_time() + self.tau
-    }
-
-    /// The early stop's guard that the service derives [t_g]: the later of
-    /// [`PEAK_GUARD_FACTOR`] x [`Scene::expected_peak_time`] (the time scale of a fast test's
-    /// peak) and the time at which the plate has risen [`PEAK_GUARD_DISPLACEMENT`] (a slow
-    /// test's peak waits for the failure mechanism), delta_y(t) = v_inf (t - tau (1 -
-    /// exp(-t/tau))); never past [`Scene::duration`].
-    pub fn peak_guard_time(&self) -> f64 {
-        let by_time = PEAK_GUARD_FACTOR * self.expected_peak_time();
-        let by_travel = if self.v_inf > 0.0 {
-            crate::uplift::PlateMotion::new(self.v_inf, self.tau).time_at(PEAK_GUARD_DISPLACEMENT)
-        } else {
-            0.0
-        };
-        by_time.max(by_travel).min(self.duration())
-    }
-
-    /// Expected duration of the test [t_g]: [`Scene::duration`], or with `stop_after_peak`
-    /// the time the plate has risen that far past its displacement at the peak (that at
-    /// [`Scene::expected_peak_time`], at least [`QUASI_STATIC_PEAK_DISPLACEMENT`]), and not
-    /// before `stop_after_peak_not_before`. An estimate for planning (the peak scatters);
-    /// [`Scene::duration`] bounds it.
-    pub fn expected_duration(&self) -> f64 {
-        let full = self.duration();
-        let Some(after) = self.stop_after_peak else {
-            return full;
-        };
-        if self.v_inf <= 0.0 {
-            return full;
-        }
-        let motion = crate::uplift::PlateMotion::new(self.v_inf, self.tau);
-        let peak = self.expected_peak_time().min(full);
-        let peak_displacement = motion
-            .displacement(peak)
-            .max(QUASI_STATIC_PEAK_DISPLACEMENT);
-        let stop = motion.time_at(peak_displacement + after);
-        stop.max(self.stop_after_peak_not_before.unwrap_or(0.0))
-            .min(full)
-    }
-
-    /// Expected time steps of the test [-]: [`Scene::expected_duration`] / dt.
-    pub fn expected_steps(&self) -> u64 {
-        let steps = (self.expected_duration() / self.time_step()).ceil();
-        if steps.is_finite() {
-            steps as u64
-        } else {
-            u64::MAX
-        }
-    }
-
-    /// Grains and steps this scene needs, estimated without building anything.
-    pub fn estimate(&self) -> Estimate {
-        let p = self.packing_params();
-        let floor = p.domain_width().round().max(1.0) as usize;
-        let dt = self.time_step();
-        let duration = self.duration();
-        let steps = (duration / dt).ceil();
-        Estimate {
-            grains: p.free_grain_count() + floor,
-            steps: if steps.is_finite() {
-                steps as u64
-            } else {
-                u64::MAX
-            },
-            dt,
-            duration,
-        }
-    }
-
-    /// Checks every field against its allowed range, then the cost against `limits`.
-    ///
-    /// Returns the first violation; its `field` is the scene field's JSON name.
-    pub fn validate(&self, limits: &Limits) -> Result<(), SceneError> {
-        use crate::error::SceneError as E;
-        fn range(field: &'static str, v: f64, lo: f64, hi: f64, allowed: &str) -> Result<(), E> {
-            if !v.is_finite() {
-                return Err(E::NotFinite { field, value: v });
-            }
-            if v < lo || v > hi {
-                return Err(E::OutOfRange {
-                    field,
-                    value: v,
-                    allowed: allowed.to_string(),
-                });
-            }
-            Ok(())
-        }
-        fn positive(field: &'static str, v: f64, hi: f64) -> Result<(), E> {
-            if !v.is_finite() {
-                return Err(E::NotFinite { field, value: v });
-            }
-            if v <= 0.0 || v > hi {
-                return Err(E::OutOfRange {
-                    field,
-                    value: v,
-                    allowed: format!("(0, {hi}]"),
-                });
-            }
-            Ok(())
-        }
-        range("plate_width", self.plate_width, 2.0, 1000.0, "[2, 1000] d")?;
-        positive("depth_ratio", self.depth_ratio, 100.0)?;
-        if self.depth_ratio * self.plate_width < 2.0 {
-            return Err(E::OutOfRange {
-                field: "depth_ratio",
-                value: self.depth_ratio,
-                allowed: "H = depth_ratio * plate_width >= 2 d".into(),
-            });
-        }
-        range("width_ratio", self.width_ratio, 1.5, 100.0, "[1.5, 100]")?;
-        if self.width_ratio * self.plate_width < 12.0 {
-            return Err(E::OutOfRange {
-                field: "width_ratio",
-                value: self.width_ratio,
-                allowed: "L = width_ratio * plate_width >= 12 d".into(),
-            });
-        }
-        range(
-            "clearance_ratio",
-            self.clearance_ratio,
-            0.1,
-            100.0,
-            "[0.1, 100]",
-        )?;
-        range(
-            "youngs_modulus",
-            self.youngs_modulus,
-            1e2,
-            1e8,
-            "[1e2, 1e8] mg/d^2",
-        )?;
-        positive("restitution", self.restitution, 1.0)?;
-        if self.restitution < crate::contact::MIN_RESTITUTION {
-            return Err(E::OutOfRange {
-                field: "restitution",
-                value: self.restitution,
-                allowed: format!(
-                    "[{}, 1]: lower values need an overdamped contact",
-                    crate::contact::MIN_RESTITUTION
-                ),
-            });
-        }
-        range("friction", self.friction, 0.0, 10.0, "[0, 10]")?;
-        if !self.polydispersity.is_finite() {
-            return Err(E::NotFinite {
-                field: "polydispersity",
-                value: self.polydispersity,
-            });
-        }
-        if !(0.0..=MAX_POLYDISPERSITY).contains(&self.polydispersity) {
-            return Err(E::OutOfRange {
-                field: "polydispersity",
-                value: self.polydispersity,
-                allowed: format!(
-                    "[0, {MAX_POLYDISPERSITY}]: smaller grains would collide faster than the time step resolves"
-                ),
-            });
-        }
-        range("v_inf", self.v_inf, 0.0, 100.0, "[0, 100] sqrt(g d)")?;
-        positive("tau", self.tau, 1e4)?;
-        if !self.dt_fraction.is_finite() {
-            return Err(E::NotFinite {
-                field: "dt_fraction",
-                value: self.dt_fraction,
-            });
-        }
-        if self.dt_fraction <= 0.0 || self.dt_fraction > MAX_DT_FRACTION {
-            return Err(E::OutOfRange {
-                field: "dt_fraction",
-                value: self.dt_fraction,
-                allowed: format!(
-                    "(0, {MAX_DT_FRACTION}]: beyond {MAX_DT_FRACTION} the explicit integrator blows up within a few steps"
-                ),
-            });
-        }
-        let safe = self.safe_dt_fraction();
-        if self.dt_fraction > safe && !self.allow_unsafe {
-            return Err(E::OutOfRange {
-                field: "dt_fraction",
-                value: self.dt_fraction,
-                allowed: format!(
-                    "(0, {safe:.3}]: dt_fraction {} exceeds the stability limit ~{:.3} for this contact law (restitution {}, polydispersity {}); set allow_unsafe to run it anyway with a warning",
-                    self.dt_fraction,
-                    stability_limit(self.restitution, self.polydispersity),
-                    self.restitution,
-                    self.polydispersity
-                ),
-            });
-        }
-        positive("stop_displacement", self.stop_displacement, 1e4)?;
-        if let Some(t) = self.stop_time {
-            positive("stop_time", t, 1e6)?;
-        } else if self.v_inf == 0.0 {
-            return Err(E::Missing {
-                field: "stop_time",
-                why: "v_inf = 0 never reaches stop_displacement",
-            });
-        }
-        if let Some(a) = self.stop_after_peak {
-            positive("stop_after_peak", a, 1e4)?;
-        }
-        if let Some(t) = self.stop_after_peak_not_before {
-            range("stop_after_peak_not_before", t, 0.0, 1e6, "[0, 1e6] t_g")?;
-            if self.stop_after_peak.is_none() {
-                return Err(E::Missing {
-                    field: "stop_after_peak",
-                    why: "stop_after_peak_not_before guards the early stop, which is off",
-                });
-            }
-        }
-        if let Some(s) = self.sample_interval {
-            range("sample_interval", s, 0.0, 1e6, "[0, 1e6] t_g")?;
-            if s > 0.0 && self.duration() / s > 1e7 {
-                return Err(E::OutOfRange {
-                    field: "sample_interval",
-                    value: s,
-                    allowed: "at most 1e7 samples per test".into(),
-                });
-            }
-        }
-        let est = self.estimate();
-        if est.grains > limits.max_grains {
-            return Err(E::TooLarge {
-                field: "plate_width",
-                what: "grains",
-                needed: est.grains as f64,
-                limit: limits.max_grains as f64,
-            });
-        }
-        if est.steps > limits.max_steps {
-            return Err(E::TooLarge {
-                field: if self.stop_time.is_some() {
-                    "stop_time"
-                } else {
-                    "stop_displacement"
-                },
-                what: "time steps",
-                needed: est.steps as f64,
-                limit: limits.max_steps as f64,
-            });
-        }
-        Ok(())
     }
 }
