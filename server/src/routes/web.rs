@@ -32,6 +32,12 @@ const ASSETS: &[Asset] = &[
         bytes: include_bytes!("../../../web/app.js"),
     },
     Asset {
+        name: "sweep.js",
+        content_type: "text/javascript; charset=utf-8",
+        immutable: false,
+        bytes: include_bytes!("../../../web/sweep.js"),
+    },
+    Asset {
         name: "convergence.js",
         content_type: "text/javascript; charset=utf-8",
         immutable: false,
