@@ -7,6 +7,9 @@
 //! contiguous chunks of blocks and kick a block's grains right after it. The order of every
 //! sum depends only on the pair list, and block sums (plate force, energies) are combined in
 //! block order, so results are bit-identical on any pool.
+//!
+//! One idea, hence the length: one time step of the system (about 760 lines; the rest is
+//! its tests); the force loop's inner machinery is in [`force_loop`].
 
 use glam::DVec2;
 

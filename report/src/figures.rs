@@ -1,6 +1,9 @@
 //! The figures of the paper, one function each: the runs it uses, its SVG, its table and its
 //! verdict against the paper's numbers. Each returns a markdown section and, for the summary
 //! table, (figure, paper, ours ± error, verdict).
+//!
+//! One idea, hence the length: a catalogue of the paper's figures, one function per figure,
+//! each independent of the others.
 
 use std::collections::BTreeMap;
 use std::fmt::Write;

@@ -25,6 +25,9 @@
 //! Also reported: the coordinator's peak RSS (VmHWM) per part. `CAMPAIGN_SERVER=path` (and
 //! `CAMPAIGN_WORKER`) run a part against another build of the binaries, for a side-by-side
 //! comparison.
+//!
+//! One benchmark, hence the length: its four parts share the fake workers, the server set-up
+//! and the latency statistics.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

@@ -20,6 +20,9 @@
 //! The speed of a slot is taken as T times the coordinator's one-core rate: right for scenes
 //! large enough to use T threads (above about 4,096 grains), optimistic below; keep T = 1 for
 //! small scenes.
+//!
+//! One idea, hence the length: a sweep's work into one script (about 560 lines of plan and
+//! render; the rest is their tests).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;

@@ -3,6 +3,9 @@
 //!
 //! [`super::System::forces`] cuts the work into [`ChunkTask`]s; everything here runs inside
 //! one chunk. The order of every sum depends only on the pair list (see the parent module).
+//!
+//! One idea, hence the length: the inner loop of a step, kept together so that its batched
+//! and scalar paths (which must give the same bits) sit side by side.
 
 use glam::DVec2;
 
