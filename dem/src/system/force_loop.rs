@@ -444,11 +444,16 @@ const BATCH: usize = 64;
 const _: () = assert!(BATCH.is_power_of_two() && BATCH.is_multiple_of(4));
 
 /// One block's buffer for the batched law: the touching pairs in pair order, with what the
-/// squared-distance test already read or computed for them.
+/// squared-distance test already read or computed for them, as columns (the pair loop appends
+/// the touching ones of four pairs with one store per column, the law loads a group's with
+/// one load per column).
 #[derive(Clone, Debug)]
+#[repr(C, align(32))]
 pub(super) struct Batch {
-    /// Separation pos[j] - pos[i] + offset [d].
-    d: [DVec2; BATCH],
+    /// Separation pos[j] - pos[i] + offset, x [d].
+    dx: [f64; BATCH],
+    /// Separation, y [d].
+    dy: [f64; BATCH],
     /// Index of the pair in the block's pairs.
     idx: [u32; BATCH],
 }
@@ -456,22 +461,76 @@ pub(super) struct Batch {
 impl Default for Batch {
     fn default() -> Self {
         Batch {
-            d: [DVec2::ZERO; BATCH],
+            dx: [0.0; BATCH],
+            dy: [0.0; BATCH],
             idx: [0; BATCH],
         }
     }
 }
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+impl Batch {
+    /// Writes separation `d` [d] and pair index `k` at slot `e` (< BATCH).
+    #[inline(always)]
+    fn set(&mut self, e: usize, d: DVec2, k: u32) {
+        (self.dx[e], self.dy[e], self.idx[e]) = (d.x, d.y, k);
+    }
+}
+
+/// For each mask m of 4 lanes, the 32-bit lanes that move the f64 lanes set in m to the front,
+/// in order (`_mm256_permutevar8x32_ps`); the rest repeat lane 0.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+static PACK_F64: [[i32; 8]; 16] = {
+    let mut t = [[0i32; 8]; 16];
+    let mut m = 0;
+    while m < 16 {
+        let mut n = 0;
+        let mut l: i32 = 0;
+        while l < 4 {
+            if m >> l & 1 == 1 {
+                t[m][2 * n] = 2 * l;
+                t[m][2 * n + 1] = 2 * l + 1;
+                n += 1;
+            }
+            l += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// For each mask m of 4 lanes, the lanes set in m, in order; the rest 0.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+static PACK_LANE: [[i32; 4]; 16] = {
+    let mut t = [[0i32; 4]; 16];
+    let mut m = 0;
+    while m < 16 {
+        let mut n = 0;
+        let mut l: i32 = 0;
+        while l < 4 {
+            if m >> l & 1 == 1 {
+                t[m][n] = l;
+                n += 1;
+            }
+            l += 1;
+        }
+        m += 1;
+    }
+    t
+};
 
 /// The block's pairs in list order with the law batched: the squared-distance test four pairs
 /// at a time, touching pairs collected into `batch`, and [`flush`] whenever it is full, before
 /// an opened contact adds its released energy (so that `dissipated_tangential` keeps pair
 /// order), and at the end.
 ///
-/// Four pairs share two horizontal adds (the squared distances, each x*x + y*y as
-/// `length_squared` adds them) and two packed compares, of the squared distances against the
-/// reach2 and of 0 against the |xi|, so that the loop, its bounds and its rare-event test are
-/// paid once per four listed pairs. When one of the four opened (apart, with a stretch left),
-/// all four run through [`one_pair`], the sequential path, in order.
+/// Four pairs share the squared distances as columns (each x*x + y*y as `length_squared`
+/// adds them) and two packed compares, of the squared distances against the reach2 and of 0
+/// against the |xi|, so that the loop, its bounds and its rare-event test are paid once per
+/// four listed pairs; the touching ones are packed to the front of the four (a permute from a
+/// table indexed by the touching mask) and appended with one store per batch column. When
+/// one of the four opened (apart, with a stretch left), all four run through [`one_pair`],
+/// the sequential path, in order.
 ///
 /// Not inlined: on its own the loop keeps its pointers in registers (inlined into the chunk's
 /// loop it reloaded them from the stack every iteration); it runs once per block.
@@ -479,6 +538,9 @@ impl Default for Batch {
 #[inline(never)]
 fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut Sums) {
     use std::arch::x86_64::*;
+    // The distance test loads (reach2, stretch) with one load.
+    const _: () =
+        assert!(std::mem::offset_of!(Pair, stretch) == std::mem::offset_of!(Pair, reach2) + 8);
     let mut n = 0;
     let np = pairs.len();
     let mut k = 0;
@@ -496,23 +558,28 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
         debug_assert!(p.iter().all(|q| (q.i.max(q.j) as usize) < kernel.pos.len()));
         // SAFETY: a PairList only holds indices of existing grains (i, j < grains.len(), as
         // built from the grains), and `Kernel::new` asserts that `pos` and `motion` have
-        // grains.len() entries; AVX2 is enabled at compile time (cfg above); a prefetch never
+        // grains.len() entries; `_mm_loadu_pd` reads reach2 and stretch of a pair (adjacent,
+        // asserted above); AVX2 is enabled at compile time (cfg above); a prefetch never
         // faults and changes nothing but the cache.
-        let (d, tests) = unsafe {
+        let (dx, dy, tests) = unsafe {
             let pos = kernel.pos.as_ptr();
             let motion = kernel.motion.as_ptr();
-            let d = p.map(|q| q.separation(*pos.add(q.i as usize), *pos.add(q.j as usize)));
-            let v = d.map(|x| {
-                let v = std::mem::transmute::<DVec2, __m128d>(x);
-                _mm_mul_pd(v, v)
+            let d = p.map(|q| {
+                let d = q.separation(*pos.add(q.i as usize), *pos.add(q.j as usize));
+                std::mem::transmute::<DVec2, __m128d>(d)
             });
+            // As columns: (x_0..x_3) and (y_0..y_3).
+            let lo = _mm256_set_m128d(d[2], d[0]);
+            let hi = _mm256_set_m128d(d[3], d[1]);
+            let (dx, dy) = (_mm256_unpacklo_pd(lo, hi), _mm256_unpackhi_pd(lo, hi));
             // Each lane x*x + y*y, as `length_squared` adds them.
-            let d2 = _mm256_set_m128d(_mm_hadd_pd(v[2], v[3]), _mm_hadd_pd(v[0], v[1]));
-            let reach = _mm256_set_pd(p[3].reach2, p[2].reach2, p[1].reach2, p[0].reach2);
-            let xi = _mm256_andnot_pd(
-                _mm256_set1_pd(-0.0),
-                _mm256_set_pd(p[3].stretch, p[2].stretch, p[1].stretch, p[0].stretch),
-            );
+            let d2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy));
+            // (reach2, stretch) of each pair, adjacent in the record, as columns.
+            let h = p.map(|q| _mm_loadu_pd(&q.reach2));
+            let lo = _mm256_set_m128d(h[2], h[0]);
+            let hi = _mm256_set_m128d(h[3], h[1]);
+            let reach = _mm256_unpacklo_pd(lo, hi);
+            let xi = _mm256_andnot_pd(_mm256_set1_pd(-0.0), _mm256_unpackhi_pd(lo, hi));
             // NGE_UQ(a, b) is !(a >= b): bits 0-3 are !(d2 >= reach2), touching, as the
             // scalar law tests it (a NaN distance goes to the law); bits 4-7 are
             // !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
@@ -522,7 +589,7 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
             for q in p {
                 _mm_prefetch::<_MM_HINT_T0>(motion.add(q.j as usize) as *const i8);
             }
-            (d, touching | stretched << 4)
+            (dx, dy, touching | stretched << 4)
         };
         // A contact that opened: bit 4 + l set (stretch left) and bit l clear (apart).
         if (tests >> 4) & !tests & 0xf != 0 {
@@ -530,15 +597,24 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
                 n = one_pair(kernel, pairs, batch, k + l, n, acc);
             }
         } else {
-            // Every pair is written to slot n and only a touching one advances n: no branch
-            // on the distance test, which a flowing packing makes hard to predict. The
-            // masks only spare the bounds checks (n + 3 < BATCH here).
-            for (l, &d) in d.iter().enumerate() {
-                let e = n & (BATCH - 1);
-                batch.d[e] = d;
-                batch.idx[e] = (k + l) as u32;
-                n += ((tests >> l) & 1) as usize;
+            // The touching ones of the four, moved to the front in order, are written at
+            // slots n..: no branch on the distance test, which a flowing packing makes hard
+            // to predict; n advances by their number.
+            let m = (tests & 0xf) as usize;
+            debug_assert!(n + 4 <= BATCH);
+            // SAFETY: n + 4 <= BATCH (the loop's invariant), so the 4 stores of each column
+            // stay in the batch; m < 16 indexes the tables; AVX2 is enabled at compile time.
+            unsafe {
+                let f = _mm256_loadu_si256(PACK_F64[m].as_ptr() as *const __m256i);
+                let pack =
+                    |v: __m256d| _mm256_castps_pd(_mm256_permutevar8x32_ps(_mm256_castpd_ps(v), f));
+                _mm256_storeu_pd(batch.dx.as_mut_ptr().add(n), pack(dx));
+                _mm256_storeu_pd(batch.dy.as_mut_ptr().add(n), pack(dy));
+                let lanes = _mm_loadu_si128(PACK_LANE[m].as_ptr() as *const __m128i);
+                let idx = _mm_add_epi32(_mm_set1_epi32(k as i32), lanes);
+                _mm_storeu_si128(batch.idx.as_mut_ptr().add(n) as *mut __m128i, idx);
             }
+            n += m.count_ones() as usize;
         }
         if n > BATCH - 4 {
             flush(kernel, pairs, batch, n, acc);
@@ -583,9 +659,7 @@ fn one_pair(
         }
         return n;
     }
-    let e = n & (BATCH - 1);
-    batch.d[e] = d;
-    batch.idx[e] = k as u32;
+    batch.set(n & (BATCH - 1), d, k as u32);
     n += 1;
     if n == BATCH {
         flush(kernel, pairs, batch, n, acc);
@@ -608,7 +682,8 @@ fn flush(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, n: usize, acc: 
     let padded = n.next_multiple_of(4);
     let last = n - 1;
     for e in n..padded {
-        (batch.d[e], batch.idx[e]) = (batch.d[last], batch.idx[last]);
+        let d = DVec2::new(batch.dx[last], batch.dy[last]);
+        batch.set(e, d, batch.idx[last]);
     }
     acc.s.contacts += n;
     // Dissipation sums, (normal, tangential) side by side; each lane adds its pair's terms.
@@ -721,7 +796,6 @@ unsafe fn law4(
     let mut own = [_mm_setzero_pd(); 4];
     let mut other = [_mm_setzero_pd(); 4];
     let mut hist = [_mm_setzero_pd(); 4];
-    let mut sep = [_mm_setzero_pd(); 4];
     let mut pair = [base; 4];
     let mut ij = [(0u32, 0u32); 4];
     for l in 0..4 {
@@ -734,7 +808,6 @@ unsafe fn law4(
             pair[l] = base.add(*batch.idx.get_unchecked(e) as usize);
             let (i, j) = ((*pair[l]).i, (*pair[l]).j);
             ij[l] = (i, j);
-            sep[l] = _mm_loadu_pd(batch.d.as_ptr().add(e) as *const f64);
             // (vel, half_v) of i minus those of j.
             let mi = motion.add(MOTION * i as usize);
             let mj = motion.add(MOTION * j as usize);
@@ -745,7 +818,12 @@ unsafe fn law4(
         }
     }
     // SAFETY: g + 4 <= BATCH (the function's contract).
-    let (dx, dy) = columns2(sep);
+    let (dx, dy) = unsafe {
+        (
+            _mm256_loadu_pd(batch.dx.as_ptr().add(g)),
+            _mm256_loadu_pd(batch.dy.as_ptr().add(g)),
+        )
+    };
     let [dvx, dvy, dhx, dhy] = columns4(rel);
     let (hwi, ri) = columns2(own);
     let (hwj, rj) = columns2(other);
