@@ -9,7 +9,7 @@
 //! block order, so results are bit-identical on any pool.
 //!
 //! One idea, hence the length: one time step of the system (about 760 lines; the rest is
-//! its tests); the force loop's inner machinery is in [`force_loop`].
+//! its tests); the force loop's inner machinery is in [`force_loop`], the drift's in [`drift`].
 
 use glam::DVec2;
 
@@ -20,7 +20,9 @@ use crate::health::{EnergyLedger, HealthLimits};
 use crate::neighbours::{Domain, Pair, PairList};
 use crate::par;
 
+mod drift;
 mod force_loop;
+use drift::DriftIn;
 use force_loop::{take, total, Batch, ChunkTask, ForceSum, Kernel, Kick, Listed, Motion};
 
 /// Verlet skin [d]: pairs closer than this gap are listed (the LAMMPS reference uses 0.3 d).
@@ -436,31 +438,16 @@ impl System {
             n,
             move |(g0, pos, motion): (usize, &mut [DVec2], &mut [Motion])| {
                 let g1 = g0 + pos.len();
-                let rows = pos.iter_mut().zip(motion.iter_mut());
-                let kicks = accel[g0..g1].iter().zip(&angular[g0..g1]);
-                let state = vel[g0..g1].iter().zip(&spin[g0..g1]);
-                let mut moved = 0.0f64;
-                for ((p, m), ((&a, &alpha), (&v, &w))) in rows.zip(kicks.zip(state)) {
-                    let v_half = v + a * h;
-                    let w_half = w + alpha * h;
-                    *p += v_half * dt;
-                    // The grain's velocities stay v_n until the second half kick writes
-                    // v_{n+1}; the force loop reads the predicted ones here.
-                    m.half_v = v_half;
-                    m.half_w = w_half;
-                    m.vel = v_half + a * h;
-                    m.spin = w_half + alpha * h;
-                }
-                if fresh_list {
-                    for (p, b) in pos.iter().zip(&built[g0..g1]) {
-                        // As f64::max, which ignores a NaN.
-                        let d2 = (*p - *b).length_squared();
-                        if d2 > moved {
-                            moved = d2;
-                        }
-                    }
-                }
-                moved
+                let input = DriftIn {
+                    h,
+                    dt,
+                    accel: &accel[g0..g1],
+                    angular: &angular[g0..g1],
+                    vel: &vel[g0..g1],
+                    spin: &spin[g0..g1],
+                    built: fresh_list.then(|| &built[g0..g1]),
+                };
+                drift::drift(&input, pos, motion)
             },
         )
         .into_iter()
