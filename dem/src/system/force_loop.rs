@@ -345,7 +345,11 @@ impl BlockTask<'_> {
         };
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
         if !kernel.scalar {
-            run_batched(kernel, self.pairs, self.batch, &mut acc);
+            if kernel.motion.len() > PREFETCH_ABOVE {
+                run_batched::<true>(kernel, self.pairs, self.batch, &mut acc);
+            } else {
+                run_batched::<false>(kernel, self.pairs, self.batch, &mut acc);
+            }
         } else {
             run_scalar(kernel, self.pairs, &mut acc);
         }
@@ -437,6 +441,10 @@ fn run_scalar(kernel: &Kernel, pairs: &mut [Pair], acc: &mut Sums) {
         }
     }
 }
+
+/// Grains above which the pair loop prefetches each listed partner's [`Motion`] row [-]:
+/// 4,096 rows are 256 kB, which stay in the L2 cache beside the pair list.
+const PREFETCH_ABOVE: usize = 4096;
 
 /// Touching pairs gathered before the batched law runs over them [-].
 const BATCH: usize = 64;
@@ -532,11 +540,20 @@ static PACK_LANE: [[i32; 4]; 16] = {
 /// one of the four opened (apart, with a stretch left), all four run through [`one_pair`],
 /// the sequential path, in order.
 ///
+/// With `PREFETCH` (more than [`PREFETCH_ABOVE`] grains) each listed partner's [`Motion`]
+/// row is prefetched, so that the law, up to [`BATCH`] contacts later, finds it in L1; below,
+/// the rows stay in L2 and the prefetch bought no time, only instructions.
+///
 /// Not inlined: on its own the loop keeps its pointers in registers (inlined into the chunk's
 /// loop it reloaded them from the stack every iteration); it runs once per block.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 #[inline(never)]
-fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut Sums) {
+fn run_batched<const PREFETCH: bool>(
+    kernel: &Kernel,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    acc: &mut Sums,
+) {
     use std::arch::x86_64::*;
     // The distance test loads (reach2, stretch) with one load.
     const _: () =
@@ -586,8 +603,10 @@ fn run_batched(kernel: &Kernel, pairs: &mut [Pair], batch: &mut Batch, acc: &mut
             let touching = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(d2, reach));
             let stretched =
                 _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(_mm256_setzero_pd(), xi));
-            for q in p {
-                _mm_prefetch::<_MM_HINT_T0>(motion.add(q.j as usize) as *const i8);
+            if PREFETCH {
+                for q in p {
+                    _mm_prefetch::<_MM_HINT_T0>(motion.add(q.j as usize) as *const i8);
+                }
             }
             (dx, dy, touching | stretched << 4)
         };
