@@ -485,39 +485,31 @@ impl Batch {
     }
 }
 
-/// For each mask m of 4 lanes, the 32-bit lanes that move the f64 lanes set in m to the front,
-/// in order (`_mm256_permutevar8x32_ps`); the rest repeat lane 0.
+/// For the batch appends of [`run_batched`], per mask m of 4 lanes: the 32-bit lanes that move
+/// the f64 lanes set in m to the front, in order (`_mm256_permutevar8x32_ps`), and the lanes
+/// set in m, in order; the rest 0.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-static PACK_F64: [[i32; 8]; 16] = {
-    let mut t = [[0i32; 8]; 16];
-    let mut m = 0;
-    while m < 16 {
-        let mut n = 0;
-        let mut l: i32 = 0;
-        while l < 4 {
-            if m >> l & 1 == 1 {
-                t[m][2 * n] = 2 * l;
-                t[m][2 * n + 1] = 2 * l + 1;
-                n += 1;
-            }
-            l += 1;
-        }
-        m += 1;
-    }
-    t
-};
+#[repr(C, align(32))]
+struct Pack {
+    f64_lanes: [[i32; 8]; 16],
+    lanes: [[i32; 4]; 16],
+}
 
-/// For each mask m of 4 lanes, the lanes set in m, in order; the rest 0.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-static PACK_LANE: [[i32; 4]; 16] = {
-    let mut t = [[0i32; 4]; 16];
+static PACK: Pack = {
+    let mut t = Pack {
+        f64_lanes: [[0; 8]; 16],
+        lanes: [[0; 4]; 16],
+    };
     let mut m = 0;
     while m < 16 {
         let mut n = 0;
         let mut l: i32 = 0;
         while l < 4 {
             if m >> l & 1 == 1 {
-                t[m][n] = l;
+                t.f64_lanes[m][2 * n] = 2 * l;
+                t.f64_lanes[m][2 * n + 1] = 2 * l + 1;
+                t.lanes[m][n] = l;
                 n += 1;
             }
             l += 1;
@@ -560,9 +552,8 @@ fn run_batched<const PREFETCH: bool>(
         assert!(std::mem::offset_of!(Pair, stretch) == std::mem::offset_of!(Pair, reach2) + 8);
     let mut n = 0;
     let np = pairs.len();
-    let mut k = 0;
     // Invariant at the top of the loop: n <= BATCH - 4, room for all four pairs.
-    while k + 4 <= np {
+    for k in (0..np - np % 4).step_by(4) {
         // SAFETY: k + 3 < np = pairs.len().
         let p = unsafe {
             [
@@ -596,13 +587,13 @@ fn run_batched<const PREFETCH: bool>(
             let lo = _mm256_set_m128d(h[2], h[0]);
             let hi = _mm256_set_m128d(h[3], h[1]);
             let reach = _mm256_unpacklo_pd(lo, hi);
-            let xi = _mm256_andnot_pd(_mm256_set1_pd(-0.0), _mm256_unpackhi_pd(lo, hi));
+            let xi = _mm256_unpackhi_pd(lo, hi);
             // NGE_UQ(a, b) is !(a >= b): bits 0-3 are !(d2 >= reach2), touching, as the
-            // scalar law tests it (a NaN distance goes to the law); bits 4-7 are
-            // !(0 >= |xi|), xi != 0 (true for a NaN, as `xi != 0.0`).
+            // scalar law tests it (a NaN distance goes to the law); NEQ_UQ is !(a == b):
+            // bits 4-7 are xi != 0 (true for a NaN, false for -0, as `xi != 0.0`).
             let touching = _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(d2, reach));
             let stretched =
-                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NGE_UQ>(_mm256_setzero_pd(), xi));
+                _mm256_movemask_pd(_mm256_cmp_pd::<_CMP_NEQ_UQ>(xi, _mm256_setzero_pd()));
             if PREFETCH {
                 for q in p {
                     _mm_prefetch::<_MM_HINT_T0>(motion.add(q.j as usize) as *const i8);
@@ -622,28 +613,26 @@ fn run_batched<const PREFETCH: bool>(
             let m = (tests & 0xf) as usize;
             debug_assert!(n + 4 <= BATCH);
             // SAFETY: n + 4 <= BATCH (the loop's invariant), so the 4 stores of each column
-            // stay in the batch; m < 16 indexes the tables; AVX2 is enabled at compile time.
+            // stay in the batch; m < 16 indexes the tables (32-byte aligned rows of 8 and
+            // 16-byte aligned rows of 4 i32); AVX2 is enabled at compile time.
             unsafe {
-                let f = _mm256_loadu_si256(PACK_F64[m].as_ptr() as *const __m256i);
+                let f = _mm256_load_si256(PACK.f64_lanes[m].as_ptr() as *const __m256i);
                 let pack =
                     |v: __m256d| _mm256_castps_pd(_mm256_permutevar8x32_ps(_mm256_castpd_ps(v), f));
                 _mm256_storeu_pd(batch.dx.as_mut_ptr().add(n), pack(dx));
                 _mm256_storeu_pd(batch.dy.as_mut_ptr().add(n), pack(dy));
-                let lanes = _mm_loadu_si128(PACK_LANE[m].as_ptr() as *const __m128i);
+                let lanes = _mm_load_si128(PACK.lanes[m].as_ptr() as *const __m128i);
                 let idx = _mm_add_epi32(_mm_set1_epi32(k as i32), lanes);
                 _mm_storeu_si128(batch.idx.as_mut_ptr().add(n) as *mut __m128i, idx);
             }
             n += m.count_ones() as usize;
         }
         if n > BATCH - 4 {
-            flush(kernel, pairs, batch, n, acc);
-            n = 0;
+            n = flush_groups(kernel, pairs, batch, n, acc);
         }
-        k += 4;
     }
-    while k < np {
+    for k in np - np % 4..np {
         n = one_pair(kernel, pairs, batch, k, n, acc);
-        k += 1;
     }
     flush(kernel, pairs, batch, n, acc);
 }
@@ -685,6 +674,29 @@ fn one_pair(
         n = 0;
     }
     n
+}
+
+/// [`flush`] of the full groups of 4 among the first `n` pairs of `batch`: the last n % 4
+/// pairs move to the front of the batch, to run with the next flush (they come after every
+/// pair flushed here and before every pair appended later, so every sum keeps pair order);
+/// returns their number. A padded group costs as much as a full one, and a batch that
+/// filled up would otherwise end with one 3 times in 4.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(never)]
+fn flush_groups(
+    kernel: &Kernel,
+    pairs: &mut [Pair],
+    batch: &mut Batch,
+    n: usize,
+    acc: &mut Sums,
+) -> usize {
+    let full = n - n % 4;
+    flush(kernel, pairs, batch, full, acc);
+    for e in full..n {
+        let d = DVec2::new(batch.dx[e], batch.dy[e]);
+        batch.set(e - full, d, batch.idx[e]);
+    }
+    n - full
 }
 
 /// Runs the law over the first `n` pairs of `batch` 4 at a time, the last group padded with
