@@ -355,7 +355,8 @@ impl BlockTask<'_> {
         }
         #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
         {
-            let _ = self.batch;
+            // Without AVX2 the law always runs one pair at a time.
+            let _ = (self.batch, kernel.scalar);
             run_scalar(kernel, self.pairs, &mut acc);
         }
         // The law counted the unloaded contacts in `loaded`.
@@ -444,6 +445,7 @@ fn run_scalar(kernel: &Kernel, pairs: &mut [Pair], acc: &mut Sums) {
 
 /// Grains above which the pair loop prefetches each listed partner's [`Motion`] row [-]:
 /// 4,096 rows are 256 kB, which stay in the L2 cache beside the pair list.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 const PREFETCH_ABOVE: usize = 4096;
 
 /// Touching pairs gathered before the batched law runs over them [-].
