@@ -19,6 +19,7 @@ use crate::error::{ApiError, ApiResult};
 use crate::leased::{Leased, LeasedJob};
 use crate::leases::{claim_on, claimed_before, claimed_job, lease_row, no_job, revivable, revive};
 use crate::results::PreparedResult;
+use crate::store::counts;
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
 
@@ -225,24 +226,11 @@ pub async fn complete_and_claim(
     let lease_ms = next.as_ref().map_or(0, |n| n.1);
     let (completion, row) = db
         .write(move |conn| {
-            let completion = match complete_on(conn, id, token, prepared.as_ref())? {
-                Ok(c) => c,
-                Err(e) => return Ok(Err(e)),
-            };
-            if let (Completion::Accepted, Some(m)) = (completion, measured) {
-                conn.prepare_cached(
-                    "UPDATE jobs SET grain_steps = ?, grains = ?, core_seconds = ?,
-                            wall_seconds = ?, threads = ? WHERE id = ?",
-                )?
-                .execute(params![
-                    m.grain_steps,
-                    m.grains as i64,
-                    m.core_seconds,
-                    m.wall_seconds,
-                    i64::from(m.threads),
-                    id
-                ])?;
-            }
+            let completion =
+                match complete_on(conn, id, token, prepared.as_ref(), measured.as_ref())? {
+                    Ok(c) => c,
+                    Err(e) => return Ok(Err(e)),
+                };
             let request = format!("next:{id}:{token}");
             let row = match (&next, completion) {
                 (Some((worker, lease_ms)), Completion::Accepted) => {
@@ -277,11 +265,14 @@ fn stale(
     Ok(Err(ApiError::conflict("token", message)))
 }
 
+/// Completes job `id` under lease `token` on the writer: an accepted completion also stores
+/// what the worker `measured`.
 fn complete_on(
     conn: &Connection,
     id: i64,
     token: i64,
     result: Option<&UpliftRow>,
+    measured: Option<&Measured>,
 ) -> rusqlite::Result<ApiResult<Completion>> {
     let Some(row) = lease_row(conn, id)? else {
         return Ok(Err(no_job(id)));
@@ -316,10 +307,12 @@ fn complete_on(
         );
         return stale(conn, id, row.attempts, token, message);
     }
-    if revivable(conn, id, &row.state)? {
+    let mut state = row.state.as_str();
+    if revivable(conn, id, state)? {
         // The lease expired (its attempt refunded) and nobody claimed the job since: the
         // attempt that delivered this result counts again.
         revive(conn, id, token, row.attempts, row.worker.as_deref())?;
+        state = "leased";
     }
     if row.kind == "uplift" {
         let Some(result) = result else {
@@ -333,6 +326,7 @@ fn complete_on(
                 "job {id}: the guarded result insert found no current lease"
             ))));
         }
+        finish_uplift(conn, id, token, state, row.worker.as_deref(), measured)?;
         return Ok(Ok(Completion::Accepted));
     }
     let ready: Option<i64> = conn
@@ -354,6 +348,20 @@ fn complete_on(
          WHERE id = ?",
     )?
     .execute(params![now_ms(), id])?;
+    if let Some(m) = measured {
+        conn.prepare_cached(
+            "UPDATE jobs SET grain_steps = ?, grains = ?, core_seconds = ?,
+                    wall_seconds = ?, threads = ? WHERE id = ?",
+        )?
+        .execute(params![
+            m.grain_steps,
+            m.grains as i64,
+            m.core_seconds,
+            m.wall_seconds,
+            i64::from(m.threads),
+            id
+        ])?;
+    }
     let lease = Lease {
         attempt: Some(row.attempts),
         token: Some(token),
@@ -361,6 +369,65 @@ fn complete_on(
     };
     events::record(conn, id, JobEvent::Done, lease, None)?;
     Ok(Ok(Completion::Accepted))
+}
+
+/// Marks uplift job `id` done once its result is stored (leaving state `from`), with what
+/// the worker `measured` when it says; counts the change itself (`self_counted`, see
+/// store::counts) and records the `done` event.
+fn finish_uplift(
+    conn: &Connection,
+    id: i64,
+    token: i64,
+    from: &str,
+    worker: Option<&str>,
+    measured: Option<&Measured>,
+) -> rusqlite::Result<()> {
+    let (kind, est_grain_steps, started_ms, expirations, attempts): (
+        String,
+        f64,
+        Option<i64>,
+        i64,
+        i64,
+    ) = conn
+        .prepare_cached(
+            "UPDATE jobs SET state = 'done', progress = 1, finished_ms = ?1,
+                    lease_expires_ms = NULL, self_counted = self_counted + 1,
+                    grain_steps = COALESCE(?3, grain_steps), grains = COALESCE(?4, grains),
+                    core_seconds = COALESCE(?5, core_seconds),
+                    wall_seconds = COALESCE(?6, wall_seconds), threads = COALESCE(?7, threads)
+             WHERE id = ?2
+             RETURNING kind, est_grain_steps, started_ms, expirations, attempts",
+        )?
+        .query_row(
+            params![
+                now_ms(),
+                id,
+                measured.map(|m| m.grain_steps),
+                measured.map(|m| m.grains as i64),
+                measured.map(|m| m.core_seconds),
+                measured.map(|m| m.wall_seconds),
+                measured.map(|m| i64::from(m.threads)),
+            ],
+            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)),
+        )?;
+    counts::note(
+        conn,
+        &counts::Move {
+            job: id,
+            kind: &kind,
+            from,
+            to: "done",
+            est_grain_steps,
+            started_ms,
+            expirations,
+        },
+    )?;
+    let lease = Lease {
+        attempt: Some(attempts),
+        token: Some(token),
+        worker,
+    };
+    events::record(conn, id, JobEvent::Done, lease, None)
 }
 
 /// The scene's fields and the result's measurements as the SQL values of their columns, in
@@ -398,8 +465,8 @@ fn insert_sql() -> &'static str {
 }
 
 /// Stores a result if `token` is still the job's current lease (leased, or expired and not
-/// yet re-claimed); the `result_accepted` trigger then marks the job done. Returns whether
-/// it was stored.
+/// yet re-claimed); [`finish_uplift`] then marks the job done. Returns whether it was
+/// stored.
 fn insert_result(
     conn: &Connection,
     id: i64,

@@ -30,6 +30,7 @@ use protocol::{ClaimedJob, JobKind, Work};
 use rusqlite::{params, Connection, OptionalExtension};
 
 use crate::error::{ApiError, ApiResult};
+use crate::store::counts;
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
 
@@ -79,20 +80,45 @@ pub(crate) fn claim_on(
     max_grain_steps: Option<f64>,
     request: Option<&str>,
 ) -> rusqlite::Result<Option<ClaimRow>> {
-    conn.prepare_cached(
-        "UPDATE jobs SET state = 'leased', attempts = attempts + 1, token = token + 1,
+    let claimed = conn
+        .prepare_cached(
+            "UPDATE jobs SET state = 'leased', attempts = attempts + 1, token = token + 1,
                 worker = ?1, lease_expires_ms = ?2 + ?3, started_ms = COALESCE(started_ms, ?2),
-                progress = 0, claim_request = ?5
+                progress = 0, claim_request = ?5, self_counted = self_counted + 1
          WHERE id = (SELECT id FROM jobs WHERE state = 'queued'
                        AND (?4 IS NULL OR est_grain_steps <= ?4)
                      ORDER BY priority, id LIMIT 1)
-         RETURNING id, kind, hash, packing_hash, payload, token, attempts, est_grain_steps",
-    )?
-    .query_row(
-        params![worker, now_ms(), lease_ms, max_grain_steps, request],
-        claim_row,
-    )
-    .optional()
+         RETURNING id, kind, hash, packing_hash, payload, token, attempts, est_grain_steps,
+                   started_ms, expirations",
+        )?
+        .query_row(
+            params![worker, now_ms(), lease_ms, max_grain_steps, request],
+            |r| {
+                Ok((
+                    claim_row(r)?,
+                    r.get::<_, Option<i64>>(8)?,
+                    r.get::<_, i64>(9)?,
+                ))
+            },
+        )
+        .optional()?;
+    let Some((row, started_ms, expirations)) = claimed else {
+        return Ok(None);
+    };
+    // The claim counts itself (`self_counted`): see store::counts.
+    counts::note(
+        conn,
+        &counts::Move {
+            job: row.0,
+            kind: &row.1,
+            from: "queued",
+            to: "leased",
+            est_grain_steps: row.7,
+            started_ms,
+            expirations,
+        },
+    )?;
+    Ok(Some(row))
 }
 
 /// The claim answer of a claimed row (its payload parsed into the typed job), made off the

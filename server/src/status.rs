@@ -2,8 +2,8 @@
 //! state with the progress and ETA, the list of every sweep, and the jobs that failed for
 //! good. Reads only (the sqlx reader pool).
 //!
-//! Counts come from `sweep_counts` (migration 0005), which the schema's triggers keep as
-//! jobs change state: a few rows per sweep, whatever its size. Only the leased jobs (as
+//! Counts come from `sweep_counts` (migrations 0005 and 0009), kept as jobs change state
+//! (see `store::counts`): a few rows per sweep, whatever its size. Only the leased jobs (as
 //! many as there are worker slots) are read for the mean progress of the running tests.
 //! Sweeps still being stored (`submitting`) are not shown.
 

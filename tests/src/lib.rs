@@ -300,6 +300,37 @@ impl Server {
         Ok(serde_json::from_value(a.body["rows"].clone())?)
     }
 
+    /// Checks the kept progress counts (`sweep_counts`, kept by triggers and by the job
+    /// writer as jobs change state) against a count over the jobs themselves: per sweep,
+    /// kind and state the same number of jobs and expirations, and the same estimated
+    /// grain-steps (all and not reused) to 1e-9 relative (the sums run in another order).
+    pub fn assert_counts_kept(&self) -> Result<()> {
+        let kept = self.sql(
+            "SELECT sweep_id, kind, state, n, grain_steps, new_grain_steps, expirations
+             FROM sweep_counts WHERE n != 0 ORDER BY 1, 2, 3",
+        )?;
+        let counted = self.sql(
+            "SELECT sj.sweep_id, j.kind, j.state, COUNT(*), TOTAL(j.est_grain_steps),
+                    TOTAL(CASE WHEN sj.reused THEN 0.0 ELSE j.est_grain_steps END),
+                    SUM(j.expirations)
+             FROM sweep_jobs sj JOIN jobs j ON j.id = sj.job_id
+             GROUP BY 1, 2, 3 ORDER BY 1, 2, 3",
+        )?;
+        let close = |a: &Value, b: &Value| match (a.as_f64(), b.as_f64()) {
+            (Some(a), Some(b)) => (a - b).abs() <= 1e-9 * a.abs().max(b.abs()).max(1.0),
+            _ => a == b,
+        };
+        let same = kept.len() == counted.len()
+            && kept
+                .iter()
+                .zip(&counted)
+                .all(|(k, c)| k.len() == c.len() && k.iter().zip(c).all(|(a, b)| close(a, b)));
+        if !same {
+            bail!("sweep_counts drifted from the jobs:\nkept    {kept:?}\ncounted {counted:?}");
+        }
+        Ok(())
+    }
+
     /// The single integer answered by a query.
     pub fn sql_i64(&self, sql: &str) -> Result<i64> {
         self.sql(sql)?

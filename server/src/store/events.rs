@@ -3,8 +3,9 @@
 //! resubmission and revival.
 //!
 //! Rows are written here, on the job writer thread's connection (the only rusqlite
-//! connection that writes, so nothing else can call this), or by the schema's triggers
-//! (`job_claimed`, `result_accepted`, migration 0002) inside the same statements.
+//! connection that writes, so nothing else can call this), or by the schema's trigger
+//! `job_claimed` (migration 0002) inside the claim's statement. (0002's `result_accepted`
+//! trigger is gone since migration 0009: a stored result's `done` is written here.)
 
 use rusqlite::{params, Connection};
 
@@ -17,7 +18,7 @@ pub enum JobEvent {
     Duplicate,
     /// A report from a lease that is no longer the job's (answered 409).
     Stale,
-    /// A packing job finished (uplift jobs: the `result_accepted` trigger).
+    /// A job finished (a packing job uploaded, an uplift job's result stored).
     Done,
     /// A failure that will be retried.
     Retry,

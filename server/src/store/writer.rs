@@ -15,6 +15,9 @@
 //! first, then the bulk call runs alone, so a claim or heartbeat waits at most for one
 //! bulk call already running.
 //!
+//! Before each COMMIT the thread adds the batch's claims and completions to the kept
+//! counts ([`super::counts`]), once per (sweep, kind, state) rather than once per change.
+//!
 //! Checkpoints of the WAL run on a thread of their own ([`checkpointer`]), not inside a
 //! commit of this thread (`wal_autocheckpoint = 0` here and on the sqlx writer), so the
 //! copy of the WAL into the file and its fsync never stall the lease path.
@@ -166,10 +169,15 @@ fn transaction(conn: &rusqlite::Connection, batch: Vec<Work>) {
     for work in batch {
         replies.push(work(conn));
     }
-    let outcome = conn
-        .execute_batch("COMMIT")
-        .map_err(|e| format!("database: commit: {e}"));
+    // The counts of the batch's claims and completions, then the commit.
+    let outcome = super::counts::apply(conn)
+        .map_err(|e| format!("database: sweep counts: {e}"))
+        .and_then(|()| {
+            conn.execute_batch("COMMIT")
+                .map_err(|e| format!("database: commit: {e}"))
+        });
     if outcome.is_err() {
+        super::counts::clear();
         let _ = conn.execute_batch("ROLLBACK");
     }
     let held = started.elapsed();
@@ -220,6 +228,7 @@ impl Db {
     {
         let (tx, rx) = tokio::sync::oneshot::channel::<ApiResult<T>>();
         let work: Work = Box::new(move |conn| {
+            let notes = super::counts::mark();
             let out = match cached(conn, "SAVEPOINT op") {
                 Err(e) => Err(ApiError::Internal(format!("database: {e}"))),
                 Ok(()) => match f(conn) {
@@ -229,6 +238,7 @@ impl Db {
                     },
                     Err(e) => {
                         let _ = conn.execute_batch("ROLLBACK TO op; RELEASE op");
+                        super::counts::rollback_to(notes);
                         Err(ApiError::Internal(format!("database: {e}")))
                     }
                 },

@@ -174,6 +174,7 @@ fn a_100k_job_sweep_is_stored_while_heartbeats_answer_and_reads_stay_fast() -> R
     // Before: 0.35 s with no stream and 3.5 s with 20 over 100k jobs.
     assert!(percentile(&list, 0.5) < 100.0, "list {list:?}");
     assert!(percentile(&detail, 0.5) < 100.0, "detail {detail:?}");
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -312,5 +313,6 @@ fn a_submission_cut_short_by_a_crash_leaves_nothing_claimable() -> Result<()> {
     ))?;
     assert_eq!(d.body["progress"]["uplift"]["waiting"], 500, "{}", d.body);
     assert_eq!(d.body["progress"]["packing"]["queued"], 1, "{}", d.body);
+    server.assert_counts_kept()?;
     Ok(())
 }

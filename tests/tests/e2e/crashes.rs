@@ -59,6 +59,7 @@ fn a_worker_killed_mid_job_has_its_job_released_after_the_lease() -> Result<()> 
     ];
     assert_eq!(events, expected);
     b.terminate()?;
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -123,6 +124,7 @@ fn the_coordinator_killed_mid_sweep_restarts_on_the_same_file_and_finishes() -> 
     let fits = server.get(&format!("/api/sweeps/{id}/fits"))?.body;
     assert_eq!(fits.as_array().map(Vec::len), Some(1));
     worker.terminate()?;
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -164,5 +166,6 @@ fn a_coordinator_down_longer_than_the_lease_keeps_the_running_job() -> Result<()
     let events: Vec<&str> = events.iter().filter_map(|r| r[0].as_str()).collect();
     assert_eq!(events, ["claimed", "done"]);
     worker.terminate()?;
+    server.assert_counts_kept()?;
     Ok(())
 }

@@ -122,6 +122,7 @@ fn duplicate_and_stale_completions_are_never_counted_twice() -> Result<()> {
     let sweep = created["id"].as_str().unwrap();
     let detail = server.wait_sweep(sweep, Duration::from_secs(10))?;
     assert_eq!(detail["progress"]["uplift"]["done"], 1);
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -202,6 +203,7 @@ fn a_completion_can_claim_the_next_job_in_the_same_call() -> Result<()> {
     // The plain claim still works, and answers 204 on an empty queue.
     let none = server.post("/api/jobs/claim", &json!({"worker": "hand", "wait_s": 0}))?;
     assert_eq!(none.status, 204);
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -228,6 +230,7 @@ fn a_job_fails_for_good_after_its_attempts_with_its_error_kept() -> Result<()> {
     // Nothing is left to claim.
     let a = server.post("/api/jobs/claim", &json!({"worker": "hand", "wait_s": 0}))?;
     assert_eq!(a.status, 204);
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -270,6 +273,7 @@ fn a_deterministic_failure_fails_the_job_at_its_first_attempt() -> Result<()> {
         "{}",
         detail.body
     );
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -348,6 +352,7 @@ fn claims_and_completions_with_next_are_idempotent() -> Result<()> {
         server.sql_i64("SELECT COUNT(*) FROM jobs WHERE kind = 'uplift' AND state = 'queued'")?,
         3
     );
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -388,6 +393,7 @@ fn an_expired_lease_is_revived_by_its_heartbeat_and_not_charged() -> Result<()> 
         &json!({"token": job["token"].as_i64().unwrap_or(0) - 1, "progress": 0.5}),
     )?;
     assert_eq!(stale.status, 409);
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -450,6 +456,7 @@ fn a_completion_for_another_job_or_scene_is_refused() -> Result<()> {
     assert_eq!(ok.body["status"], "accepted", "{:?}", ok.body);
     let stored = format!("SELECT COUNT(*) FROM results WHERE job_id = {}", b["id"]);
     assert_eq!(server.sql_i64(&stored)?, 1);
+    server.assert_counts_kept()?;
     Ok(())
 }
 
@@ -529,5 +536,6 @@ fn a_series_sent_packed_is_stored_and_served_as_the_same_series_sent_as_json() -
     let served_f: Vec<f32> = serde_json::from_value(sb["f"].clone())?;
     let f32s: Vec<f32> = result.series.f.iter().map(|v| *v as f32).collect();
     assert_eq!(served_f, f32s);
+    server.assert_counts_kept()?;
     Ok(())
 }

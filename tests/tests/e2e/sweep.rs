@@ -106,6 +106,7 @@ fn sweep_runs_to_completion_with_two_workers_and_extends_with_reuse() -> Result<
         ))?,
         12
     );
+    server.assert_counts_kept()?;
 
     // The lists, the page, the API description.
     assert_eq!(server.get("/api/sweeps")?.body.as_array().unwrap().len(), 2);
