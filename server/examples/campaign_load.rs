@@ -16,7 +16,9 @@
 //!   (about a thousand series samples), `CLIENTS` concurrent fake workers (default 32),
 //!   plain (claim, then complete) and combined (complete with `next`); with the CPU time
 //!   the coordinator and the fake clients spent per round trip (user + system, from
-//!   `/proc`), which drifts less than the rate on a shared machine.
+//!   `/proc`), which drifts less than the rate on a shared machine. The clients build each
+//!   completion from a body made once (the packed series is the same for every job), so
+//!   that less of the two shared cores goes to the load itself.
 //! - `chaos`: a 500-test sweep of small scenes, 4 real `worker` processes; every 2 s one is
 //!   killed (-9) and started again, and the coordinator is killed twice, at about 6 s and
 //!   10 s (down 0.5 s, then 3 s: longer than the 2 s lease). Checks that every test ends as exactly one row and that no attempt was
@@ -271,6 +273,55 @@ fn result_for(
     Ok((r, packed))
 }
 
+/// What every completion of a `roundtrips` client carries that does not depend on its job,
+/// made once per client: the real result without its series, and the series packed and
+/// encoded as the JSON string a real worker sends (every job carries the same measured
+/// series). The fake workers are the load, not what is measured: this keeps their CPU,
+/// which shares the machine's cores with the coordinator, off the figure. The coordinator
+/// still parses, checks and stores every byte.
+struct Prebuilt {
+    /// `base` without its series.
+    lite: dem::UpliftResult,
+    /// `base`'s series packed, as a JSON string.
+    series_json: String,
+}
+
+impl Prebuilt {
+    fn new(base: &dem::UpliftResult) -> Result<Self> {
+        let mut lite = base.clone();
+        let packed = protocol::PackedSeries::pack(&lite.series);
+        lite.series = dem::uplift::Series::default();
+        Ok(Prebuilt {
+            lite,
+            series_json: serde_json::to_string(&packed)?,
+        })
+    }
+
+    /// The completion body for `job` (a claim answer), with `next` when the completion
+    /// claims the next job; None when the claim did not ask for a packed series.
+    fn body(&self, job: &Value, next: Option<&str>) -> Result<Option<String>> {
+        if job["packed_series"] != true {
+            return Ok(None);
+        }
+        let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
+        let mut r = self.lite.clone();
+        r.dt = scene.time_step();
+        r.steps = (scene.duration() / r.dt).ceil() as u64;
+        let mut body = format!(
+            "{{\"token\":{},\"result\":{}",
+            job["token"],
+            serde_json::to_string(&r)?
+        );
+        if let Some(worker) = next {
+            body.push_str(&format!(",\"next\":{}", json!({ "worker": worker })));
+        }
+        body.push_str(",\"series_f32\":");
+        body.push_str(&self.series_json);
+        body.push('}');
+        Ok(Some(body))
+    }
+}
+
 /// Latencies of one kind of call, with the time each was sent (since `t0`) [s, ms].
 #[derive(Default)]
 struct Timed {
@@ -492,6 +543,7 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
     let mut tasks = Vec::new();
     for c in 0..clients {
         let (url, base, done) = (url.clone(), base.clone(), done.clone());
+        let prebuilt = Prebuilt::new(&base)?;
         let http = client()?;
         tasks.push(tokio::spawn(async move {
             let worker = format!("fake-{c}");
@@ -512,20 +564,22 @@ async fn roundtrips(dir: &Path, combined: bool) -> Result<()> {
                         r.json().await?
                     }
                 };
-                let (result, series_f32) = result_for(&job, &base)?;
-                let answer: Value = http
-                    .post(format!("{url}/api/jobs/{}/complete", job["id"]))
-                    .json(&Body {
-                        token: &job["token"],
-                        result: &result,
-                        next: combined.then_some(Next { worker: &worker }),
-                        series_f32,
-                    })
-                    .send()
-                    .await?
-                    .error_for_status()?
-                    .json()
-                    .await?;
+                let request = http.post(format!("{url}/api/jobs/{}/complete", job["id"]));
+                let request = match prebuilt.body(&job, combined.then_some(worker.as_str()))? {
+                    Some(body) => request
+                        .header(reqwest::header::CONTENT_TYPE, "application/json")
+                        .body(body),
+                    None => {
+                        let (result, series_f32) = result_for(&job, &base)?;
+                        request.json(&Body {
+                            token: &job["token"],
+                            result: &result,
+                            next: combined.then_some(Next { worker: &worker }),
+                            series_f32,
+                        })
+                    }
+                };
+                let answer: Value = request.send().await?.error_for_status()?.json().await?;
                 ensure!(answer["status"] == "accepted", "completion: {answer}");
                 next = answer.get("next").filter(|n| n.is_object()).cloned();
                 done.fetch_add(1, Ordering::Relaxed);
