@@ -8,6 +8,8 @@
 -- counted as before.
 ALTER TABLE jobs ADD COLUMN self_counted INTEGER NOT NULL DEFAULT 0;
 
+-- The trigger's body is 0005's, unchanged (SQLite cannot alter a trigger); only its WHEN
+-- gains the `self_counted` test.
 DROP TRIGGER job_counted;
 
 CREATE TRIGGER job_counted AFTER UPDATE OF state, expirations ON jobs

@@ -254,17 +254,24 @@ struct Next<'a> {
     worker: &'a str,
 }
 
-/// The real result `base` as the result of the claimed job's scene, as far as the
-/// coordinator checks it (time step and steps); with its series packed apart when the claim
-/// answer asks for it, as the worker does (worker/src/job.rs), for every completion.
-fn result_for(
-    job: &Value,
-    base: &dem::UpliftResult,
-) -> Result<(dem::UpliftResult, Option<protocol::PackedSeries>)> {
+/// `base` as the result of the claimed job's scene, as far as the coordinator checks it
+/// (time step and steps).
+fn retimed(job: &Value, base: &dem::UpliftResult) -> Result<dem::UpliftResult> {
     let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
     let mut r = base.clone();
     r.dt = scene.time_step();
     r.steps = (scene.duration() / r.dt).ceil() as u64;
+    Ok(r)
+}
+
+/// The real result `base` as the result of the claimed job ([`retimed`]); with its series
+/// packed apart when the claim answer asks for it, as the worker does (worker/src/job.rs),
+/// for every completion.
+fn result_for(
+    job: &Value,
+    base: &dem::UpliftResult,
+) -> Result<(dem::UpliftResult, Option<protocol::PackedSeries>)> {
+    let mut r = retimed(job, base)?;
     let packed = (job["packed_series"] == true).then(|| {
         let packed = protocol::PackedSeries::pack(&r.series);
         r.series = dem::uplift::Series::default();
@@ -303,10 +310,7 @@ impl Prebuilt {
         if job["packed_series"] != true {
             return Ok(None);
         }
-        let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
-        let mut r = self.lite.clone();
-        r.dt = scene.time_step();
-        r.steps = (scene.duration() / r.dt).ceil() as u64;
+        let r = retimed(job, &self.lite)?;
         let mut body = format!(
             "{{\"token\":{},\"result\":{}",
             job["token"],

@@ -265,6 +265,36 @@ fn stale(
     Ok(Err(ApiError::conflict("token", message)))
 }
 
+/// The SET of what a worker measured, in an UPDATE of `jobs` whose parameters ?3 to ?7 are
+/// [`measured_values`]: a column stays as it is when the worker did not report.
+macro_rules! set_measured {
+    () => {
+        "grain_steps = COALESCE(?3, grain_steps), grains = COALESCE(?4, grains),
+         core_seconds = COALESCE(?5, core_seconds), wall_seconds = COALESCE(?6, wall_seconds),
+         threads = COALESCE(?7, threads)"
+    };
+}
+
+/// What the worker measured as the parameters of [`set_measured`]: grain-steps [-], grains
+/// [-], core seconds [core s], wall seconds [s], threads [-]; all NULL when it did not say.
+type MeasuredValues = (
+    Option<f64>,
+    Option<i64>,
+    Option<f64>,
+    Option<f64>,
+    Option<i64>,
+);
+
+fn measured_values(m: Option<&Measured>) -> MeasuredValues {
+    (
+        m.map(|m| m.grain_steps),
+        m.map(|m| m.grains as i64),
+        m.map(|m| m.core_seconds),
+        m.map(|m| m.wall_seconds),
+        m.map(|m| i64::from(m.threads)),
+    )
+}
+
 /// Completes job `id` under lease `token` on the writer: an accepted completion also stores
 /// what the worker `measured`.
 fn complete_on(
@@ -343,25 +373,13 @@ fn complete_on(
         "UPDATE jobs SET state = 'queued' WHERE packing_hash = ? AND state = 'waiting'",
     )?
     .execute([&row.packing_hash])?;
-    conn.prepare_cached(
-        "UPDATE jobs SET state = 'done', progress = 1, finished_ms = ?, lease_expires_ms = NULL
-         WHERE id = ?",
-    )?
-    .execute(params![now_ms(), id])?;
-    if let Some(m) = measured {
-        conn.prepare_cached(
-            "UPDATE jobs SET grain_steps = ?, grains = ?, core_seconds = ?,
-                    wall_seconds = ?, threads = ? WHERE id = ?",
-        )?
-        .execute(params![
-            m.grain_steps,
-            m.grains as i64,
-            m.core_seconds,
-            m.wall_seconds,
-            i64::from(m.threads),
-            id
-        ])?;
-    }
+    let (g, n, c, w, t) = measured_values(measured);
+    conn.prepare_cached(concat!(
+        "UPDATE jobs SET state = 'done', progress = 1, finished_ms = ?1, lease_expires_ms = NULL, ",
+        set_measured!(),
+        " WHERE id = ?2"
+    ))?
+    .execute(params![now_ms(), id, g, n, c, w, t])?;
     let lease = Lease {
         attempt: Some(row.attempts),
         token: Some(token),
@@ -382,6 +400,7 @@ fn finish_uplift(
     worker: Option<&str>,
     measured: Option<&Measured>,
 ) -> rusqlite::Result<()> {
+    let (g, n, c, w, t) = measured_values(measured);
     let (kind, est_grain_steps, started_ms, expirations, attempts): (
         String,
         f64,
@@ -389,27 +408,16 @@ fn finish_uplift(
         i64,
         i64,
     ) = conn
-        .prepare_cached(
+        .prepare_cached(concat!(
             "UPDATE jobs SET state = 'done', progress = 1, finished_ms = ?1,
-                    lease_expires_ms = NULL, self_counted = self_counted + 1,
-                    grain_steps = COALESCE(?3, grain_steps), grains = COALESCE(?4, grains),
-                    core_seconds = COALESCE(?5, core_seconds),
-                    wall_seconds = COALESCE(?6, wall_seconds), threads = COALESCE(?7, threads)
-             WHERE id = ?2
-             RETURNING kind, est_grain_steps, started_ms, expirations, attempts",
-        )?
-        .query_row(
-            params![
-                now_ms(),
-                id,
-                measured.map(|m| m.grain_steps),
-                measured.map(|m| m.grains as i64),
-                measured.map(|m| m.core_seconds),
-                measured.map(|m| m.wall_seconds),
-                measured.map(|m| i64::from(m.threads)),
-            ],
-            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)),
-        )?;
+                    lease_expires_ms = NULL, self_counted = self_counted + 1, ",
+            set_measured!(),
+            " WHERE id = ?2
+             RETURNING kind, est_grain_steps, started_ms, expirations, attempts"
+        ))?
+        .query_row(params![now_ms(), id, g, n, c, w, t], |r| {
+            Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?))
+        })?;
     counts::note(
         conn,
         &counts::Move {

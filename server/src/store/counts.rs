@@ -60,14 +60,14 @@ impl Delta {
         self.n += d.n;
         self.grain_steps += d.grain_steps;
         self.new_grain_steps += d.new_grain_steps;
-        self.max_in = max_some(self.max_in, d.max_in, f64::max);
-        self.started_ms = max_some(self.started_ms, d.started_ms, i64::min);
+        self.max_in = either(self.max_in, d.max_in, f64::max);
+        self.started_ms = either(self.started_ms, d.started_ms, i64::min);
         self.expirations += d.expirations;
     }
 }
 
 /// `pick` of the two where both are there, else the one that is.
-fn max_some<T: Copy>(a: Option<T>, b: Option<T>, pick: fn(T, T) -> T) -> Option<T> {
+fn either<T: Copy>(a: Option<T>, b: Option<T>, pick: fn(T, T) -> T) -> Option<T> {
     match (a, b) {
         (Some(a), Some(b)) => Some(pick(a, b)),
         (a, None) => a,
@@ -142,8 +142,8 @@ pub(super) fn apply(conn: &Connection) -> rusqlite::Result<()> {
         return Ok(());
     }
     let mut rows: HashMap<Key, Delta> = HashMap::new();
-    for (key, d) in &notes {
-        rows.entry(key.clone()).or_default().add(d);
+    for (key, d) in notes {
+        rows.entry(key).or_default().add(&d);
     }
     let mut update = conn.prepare_cached(
         "UPDATE sweep_counts SET
