@@ -14,7 +14,8 @@
 //! completions of one sweep costs three, instead of four statements per round trip.
 //!
 //! The notes follow the transaction: [`mark`] before a call's savepoint, [`rollback_to`]
-//! when the call is rolled back, [`clear`] when the transaction is. The counts are exact at
+//! when the call is rolled back, [`clear`] when the transaction is (store::writer runs a
+//! batch's calls in savepoints only once one of them has failed). The counts are exact at
 //! every commit. `max_grain_steps` stays an upper bound of the largest estimate in its row:
 //! it is reset when the row is empty at a commit (the trigger resets it whenever the row
 //! empties).

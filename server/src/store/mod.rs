@@ -4,7 +4,7 @@
 //!   every state change of jobs and the only code that writes `jobs` and `job_events`
 //!   ([`events`]): submission, claims, heartbeats, completions, failures, expiry,
 //!   cancellation. Calls that arrive together are committed together (group commit), each
-//!   in its own savepoint, and answered after the commit. The lease path is the hot path
+//!   atomic (a failing call rolls back alone: [`writer`]), and answered after the commit. The lease path is the hot path
 //!   (thousands of round trips a second): one hand-off per call and cached statements beat
 //!   sqlx's one hand-off per statement, and one writer means no `database is locked` between
 //!   two writers of the same rows.

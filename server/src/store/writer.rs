@@ -4,11 +4,18 @@
 //!
 //! A call ([`Db::write`]) is one hand-off to the thread and one back, instead of one per
 //! statement through sqlx's worker thread, and the connection keeps its prepared statements
-//! cached. The thread takes every call queued at the time (at most [`MAX_BATCH`]), runs each
-//! in its own SAVEPOINT inside one `BEGIN IMMEDIATE` transaction and answers them only after
-//! the COMMIT: every call is atomic and durable before it is acknowledged, a failing call
-//! rolls back alone, and a burst of N calls costs one commit (one WAL fsync point) instead of
-//! N.
+//! cached. The thread takes every call queued at the time (at most [`MAX_BATCH`]), runs them
+//! in one `BEGIN IMMEDIATE` transaction and answers them only after the COMMIT: every call
+//! is durable before it is acknowledged, and a burst of N calls costs one commit (one WAL
+//! fsync point) instead of N.
+//!
+//! Every call is atomic, and a call that fails (a database error) rolls back alone. The
+//! calls of a batch first run straight in the transaction, without a savepoint each: a
+//! savepoint copies every page a call changes into its journal, which cost 14 % of the
+//! thread's time on the round-trip benchmark. When a call fails, the whole transaction is
+//! rolled back and the batch runs again, each call now in its own SAVEPOINT, so that the
+//! failing call is rolled back alone and the others commit. A call's work can therefore
+//! run twice (`FnMut`); its first run left nothing behind.
 //!
 //! Bulk calls ([`Db::write_bulk`]: the chunks of a large submission) never share a
 //! transaction with the others: the calls queued with one are committed and answered
@@ -30,17 +37,53 @@ use std::time::Duration;
 use super::Db;
 use crate::error::{ApiError, ApiResult};
 
-/// What the writer thread runs: the call's work, returning how to answer it once the
-/// transaction's fate is known.
-type Work = Box<dyn FnOnce(&rusqlite::Connection) -> Reply + Send>;
+/// A call as the writer thread runs it: its work, which may run twice (see the module
+/// documentation), and its answer once the transaction's fate is known.
+trait Call: Send {
+    /// Runs the call's work on `conn` and keeps its outcome; false when the database
+    /// failed, so that the work must be rolled back.
+    fn run(&mut self, conn: &rusqlite::Connection) -> bool;
+    /// Answers the caller: the kept outcome if `commit` succeeded, else its error.
+    fn answer(self: Box<Self>, commit: Result<(), String>);
+}
 
-/// A call: its work, and whether it is a bulk call (committed alone).
+/// The [`Call`] of a [`Db::write`]: the work `f`, the outcome of its latest run, and where
+/// the answer goes.
+struct Typed<T, F> {
+    f: F,
+    out: Option<ApiResult<T>>,
+    tx: tokio::sync::oneshot::Sender<ApiResult<T>>,
+}
+
+impl<T, F> Call for Typed<T, F>
+where
+    T: Send + 'static,
+    F: FnMut(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
+{
+    fn run(&mut self, conn: &rusqlite::Connection) -> bool {
+        let (out, ok) = match (self.f)(conn) {
+            Ok(out) => (out, true),
+            Err(e) => (Err(ApiError::Internal(format!("database: {e}"))), false),
+        };
+        self.out = Some(out);
+        ok
+    }
+
+    fn answer(self: Box<Self>, commit: Result<(), String>) {
+        let out = match (commit, self.out) {
+            (Ok(()), Some(out)) => out,
+            (Ok(()), None) => Err(ApiError::Internal("the job writer ran nothing".into())),
+            (Err(e), _) => Err(ApiError::Internal(e)),
+        };
+        let _ = self.tx.send(out);
+    }
+}
+
+/// A call queued for the thread, and whether it is a bulk call (committed alone).
 struct Op {
-    work: Work,
+    call: Box<dyn Call>,
     bulk: bool,
 }
-/// Answers a call with the outcome of the COMMIT.
-type Reply = Box<dyn FnOnce(Result<(), String>) + Send>;
 
 /// Most calls committed together.
 pub const MAX_BATCH: usize = 256;
@@ -124,15 +167,15 @@ pub(super) fn start(path: &Path) -> std::io::Result<JobWriter> {
 }
 
 fn run(conn: rusqlite::Connection, rx: mpsc::Receiver<Op>) {
-    let mut bulk: std::collections::VecDeque<Work> = Default::default();
+    let mut bulk: std::collections::VecDeque<Box<dyn Call>> = Default::default();
     loop {
         let mut batch = Vec::new();
         let wait = bulk.is_empty();
-        let mut take = |op: Op, batch: &mut Vec<Work>| {
+        let mut take = |op: Op, batch: &mut Vec<Box<dyn Call>>| {
             if op.bulk {
-                bulk.push_back(op.work);
+                bulk.push_back(op.call);
             } else {
-                batch.push(op.work);
+                batch.push(op.call);
             }
         };
         if wait {
@@ -150,26 +193,64 @@ fn run(conn: rusqlite::Connection, rx: mpsc::Receiver<Op>) {
         if !batch.is_empty() {
             transaction(&conn, batch);
         }
-        if let Some(work) = bulk.pop_front() {
-            transaction(&conn, vec![work]);
+        if let Some(call) = bulk.pop_front() {
+            transaction(&conn, vec![call]);
         }
     }
 }
 
-/// Runs `batch` in one transaction (each call in its own savepoint) and answers every call
-/// after the COMMIT.
-fn transaction(conn: &rusqlite::Connection, batch: Vec<Work>) {
+/// Runs `batch` in one transaction and answers every call after the COMMIT: straight,
+/// or when a call fails, again with each call in its own savepoint ([`with_savepoints`]).
+fn transaction(conn: &rusqlite::Connection, mut batch: Vec<Box<dyn Call>>) {
     let started = std::time::Instant::now();
-    if let Err(e) = conn.execute_batch("BEGIN IMMEDIATE") {
-        // Run nothing: dropping the calls answers each with a 500.
-        tracing::error!(error = %e, calls = batch.len(), "job writer: begin");
-        return;
+    let outcome = match begin(conn) {
+        Err(e) => Err(e),
+        Ok(()) => {
+            let failed = batch.iter_mut().any(|call| !call.run(conn));
+            if failed && batch.len() > 1 {
+                rollback(conn);
+                begin(conn).and_then(|()| {
+                    with_savepoints(conn, &mut batch);
+                    commit(conn)
+                })
+            } else if failed {
+                // A call alone: its outcome is the database error.
+                rollback(conn);
+                Ok(())
+            } else {
+                commit(conn)
+            }
+        }
+    };
+    let held = started.elapsed();
+    if held >= SLOW_TRANSACTION {
+        tracing::debug!(
+            ms = held.as_secs_f64() * 1e3,
+            calls = batch.len(),
+            "job writer: slow transaction"
+        );
     }
-    let mut replies = Vec::with_capacity(batch.len());
-    for work in batch {
-        replies.push(work(conn));
+    for call in batch {
+        call.answer(outcome.clone());
     }
-    // The counts of the batch's claims and completions, then the commit.
+}
+
+/// `BEGIN IMMEDIATE`, its error as the answer of every call.
+fn begin(conn: &rusqlite::Connection) -> Result<(), String> {
+    conn.execute_batch("BEGIN IMMEDIATE").map_err(|e| {
+        tracing::error!(error = %e, "job writer: begin");
+        format!("database: begin: {e}")
+    })
+}
+
+/// Rolls the open transaction back, with the notes of its counts.
+fn rollback(conn: &rusqlite::Connection) {
+    super::counts::clear();
+    let _ = conn.execute_batch("ROLLBACK");
+}
+
+/// Adds the transaction's counts and commits; rolls back when either fails.
+fn commit(conn: &rusqlite::Connection) -> Result<(), String> {
     let outcome = super::counts::apply(conn)
         .map_err(|e| format!("database: sweep counts: {e}"))
         .and_then(|()| {
@@ -177,19 +258,25 @@ fn transaction(conn: &rusqlite::Connection, batch: Vec<Work>) {
                 .map_err(|e| format!("database: commit: {e}"))
         });
     if outcome.is_err() {
-        super::counts::clear();
-        let _ = conn.execute_batch("ROLLBACK");
+        rollback(conn);
     }
-    let held = started.elapsed();
-    if held >= SLOW_TRANSACTION {
-        tracing::debug!(
-            ms = held.as_secs_f64() * 1e3,
-            calls = replies.len(),
-            "job writer: slow transaction"
-        );
-    }
-    for reply in replies {
-        reply(outcome.clone());
+    outcome
+}
+
+/// Runs every call of `batch` in its own savepoint: a call that fails is rolled back
+/// alone, with its notes of the counts, and answers its database error.
+fn with_savepoints(conn: &rusqlite::Connection, batch: &mut [Box<dyn Call>]) {
+    for call in batch {
+        let notes = super::counts::mark();
+        if cached(conn, "SAVEPOINT op").is_err() {
+            // Not run: its outcome stays the error of its first run.
+            continue;
+        }
+        let ok = call.run(conn);
+        if !ok || cached(conn, "RELEASE op").is_err() {
+            let _ = conn.execute_batch("ROLLBACK TO op; RELEASE op");
+            super::counts::rollback_to(notes);
+        }
     }
 }
 
@@ -200,13 +287,15 @@ fn cached(conn: &rusqlite::Connection, sql: &str) -> rusqlite::Result<()> {
 }
 
 impl Db {
-    /// Runs `f` on the job writer thread, atomically (its own savepoint) and committed before
-    /// this returns. `f`'s outer error (a database failure) rolls its work back and answers
-    /// 500; its inner result (which may be an API error such as 409) is committed as is.
+    /// Runs `f` on the job writer thread, atomically and committed before this returns.
+    /// `f`'s outer error (a database failure) rolls its work back and answers 500; its inner
+    /// result (which may be an API error such as 409) is committed as is. `f` may run twice,
+    /// its first run rolled back, when another call of its batch fails (module
+    /// documentation).
     pub async fn write<T, F>(&self, f: F) -> ApiResult<T>
     where
         T: Send + 'static,
-        F: FnOnce(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
+        F: FnMut(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
     {
         self.call(f, false).await
     }
@@ -216,7 +305,7 @@ impl Db {
     pub async fn write_bulk<T, F>(&self, f: F) -> ApiResult<T>
     where
         T: Send + 'static,
-        F: FnOnce(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
+        F: FnMut(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
     {
         self.call(f, true).await
     }
@@ -224,37 +313,96 @@ impl Db {
     async fn call<T, F>(&self, f: F, bulk: bool) -> ApiResult<T>
     where
         T: Send + 'static,
-        F: FnOnce(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
+        F: FnMut(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
     {
         let (tx, rx) = tokio::sync::oneshot::channel::<ApiResult<T>>();
-        let work: Work = Box::new(move |conn| {
-            let notes = super::counts::mark();
-            let out = match cached(conn, "SAVEPOINT op") {
-                Err(e) => Err(ApiError::Internal(format!("database: {e}"))),
-                Ok(()) => match f(conn) {
-                    Ok(out) => match cached(conn, "RELEASE op") {
-                        Ok(()) => out,
-                        Err(e) => Err(ApiError::Internal(format!("database: {e}"))),
-                    },
-                    Err(e) => {
-                        let _ = conn.execute_batch("ROLLBACK TO op; RELEASE op");
-                        super::counts::rollback_to(notes);
-                        Err(ApiError::Internal(format!("database: {e}")))
-                    }
-                },
-            };
-            Box::new(move |commit: Result<(), String>| {
-                let _ = tx.send(match commit {
-                    Ok(()) => out,
-                    Err(e) => Err(ApiError::Internal(e)),
-                });
-            })
-        });
+        let call = Box::new(Typed { f, out: None, tx });
         self.jobs
             .0
-            .send(Op { work, bulk })
+            .send(Op { call, bulk })
             .map_err(|_| ApiError::Internal("the job writer has stopped".into()))?;
         rx.await
             .map_err(|_| ApiError::Internal("the job writer dropped a call".into()))?
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// A call that inserts each of `values` into `t`, counting its runs in `runs`; the
+    /// receiver of its answer.
+    fn inserts(
+        values: &'static [i64],
+        runs: Arc<AtomicUsize>,
+    ) -> (Box<dyn Call>, tokio::sync::oneshot::Receiver<ApiResult<()>>) {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let f = move |conn: &rusqlite::Connection| {
+            runs.fetch_add(1, Ordering::Relaxed);
+            for v in values {
+                conn.execute("INSERT INTO t (x) VALUES (?)", [v])?;
+            }
+            Ok(Ok(()))
+        };
+        (Box::new(Typed { f, out: None, tx }), rx)
+    }
+
+    fn table() -> rusqlite::Connection {
+        let conn = rusqlite::Connection::open_in_memory().unwrap();
+        conn.execute_batch("CREATE TABLE t (x INTEGER UNIQUE)")
+            .unwrap();
+        conn
+    }
+
+    fn stored(conn: &rusqlite::Connection) -> Vec<i64> {
+        let mut stmt = conn.prepare("SELECT x FROM t ORDER BY x").unwrap();
+        let rows = stmt.query_map([], |r| r.get(0)).unwrap();
+        rows.collect::<rusqlite::Result<_>>().unwrap()
+    }
+
+    #[test]
+    fn a_failing_call_rolls_back_alone_and_the_batch_commits() {
+        let conn = table();
+        let runs: Vec<Arc<AtomicUsize>> = (0..3).map(|_| Arc::default()).collect();
+        // The middle call writes 2, then fails on the UNIQUE constraint.
+        let (a, mut ra) = inserts(&[1], runs[0].clone());
+        let (b, mut rb) = inserts(&[2, 2], runs[1].clone());
+        let (c, mut rc) = inserts(&[3], runs[2].clone());
+        transaction(&conn, vec![a, b, c]);
+        assert!(ra.try_recv().unwrap().is_ok());
+        assert!(matches!(rb.try_recv().unwrap(), Err(ApiError::Internal(_))));
+        assert!(rc.try_recv().unwrap().is_ok());
+        // 2 is gone with its call; 1 and 3 are committed.
+        assert_eq!(stored(&conn), vec![1, 3]);
+        // The first call ran twice (its first run rolled back with the batch), the failing
+        // one twice, the last once (the straight run stopped at the failure).
+        let runs: Vec<usize> = runs.iter().map(|r| r.load(Ordering::Relaxed)).collect();
+        assert_eq!(runs, vec![2, 2, 1]);
+        assert!(conn.is_autocommit(), "no transaction left open");
+    }
+
+    #[test]
+    fn a_batch_without_failure_runs_each_call_once() {
+        let conn = table();
+        let runs: Arc<AtomicUsize> = Arc::default();
+        let (a, mut ra) = inserts(&[1, 2], runs.clone());
+        let (b, mut rb) = inserts(&[3], runs.clone());
+        transaction(&conn, vec![a, b]);
+        assert!(ra.try_recv().unwrap().is_ok() && rb.try_recv().unwrap().is_ok());
+        assert_eq!(stored(&conn), vec![1, 2, 3]);
+        assert_eq!(runs.load(Ordering::Relaxed), 2);
+    }
+
+    #[test]
+    fn a_failing_call_alone_leaves_nothing() {
+        let conn = table();
+        let runs: Arc<AtomicUsize> = Arc::default();
+        let (a, mut ra) = inserts(&[5, 5], runs.clone());
+        transaction(&conn, vec![a]);
+        assert!(matches!(ra.try_recv().unwrap(), Err(ApiError::Internal(_))));
+        assert_eq!(stored(&conn), Vec::<i64>::new());
+        assert_eq!(runs.load(Ordering::Relaxed), 1);
+        assert!(conn.is_autocommit());
     }
 }
