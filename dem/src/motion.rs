@@ -95,7 +95,11 @@ mod tests {
                 let m = PlateMotion::new(v_inf, tau);
                 for target in [1e-3, 0.1, 1.0, 2.0, 8.0, 33.3, 100.0] {
                     let t = m.time_at(target);
-                    assert_eq!(t.to_bits(), time_at_200(&m, target).to_bits(), "{m:?} {target}");
+                    assert_eq!(
+                        t.to_bits(),
+                        time_at_200(&m, target).to_bits(),
+                        "{m:?} {target}"
+                    );
                     // And it is the time: delta_y(t) = target to a few ulps.
                     let err = (m.displacement(t) - target).abs() / target;
                     assert!(err < 1e-13, "{m:?} {target}: relative error {err}");

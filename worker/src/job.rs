@@ -8,14 +8,21 @@ use std::time::{Duration, Instant};
 
 use dem::{packing, uplift, Control, DemError, Packing};
 use protocol::{
-    ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse, Measured,
-    PackedSeries, UnreadableJob, Work,
+    ClaimNext, ClaimedJob, CompleteRequest, FailRequest, HeartbeatRequest, HeartbeatResponse,
+    Measured, PackedSeries, UnreadableJob, Work,
 };
 use reqwest::StatusCode;
 use tracing::{info, warn, Instrument};
 
 use crate::threads::Held;
 use crate::{cputime, Backoff, Pools, Shared, PACKING_CACHE};
+
+/// The job a completion claimed for this worker (`next`), with the cores its slot holds for
+/// it: the slot runs it without a claim of its own.
+pub(crate) struct NextJob {
+    pub(crate) job: ClaimedJob,
+    pub(crate) held: Held,
+}
 
 /// How a claimed job ended for this worker.
 pub(crate) enum Outcome {
@@ -206,13 +213,14 @@ pub(crate) async fn report_unreadable(shared: &Arc<Shared>, job: UnreadableJob) 
     }
 }
 
-/// Runs one job to an acknowledged outcome (or hands it back while draining).
+/// Runs one job to an acknowledged outcome (or hands it back while draining); with the next
+/// job when its completion claimed one ([`ask_next`]).
 pub(crate) async fn run_job(
     shared: &Arc<Shared>,
     pools: &mut Pools,
     held: Held,
     job: ClaimedJob,
-) -> Outcome {
+) -> (Outcome, Option<NextJob>) {
     let started = Instant::now();
     let watch = Arc::new(JobWatch {
         id: job.id,
@@ -232,6 +240,37 @@ pub(crate) async fn run_job(
     outcome
 }
 
+/// Cores for the next job, when its completion may claim it (`next`, one request instead
+/// of a completion and a claim): while the worker is not stopping, has no deadline (a claim
+/// near one names the time left, which `next` cannot) and the slot's cores are free now.
+fn ask_next(shared: &Shared) -> Option<Held> {
+    if shared.stopping() || shared.config.deadline.is_some() {
+        return None;
+    }
+    shared
+        .cores
+        .try_acquire(shared.config.threads_per_job.unwrap_or(1))
+}
+
+/// The job a completion's answer claimed, when it asked with `cores` held for it; a job this
+/// worker cannot read is reported at once, as after a claim.
+async fn next_of(
+    shared: &Arc<Shared>,
+    answer: reqwest::Response,
+    cores: Option<Held>,
+) -> Option<NextJob> {
+    let held = cores?;
+    let answer: serde_json::Value = answer.json().await.ok()?;
+    match protocol::read_claim(answer.get("next").filter(|n| n.is_object())?)? {
+        Ok(job) => Some(NextJob { job, held }),
+        Err(unreadable) => {
+            drop(held);
+            report_unreadable(shared, unreadable).await;
+            None
+        }
+    }
+}
+
 async fn run_watched(
     shared: &Arc<Shared>,
     pools: &mut Pools,
@@ -239,7 +278,7 @@ async fn run_watched(
     job: ClaimedJob,
     watch: &Arc<JobWatch>,
     started: Instant,
-) -> Outcome {
+) -> (Outcome, Option<NextJob>) {
     let heartbeat = tokio::spawn(
         heartbeat_loop(
             shared.clone(),
@@ -261,7 +300,7 @@ async fn run_watched(
             let reason = watch.reason();
             if reason == StopReason::LeaseLost {
                 warn!(%message, "dropped: the lease was lost");
-                return Outcome::Dropped;
+                return (Outcome::Dropped, None);
             }
             let release =
                 reason == StopReason::Drain || (reason == StopReason::None && shared.abandoning());
@@ -272,7 +311,7 @@ async fn run_watched(
                 deterministic: deterministic && !release,
             };
             let url = shared.url(&format!("/api/jobs/{}/fail", job.id));
-            return match send_until_answered("report failure", || {
+            let outcome = match send_until_answered("report failure", || {
                 shared.client.post(&url).json(&body)
             })
             .await
@@ -290,12 +329,17 @@ async fn run_watched(
                     Outcome::Dropped
                 }
             };
+            return (outcome, None);
         }
     };
     let dem_s = ran.wall_s;
     let threads = ran.threads;
     let measured = job.report_measured.then(|| measured_of(&result, &ran));
     let url = shared.url(&format!("/api/jobs/{}/complete", job.id));
+    let next_cores = ask_next(shared);
+    let next = next_cores.as_ref().map(|_| ClaimNext {
+        worker: shared.config.name.clone(),
+    });
     let acked = match result {
         Output::Packing(packing, bytes) => {
             let put = shared.url(&format!("/api/packings/{}", job.packing_hash));
@@ -314,7 +358,7 @@ async fn run_watched(
                     let body = CompleteRequest {
                         token: job.token,
                         result: None,
-                        next: None,
+                        next,
                         job_hash: Some(job.hash.clone()),
                         measured,
                         series_f32: None,
@@ -335,7 +379,7 @@ async fn run_watched(
             let body = CompleteRequest {
                 token: job.token,
                 result: Some(*result),
-                next: None,
+                next,
                 job_hash: Some(job.hash.clone()),
                 measured,
                 series_f32,
@@ -345,7 +389,7 @@ async fn run_watched(
     };
     let total = started.elapsed().as_secs_f64();
     match acked {
-        Ok(_) => {
+        Ok(answer) => {
             info!(
                 dem_s,
                 threads,
@@ -354,11 +398,12 @@ async fn run_watched(
                 "job done"
             );
             shared.record_rate(job.est_grain_steps, dem_s);
-            Outcome::Acked(dem_s)
+            let next = next_of(shared, answer, next_cores).await;
+            (Outcome::Acked(dem_s), next)
         }
         Err((status, text)) => {
             warn!(%status, %text, "result rejected (stale lease or duplicate); dropped");
-            Outcome::Dropped
+            (Outcome::Dropped, None)
         }
     }
 }

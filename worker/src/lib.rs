@@ -13,8 +13,11 @@
 //! the threads `--threads` fixes or, by default, on as many as its grain count calls for
 //! ([`threads::for_grains`]: one for a small test, the cores for a large one). A finished
 //! result is retried until the coordinator acknowledges it (or rejects it as stale): a brief outage never loses work.
-//! With a deadline (the end of a Slurm allocation) a slot claims only jobs whose estimate
-//! fits in the time left. The worker stops claiming on SIGTERM, at its deadline less
+//! A completion also claims the slot's next job (`next`: one request a job instead of a
+//! completion and a claim) when the slot's cores are free at once, the worker is not
+//! stopping and has no deadline; otherwise, and when the queue was empty, the slot claims on
+//! its own. With a deadline (the end of a Slurm allocation) a slot claims only jobs whose
+//! estimate fits in the time left. The worker stops claiming on SIGTERM, at its deadline less
 //! `drain_before`, or after `exit_when_idle` without work; then it drains (see [`drain`]):
 //! running jobs that cannot finish within the grace are handed back at once (`release`: no
 //! attempt charged), the others may finish.
@@ -405,107 +408,145 @@ fn new_request_id(name: &str) -> String {
     id
 }
 
+/// What a claim came to.
+enum Claimed {
+    /// A job, with the cores held for it and when the claim was sent.
+    Job(threads::Held, Box<ClaimedJob>, Instant),
+    /// Nothing this time: claim again (after the backoff already waited).
+    Retry,
+    /// The slot stops (shutdown, or the token was refused).
+    Stop,
+}
+
+/// Claims a job for the slot: cores first, then `POST /api/jobs/claim` under `request_id`
+/// (kept across retries, renewed once answered); `backoff` and `unreachable` carry the
+/// slot's state of a coordinator that does not answer.
+async fn claim(
+    shared: &Arc<Shared>,
+    request_id: &mut Option<String>,
+    backoff: &mut Backoff,
+    unreachable: &mut bool,
+) -> Claimed {
+    // A core before claiming, so that a claimed job never waits for its first one (a
+    // job that needs more trades it for them once its grain count is known).
+    let woken = shared.shutdown.wake.notified();
+    let held = tokio::select! {
+        h = shared.cores.acquire(shared.config.threads_per_job.unwrap_or(1)) => h,
+        _ = woken => return Claimed::Stop,
+    };
+    if shared.stopping() {
+        return Claimed::Stop;
+    }
+    let sent = Instant::now();
+    let seconds_left = shared.seconds_left();
+    let mut wait_s = shared.config.claim_wait_s;
+    if let Some(idle) = shared.config.exit_when_idle {
+        wait_s = wait_s.min(idle.as_secs_f64().max(0.5));
+    }
+    let req = ClaimRequest {
+        worker: shared.config.name.clone(),
+        wait_s: Some(wait_s),
+        seconds_left,
+        grain_steps_per_s: seconds_left.and(shared.rate()),
+        request_id: Some(
+            request_id
+                .get_or_insert_with(|| new_request_id(&shared.config.name))
+                .clone(),
+        ),
+    };
+    let call = shared
+        .client
+        .post(shared.url("/api/jobs/claim"))
+        .timeout(Duration::from_secs_f64(wait_s + 15.0))
+        .json(&req)
+        .send();
+    let woken = shared.shutdown.wake.notified();
+    let resp = tokio::select! {
+        r = call => r,
+        _ = woken => return Claimed::Stop,
+    };
+    if matches!(&resp, Ok(r) if !r.status().is_server_error()) {
+        *request_id = None;
+    }
+    let job: ClaimedJob = match resp {
+        Ok(r) if r.status() == StatusCode::NO_CONTENT => {
+            *backoff = Backoff::new();
+            return Claimed::Retry;
+        }
+        Ok(r) if r.status().is_success() => {
+            match r
+                .json::<serde_json::Value>()
+                .await
+                .ok()
+                .as_ref()
+                .and_then(protocol::read_claim)
+            {
+                Some(Ok(job)) => job,
+                Some(Err(unreadable)) => {
+                    // A job this worker cannot run (a scene of a newer coordinator, say):
+                    // say so at once rather than holding the lease until it expires.
+                    report_unreadable(shared, unreadable).await;
+                    return Claimed::Retry;
+                }
+                None => {
+                    warn!("unreadable claim answer");
+                    backoff.wait().await;
+                    return Claimed::Retry;
+                }
+            }
+        }
+        Ok(r) if r.status() == StatusCode::UNAUTHORIZED => {
+            warn!("the coordinator refused the token (401)");
+            shared.shutdown.unauthorized.notify_one();
+            return Claimed::Stop;
+        }
+        Ok(r) => {
+            let status = r.status();
+            let text = r.text().await.unwrap_or_default();
+            warn!(%status, body = %text, "claim refused");
+            backoff.wait().await;
+            return Claimed::Retry;
+        }
+        Err(e) => {
+            if !*unreachable {
+                warn!(error = %e, "coordinator unreachable; backing off");
+                *unreachable = true;
+            }
+            backoff.wait().await;
+            return Claimed::Retry;
+        }
+    };
+    if *unreachable {
+        info!("coordinator reachable again");
+        *unreachable = false;
+    }
+    *backoff = Backoff::new();
+    Claimed::Job(held, Box::new(job), sent)
+}
+
 async fn slot_loop(shared: Arc<Shared>, mut pools: Pools) {
     let mut backoff = Backoff::new();
     let mut unreachable = false;
     // The id of the claim being made: kept across retries (an answer lost on the way is
     // answered again with the same lease), renewed once an answer arrived.
     let mut request_id: Option<String> = None;
-    while !shared.stopping() {
-        // A core before claiming, so that a claimed job never waits for its first one (a
-        // job that needs more trades it for them once its grain count is known).
-        let woken = shared.shutdown.wake.notified();
-        let held = tokio::select! {
-            h = shared.cores.acquire(shared.config.threads_per_job.unwrap_or(1)) => h,
-            _ = woken => break,
-        };
-        if shared.stopping() {
-            break;
-        }
-        let sent = Instant::now();
-        let seconds_left = shared.seconds_left();
-        let mut wait_s = shared.config.claim_wait_s;
-        if let Some(idle) = shared.config.exit_when_idle {
-            wait_s = wait_s.min(idle.as_secs_f64().max(0.5));
-        }
-        let req = ClaimRequest {
-            worker: shared.config.name.clone(),
-            wait_s: Some(wait_s),
-            seconds_left,
-            grain_steps_per_s: seconds_left.and(shared.rate()),
-            request_id: Some(
-                request_id
-                    .get_or_insert_with(|| new_request_id(&shared.config.name))
-                    .clone(),
-            ),
-        };
-        let call = shared
-            .client
-            .post(shared.url("/api/jobs/claim"))
-            .timeout(Duration::from_secs_f64(wait_s + 15.0))
-            .json(&req)
-            .send();
-        let woken = shared.shutdown.wake.notified();
-        let resp = tokio::select! {
-            r = call => r,
-            _ = woken => break,
-        };
-        if matches!(&resp, Ok(r) if !r.status().is_server_error()) {
-            request_id = None;
-        }
-        let job: ClaimedJob = match resp {
-            Ok(r) if r.status() == StatusCode::NO_CONTENT => {
-                backoff = Backoff::new();
-                continue;
-            }
-            Ok(r) if r.status().is_success() => {
-                match r
-                    .json::<serde_json::Value>()
-                    .await
-                    .ok()
-                    .as_ref()
-                    .and_then(protocol::read_claim)
-                {
-                    Some(Ok(job)) => job,
-                    Some(Err(unreadable)) => {
-                        // A job this worker cannot run (a scene of a newer coordinator, say):
-                        // say so at once rather than holding the lease until it expires.
-                        report_unreadable(&shared, unreadable).await;
-                        continue;
-                    }
-                    None => {
-                        warn!("unreadable claim answer");
-                        backoff.wait().await;
-                        continue;
-                    }
+    // The job the last completion claimed (`next`), with the cores held for it.
+    let mut carried: Option<job::NextJob> = None;
+    loop {
+        let (held, job, sent) = match carried.take() {
+            // Run as if claimed now: while draining, the drain decides whether it may run.
+            Some(next) => (next.held, next.job, Instant::now()),
+            None => {
+                if shared.stopping() {
+                    break;
+                }
+                match claim(&shared, &mut request_id, &mut backoff, &mut unreachable).await {
+                    Claimed::Job(held, job, sent) => (held, *job, sent),
+                    Claimed::Retry => continue,
+                    Claimed::Stop => break,
                 }
             }
-            Ok(r) if r.status() == StatusCode::UNAUTHORIZED => {
-                warn!("the coordinator refused the token (401)");
-                shared.shutdown.unauthorized.notify_one();
-                break;
-            }
-            Ok(r) => {
-                let status = r.status();
-                let text = r.text().await.unwrap_or_default();
-                warn!(%status, body = %text, "claim refused");
-                backoff.wait().await;
-                continue;
-            }
-            Err(e) => {
-                if !unreachable {
-                    warn!(error = %e, "coordinator unreachable; backing off");
-                    unreachable = true;
-                }
-                backoff.wait().await;
-                continue;
-            }
         };
-        if unreachable {
-            info!("coordinator reachable again");
-            unreachable = false;
-        }
-        backoff = Backoff::new();
         shared.busy.fetch_add(1, Ordering::SeqCst);
         let span = info_span!(
             "job",
@@ -513,9 +554,10 @@ async fn slot_loop(shared: Arc<Shared>, mut pools: Pools) {
             kind = job.kind().as_str(),
             attempt = job.attempt
         );
-        let outcome = run_job(&shared, &mut pools, held, job)
+        let (outcome, next) = run_job(&shared, &mut pools, held, job)
             .instrument(span)
             .await;
+        carried = next;
         if let Ok(mut t) = shared.idle_since.lock() {
             *t = Instant::now();
         }

@@ -85,6 +85,16 @@ impl Cores {
         }
     }
 
+    /// `n` cores (1 to total) if they are free now and nobody waits for cores, else None.
+    pub fn try_acquire(&self, n: usize) -> Option<Held> {
+        let n = n.clamp(1, self.total);
+        let permit = self.sem.clone().try_acquire_many_owned(n as u32).ok()?;
+        Some(Held {
+            _permit: permit,
+            count: n,
+        })
+    }
+
     /// Trades `held` for `n` cores: keeps them when `n` is no more, else gives them back and
     /// waits for `n` (so that no slot waits while holding cores).
     pub async fn grow(&self, held: Held, n: usize) -> Held {

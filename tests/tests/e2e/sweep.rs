@@ -133,3 +133,44 @@ fn sweep_runs_to_completion_with_two_workers_and_extends_with_reuse() -> Result<
     assert_eq!(jobs, 18, "12 + 4 uplift tests and 2 packings: {s1} {s2}");
     Ok(())
 }
+
+/// A worker's completion claims its next job in the same request (`next`: one request a job
+/// instead of two): with one worker of one slot, only its first job (a packing) is claimed
+/// on its own; each later one is leased by the completion before it, under the request id
+/// `next:<job>:<token>`, and still runs exactly once.
+#[test]
+fn a_worker_claims_each_next_job_with_its_completion() -> Result<()> {
+    let dir = TempDir::new("next");
+    let server = Server::start(&dir, &[])?;
+    let def = json!({"name": "next", "scene": tiny_scene(),
+                     "grid": {"v_inf": [0.5, 1.0, 1.5, 2.0]}, "realizations": 2});
+    let created = server.submit(&def)?;
+    assert_eq!(created["jobs"], 8, "{created}");
+    let id = created["id"].as_str().unwrap().to_string();
+    let worker = Worker::start(&dir, &server, "w", 1)?;
+    let detail = server.wait_sweep(&id, Duration::from_secs(60))?;
+    assert_eq!(detail["progress"]["uplift"]["done"], 8, "{detail}");
+    let jobs = server.sql_i64("SELECT COUNT(*) FROM jobs")?;
+    assert_eq!(
+        jobs, 10,
+        "8 uplift tests and the packings of their 2 realizations"
+    );
+    let by_completion =
+        server.sql_i64("SELECT COUNT(*) FROM jobs WHERE claim_request LIKE 'next:%'")?;
+    assert_eq!(
+        by_completion,
+        jobs - 1,
+        "every job but the first claimed by a completion"
+    );
+    let first = server.sql("SELECT kind FROM jobs WHERE claim_request NOT LIKE 'next:%'")?;
+    assert_eq!(first, vec![vec![json!("packing")]]);
+    // Each ran once: one lease and one result each.
+    let leases = server.sql_i64("SELECT COUNT(*) FROM job_events WHERE event = 'claimed'")?;
+    assert_eq!(leases, jobs);
+    assert_eq!(server.sql_i64("SELECT MAX(attempts) FROM jobs")?, 1);
+    assert_eq!(server.sql_i64("SELECT COUNT(*) FROM results")?, 8);
+    server.assert_counts_kept()?;
+    let stats = worker.terminate()?;
+    assert_eq!(stats["jobs"], 10, "{stats}");
+    Ok(())
+}
