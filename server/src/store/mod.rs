@@ -106,6 +106,13 @@ impl Db {
     }
 }
 
+/// What the WAL file is cut back to when SQLite starts it over [bytes] (`journal_size_limit`,
+/// on every connection that writes). Under a steady stream of commits the WAL starts over
+/// only once the load pauses and a checkpoint has copied every frame (store::writer); a
+/// burst can grow it by about 24 kB a round trip, and without the limit the file would keep
+/// that size for good.
+pub(crate) const WAL_SIZE_LIMIT_BYTES: i64 = 64 << 20;
+
 fn options(path: &Path) -> Result<SqliteConnectOptions, sqlx::Error> {
     Ok(
         SqliteConnectOptions::from_str(&format!("sqlite://{}", path.display()))?
@@ -117,6 +124,7 @@ fn options(path: &Path) -> Result<SqliteConnectOptions, sqlx::Error> {
             .busy_timeout(Duration::from_secs(10))
             // Checkpoints run on the job writer's checkpointer thread, never in a commit.
             .pragma("wal_autocheckpoint", "0")
+            .pragma("journal_size_limit", WAL_SIZE_LIMIT_BYTES.to_string())
             .foreign_keys(true),
     )
 }

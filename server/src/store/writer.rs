@@ -108,6 +108,7 @@ fn connection(path: &Path) -> rusqlite::Result<rusqlite::Connection> {
     conn.pragma_update(None, "synchronous", "NORMAL")?;
     conn.pragma_update(None, "foreign_keys", "ON")?;
     conn.pragma_update(None, "wal_autocheckpoint", 0)?;
+    conn.pragma_update(None, "journal_size_limit", super::WAL_SIZE_LIMIT_BYTES)?;
     // Each call's savepoint journals the pages it changes: in memory, not a temp file.
     conn.pragma_update(None, "temp_store", "MEMORY")?;
     // 8 MiB of page cache. Measured side by side with 64 MiB (campaign_load): 242-306
@@ -404,5 +405,40 @@ mod tests {
         assert_eq!(stored(&conn), Vec::<i64>::new());
         assert_eq!(runs.load(Ordering::Relaxed), 1);
         assert!(conn.is_autocommit());
+    }
+
+    #[test]
+    fn the_wal_is_cut_back_to_its_limit_when_it_starts_over() {
+        let dir = std::env::temp_dir().join(format!("writer-wal-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("db.sqlite");
+        let conn = connection(&path).unwrap();
+        conn.execute_batch("CREATE TABLE b (x BLOB)").unwrap();
+        // A burst of 80 MiB with no checkpoint between (as under full load): the WAL grows.
+        for _ in 0..10 {
+            conn.execute_batch(
+                "BEGIN; WITH RECURSIVE n(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM n WHERE i < 1024)
+                 INSERT INTO b SELECT zeroblob(8192) FROM n; COMMIT;",
+            )
+            .unwrap();
+        }
+        let wal = || std::fs::metadata(dir.join("db.sqlite-wal")).unwrap().len() as i64;
+        assert!(wal() > 80 << 20, "the burst is in the WAL: {} bytes", wal());
+        // The load pauses: a checkpoint copies every frame, and the next write starts the WAL
+        // over, cut back to the limit.
+        let (_, log, copied): (i64, i64, i64) = conn
+            .query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |r| {
+                Ok((r.get(0)?, r.get(1)?, r.get(2)?))
+            })
+            .unwrap();
+        assert_eq!(log, copied, "every frame copied");
+        conn.execute_batch("INSERT INTO b VALUES (1)").unwrap();
+        assert!(
+            wal() <= super::super::WAL_SIZE_LIMIT_BYTES,
+            "WAL of {} bytes after it started over",
+            wal()
+        );
+        drop(conn);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }
