@@ -1,6 +1,10 @@
 //! One claimed job, from claim to an acknowledged outcome: the packing fetched or prepared
 //! and uploaded, dem on the slot's rayon pool, heartbeats with progress, and the result or
-//! failure reported until the coordinator answers; [`JobWatch`] is what the drain looks at.
+//! failure reported until the coordinator answers, the completion claiming the slot's next
+//! job when it may ([`ask_next`]); [`JobWatch`] is what the drain looks at.
+//!
+//! One idea, hence the length: one job's life on the worker, from its claim to the
+//! coordinator's answer.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -247,9 +251,14 @@ fn ask_next(shared: &Shared) -> Option<Held> {
     if shared.stopping() || shared.config.deadline.is_some() {
         return None;
     }
-    shared
-        .cores
-        .try_acquire(shared.config.threads_per_job.unwrap_or(1))
+    shared.cores.try_acquire(shared.first_cores())
+}
+
+/// The `next` of a completion that holds `cores` for the next job.
+fn next_request(shared: &Shared, cores: &Option<Held>) -> Option<ClaimNext> {
+    cores.as_ref().map(|_| ClaimNext {
+        worker: shared.config.name.clone(),
+    })
 }
 
 /// The job a completion's answer claimed, when it asked with `cores` held for it; a job this
@@ -336,10 +345,9 @@ async fn run_watched(
     let threads = ran.threads;
     let measured = job.report_measured.then(|| measured_of(&result, &ran));
     let url = shared.url(&format!("/api/jobs/{}/complete", job.id));
-    let next_cores = ask_next(shared);
-    let next = next_cores.as_ref().map(|_| ClaimNext {
-        worker: shared.config.name.clone(),
-    });
+    // Taken right before the completion is sent (after a packing's upload), so that they
+    // are not held idle while the bytes go up.
+    let mut next_cores = None;
     let acked = match result {
         Output::Packing(packing, bytes) => {
             let put = shared.url(&format!("/api/packings/{}", job.packing_hash));
@@ -355,10 +363,11 @@ async fn run_watched(
             match uploaded {
                 Err((status, text)) => Err((status, text)),
                 Ok(_) => {
+                    next_cores = ask_next(shared);
                     let body = CompleteRequest {
                         token: job.token,
                         result: None,
-                        next,
+                        next: next_request(shared, &next_cores),
                         job_hash: Some(job.hash.clone()),
                         measured,
                         series_f32: None,
@@ -376,10 +385,11 @@ async fn run_watched(
                 packed
             });
             // Serialised straight from the result, without a JSON value tree.
+            next_cores = ask_next(shared);
             let body = CompleteRequest {
                 token: job.token,
                 result: Some(*result),
-                next,
+                next: next_request(shared, &next_cores),
                 job_hash: Some(job.hash.clone()),
                 measured,
                 series_f32,

@@ -338,6 +338,11 @@ impl Shared {
     fn abandoning(&self) -> bool {
         self.shutdown.abandon.load(Ordering::SeqCst)
     }
+    /// Cores a slot takes before it knows its job's grain count (for a claim, or for the job
+    /// a completion may claim): `--threads`, else one.
+    fn first_cores(&self) -> usize {
+        self.config.threads_per_job.unwrap_or(1)
+    }
     /// Threads for a job of `grains` free grains: fixed, or by grain count
     /// ([`threads::for_grains`]), within the worker's cores.
     fn threads_for(&self, grains: usize) -> usize {
@@ -431,7 +436,7 @@ async fn claim(
     // job that needs more trades it for them once its grain count is known).
     let woken = shared.shutdown.wake.notified();
     let held = tokio::select! {
-        h = shared.cores.acquire(shared.config.threads_per_job.unwrap_or(1)) => h,
+        h = shared.cores.acquire(shared.first_cores()) => h,
         _ = woken => return Claimed::Stop,
     };
     if shared.stopping() {

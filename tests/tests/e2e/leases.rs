@@ -31,6 +31,19 @@ fn prepare_packing(server: &Server) -> Result<()> {
     Ok(())
 }
 
+/// Runs the claimed uplift job `job` with dem on its packing, fetched from the coordinator.
+fn run_uplift(server: &Server, job: &Value) -> Result<dem::UpliftResult> {
+    let scene: dem::Scene = serde_json::from_value(job["payload"].clone())?;
+    let hash = job["packing_hash"].as_str().context("hash")?;
+    let bytes = server
+        .client()
+        .get(format!("{}/api/packings/{hash}", server.url))
+        .send()?
+        .bytes()?;
+    let packing = dem::Packing::from_bytes(&bytes)?;
+    Ok(dem::uplift::run(&scene, &packing, &dem::Control::none())?)
+}
+
 #[test]
 fn duplicate_and_stale_completions_are_never_counted_twice() -> Result<()> {
     let dir = TempDir::new("leases");
@@ -42,15 +55,7 @@ fn duplicate_and_stale_completions_are_never_counted_twice() -> Result<()> {
     let first = claim(&server)?;
     assert_eq!(first["kind"], "uplift");
     let id = first["id"].as_i64().unwrap();
-    let scene: dem::Scene = serde_json::from_value(first["payload"].clone())?;
-    let hash = first["packing_hash"].as_str().unwrap();
-    let bytes = server
-        .client()
-        .get(format!("{}/api/packings/{hash}", server.url))
-        .send()?
-        .bytes()?;
-    let packing = dem::Packing::from_bytes(&bytes)?;
-    let result = dem::uplift::run(&scene, &packing, &dem::Control::none())?;
+    let result = run_uplift(&server, &first)?;
     wait_for("the lease to expire", Duration::from_secs(10), || {
         let st = server
             .sql(&format!("SELECT state FROM jobs WHERE id = {id}"))
@@ -405,15 +410,7 @@ fn a_completion_for_another_job_or_scene_is_refused() -> Result<()> {
     prepare_packing(&server)?;
     let a = claim(&server)?;
     let b = claim(&server)?;
-    let hash = a["packing_hash"].as_str().context("hash")?;
-    let bytes = server
-        .client()
-        .get(format!("{}/api/packings/{hash}", server.url))
-        .send()?
-        .bytes()?;
-    let packing = dem::Packing::from_bytes(&bytes)?;
-    let scene_b: dem::Scene = serde_json::from_value(b["payload"].clone())?;
-    let result_b = dem::uplift::run(&scene_b, &packing, &dem::Control::none())?;
+    let result_b = run_uplift(&server, &b)?;
     let refuses = |server: &Server| -> Result<()> {
         // b's result posted as a's: it took the steps of b's scene (v_inf 2 reaches the stop
         // displacement sooner), not a's.
@@ -477,15 +474,7 @@ fn a_series_sent_packed_is_stored_and_served_as_the_same_series_sent_as_json() -
         "the coordinator asks for packed series: {a}"
     );
     // One real result for both: once as JSON arrays, once packed.
-    let scene: dem::Scene = serde_json::from_value(a["payload"].clone())?;
-    let hash = a["packing_hash"].as_str().context("hash")?;
-    let bytes = server
-        .client()
-        .get(format!("{}/api/packings/{hash}", server.url))
-        .send()?
-        .bytes()?;
-    let packing = dem::Packing::from_bytes(&bytes)?;
-    let result = dem::uplift::run(&scene, &packing, &dem::Control::none())?;
+    let result = run_uplift(&server, &a)?;
     assert!(result.series.len() > 100, "{}", result.series.len());
     let packed = protocol::PackedSeries::pack(&result.series);
     let mut bare = result.clone();
