@@ -223,6 +223,10 @@ pub fn safe_dt_fraction(e_r: f64, p: f64) -> f64 {
 /// Fraction of the neighbour skin that the fastest grain may cross in one step [-].
 pub const SKIN_STEP_FRACTION: f64 = 0.5;
 
+/// Largest seed a scene may have [-]: `i64::MAX`, the largest integer SQLite stores (a
+/// sweep's realisation r runs seed + r, so its last seed must be within it too).
+pub const MAX_SEED: u64 = i64::MAX as u64;
+
 /// The largest polydispersity accepted: the smallest pair, of diameters 1 - p, collides in
 /// t_c sqrt((1-p)^2 / 2), and dt is set from the mean grain's t_c.
 pub const MAX_POLYDISPERSITY: f64 = 0.6;

@@ -114,3 +114,27 @@ fn the_draft_preset_halves_the_time_step_and_stops_after_the_peak() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("sloppy"));
 }
+
+#[test]
+fn threads_beyond_the_cores_are_refused_in_one_line_before_any_thread_starts() {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let path = scene_file("threads.json", r#"{"plate_width": 4, "width_ratio": 3}"#);
+    for threads in [cores + 1, 100_000] {
+        let started = std::time::Instant::now();
+        let out = dem()
+            .args(["run", "--quiet", "--threads", &threads.to_string()])
+            .arg(&path)
+            .output()
+            .expect("runs");
+        assert_eq!(out.status.code(), Some(1), "--threads {threads}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(err.trim().lines().count(), 1, "stderr: {err}");
+        assert!(
+            err.contains(&format!("--threads {threads}"))
+                && err.contains(&format!("{cores} cores")),
+            "{err}"
+        );
+        // Refused at once: no packing was prepared, no thread spawned.
+        assert!(started.elapsed() < std::time::Duration::from_secs(5));
+    }
+}

@@ -35,11 +35,12 @@ pub enum PackedSeriesError {
 }
 
 impl PackedSeries {
-    /// Packs `s`, each value rounded to the nearest f32.
+    /// Packs `s`, each value rounded to the nearest f32; arrays of unequal length are cut to
+    /// the shortest (the coordinator refuses such a result before it packs it).
     pub fn pack(s: &Series) -> Self {
         let mut out = Vec::with_capacity(s.len() * SAMPLE_BYTES);
-        for i in 0..s.len() {
-            for v in [s.t[i], s.delta_y[i], s.f[i]] {
+        for ((t, dy), f) in s.t.iter().zip(&s.delta_y).zip(&s.f) {
+            for v in [*t, *dy, *f] {
                 out.extend_from_slice(&(v as f32).to_le_bytes());
             }
         }

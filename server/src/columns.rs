@@ -167,7 +167,8 @@ pub fn to_sql(v: &Value, t: ValueType) -> rusqlite::types::Value {
         (ValueType::Bool, Value::Bool(b)) => Sql::Integer(i64::from(*b)),
         (ValueType::Integer, v) => v
             .as_i64()
-            .or_else(|| v.as_u64().map(|u| u as i64))
+            // Above i64::MAX: NULL rather than a wrapped negative (the doors refuse those).
+            .or_else(|| v.as_u64().and_then(|u| i64::try_from(u).ok()))
             .map_or(Sql::Null, Sql::Integer),
         (ValueType::Real, v) => v.as_f64().map_or(Sql::Null, Sql::Real),
         (ValueType::TextList, Value::Array(a)) if a.is_empty() => Sql::Null,

@@ -32,7 +32,12 @@ const DT_TOLERANCE: f64 = 1e-9;
 /// ceil(duration / dt) (v_inf, tau, stop_displacement and stop_time set the duration), or
 /// fewer when the early stop after the peak fired. One step of slack allows for a worker
 /// whose floats round differently.
+///
+/// Before that, the shape of the result itself: its series' three arrays of one length, and
+/// every count within SQLite's signed 64-bit integers (a larger one would be stored
+/// negative).
 fn check_result(id: i64, scene: &Scene, result: &UpliftResult) -> ApiResult<()> {
+    check_shape(result)?;
     let dt = scene.time_step();
     let close = (result.dt - dt).abs() <= DT_TOLERANCE * dt.abs();
     if !close {
@@ -58,6 +63,38 @@ fn check_result(id: i64, scene: &Scene, result: &UpliftResult) -> ApiResult<()> 
                 result.steps
             ),
         ));
+    }
+    Ok(())
+}
+
+/// The result's series arrays agree in length, and its counts fit SQLite's integers; the
+/// error names the field that does not.
+fn check_shape(result: &UpliftResult) -> ApiResult<()> {
+    let s = &result.series;
+    if s.delta_y.len() != s.t.len() || s.f.len() != s.t.len() {
+        return Err(ApiError::invalid(
+            "result.series",
+            format!(
+                "t, delta_y and f must have one length, not {}, {} and {}",
+                s.t.len(),
+                s.delta_y.len(),
+                s.f.len()
+            ),
+        ));
+    }
+    let counts = [
+        ("result.steps", result.steps),
+        ("result.grains", result.grains as u64),
+        ("result.list_builds", result.list_builds),
+        ("result.plate.grains", result.plate.grains as u64),
+    ];
+    for (field, v) in counts {
+        if i64::try_from(v).is_err() {
+            return Err(ApiError::invalid(
+                field,
+                format!("{v} is above {} (a signed 64-bit integer)", i64::MAX),
+            ));
+        }
     }
     Ok(())
 }

@@ -39,6 +39,10 @@ pub enum ApiError {
     /// 415: the body is not declared as JSON.
     #[error("expected Content-Type: application/json")]
     UnsupportedMediaType,
+    /// 507: the database's disk is full; reads still answer, writes are refused until space
+    /// is freed (the store recovers by itself then, without a restart).
+    #[error("the database's disk is full: writes are refused until space is freed ({0})")]
+    StorageFull(String),
     /// 500: the database failed; details go to the log only.
     #[error(transparent)]
     Database(#[from] sqlx::Error),
@@ -98,6 +102,8 @@ impl ApiError {
             ApiError::TooLarge => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::TooBusy { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::StorageFull(_) => StatusCode::INSUFFICIENT_STORAGE,
+            ApiError::Database(e) if sqlx_disk_full(e) => StatusCode::INSUFFICIENT_STORAGE,
             ApiError::Database(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -111,7 +117,10 @@ impl ApiError {
             ApiError::Unauthorized => Some("authorization".into()),
             ApiError::TooLarge => Some("body".into()),
             ApiError::UnsupportedMediaType => Some("content-type".into()),
-            ApiError::TooBusy { .. } | ApiError::Database(_) | ApiError::Internal(_) => None,
+            ApiError::TooBusy { .. }
+            | ApiError::StorageFull(_)
+            | ApiError::Database(_)
+            | ApiError::Internal(_) => None,
         }
     }
 }
@@ -130,6 +139,12 @@ impl IntoResponse for ApiError {
             )
                 .into_response();
         }
+        if let ApiError::Database(e) = &self {
+            // Only a full disk reaches here (every other database error is a 500).
+            tracing::warn!(error = %e, "write refused: disk full");
+            let full = ApiError::StorageFull(e.to_string());
+            return full.into_response();
+        }
         let body = ErrorBody {
             error: self.to_string(),
             field: self.field(),
@@ -140,6 +155,26 @@ impl IntoResponse for ApiError {
         }
         (status, Json(body)).into_response()
     }
+}
+
+/// SQLite's result code of a full disk (`SQLITE_FULL`), the primary code of
+/// "database or disk is full".
+const SQLITE_FULL: i32 = 13;
+
+/// Whether a sqlx error is SQLite's `SQLITE_FULL` (the disk holding the database is full).
+pub fn sqlx_disk_full(e: &sqlx::Error) -> bool {
+    match e {
+        sqlx::Error::Database(d) => d
+            .code()
+            .and_then(|c| c.parse::<i32>().ok())
+            .is_some_and(|c| c & 0xff == SQLITE_FULL),
+        _ => false,
+    }
+}
+
+/// Whether a rusqlite error is SQLite's `SQLITE_FULL`.
+pub fn rusqlite_disk_full(e: &rusqlite::Error) -> bool {
+    matches!(e, rusqlite::Error::SqliteFailure(f, _) if f.code == rusqlite::ErrorCode::DiskFull)
 }
 
 /// Result of a handler.

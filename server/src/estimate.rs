@@ -241,6 +241,70 @@ impl Estimate {
     }
 }
 
+/// Uplift tests that the expansions in flight (estimates and submissions together) may
+/// hold at once. An expansion costs about 750 bytes an uplift test (75 MB for 100,000), so
+/// the budget bounds their memory to about 150 MB whatever the number of callers.
+pub const EXPANSION_BUDGET_JOBS: u64 = 200_000;
+
+/// Uplift tests one permit of the [`ExpansionBudget`] stands for.
+const JOBS_PER_PERMIT: u64 = 1_000;
+
+/// The memory bound of sweep expansions: a weighted semaphore of
+/// [`EXPANSION_BUDGET_JOBS`] / [`JOBS_PER_PERMIT`] permits; an expansion takes one permit
+/// per [`JOBS_PER_PERMIT`] uplift tests it will make (at least one, at most all).
+#[derive(Debug)]
+pub struct ExpansionBudget(Arc<tokio::sync::Semaphore>);
+
+impl Default for ExpansionBudget {
+    fn default() -> Self {
+        ExpansionBudget(Arc::new(tokio::sync::Semaphore::new(
+            (EXPANSION_BUDGET_JOBS / JOBS_PER_PERMIT) as usize,
+        )))
+    }
+}
+
+/// The permits of one expansion, given back when dropped.
+pub type ExpansionPermit = tokio::sync::OwnedSemaphorePermit;
+
+impl ExpansionBudget {
+    /// The permits `def` needs: its uplift tests (grid product x realizations, counted
+    /// before anything is expanded) in units of [`JOBS_PER_PERMIT`].
+    fn weight(def: &SweepDefinition) -> u32 {
+        let jobs = def
+            .grid
+            .values()
+            .fold(u64::from(def.realization_count()), |n, v| {
+                n.saturating_mul(v.len() as u64)
+            });
+        let all = EXPANSION_BUDGET_JOBS / JOBS_PER_PERMIT;
+        jobs.div_ceil(JOBS_PER_PERMIT).clamp(1, all) as u32
+    }
+
+    /// The permits of an estimate, now or never: 429 with `Retry-After` when the budget is
+    /// taken (an estimate needs no token, so it must not wait in an unbounded queue).
+    pub fn try_take(&self, def: &SweepDefinition) -> ApiResult<ExpansionPermit> {
+        self.0
+            .clone()
+            .try_acquire_many_owned(Self::weight(def))
+            .map_err(|_| ApiError::TooBusy {
+                message: format!(
+                    "estimates and submissions in flight hold the expansion budget of \
+                     {EXPANSION_BUDGET_JOBS} uplift tests; retry shortly"
+                ),
+                retry_after_s: 2,
+            })
+    }
+
+    /// The permits of a submission (authenticated): waits for them.
+    pub async fn take(&self, def: &SweepDefinition) -> ApiResult<ExpansionPermit> {
+        self.0
+            .clone()
+            .acquire_many_owned(Self::weight(def))
+            .await
+            .map_err(|_| ApiError::Internal("the expansion budget is closed".into()))
+    }
+}
+
 /// Validates and expands a definition off the async threads.
 pub(crate) async fn expand(state: &AppState, def: &SweepDefinition) -> ApiResult<Arc<Expansion>> {
     let def = def.clone();
@@ -264,6 +328,7 @@ pub async fn rates(state: &AppState) -> ApiResult<Rates> {
 /// The estimate a submission of `definition` would answer, with the same validation, but
 /// nothing stored (`POST /api/sweeps/estimate`).
 pub async fn estimate(state: &AppState, definition: &SweepDefinition) -> ApiResult<Estimate> {
+    let _permit = state.expansions.try_take(definition)?;
     let expansion = expand(state, definition).await?;
     let submitted = dry_run(&state.db, &expansion).await?;
     Ok(Estimate::new(&expansion, &submitted, &rates(state).await?))

@@ -9,6 +9,7 @@ use std::sync::OnceLock;
 
 use dem::analysis;
 use dem::fields::ValueType;
+use rusqlite::types::Value as SqlValue;
 use serde::Serialize;
 use serde_json::{Map, Value};
 use utoipa::ToSchema;
@@ -249,43 +250,64 @@ pub async fn refresh(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
     .fetch_all(&db.reader)
     .await?;
     let fits = compute(&rows)?;
-    let mut tx = db.writer.begin().await?;
-    sqlx::query("DELETE FROM fits WHERE sweep_id = ?")
-        .bind(sweep_id)
-        .execute(&mut *tx)
-        .await?;
     let now = now_ms();
-    for f in &fits {
-        let mut q = sqlx::query(insert_sql()).bind(sweep_id).bind(&f.group_key);
-        for field in columns::group_fields() {
-            let v = f.group.get(field.name).unwrap_or(&Value::Null);
-            q = match field.value_type {
-                ValueType::Bool => q.bind(v.as_bool().map(i64::from)),
-                ValueType::Integer => q.bind(v.as_i64()),
-                _ => q.bind(v.as_f64()),
-            };
+    let rows: Vec<Vec<SqlValue>> = fits
+        .iter()
+        .map(|f| insert_values(sweep_id, f, now))
+        .collect();
+    let sweep = sweep_id.to_string();
+    // On the job writer, like every write: answered after its COMMIT, and a COMMIT that
+    // fails (a full disk) leaves no transaction open behind it (store::writer).
+    db.write(move |conn| {
+        conn.prepare_cached("DELETE FROM fits WHERE sweep_id = ?")?
+            .execute([&sweep])?;
+        let mut insert = conn.prepare_cached(insert_sql())?;
+        for row in &rows {
+            insert.execute(rusqlite::params_from_iter(row))?;
         }
-        q.bind(f.runs)
-            .bind(f.velocities)
-            .bind(f.realizations)
-            .bind(f.f_s)
-            .bind(f.alpha)
-            .bind(f.alpha_error)
-            .bind(f.alpha_free)
-            .bind(f.intercept_free)
-            .bind(f.alpha_free_error)
-            .bind(f.alpha_spread)
-            .bind(f.m_h)
-            .bind(f.t_w)
-            .bind(f.model_alpha)
-            .bind(f.beta)
-            .bind(f.model_alpha_beta)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
-    }
-    tx.commit().await?;
+        Ok(Ok(()))
+    })
+    .await?;
     Ok(fits)
+}
+
+/// The values of one row of `fits`, in the order of [`insert_sql`]: the sweep, the group's
+/// key and scene fields (flags as 0/1), its statistics ([`STATS`]) and the time [Unix ms].
+fn insert_values(sweep_id: &str, f: &Fit, now_ms: i64) -> Vec<SqlValue> {
+    let real = |x: Option<f64>| x.map_or(SqlValue::Null, SqlValue::Real);
+    let mut row = vec![
+        SqlValue::Text(sweep_id.to_string()),
+        SqlValue::Text(f.group_key.clone()),
+    ];
+    for field in columns::group_fields() {
+        let v = f.group.get(field.name).unwrap_or(&Value::Null);
+        row.push(match field.value_type {
+            ValueType::Bool => v
+                .as_bool()
+                .map_or(SqlValue::Null, |b| SqlValue::Integer(i64::from(b))),
+            ValueType::Integer => v.as_i64().map_or(SqlValue::Null, SqlValue::Integer),
+            _ => real(v.as_f64()),
+        });
+    }
+    row.extend([
+        SqlValue::Integer(f.runs),
+        SqlValue::Integer(f.velocities),
+        SqlValue::Integer(f.realizations),
+        SqlValue::Real(f.f_s),
+        real(f.alpha),
+        real(f.alpha_error),
+        real(f.alpha_free),
+        real(f.intercept_free),
+        real(f.alpha_free_error),
+        real(f.alpha_spread),
+        SqlValue::Real(f.m_h),
+        SqlValue::Real(f.t_w),
+        SqlValue::Real(f.model_alpha),
+        real(f.beta),
+        real(f.model_alpha_beta),
+        SqlValue::Integer(now_ms),
+    ]);
+    row
 }
 
 #[cfg(test)]

@@ -92,6 +92,8 @@ pub struct Inner {
     pub actuals: status::ActualCache,
     /// The jobs leased out, as their claims answered them (what completions check).
     pub leased: leased::Leased,
+    /// The memory bound of sweep expansions (estimates and submissions).
+    pub expansions: estimate::ExpansionBudget,
 }
 
 impl std::ops::Deref for AppState {
@@ -132,6 +134,7 @@ impl AppState {
             studies: convergence::Cache::default(),
             actuals: status::ActualCache::default(),
             leased: leased::Leased::default(),
+            expansions: estimate::ExpansionBudget::default(),
         }))
     }
 
@@ -181,6 +184,9 @@ pub enum StartError {
         #[source]
         source: sqlx::Error,
     },
+    /// Another coordinator runs on the same database file (or its lock failed).
+    #[error(transparent)]
+    Lock(store::lock::LockError),
     /// A migration failed.
     #[error("database {path}: migrations: {source}")]
     Migrate {
@@ -244,6 +250,7 @@ pub async fn start(config: Config) -> Result<Running, StartError> {
             path: config.db.clone(),
             source,
         },
+        store::OpenError::Lock(e) => StartError::Lock(e),
     })?;
     columns::check_schema(&db)
         .await

@@ -251,9 +251,7 @@ pub async fn submit(
         let id = sweep.id.clone();
         let out = store_in_chunks(&db, sweep, expansion).await;
         if out.is_err() {
-            if let Err(e) = abandon(&db, &id).await {
-                tracing::error!(sweep = %id, error = %e, "removing a failed submission");
-            }
+            abandon_until_done(db, id).await;
         }
         out
     })
@@ -534,6 +532,36 @@ pub async fn abandon(db: &Db, id: &str) -> ApiResult<()> {
     .await
 }
 
+/// Longest wait between two tries of removing a failed submission.
+const ABANDON_RETRY_MAX: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Removes a failed submission ([`abandon`]) at once; when that fails too (the disk that
+/// failed the submission is still full), keeps trying in a task of its own, backing off
+/// from 100 ms to [`ABANDON_RETRY_MAX`], until it is removed: the hidden sweep never
+/// lingers until a restart. The sweep stays hidden (`submitting`) meanwhile.
+async fn abandon_until_done(db: Db, id: String) {
+    let Err(e) = abandon(&db, &id).await else {
+        return;
+    };
+    tracing::warn!(sweep = %id, error = %e, "removing a failed submission; retrying");
+    tokio::spawn(async move {
+        let mut wait = std::time::Duration::from_millis(100);
+        loop {
+            tokio::time::sleep(wait).await;
+            match abandon(&db, &id).await {
+                Ok(()) => {
+                    tracing::info!(sweep = %id, "failed submission removed");
+                    return;
+                }
+                Err(e) => {
+                    tracing::debug!(sweep = %id, error = %e, "removing a failed submission");
+                    wait = (wait * 2).min(ABANDON_RETRY_MAX);
+                }
+            }
+        }
+    });
+}
+
 /// At start-up, before anything is served: removes the sweeps whose submission a crash
 /// interrupted ([`abandon`]) and queues what a completed submission had not released yet
 /// (packing jobs left `waiting`, uplift tests waiting for a packing that is done).
@@ -580,6 +608,8 @@ pub struct Created {
 pub async fn submit_sweep(state: &AppState, mut definition: SweepDefinition) -> ApiResult<Created> {
     let config = &state.config;
     let t = std::time::Instant::now();
+    // Held until the sweep is stored: the expansion's memory counts against the budget.
+    let _permit = state.expansions.take(&definition).await?;
     let expansion = expand(state, &definition).await?;
     let expand_s = t.elapsed().as_secs_f64();
     // Stored with the realisations it ran (the preset's when it named none).

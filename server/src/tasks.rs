@@ -95,13 +95,18 @@ async fn finish_sweeps(state: &AppState) -> Result<(), ApiError> {
     .await?;
     for (id,) in ended {
         fits::refresh(&state.db, &id).await?;
-        sqlx::query(
-            "UPDATE sweeps SET state = 'done', finished_ms = ? WHERE id = ? AND state = 'active'",
-        )
-        .bind(now_ms())
-        .bind(&id)
-        .execute(&state.db.writer)
-        .await?;
+        let sweep = id.clone();
+        state
+            .db
+            .write(move |conn| {
+                conn.prepare_cached(
+                    "UPDATE sweeps SET state = 'done', finished_ms = ?
+                     WHERE id = ? AND state = 'active'",
+                )?
+                .execute(rusqlite::params![now_ms(), &sweep])?;
+                Ok(Ok(()))
+            })
+            .await?;
         tracing::info!(sweep = %id, "sweep done");
     }
     Ok(())

@@ -24,6 +24,14 @@ pub fn tiny_scene() -> Value {
            "stop_displacement": 0.5, "youngs_modulus": 1000})
 }
 
+/// A sweep of `a` x `b` tiny uplift tests (one packing), in a small body: v_inf and tau
+/// vary over `a` and `b` values.
+pub fn big_sweep(a: usize, b: usize) -> Value {
+    let v_inf: Vec<f64> = (0..a).map(|i| 0.5 + i as f64 * 1e-3).collect();
+    let tau: Vec<f64> = (0..b).map(|j| 0.1 + j as f64 * 1e-2).collect();
+    json!({"name": "campaign", "scene": tiny_scene(), "grid": {"v_inf": v_inf, "tau": tau}})
+}
+
 /// A small scene whose uplift test takes about a second on one core (for tests that must
 /// catch a job while it runs).
 pub fn slow_scene() -> Value {
@@ -163,7 +171,12 @@ impl Server {
 
     /// Starts the server on a given address (to restart on the same port).
     pub fn start_on(dir: &TempDir, listen: &str, args: &[&str]) -> Result<Server> {
-        let db = dir.join("db.sqlite");
+        Server::start_with_db(dir, &dir.join("db.sqlite"), listen, args)
+    }
+
+    /// Starts the server on the SQLite file `db` (anywhere; its log stays in `dir`).
+    pub fn start_with_db(dir: &TempDir, db: &Path, listen: &str, args: &[&str]) -> Result<Server> {
+        let db = db.to_path_buf();
         let log = dir.join(&format!("server-{}.log", listen.replace([':', '.'], "_")));
         let log_file = std::fs::OpenOptions::new()
             .create(true)

@@ -29,7 +29,7 @@ enum Command {
         /// Use this packing (from `dem prepare`) instead of preparing one.
         #[arg(long)]
         packing: Option<PathBuf>,
-        /// Rayon threads (default: all cores).
+        /// Rayon threads, at most the cores this process may use (default: all of them).
         #[arg(long)]
         threads: Option<usize>,
         /// No progress lines on standard error.
@@ -48,7 +48,7 @@ enum Command {
         /// Packing file to write.
         #[arg(long)]
         out: PathBuf,
-        /// Rayon threads (default: all cores).
+        /// Rayon threads, at most the cores this process may use (default: all of them).
         #[arg(long)]
         threads: Option<usize>,
         /// No progress lines on standard error.
@@ -106,11 +106,21 @@ fn process_cpu_seconds() -> Option<f64> {
     Some((utime + stime) / 100.0)
 }
 
+/// The rayon pool of `--threads`: at least 1 and at most the cores this process may use
+/// (`available_parallelism`: the machine's, or fewer under a CPU mask or cgroup quota).
+/// More threads than cores only slow a run, and an unbounded count would spawn threads
+/// until the process is killed.
 fn pool(threads: Option<usize>) -> Result<rayon::ThreadPool> {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let mut b = rayon::ThreadPoolBuilder::new();
     if let Some(t) = threads {
         if t == 0 {
             return Err(anyhow!("--threads must be at least 1"));
+        }
+        if t > cores {
+            return Err(anyhow!(
+                "--threads {t} is more than the {cores} cores this process may use"
+            ));
         }
         b = b.num_threads(t);
     }

@@ -1,7 +1,7 @@
 //! [`Scene::validate`]: every field against its allowed range, then the cost against the
 //! [`Limits`]; the first violation names the field.
 
-use super::{stability_limit, Limits, Scene, MAX_DT_FRACTION, MAX_POLYDISPERSITY};
+use super::{stability_limit, Limits, Scene, MAX_DT_FRACTION, MAX_POLYDISPERSITY, MAX_SEED};
 use crate::error::SceneError;
 
 impl Scene {
@@ -37,6 +37,15 @@ impl Scene {
             Ok(())
         }
         range("plate_width", self.plate_width, 2.0, 1000.0, "[2, 1000] d")?;
+        // The seed is stored as SQLite's signed 64-bit integer and printed in runs.csv: a
+        // larger one would come back negative, and the run could not be reproduced.
+        if self.seed > MAX_SEED {
+            return Err(E::OutOfRange {
+                field: "seed",
+                value: self.seed as f64,
+                allowed: format!("[0, {MAX_SEED}] (a signed 64-bit integer)"),
+            });
+        }
         positive("depth_ratio", self.depth_ratio, 100.0)?;
         if self.depth_ratio * self.plate_width < 2.0 {
             return Err(E::OutOfRange {

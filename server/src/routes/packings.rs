@@ -100,19 +100,27 @@ pub async fn upload(
             format!("no sweep asked for packing {hash}"),
         ));
     }
-    sqlx::query(
-        "UPDATE packings SET data = ?, bytes = ?, grains = ?, packing_fraction = ?,
-                bulk_density = ?, ready_ms = ?
-         WHERE hash = ? AND data IS NULL",
-    )
-    .bind(bytes.as_ref())
-    .bind(bytes.len() as i64)
-    .bind(packing.grains.len() as i64)
-    .bind(packing.stats.packing_fraction)
-    .bind(packing.stats.bulk_density)
-    .bind(now_ms())
-    .bind(&hash)
-    .execute(&state.db.writer)
-    .await?;
+    let (grains, stats) = (packing.grains.len() as i64, packing.stats);
+    // On the job writer: the 204 goes out only after the COMMIT (store::writer).
+    state
+        .db
+        .write(move |conn| {
+            conn.prepare_cached(
+                "UPDATE packings SET data = ?, bytes = ?, grains = ?, packing_fraction = ?,
+                        bulk_density = ?, ready_ms = ?
+                 WHERE hash = ? AND data IS NULL",
+            )?
+            .execute(rusqlite::params![
+                bytes.as_ref(),
+                bytes.len() as i64,
+                grains,
+                stats.packing_fraction,
+                stats.bulk_density,
+                now_ms(),
+                &hash
+            ])?;
+            Ok(Ok(()))
+        })
+        .await?;
     Ok(axum::http::StatusCode::NO_CONTENT)
 }

@@ -8,11 +8,27 @@
 //!   (thousands of round trips a second): one hand-off per call and cached statements beat
 //!   sqlx's one hand-off per statement, and one writer means no `database is locked` between
 //!   two writers of the same rows.
-//! - **sqlx pools** (async, for everything else): `reader`, a few connections for the GET
-//!   endpoints, the sweep watcher and the convergence studies; `writer`, one connection for
-//!   the writes off the job path (migrations at start-up, packing uploads, fits, a sweep's
-//!   end). Its transactions start with a write, so they wait on the busy timeout for the job
-//!   writer rather than fail.
+//!   Every other write (packing uploads, fits, a sweep's end) goes through it too, so
+//!   every write is answered only after its COMMIT, and after a failed COMMIT (a full
+//!   disk) the thread checks with SQLite that no transaction is left open.
+//! - **a sqlx pool** (async): `reader`, a few connections for the GET endpoints, the sweep
+//!   watcher and the convergence studies. At start-up one sqlx connection applies the
+//!   migrations and is closed.
+//!
+//! Why no sqlx connection writes at run time (a sqlx-sqlite 0.8.6 bug): sqlx counts a
+//! connection's transaction depth itself and lowers it only when its COMMIT or ROLLBACK
+//! statement succeeds. When SQLite has already rolled a transaction back on its own (it may
+//! on `SQLITE_FULL`), the COMMIT fails, the ROLLBACK sqlx sends on drop fails too ("no
+//! transaction is active"), and the depth stays at 1. The next `begin()` then sends
+//! `SAVEPOINT _sqlx_savepoint_1`, which in autocommit mode opens a transaction; if that one
+//! fails as well, sqlx answers with `ROLLBACK TO SAVEPOINT`, which leaves the transaction
+//! open. From then on every statement of the connection runs inside it, is never committed,
+//! and holds the write lock: the job writer gets "database is locked" until a restart.
+//! Minimal reproduction (the test `sqlx_leaves_a_transaction_open_after_sqlite_rolled_one_back`
+//! below): `begin()`, a `ROLLBACK` sent through the transaction behind sqlx's back (standing
+//! in for SQLite's own), `commit()` fails; `begin()`, an INSERT, drop without commit; then
+//! a plain INSERT on the connection succeeds, yet another connection never sees it and
+//! cannot write.
 //!
 //! Migrations from `migrations/` are applied at start-up ([`MIGRATOR`]).
 
@@ -28,6 +44,7 @@ use sqlx::sqlite::{
 
 pub(crate) mod counts;
 pub mod events;
+pub mod lock;
 pub mod writer;
 
 /// The migrations, embedded in the binary at build time.
@@ -36,14 +53,14 @@ pub static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("../migrations");
 /// The connections over one database file.
 #[derive(Clone, Debug)]
 pub struct Db {
-    /// The sqlx writer connection: writes off the job path (see the module doc).
-    pub writer: SqlitePool,
     /// Readers for GET endpoints.
     pub reader: SqlitePool,
     /// The job writer thread.
     jobs: writer::JobWriter,
     /// Unix ms of the last probe that passed ([`Db::probe`]).
     probed_ms: Arc<AtomicI64>,
+    /// This process's exclusive lock of the file ([`lock`]), held while any clone lives.
+    _lock: Arc<lock::DbLock>,
 }
 
 /// Longest a [`Db::probe`] waits for each of its checks.
@@ -138,24 +155,30 @@ pub enum OpenError {
     /// A migration failed (or the file holds migrations this binary does not know).
     #[error(transparent)]
     Migrate(#[from] sqlx::migrate::MigrateError),
+    /// Another coordinator holds the file, or its lock cannot be taken.
+    #[error(transparent)]
+    Lock(#[from] lock::LockError),
 }
 
-/// Opens (creating if needed) the database at `path`, applies the migrations and starts the
-/// job writer thread.
+/// Takes the file's exclusive lock ([`lock`]), then opens (creating if needed) the database
+/// at `path`, applies the migrations and starts the job writer thread.
 pub async fn open(path: &Path) -> Result<Db, OpenError> {
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
             std::fs::create_dir_all(dir).map_err(sqlx::Error::Io)?;
         }
     }
-    let writer = SqlitePoolOptions::new()
-        .max_connections(1)
-        .min_connections(1)
-        // A ping before every acquire would double the round trips of the hot path.
-        .test_before_acquire(false)
-        .connect_with(options(path)?)
-        .await?;
-    MIGRATOR.run(&writer).await?;
+    let held = lock::lock(path)?;
+    {
+        // The migrations, on a connection of their own that is closed before anything runs.
+        let migrator = SqlitePoolOptions::new()
+            .max_connections(1)
+            .connect_with(options(path)?)
+            .await?;
+        let migrated = MIGRATOR.run(&migrator).await;
+        migrator.close().await;
+        migrated?;
+    }
     let reader = SqlitePoolOptions::new()
         .max_connections(4)
         .test_before_acquire(false)
@@ -163,10 +186,10 @@ pub async fn open(path: &Path) -> Result<Db, OpenError> {
         .await?;
     let jobs = writer::start(path).map_err(sqlx::Error::Io)?;
     Ok(Db {
-        writer,
         reader,
         jobs,
         probed_ms: Arc::new(AtomicI64::new(0)),
+        _lock: Arc::new(held),
     })
 }
 
@@ -181,6 +204,45 @@ pub fn now_ms() -> i64 {
 #[cfg(test)]
 mod tests {
     use rusqlite::Connection;
+
+    /// The sqlx-sqlite bug of the module documentation, reproduced: while it holds, no sqlx
+    /// connection may write at run time. When this test fails, sqlx has fixed it.
+    #[tokio::test]
+    async fn sqlx_leaves_a_transaction_open_after_sqlite_rolled_one_back() {
+        use sqlx::{Connection as _, Executor as _};
+        let dir = std::env::temp_dir().join(format!("sqlx-depth-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("db.sqlite");
+        let _ = std::fs::remove_file(&path);
+        let mut conn = sqlx::SqliteConnection::connect_with(&super::options(&path).unwrap())
+            .await
+            .unwrap();
+        conn.execute("CREATE TABLE t (x INTEGER)").await.unwrap();
+        // 1. SQLite rolls the transaction back on its own; sqlx's COMMIT then fails.
+        let mut tx = conn.begin().await.unwrap();
+        tx.execute("ROLLBACK").await.unwrap();
+        assert!(
+            tx.commit().await.is_err(),
+            "COMMIT without a transaction fails"
+        );
+        // 2. The next transaction fails too and is dropped (sqlx: ROLLBACK TO SAVEPOINT).
+        let mut tx = conn.begin().await.unwrap();
+        tx.execute("INSERT INTO t VALUES (1)").await.unwrap();
+        drop(tx);
+        // 3. A plain write "succeeds", but runs inside a transaction nobody will commit.
+        conn.execute("INSERT INTO t VALUES (2)").await.unwrap();
+        let other = Connection::open(&path).unwrap();
+        let seen: i64 = other
+            .query_row("SELECT COUNT(*) FROM t", [], |r| r.get(0))
+            .unwrap();
+        assert_eq!(seen, 0, "the acknowledged INSERT is not committed");
+        other.busy_timeout(std::time::Duration::ZERO).unwrap();
+        let locked = other.execute("INSERT INTO t VALUES (3)", []).unwrap_err();
+        assert!(locked.to_string().contains("locked"), "{locked}");
+        drop(other);
+        drop(conn);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     /// The migrations' SQL up to and including `last`, in order.
     fn migrations(last: i64) -> Vec<String> {

@@ -40,11 +40,11 @@ use crate::error::{ApiError, ApiResult};
 /// A call as the writer thread runs it: its work, which may run twice (see the module
 /// documentation), and its answer once the transaction's fate is known.
 trait Call: Send {
-    /// Runs the call's work on `conn` and keeps its outcome; false when the database
+    /// Runs the call's work on `conn` and keeps its outcome; the database's failure, when it
     /// failed, so that the work must be rolled back.
-    fn run(&mut self, conn: &rusqlite::Connection) -> bool;
+    fn run(&mut self, conn: &rusqlite::Connection) -> Result<(), Failure>;
     /// Answers the caller: the kept outcome if `commit` succeeded, else its error.
-    fn answer(self: Box<Self>, commit: Result<(), String>);
+    fn answer(self: Box<Self>, commit: Result<(), Failure>);
 }
 
 /// The [`Call`] of a [`Db::write`]: the work `f`, the outcome of its latest run, and where
@@ -60,22 +60,54 @@ where
     T: Send + 'static,
     F: FnMut(&rusqlite::Connection) -> rusqlite::Result<ApiResult<T>> + Send + 'static,
 {
-    fn run(&mut self, conn: &rusqlite::Connection) -> bool {
-        let (out, ok) = match (self.f)(conn) {
-            Ok(out) => (out, true),
-            Err(e) => (Err(ApiError::Internal(format!("database: {e}"))), false),
+    fn run(&mut self, conn: &rusqlite::Connection) -> Result<(), Failure> {
+        let (out, failed) = match (self.f)(conn) {
+            Ok(out) => (out, Ok(())),
+            Err(e) => {
+                let failure = Failure::of(&e, "");
+                (Err(failure.clone().into()), Err(failure))
+            }
         };
         self.out = Some(out);
-        ok
+        failed
     }
 
-    fn answer(self: Box<Self>, commit: Result<(), String>) {
+    fn answer(self: Box<Self>, commit: Result<(), Failure>) {
         let out = match (commit, self.out) {
             (Ok(()), Some(out)) => out,
             (Ok(()), None) => Err(ApiError::Internal("the job writer ran nothing".into())),
-            (Err(e), _) => Err(ApiError::Internal(e)),
+            (Err(e), _) => Err(e.into()),
         };
         let _ = self.tx.send(out);
+    }
+}
+
+/// Why a transaction (or a call's statement) failed, as every call of the batch is told:
+/// the message, and whether the disk is full (answered 507, not 500).
+#[derive(Clone, Debug)]
+struct Failure {
+    message: String,
+    full: bool,
+}
+
+impl Failure {
+    /// The failure of `e` during `step` ("begin", "commit", or "" for a call's statement).
+    fn of(e: &rusqlite::Error, step: &str) -> Failure {
+        let sep = if step.is_empty() { "" } else { ": " };
+        Failure {
+            message: format!("database: {step}{sep}{e}"),
+            full: crate::error::rusqlite_disk_full(e),
+        }
+    }
+}
+
+impl From<Failure> for ApiError {
+    fn from(f: Failure) -> ApiError {
+        if f.full {
+            ApiError::StorageFull(f.message)
+        } else {
+            ApiError::Internal(f.message)
+        }
     }
 }
 
@@ -160,14 +192,14 @@ pub(super) fn start(path: &Path) -> std::io::Result<JobWriter> {
     std::thread::Builder::new()
         .name("job-writer".into())
         .spawn(move || {
-            run(conn, rx);
+            run(conn, &name, rx);
             stop.store(true, std::sync::atomic::Ordering::Relaxed);
             tracing::debug!(db = %name.display(), "job writer stopped");
         })?;
     Ok(JobWriter(Arc::new(tx)))
 }
 
-fn run(conn: rusqlite::Connection, rx: mpsc::Receiver<Op>) {
+fn run(mut conn: rusqlite::Connection, path: &Path, rx: mpsc::Receiver<Op>) {
     let mut bulk: std::collections::VecDeque<Box<dyn Call>> = Default::default();
     loop {
         let mut batch = Vec::new();
@@ -193,10 +225,35 @@ fn run(conn: rusqlite::Connection, rx: mpsc::Receiver<Op>) {
         }
         if !batch.is_empty() {
             transaction(&conn, batch);
+            ensure_outside_transaction(&mut conn, path);
         }
         if let Some(call) = bulk.pop_front() {
             transaction(&conn, vec![call]);
+            ensure_outside_transaction(&mut conn, path);
         }
+    }
+}
+
+/// After every transaction, checks with SQLite itself (`sqlite3_get_autocommit`, not a
+/// count kept on our side) that the connection holds no open transaction: a COMMIT that
+/// fails on a full disk may or may not have rolled back already, and a transaction left
+/// open would hold the write lock for good. A ROLLBACK ends it; a connection that still
+/// reports one is replaced by a new connection.
+fn ensure_outside_transaction(conn: &mut rusqlite::Connection, path: &Path) {
+    if conn.is_autocommit() {
+        return;
+    }
+    tracing::warn!("job writer: a transaction was left open; rolling it back");
+    rollback(conn);
+    if conn.is_autocommit() {
+        return;
+    }
+    match connection(path) {
+        Ok(fresh) => {
+            tracing::warn!("job writer: connection replaced");
+            *conn = fresh;
+        }
+        Err(e) => tracing::error!(error = %e, "job writer: cannot reopen the database"),
     }
 }
 
@@ -207,13 +264,12 @@ fn transaction(conn: &rusqlite::Connection, mut batch: Vec<Box<dyn Call>>) {
     let outcome = match begin(conn) {
         Err(e) => Err(e),
         Ok(()) => {
-            let failed = batch.iter_mut().any(|call| !call.run(conn));
+            let failed = batch.iter_mut().any(|call| call.run(conn).is_err());
             if failed && batch.len() > 1 {
                 rollback(conn);
-                begin(conn).and_then(|()| {
-                    with_savepoints(conn, &mut batch);
-                    commit(conn)
-                })
+                begin(conn)
+                    .and_then(|()| with_savepoints(conn, &mut batch))
+                    .and_then(|()| commit(conn))
             } else if failed {
                 // A call alone: its outcome is the database error.
                 rollback(conn);
@@ -237,10 +293,10 @@ fn transaction(conn: &rusqlite::Connection, mut batch: Vec<Box<dyn Call>>) {
 }
 
 /// `BEGIN IMMEDIATE`, its error as the answer of every call.
-fn begin(conn: &rusqlite::Connection) -> Result<(), String> {
+fn begin(conn: &rusqlite::Connection) -> Result<(), Failure> {
     conn.execute_batch("BEGIN IMMEDIATE").map_err(|e| {
         tracing::error!(error = %e, "job writer: begin");
-        format!("database: begin: {e}")
+        Failure::of(&e, "begin")
     })
 }
 
@@ -251,12 +307,12 @@ fn rollback(conn: &rusqlite::Connection) {
 }
 
 /// Adds the transaction's counts and commits; rolls back when either fails.
-fn commit(conn: &rusqlite::Connection) -> Result<(), String> {
+fn commit(conn: &rusqlite::Connection) -> Result<(), Failure> {
     let outcome = super::counts::apply(conn)
-        .map_err(|e| format!("database: sweep counts: {e}"))
+        .map_err(|e| Failure::of(&e, "sweep counts"))
         .and_then(|()| {
             conn.execute_batch("COMMIT")
-                .map_err(|e| format!("database: commit: {e}"))
+                .map_err(|e| Failure::of(&e, "commit"))
         });
     if outcome.is_err() {
         rollback(conn);
@@ -266,19 +322,37 @@ fn commit(conn: &rusqlite::Connection) -> Result<(), String> {
 
 /// Runs every call of `batch` in its own savepoint: a call that fails is rolled back
 /// alone, with its notes of the counts, and answers its database error.
-fn with_savepoints(conn: &rusqlite::Connection, batch: &mut [Box<dyn Call>]) {
+///
+/// A failure that SQLite answers by rolling back the whole transaction itself (it may do so
+/// on `SQLITE_FULL`, `SQLITE_IOERR`, `SQLITE_NOMEM`) takes the calls before it with it: the
+/// connection is then in autocommit mode, and the batch fails as a whole with that error
+/// rather than answering the earlier calls as committed.
+fn with_savepoints(
+    conn: &rusqlite::Connection,
+    batch: &mut [Box<dyn Call>],
+) -> Result<(), Failure> {
     for call in batch {
         let notes = super::counts::mark();
-        if cached(conn, "SAVEPOINT op").is_err() {
+        if let Err(e) = cached(conn, "SAVEPOINT op") {
             // Not run: its outcome stays the error of its first run.
+            if conn.is_autocommit() {
+                return Err(Failure::of(&e, "savepoint"));
+            }
             continue;
         }
-        let ok = call.run(conn);
-        if !ok || cached(conn, "RELEASE op").is_err() {
+        let released = call.run(conn).and_then(|()| {
+            cached(conn, "RELEASE op").map_err(|e| Failure::of(&e, "release savepoint"))
+        });
+        if let Err(failure) = released {
+            if conn.is_autocommit() {
+                super::counts::clear();
+                return Err(failure);
+            }
             let _ = conn.execute_batch("ROLLBACK TO op; RELEASE op");
             super::counts::rollback_to(notes);
         }
     }
+    Ok(())
 }
 
 /// Runs `sql`, one statement without parameters, as a cached prepared statement: the

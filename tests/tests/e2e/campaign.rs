@@ -7,14 +7,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{ensure, Context, Result};
 use serde_json::{json, Value};
-use tests::{tiny_scene, wait_for, Server, TempDir, Worker};
-
-/// A sweep of `a` x `b` tiny uplift tests (one packing), in a small body.
-fn big_sweep(a: usize, b: usize) -> Value {
-    let v_inf: Vec<f64> = (0..a).map(|i| 0.5 + i as f64 * 1e-3).collect();
-    let tau: Vec<f64> = (0..b).map(|j| 0.1 + j as f64 * 1e-2).collect();
-    json!({"name": "campaign", "scene": tiny_scene(), "grid": {"v_inf": v_inf, "tau": tau}})
-}
+use tests::{big_sweep, tiny_scene, wait_for, Server, TempDir, Worker};
 
 fn claim(server: &Server) -> Result<Value> {
     let a = server.post("/api/jobs/claim", &json!({"worker": "hand", "wait_s": 5}))?;

@@ -7,6 +7,7 @@ mod campaign;
 mod convergence;
 mod crashes;
 mod deadline;
+mod durability;
 mod fields;
 mod health;
 mod k8s;

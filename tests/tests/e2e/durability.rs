@@ -1,0 +1,308 @@
+//! Nothing lost when the disk fills or a second coordinator starts on the same file.
+//!
+//! The full-disk test runs the coordinator on a small tmpfs that it mounts itself (the tests
+//! run as root, as CI does), fills it mid-sweep and frees it again.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, ensure, Context, Result};
+use serde_json::{json, Value};
+use tests::{big_sweep, bin, tiny_scene, wait_for, Server, TempDir, Worker};
+
+/// A tmpfs of a given size mounted on a folder; unmounted on drop.
+struct SmallFs(PathBuf);
+
+impl SmallFs {
+    fn mount(at: PathBuf, mib: u64) -> Result<SmallFs> {
+        std::fs::create_dir_all(&at)?;
+        let out = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={mib}m"), "tmpfs"])
+            .arg(&at)
+            .output()
+            .context("running mount")?;
+        ensure!(
+            out.status.success(),
+            "mount -t tmpfs failed (this test needs root, as CI has): {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        Ok(SmallFs(at))
+    }
+}
+
+impl Drop for SmallFs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Writes zeros into `path` until the filesystem refuses (ENOSPC); returns the bytes written.
+fn fill(path: &Path) -> Result<u64> {
+    let mut f = std::fs::File::create(path)?;
+    let block = vec![0u8; 64 << 10];
+    let mut written = 0u64;
+    loop {
+        match f.write(&block) {
+            Ok(0) => break,
+            Ok(n) => written += n as u64,
+            Err(e) if e.raw_os_error() == Some(28) => break,
+            Err(e) => return Err(e.into()),
+        }
+    }
+    // The last partial blocks, byte by byte in small writes, so nothing is left.
+    let small = [0u8; 512];
+    while let Ok(n) = f.write(&small) {
+        if n == 0 {
+            break;
+        }
+        written += n as u64;
+    }
+    Ok(written)
+}
+
+#[test]
+fn a_full_disk_mid_sweep_refuses_writes_then_the_sweep_completes_without_a_restart() -> Result<()> {
+    let dir = TempDir::new("full-disk");
+    let fs = SmallFs::mount(dir.join("fs"), 24)?;
+    let db = fs.0.join("db.sqlite");
+    let server = Server::start_with_db(&dir, &db, "127.0.0.1:0", &["--lease-s", "30"])?;
+    // 4 packings (one per realisation) and 120 uplift tests of a few tens of ms each.
+    let mut scene = tiny_scene();
+    scene["stop_displacement"] = json!(1.5);
+    let v_inf: Vec<f64> = (0..30).map(|i| 0.2 + 0.05 * i as f64).collect();
+    let created = server.submit(&json!({"name": "full-disk", "scene": scene,
+        "grid": {"v_inf": v_inf}, "realizations": 4}))?;
+    let id = created["id"].as_str().context("sweep id")?.to_string();
+    let uplifts = created["jobs"].as_i64().context("jobs")?;
+    let worker = Worker::start(&dir, &server, "w", 2)?;
+    wait_for("the first results", Duration::from_secs(60), || {
+        let n = server.sql_i64("SELECT COUNT(*) FROM results").ok()?;
+        (n >= 8).then_some(n)
+    })?;
+
+    // The disk fills while the worker keeps completing.
+    let filler = fs.0.join("filler");
+    let filled = fill(&filler)?;
+    let full_since = Instant::now();
+    // /healthz turns 503 and says why (a probe that passed is reused for 1 s, and commits
+    // may still fit in WAL frames already allocated for a moment).
+    let health = wait_for(
+        "healthz to report the full disk",
+        Duration::from_secs(30),
+        || {
+            let a = server.get("/healthz").ok()?;
+            let why = a.body["error"].as_str().unwrap_or("").to_string();
+            (a.status == 503 && why.contains("disk is full")).then_some(why)
+        },
+    )?;
+    // Writes are refused with 507 and a clear message; reads keep answering.
+    let refused = server.post(
+        "/api/sweeps",
+        &json!({"name": "while-full", "scene": tiny_scene(), "grid": {"v_inf": [0.3, 0.4]}}),
+    )?;
+    assert_eq!(refused.status, 507, "{}", refused.body);
+    let message = refused.body["error"].as_str().unwrap_or("");
+    assert!(message.contains("disk is full"), "{message}");
+    // A big submission into a little space: it fails part-way (its first chunks may fit),
+    // and what it stored is removed, at once or once space returns.
+    let little = std::fs::metadata(&filler)?.len().saturating_sub(512 << 10);
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&filler)?
+        .set_len(little)?;
+    let big = server.post("/api/sweeps", &big_sweep(100, 100))?;
+    assert_eq!(big.status, 507, "{}", big.body);
+    let hidden_after_big = {
+        let conn = rusqlite::Connection::open(&db)?;
+        conn.query_row(
+            "SELECT COUNT(*) FROM sweeps WHERE submitting = 1",
+            [],
+            |r| r.get::<_, i64>(0),
+        )?
+    };
+    fill(&fs.0.join("filler-2"))?;
+    let read = server.get(&format!("/api/sweeps/{id}"))?;
+    assert_eq!(
+        read.status, 200,
+        "a read while the disk is full: {}",
+        read.body
+    );
+    let listed = server.get("/api/sweeps")?;
+    assert_eq!(listed.status, 200, "{}", listed.body);
+    // Held full for a few seconds: the job writer, fits refresh and uploads all meet it.
+    std::thread::sleep(Duration::from_secs(3));
+    let during = server.sql_i64("SELECT COUNT(*) FROM results")?;
+    std::fs::remove_file(&filler)?;
+    std::fs::remove_file(fs.0.join("filler-2"))?;
+    let full_for = full_since.elapsed();
+
+    // Space is back: the sweep completes on the same process.
+    let detail = server.wait_sweep(&id, Duration::from_secs(120))?;
+    assert_eq!(detail["progress"]["state"], "done", "{detail}");
+    assert_eq!(detail["progress"]["uplift"]["done"], uplifts, "{detail}");
+    let stats = worker.terminate()?;
+    let health_after = server.get("/healthz")?;
+    assert_eq!(health_after.status, 200, "{}", health_after.body);
+    // The refused submission left nothing behind (removed at once, or retried until it was).
+    wait_for("no half-stored sweep", Duration::from_secs(20), || {
+        let conn = rusqlite::Connection::open(&db).ok()?;
+        let n: i64 = conn
+            .query_row(
+                "SELECT COUNT(*) FROM sweeps WHERE submitting = 1",
+                [],
+                |r| r.get(0),
+            )
+            .ok()?;
+        (n == 0).then_some(())
+    })?;
+    // Its jobs too: every job belongs to a sweep, or was cancelled with the one removed.
+    assert_eq!(
+        server.sql_i64(
+            "SELECT COUNT(*) FROM jobs j WHERE j.state != 'cancelled'
+               AND NOT EXISTS (SELECT 1 FROM sweep_jobs sj WHERE sj.job_id = j.id)"
+        )?,
+        0,
+        "jobs of a removed submission"
+    );
+    // Every acknowledged result stored exactly once: the worker's acknowledged jobs are the
+    // stored ones, and every uplift test has one result and one `done` event.
+    let packings = server.sql_i64("SELECT COUNT(*) FROM jobs WHERE kind = 'packing'")?;
+    assert_eq!(
+        stats["jobs"].as_i64(),
+        Some(uplifts + packings),
+        "worker stats {stats}"
+    );
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM results")?,
+        uplifts,
+        "one result per uplift test"
+    );
+    assert_eq!(
+        server.sql_i64(
+            "SELECT COUNT(*) FROM (SELECT job_id FROM job_events WHERE event = 'done'
+             GROUP BY job_id HAVING COUNT(*) != 1)"
+        )?,
+        0,
+        "a job with other than one done event"
+    );
+    // Every uploaded packing is present.
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM packings WHERE data IS NULL OR bytes = 0")?,
+        0,
+        "a packing without its data"
+    );
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM fits WHERE sweep_id = (SELECT id FROM sweeps WHERE name = 'full-disk')")?,
+        1,
+        "the sweep's fit"
+    );
+    server.assert_counts_kept()?;
+    drop(server);
+    let conn = rusqlite::Connection::open(&db)?;
+    let check: String = conn.query_row("PRAGMA integrity_check", [], |r| r.get(0))?;
+    assert_eq!(check, "ok");
+    eprintln!(
+        "full disk: {filled} bytes of filler, full for {full_for:?}, {during} of {uplifts} \
+         results stored before space returned, {hidden_after_big} half-stored sweep(s) right \
+         after the big submission's 507; healthz said {health:?}"
+    );
+    Ok(())
+}
+
+/// The pid and first line of a second `server` started on `db`, which must exit at once.
+fn second_server(db: &Path) -> Result<(Duration, String)> {
+    let started = Instant::now();
+    let out = Command::new(bin("server"))
+        .arg("--db")
+        .arg(db)
+        .args(["--listen", "127.0.0.1:0"])
+        .env_remove("SWEEP_TOKEN")
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null())
+        .output()
+        .context("running a second server")?;
+    let took = started.elapsed();
+    if out.status.success() {
+        bail!("the second server exited 0");
+    }
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    let lines: Vec<&str> = stderr.lines().collect();
+    ensure!(lines.len() == 1, "one line, not {stderr:?}");
+    Ok((took, lines[0].to_string()))
+}
+
+#[test]
+fn a_second_coordinator_on_the_same_file_exits_at_once_even_during_a_big_submission() -> Result<()>
+{
+    let dir = TempDir::new("second-coordinator");
+    let server = Server::start(&dir, &[])?;
+    let db = server.db.clone();
+    let pid = server.pid().to_string();
+    let (took, line) = second_server(&db)?;
+    assert!(line.contains(&db.display().to_string()), "{line}");
+    assert!(line.contains(&format!("pid {pid}")), "{line}");
+    assert!(took < Duration::from_secs(5), "took {took:?}");
+
+    // A 100,000-job submission in flight: a second start must not touch it.
+    let (url, body) = (server.url.clone(), big_sweep(1000, 100));
+    let submit = std::thread::spawn(move || -> Result<Value> {
+        let r = reqwest::blocking::Client::builder()
+            .timeout(Duration::from_secs(300))
+            .build()?
+            .post(format!("{url}/api/sweeps"))
+            .json(&body)
+            .send()?;
+        let status = r.status().as_u16();
+        let body: Value = r.json()?;
+        ensure!(status == 201, "submission: {status} {body}");
+        Ok(body)
+    });
+    wait_for(
+        "the submission to be storing",
+        Duration::from_secs(60),
+        || {
+            let conn = rusqlite::Connection::open(&db).ok()?;
+            let n: i64 = conn
+                .query_row("SELECT COUNT(*) FROM jobs", [], |r| r.get(0))
+                .ok()?;
+            (n > 1000).then_some(())
+        },
+    )?;
+    let (took_during, line_during) = second_server(&db)?;
+    let during = {
+        let conn = rusqlite::Connection::open(&db)?;
+        conn.query_row(
+            "SELECT COUNT(*) FROM sweeps WHERE submitting = 1",
+            [],
+            |r| r.get::<_, i64>(0),
+        )?
+    };
+    let created = submit
+        .join()
+        .map_err(|_| anyhow::anyhow!("submit thread"))??;
+    assert!(line_during.contains(&format!("pid {pid}")), "{line_during}");
+    assert!(took_during < Duration::from_secs(5), "took {took_during:?}");
+    assert_eq!(
+        during, 1,
+        "the second start came while the submission was storing"
+    );
+    assert_eq!(created["jobs"], 100_000, "{created}");
+    let id = created["id"].as_str().context("id")?;
+    let d = server.get(&format!("/api/sweeps/{id}"))?;
+    assert_eq!(
+        d.body["progress"]["uplift"]["waiting"], 100_000,
+        "{}",
+        d.body
+    );
+    assert_eq!(
+        server.sql_i64("SELECT COUNT(*) FROM jobs WHERE state = 'cancelled'")?,
+        0
+    );
+    server.assert_counts_kept()?;
+    eprintln!(
+        "second coordinator: refused in {took:?} idle and {took_during:?} mid-submission: {line}"
+    );
+    Ok(())
+}
