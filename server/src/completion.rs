@@ -171,17 +171,9 @@ async fn prepare(
         return Ok(None);
     };
     let large = result_is_large(&job);
-    let row = move || {
-        let Some(scene) = job.scene.as_ref() else {
-            return Ok(None);
-        };
-        check_result(id, scene, &result)?;
-        let prepared = PreparedResult::new(result, packed);
-        Ok(Some(UpliftRow {
-            group_key: dem::fields::group_key(scene, None),
-            columns: stored_values(scene, &prepared.result),
-            prepared,
-        }))
+    let row = move || match job.scene.as_ref() {
+        Some(scene) => uplift_row(id, scene, result, packed).map(Some),
+        None => Ok(None),
     };
     if large {
         tokio::task::spawn_blocking(row)
@@ -191,6 +183,22 @@ async fn prepare(
         // A few tens of microseconds: less than a hand-off to the blocking pool.
         row()
     }
+}
+
+/// Checks the result of job `id` against its scene ([`check_result`]) and encodes its row.
+fn uplift_row(
+    id: i64,
+    scene: &Scene,
+    result: UpliftResult,
+    packed: Option<PackedSeries>,
+) -> ApiResult<UpliftRow> {
+    check_result(id, scene, &result)?;
+    let prepared = PreparedResult::new(result, packed);
+    Ok(UpliftRow {
+        group_key: dem::fields::group_key(scene, None),
+        columns: stored_values(scene, &prepared.result),
+        prepared,
+    })
 }
 
 /// Whether the result's encoding takes long enough to run off the async runtime: the
@@ -541,4 +549,194 @@ fn insert_result(
         .prepare_cached(insert_sql())?
         .execute(params_from_iter(values))?;
     Ok(n == 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use serde_json::{json, Value};
+
+    /// The steps the default scene takes: ceil(duration / dt).
+    fn default_steps() -> u64 {
+        let s = Scene::default();
+        (s.duration() / s.time_step()).ceil() as u64
+    }
+
+    /// A completion body of the shape workers send, every value drawn at random: series
+    /// arrays of unrelated lengths, counts anywhere in u64, any finite float, a packed
+    /// series of random bytes, measured figures at random.
+    fn body() -> impl Strategy<Value = Value> {
+        let floats = || prop::collection::vec(-1e6f64..1e6, 0..6);
+        (
+            prop_oneof![
+                (floats(), floats(), floats()),
+                (0usize..6).prop_flat_map(|n| {
+                    let v = move || prop::collection::vec(-1e6f64..1e6, n);
+                    (v(), v(), v())
+                }),
+            ],
+            (
+                // The steps and dt of the default scene half the time, so that bodies also
+                // pass the scene check and reach the encoding.
+                prop_oneof![Just(default_steps()), any::<u64>()],
+                prop_oneof![0u64..100_000, any::<u64>()],
+                prop_oneof![0u64..1000, any::<u64>()],
+                prop_oneof![0u64..1000, any::<u64>()],
+            ),
+            (
+                prop_oneof![Just(Scene::default().time_step()), any::<f64>()],
+                -1e3f64..1e3,
+                any::<i64>(),
+            ),
+            prop::option::of(prop::collection::vec(any::<u8>(), 0..40)),
+            prop::option::of((any::<f64>(), any::<u64>(), any::<f64>(), any::<u32>())),
+        )
+            .prop_map(|((t, dy, f), counts, (dt, f0, token), packed, measured)| {
+                use base64::Engine;
+                let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
+                let mut b = json!({
+                    "token": token,
+                    "result": {
+                        "f0": f0, "t_peak": 0.25, "delta_y_peak": 0.1, "f_post": null,
+                        "f_s": 1.0, "m_h": 2.0, "n_gamma": 1.2, "t_w": 0.3, "rho": 0.8,
+                        "plate": {"grains": counts.3, "width": 4.0, "depth": 4.0,
+                                  "height": 5.0, "mass": 3.0},
+                        "f_initial": -3.0, "steps": counts.0, "dt": finite(dt),
+                        "grains": counts.1, "list_builds": counts.2, "max_overlap": 0.01,
+                        "ledger": {"work_plate": 1.0, "energy_change": 0.5,
+                                   "dissipated": 0.5, "closure": 1e-4},
+                        "wall_s": 0.5,
+                        "series": {"t": t, "delta_y": dy, "f": f}
+                    }
+                });
+                if let Some(bytes) = packed {
+                    b["series_f32"] =
+                        json!(base64::engine::general_purpose::STANDARD.encode(bytes));
+                }
+                if let Some((gs, grains, cs, threads)) = measured {
+                    b["measured"] = json!({"grain_steps": finite(gs), "grains": grains,
+                        "core_seconds": finite(cs), "wall_seconds": 1.0, "threads": threads});
+                }
+                b
+            })
+    }
+
+    /// What the completion path does with a body before the database: parse, check the
+    /// measured figures, pair the packed series, check the result against its scene and
+    /// encode its row. The error's field when refused.
+    fn through_the_door(body: &Value, scene: &Scene) -> Result<UpliftRow, String> {
+        let req: protocol::CompleteRequest =
+            serde_json::from_value(body.clone()).map_err(|e| format!("body: {e}"))?;
+        if let Some(m) = &req.measured {
+            m.check()?;
+        }
+        let delivered = Delivered::of(req.result, req.series_f32)
+            .map_err(|e| e.to_string())?
+            .ok_or("no result")?;
+        uplift_row(7, scene, delivered.result, delivered.packed).map_err(|e| format!("{e:?}"))
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+        /// No completion body panics the path, and one that passes has a series of one
+        /// length and counts SQLite stores as they are.
+        #[test]
+        fn no_completion_body_panics_and_what_passes_is_storable(body in body()) {
+            let scene = Scene::default();
+            let outcome = std::panic::catch_unwind(|| through_the_door(&body, &scene));
+            prop_assert!(outcome.is_ok(), "panicked on {}", body);
+            if let Ok(Ok(row)) = outcome {
+                let r = &body["result"];
+                let len = |k: &str| r["series"][k].as_array().map_or(0, Vec::len);
+                prop_assert!(len("t") == len("delta_y") && len("t") == len("f"));
+                for k in ["steps", "grains", "list_builds"] {
+                    prop_assert!(r[k].as_u64().is_some_and(|v| v <= i64::MAX as u64), "{k}");
+                }
+                prop_assert!(row.prepared.series_len >= 0);
+            }
+        }
+
+        /// Any bytes at all as a body: the parse answers an error, never a panic.
+        #[test]
+        fn arbitrary_bytes_never_panic_the_parse(bytes in prop::collection::vec(any::<u8>(), 0..256)) {
+            let outcome = std::panic::catch_unwind(|| {
+                serde_json::from_slice::<protocol::CompleteRequest>(&bytes).is_ok()
+            });
+            prop_assert!(outcome.is_ok());
+        }
+    }
+
+    #[test]
+    fn the_random_bodies_reach_the_encoding() {
+        // Runs the property here too (its own test may run on another thread, in any order).
+        use proptest::test_runner::{RngAlgorithm, TestRng, TestRunner};
+        let config = ProptestConfig {
+            cases: 500,
+            ..ProptestConfig::default()
+        };
+        let rng = TestRng::deterministic_rng(RngAlgorithm::ChaCha);
+        let mut runner = TestRunner::new_with_rng(config, rng);
+        let scene = Scene::default();
+        let passed = std::cell::Cell::new(0);
+        runner
+            .run(&body(), |b| {
+                if through_the_door(&b, &scene).is_ok() {
+                    passed.set(passed.get() + 1);
+                }
+                Ok(())
+            })
+            .unwrap();
+        // Half the bodies have three equal series lengths, half of those the scene's dt, half
+        // of those its steps, and the counts are small 3/8 of the time: ~2 % of 500, ~11
+        // expected (the runner's seed is fixed).
+        eprintln!("{} of 500 random bodies passed every check", passed.get());
+        assert!(
+            passed.get() >= 3,
+            "{} random bodies passed every check",
+            passed.get()
+        );
+    }
+
+    #[test]
+    fn unequal_series_and_counts_above_i64_max_are_refused_naming_the_field() {
+        let scene = Scene::default();
+        let base = json!({"token": 1, "result": {
+            "f0": 1.5, "t_peak": 0.25, "delta_y_peak": 0.1, "f_post": null, "f_s": 1.0,
+            "m_h": 2.0, "n_gamma": 1.2, "t_w": 0.3, "rho": 0.8,
+            "plate": {"grains": 4, "width": 4.0, "depth": 4.0, "height": 5.0, "mass": 3.0},
+            "f_initial": -3.0, "steps": 10, "dt": 0.01, "grains": 120, "list_builds": 2,
+            "max_overlap": 0.01,
+            "ledger": {"work_plate": 1.0, "energy_change": 0.5, "dissipated": 0.5,
+                       "closure": 1e-4},
+            "wall_s": 0.5, "series": {"t": [0.0, 0.1], "delta_y": [0.0], "f": [1.0, 2.0]}}});
+        let err = match through_the_door(&base, &scene) {
+            Err(e) => e,
+            Ok(_) => panic!("unequal series accepted"),
+        };
+        assert!(
+            err.contains("t, delta_y and f must have one length"),
+            "{err}"
+        );
+        assert!(err.contains(r#"field: "result.series""#), "{err}");
+        for field in ["steps", "grains", "list_builds"] {
+            let mut b = base.clone();
+            b["result"]["series"] = json!({"t": [], "delta_y": [], "f": []});
+            b["result"][field] = json!(1u64 << 63);
+            let err = match through_the_door(&b, &scene) {
+                Err(e) => e,
+                Ok(_) => panic!("{field} = 2^63 accepted"),
+            };
+            assert!(err.contains("signed 64-bit"), "{field}: {err}");
+            assert!(
+                err.contains(&format!(r#"field: "result.{field}""#)),
+                "{err}"
+            );
+        }
+        let mut b = base.clone();
+        b["result"]["series"] = json!({"t": [], "delta_y": [], "f": []});
+        b["result"]["plate"]["grains"] = json!(1u64 << 63);
+        assert!(through_the_door(&b, &scene).is_err());
+    }
 }

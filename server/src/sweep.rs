@@ -410,6 +410,27 @@ mod tests {
     }
 
     #[test]
+    fn seeds_above_i64_max_are_refused_at_the_door() {
+        let refused = |json: &str| match expand(&def(json), &Limits::default(), 100) {
+            Err(ApiError::Invalid { field, message }) => (field, message),
+            other => panic!("expected a 422 for {json}, got {other:?}"),
+        };
+        // 2^63: SQLite would store it as -2^63.
+        let (field, message) = refused(
+            r#"{"scene": {"plate_width": 4, "width_ratio": 3, "seed": 9223372036854775808},
+                "grid": {"v_inf": [1]}}"#,
+        );
+        assert_eq!(field, "scene.seed");
+        assert!(message.contains("9223372036854775807"), "{message}");
+        // i64::MAX itself is stored as it is, but its second realisation would not be.
+        let last = r#"{"scene": {"plate_width": 4, "width_ratio": 3, "seed": 9223372036854775807},
+                       "grid": {"v_inf": [1]}"#;
+        assert!(expand(&def(&format!("{last}}}")), &Limits::default(), 100).is_ok());
+        let (field, _) = refused(&format!(r#"{last}, "realizations": 2}}"#));
+        assert!(field.ends_with("seed"), "{field}");
+    }
+
+    #[test]
     fn an_unsafe_dt_fraction_needs_allow_unsafe() {
         let refused = |json: &str| match expand(&def(json), &Limits::default(), 100) {
             Err(ApiError::Invalid { field, message }) => (field, message),

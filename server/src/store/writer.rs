@@ -470,6 +470,33 @@ mod tests {
     }
 
     #[test]
+    fn a_failure_that_ends_the_transaction_fails_the_whole_batch() {
+        // As SQLite may on SQLITE_FULL: the failing statement's error comes after SQLite
+        // rolled the whole transaction back. The calls before it must not be answered as
+        // committed (their work is gone), and no transaction may be left open.
+        let conn = table();
+        let runs: Arc<AtomicUsize> = Arc::default();
+        let (a, mut ra) = inserts(&[1], runs.clone());
+        let (tx, mut rb) = tokio::sync::oneshot::channel();
+        let f = |conn: &rusqlite::Connection| {
+            conn.execute_batch("ROLLBACK")?;
+            conn.execute("INSERT INTO no_such_table VALUES (1)", [])?;
+            Ok(Ok(()))
+        };
+        let b: Box<dyn Call> = Box::new(Typed { f, out: None, tx });
+        let (c, mut rc) = inserts(&[3], runs.clone());
+        transaction(&conn, vec![a, b, c]);
+        assert!(
+            ra.try_recv().unwrap().is_err(),
+            "a call rolled back was answered ok"
+        );
+        assert!(rb.try_recv().unwrap().is_err());
+        assert!(rc.try_recv().unwrap().is_err());
+        assert_eq!(stored(&conn), Vec::<i64>::new());
+        assert!(conn.is_autocommit(), "no transaction left open");
+    }
+
+    #[test]
     fn a_failing_call_alone_leaves_nothing() {
         let conn = table();
         let runs: Arc<AtomicUsize> = Arc::default();

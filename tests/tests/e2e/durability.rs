@@ -6,6 +6,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, ensure, Context, Result};
@@ -303,6 +304,86 @@ fn a_second_coordinator_on_the_same_file_exits_at_once_even_during_a_big_submiss
     server.assert_counts_kept()?;
     eprintln!(
         "second coordinator: refused in {took:?} idle and {took_during:?} mid-submission: {line}"
+    );
+    Ok(())
+}
+
+#[test]
+fn twenty_four_concurrent_100000_job_estimates_stay_within_400_mb_and_others_are_answered(
+) -> Result<()> {
+    let dir = TempDir::new("estimate-flood");
+    let server = Server::start(&dir, &[])?;
+    let before = server.proc_status_bytes("VmHWM")?;
+    let body = Arc::new(serde_json::to_vec(&big_sweep(1000, 100))?);
+    let url = server.url.clone();
+    let barrier = Arc::new(std::sync::Barrier::new(24));
+    let floods: Vec<_> = (0..24)
+        .map(|_| {
+            let (url, body, barrier) = (url.clone(), body.clone(), barrier.clone());
+            std::thread::spawn(move || -> Result<(u16, Option<String>, Value)> {
+                let client = reqwest::blocking::Client::builder()
+                    .timeout(Duration::from_secs(120))
+                    .build()?;
+                barrier.wait();
+                let r = client
+                    .post(format!("{url}/api/sweeps/estimate"))
+                    .header("content-type", "application/json")
+                    .body(body.as_ref().clone())
+                    .send()?;
+                let status = r.status().as_u16();
+                let retry = r
+                    .headers()
+                    .get("retry-after")
+                    .and_then(|v| v.to_str().ok())
+                    .map(str::to_string);
+                Ok((status, retry, r.json().unwrap_or(Value::Null)))
+            })
+        })
+        .collect();
+    // Meanwhile other requests are answered, and quickly.
+    let mut slowest = Duration::ZERO;
+    for _ in 0..20 {
+        let t = Instant::now();
+        let a = server.get("/api/sweeps")?;
+        assert_eq!(a.status, 200, "{}", a.body);
+        let h = server.get("/healthz")?;
+        assert_eq!(h.status, 200, "{}", h.body);
+        slowest = slowest.max(t.elapsed());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let mut answered = 0;
+    let mut busy = 0;
+    for f in floods {
+        let (status, retry, body) = f.join().map_err(|_| anyhow::anyhow!("flood thread"))??;
+        match status {
+            200 => {
+                assert_eq!(body["uplift_tests"], 100_000, "{body}");
+                answered += 1;
+            }
+            429 => {
+                assert!(retry.is_some(), "429 without Retry-After");
+                busy += 1;
+            }
+            other => bail!("estimate answered {other}: {body}"),
+        }
+    }
+    let peak = server.proc_status_bytes("VmHWM")?;
+    assert!(answered >= 1, "no estimate was answered");
+    assert_eq!(answered + busy, 24);
+    assert!(
+        peak < 400 << 20,
+        "peak RSS {} MB (before {} MB)",
+        peak >> 20,
+        before >> 20
+    );
+    // Once the flood is over, an estimate is answered again.
+    let again = server.post("/api/sweeps/estimate", &big_sweep(1000, 100))?;
+    assert_eq!(again.status, 200, "{}", again.body);
+    eprintln!(
+        "estimate flood: {answered} answered, {busy} refused with 429; peak RSS {} MB \
+         (idle {} MB); slowest other request {slowest:?}",
+        peak >> 20,
+        before >> 20
     );
     Ok(())
 }
