@@ -31,6 +31,7 @@ use tower_http::compression::CompressionLayer;
 use tower_http::trace::TraceLayer;
 
 pub mod auth;
+pub mod backup;
 pub mod columns;
 pub mod completion;
 pub mod config;

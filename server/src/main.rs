@@ -10,8 +10,15 @@ use server::sweep::SweepDefinition;
 
 /// Coordinator of uplift-test sweeps: REST API, SQLite store, job leases for pull workers.
 #[derive(Parser)]
-#[command(name = "server", version, about)]
+#[command(
+    name = "server",
+    version,
+    about,
+    args_conflicts_with_subcommands = true
+)]
 struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
     #[command(flatten)]
     config: server::Config,
     /// Worker slots to run inside this process (0: none; use `worker` processes).
@@ -22,15 +29,51 @@ struct Cli {
     submit: Vec<PathBuf>,
 }
 
+/// Commands besides serving (the default).
+#[derive(clap::Subcommand)]
+enum Command {
+    /// Copy a database consistently while a coordinator may be writing to it (SQLite's
+    /// VACUUM INTO, checked, then renamed into place); prints one line with its size and
+    /// the time taken. Restore: stop the coordinator, replace its file by the copy (removing
+    /// the old -wal and -shm), start it again.
+    Backup {
+        /// The database to copy (the coordinator's --db).
+        #[arg(long)]
+        db: PathBuf,
+        /// Where to write the copy; must not exist.
+        #[arg(long)]
+        to: PathBuf,
+    },
+}
+
 fn main() -> ExitCode {
     // The SQL console's child: one statement, then exit (see server::sql).
     if std::env::args_os().nth(1).as_deref() == Some(std::ffi::OsStr::new(server::sql::CHILD_ARG)) {
         return server::sql::child_main();
     }
-    let cli: Cli = match cli::parse("server") {
+    let mut cli: Cli = match cli::parse("server") {
         Ok(c) => c,
         Err(code) => return code,
     };
+    if let Some(Command::Backup { db, to }) = cli.command.take() {
+        return match server::backup::backup(&db, &to) {
+            Ok(r) => {
+                say(format_args!(
+                    "backup: {} -> {} ({} bytes, {} finished uplift tests, {:.2} s)",
+                    db.display(),
+                    r.to.display(),
+                    r.bytes,
+                    r.results,
+                    r.took.as_secs_f64()
+                ));
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("server backup: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

@@ -40,3 +40,30 @@ fn listening_off_loopback_needs_a_token() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("without a token"), "{err}");
 }
+
+#[test]
+fn backup_has_help_and_refuses_a_missing_database_in_one_line() {
+    let out = server()
+        .args(["backup", "--help"])
+        .output()
+        .expect("run server");
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("--db") && text.contains("--to"), "{text}");
+    let dir = std::env::temp_dir().join(format!("server-backup-cli-{}", std::process::id()));
+    let out = server()
+        .args(["backup", "--db"])
+        .arg(dir.join("none.sqlite"))
+        .arg("--to")
+        .arg(dir.join("copy.sqlite"))
+        .output()
+        .expect("run server");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("does not exist"), "{err}");
+    assert!(
+        !dir.join("none.sqlite").exists(),
+        "a backup created its source"
+    );
+}

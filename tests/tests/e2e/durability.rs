@@ -387,3 +387,80 @@ fn twenty_four_concurrent_100000_job_estimates_stay_within_400_mb_and_others_are
     );
     Ok(())
 }
+
+#[test]
+fn a_backup_taken_during_a_stream_of_completions_starts_a_coordinator_with_every_earlier_result(
+) -> Result<()> {
+    let dir = TempDir::new("backup");
+    let server = Server::start(&dir, &[])?;
+    let v_inf: Vec<f64> = (0..60).map(|i| 0.2 + 0.05 * i as f64).collect();
+    let created = server.submit(&json!({"name": "backup", "scene": tiny_scene(),
+        "grid": {"v_inf": v_inf}, "realizations": 4}))?;
+    let id = created["id"].as_str().context("id")?.to_string();
+    let worker = Worker::start(&dir, &server, "w", 2)?;
+    wait_for("a stream of completions", Duration::from_secs(60), || {
+        let n = server.sql_i64("SELECT COUNT(*) FROM results").ok()?;
+        (n >= 20).then_some(())
+    })?;
+    // Every result acknowledged so far: a completion is answered after its COMMIT, so what a
+    // reader sees now was acknowledged before the backup begins.
+    let before: Vec<i64> = {
+        let conn = rusqlite::Connection::open(&server.db)?;
+        let mut stmt = conn.prepare("SELECT job_id FROM results ORDER BY job_id")?;
+        let rows = stmt.query_map([], |r| r.get(0))?;
+        rows.collect::<Result<_, _>>()?
+    };
+    let copy = dir.join("backup.sqlite");
+    let out = Command::new(bin("server"))
+        .args(["backup", "--db"])
+        .arg(&server.db)
+        .arg("--to")
+        .arg(&copy)
+        .output()?;
+    ensure!(
+        out.status.success(),
+        "backup failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let during = server.sql_i64("SELECT COUNT(*) FROM results")?;
+    // A second backup onto the same path is refused; the first stays whole.
+    let again = Command::new(bin("server"))
+        .args(["backup", "--db"])
+        .arg(&server.db)
+        .arg("--to")
+        .arg(&copy)
+        .output()?;
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("exists"));
+
+    // A coordinator started on the backup (its own file, so its own lock).
+    let restored_dir = TempDir::new("restored");
+    let restored = Server::start_with_db(&restored_dir, &copy, "127.0.0.1:0", &[])?;
+    let rows = restored.sql("SELECT job_id FROM results ORDER BY job_id")?;
+    let in_copy: std::collections::HashSet<i64> =
+        rows.iter().filter_map(|r| r[0].as_i64()).collect();
+    let missing: Vec<&i64> = before.iter().filter(|j| !in_copy.contains(j)).collect();
+    assert!(
+        missing.is_empty(),
+        "results acknowledged before the backup but missing: {missing:?}"
+    );
+    let d = restored.get(&format!("/api/sweeps/{id}"))?;
+    assert_eq!(d.status, 200, "{}", d.body);
+    restored.assert_counts_kept()?;
+    drop(restored);
+    let conn = rusqlite::Connection::open(&copy)?;
+    let check: String = conn.query_row("PRAGMA integrity_check", [], |r| r.get(0))?;
+    assert_eq!(check, "ok");
+    // The live sweep went on meanwhile and finishes.
+    let detail = server.wait_sweep(&id, Duration::from_secs(120))?;
+    assert_eq!(detail["progress"]["state"], "done", "{detail}");
+    worker.terminate()?;
+    eprintln!(
+        "backup: {line}; {} results acknowledged before it, {} in the copy, {during} on the \
+         live file right after",
+        before.len(),
+        in_copy.len()
+    );
+    Ok(())
+}
