@@ -16,6 +16,9 @@
 //! naming it); answers do not, so that a coordinator may add fields to them. What a
 //! worker may send beyond the first version (`measured`, `series_f32`) it sends only when
 //! the claim answer asks for it (`report_measured`, `packed_series`).
+//!
+//! Versions are exchanged in headers ([`version`]): a peer of the previous version sends none
+//! and ignores them, so the bodies stay those of the first version.
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -24,6 +27,7 @@ pub use dem::{PackingParams, Scene, UpliftResult};
 
 mod schema;
 pub mod series;
+pub mod version;
 
 pub use series::{PackedSeries, PackedSeriesError};
 

@@ -36,6 +36,9 @@ pub enum ApiError {
     /// 429: a capped resource is busy; answered with `Retry-After: retry_after_s`.
     #[error("{message}")]
     TooBusy { message: String, retry_after_s: u64 },
+    /// 426: the worker's protocol version is older than this coordinator accepts.
+    #[error("{message}")]
+    UpgradeRequired { field: String, message: String },
     /// 415: the body is not declared as JSON.
     #[error("expected Content-Type: application/json")]
     UnsupportedMediaType,
@@ -103,6 +106,7 @@ impl ApiError {
             ApiError::TooBusy { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::StorageFull(_) => StatusCode::INSUFFICIENT_STORAGE,
+            ApiError::UpgradeRequired { .. } => StatusCode::UPGRADE_REQUIRED,
             ApiError::Database(e) if sqlx_disk_full(e) => StatusCode::INSUFFICIENT_STORAGE,
             ApiError::Database(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -113,7 +117,8 @@ impl ApiError {
             ApiError::BadRequest { field, .. }
             | ApiError::Invalid { field, .. }
             | ApiError::NotFound { field, .. }
-            | ApiError::Conflict { field, .. } => Some(field.clone()),
+            | ApiError::Conflict { field, .. }
+            | ApiError::UpgradeRequired { field, .. } => Some(field.clone()),
             ApiError::Unauthorized => Some("authorization".into()),
             ApiError::TooLarge => Some("body".into()),
             ApiError::UnsupportedMediaType => Some("content-type".into()),

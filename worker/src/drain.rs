@@ -34,6 +34,8 @@ pub enum Stop {
     Idle,
     /// The coordinator refused the token.
     Unauthorized,
+    /// The coordinator speaks an incompatible protocol version.
+    Incompatible,
 }
 
 impl Stop {
@@ -44,6 +46,7 @@ impl Stop {
             Stop::Deadline => "deadline",
             Stop::Idle => "idle",
             Stop::Unauthorized => "unauthorized",
+            Stop::Incompatible => "incompatible",
         }
     }
 }
@@ -100,7 +103,7 @@ pub(crate) async fn drain(shared: Arc<Shared>, stop: Stop) {
             .saturating_sub(HANDBACK_MARGIN);
         grace = grace.min(before_end);
     }
-    if stop == Stop::Unauthorized {
+    if matches!(stop, Stop::Unauthorized | Stop::Incompatible) {
         grace = Duration::ZERO;
     }
     info!(

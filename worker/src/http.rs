@@ -48,6 +48,11 @@ pub fn check_url(url: &str) -> Result<(), String> {
 /// certificates of `ca_file` (a site's own CA, or a self-signed proxy certificate).
 pub fn client(token: Option<&str>, ca_file: Option<&Path>) -> Result<reqwest::Client, ClientError> {
     let mut headers = reqwest::header::HeaderMap::new();
+    // The protocol version on every request (protocol::version).
+    headers.insert(
+        protocol::version::HEADER,
+        reqwest::header::HeaderValue::from(protocol::version::CURRENT),
+    );
     if let Some(t) = token {
         let mut value = reqwest::header::HeaderValue::from_str(&format!("Bearer {t}"))
             .map_err(|_| ClientError::BadToken)?;

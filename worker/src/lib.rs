@@ -158,6 +158,9 @@ pub enum WorkerError {
     Pool(#[from] rayon::ThreadPoolBuildError),
     #[error("the coordinator refused the token (401): set SWEEP_TOKEN, --token or --token-file")]
     Unauthorized,
+    /// The coordinator speaks a protocol version this worker cannot talk to.
+    #[error("incompatible coordinator: {0}")]
+    Protocol(String),
 }
 
 /// Shutdown state shared by the slots.
@@ -168,6 +171,9 @@ struct Shutdown {
     abandon: AtomicBool,
     /// The coordinator answered 401.
     unauthorized: Notify,
+    /// The coordinator's protocol version is incompatible; why, once known.
+    incompatible: Notify,
+    mismatch: Mutex<Option<String>>,
     wake: Notify,
 }
 
@@ -241,6 +247,8 @@ pub async fn run(
             stopping: AtomicBool::new(false),
             abandon: AtomicBool::new(false),
             unauthorized: Notify::new(),
+            incompatible: Notify::new(),
+            mismatch: Mutex::new(None),
             wake: Notify::new(),
         },
         packings: Mutex::new(HashMap::new()),
@@ -281,6 +289,7 @@ pub async fn run(
             let reason = tokio::select! {
                 _ = shutdown => Stop::Signal,
                 _ = shared.shutdown.unauthorized.notified() => Stop::Unauthorized,
+                _ = shared.shutdown.incompatible.notified() => Stop::Incompatible,
                 _ = sleep_until(drain_at), if drain_at.is_some() => Stop::Deadline,
                 _ = drain::idle(&shared, idle_after.unwrap_or_default()), if idle_after.is_some() => Stop::Idle,
             };
@@ -296,7 +305,10 @@ pub async fn run(
         let _ = s.await;
     }
     watcher.abort();
-    let stop = stop.lock().map(|s| *s).unwrap_or(Stop::Signal);
+    let mut stop = stop.lock().map(|s| *s).unwrap_or(Stop::Signal);
+    if shared.shutdown.mismatch.lock().is_ok_and(|m| m.is_some()) {
+        stop = Stop::Incompatible;
+    }
     let mut stats = shared.stats.lock().map(|s| s.clone()).unwrap_or_default();
     stats.overhead = if stats.busy_s > 0.0 {
         1.0 - stats.dem_s / stats.busy_s
@@ -316,6 +328,11 @@ pub async fn run(
     );
     if stop == Stop::Unauthorized {
         return Err(WorkerError::Unauthorized);
+    }
+    // Read the reason itself rather than `stop`: the slots may end before the watcher has
+    // seen the notification.
+    if let Some(why) = shared.shutdown.mismatch.lock().ok().and_then(|m| m.clone()) {
+        return Err(WorkerError::Protocol(why));
     }
     Ok(stats)
 }
@@ -473,6 +490,16 @@ async fn claim(
     if matches!(&resp, Ok(r) if !r.status().is_server_error()) {
         *request_id = None;
     }
+    if let Ok(r) = &resp {
+        if let Err(why) = check_protocol(r) {
+            warn!(error = %why, "incompatible coordinator; stopping");
+            if let Ok(mut m) = shared.shutdown.mismatch.lock() {
+                m.get_or_insert(why);
+            }
+            shared.shutdown.incompatible.notify_one();
+            return Claimed::Stop;
+        }
+    }
     let job: ClaimedJob = match resp {
         Ok(r) if r.status() == StatusCode::NO_CONTENT => {
             *backoff = Backoff::new();
@@ -527,6 +554,31 @@ async fn claim(
     }
     *backoff = Backoff::new();
     Claimed::Job(held, Box::new(job), sent)
+}
+
+/// Whether the coordinator that sent `r` speaks a protocol this worker can talk to
+/// (`protocol::version`); why not, in words naming both versions and the URL to fix.
+fn check_protocol(r: &reqwest::Response) -> Result<(), String> {
+    use protocol::version::{self, Mismatch, HEADER, OLDEST_HEADER};
+    let header = |name| r.headers().get(name).map(|v| v.to_str().unwrap_or("?"));
+    let origin = r.url().origin().ascii_serialization();
+    let said = |e: Mismatch| {
+        let fix = match e {
+            Mismatch::WorkerTooOld { .. } => "upgrade this worker",
+            Mismatch::TooOld { .. } => "upgrade the coordinator",
+            Mismatch::Unreadable { .. } => "is the URL a sweep coordinator?",
+        };
+        format!("{origin}: {e}; {fix}")
+    };
+    if r.status() == StatusCode::UPGRADE_REQUIRED {
+        return Err(format!(
+            "{origin} refused this worker's protocol v{} (426 Upgrade Required); upgrade this worker",
+            version::CURRENT
+        ));
+    }
+    let coordinator = version::parse(HEADER, header(HEADER)).map_err(said)?;
+    let oldest = version::parse(OLDEST_HEADER, header(OLDEST_HEADER)).map_err(said)?;
+    version::worker_accepts(coordinator, oldest).map_err(said)
 }
 
 async fn slot_loop(shared: Arc<Shared>, mut pools: Pools) {

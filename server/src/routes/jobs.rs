@@ -30,6 +30,30 @@ pub fn router(state: &AppState) -> Router<AppState> {
         )
         .route("/api/jobs/{id}/fail", post(fail))
         .route_layer(from_fn_with_state(state.clone(), auth::require_token))
+        .route_layer(axum::middleware::from_fn(protocol_version))
+}
+
+/// The protocol version exchange of every `/api/jobs/*` request (`protocol::version`): a
+/// worker older than this coordinator accepts is answered 426 naming the header, an
+/// unreadable version 400; every answer carries this coordinator's version and the oldest
+/// it accepts.
+async fn protocol_version(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    use protocol::version::{self, HEADER, OLDEST_HEADER};
+    let sent = req.headers().get(HEADER).map(|v| v.to_str().unwrap_or("?"));
+    let checked = version::parse(HEADER, sent).and_then(|v| version::coordinator_accepts(v));
+    let mut answer = match checked {
+        Ok(()) => next.run(req).await,
+        Err(e @ version::Mismatch::TooOld { .. }) => ApiError::UpgradeRequired {
+            field: HEADER.into(),
+            message: format!("{e}: upgrade the worker"),
+        }
+        .into_response(),
+        Err(e) => ApiError::bad_request(HEADER, e.to_string()).into_response(),
+    };
+    let headers = answer.headers_mut();
+    headers.insert(HEADER, version::CURRENT.into());
+    headers.insert(OLDEST_HEADER, version::OLDEST.into());
+    answer
 }
 
 /// A worker name: 1 to 200 characters (the OpenAPI document's minLength and maxLength).

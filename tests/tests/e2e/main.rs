@@ -14,6 +14,7 @@ mod k8s;
 mod leases;
 mod numbers;
 mod openapi_fuzz;
+mod protocol;
 mod requires;
 mod slurm;
 mod sql;
