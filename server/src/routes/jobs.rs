@@ -40,7 +40,7 @@ pub fn router(state: &AppState) -> Router<AppState> {
 async fn protocol_version(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
     use protocol::version::{self, HEADER, OLDEST_HEADER};
     let sent = req.headers().get(HEADER).map(|v| v.to_str().unwrap_or("?"));
-    let checked = version::parse(HEADER, sent).and_then(|v| version::coordinator_accepts(v));
+    let checked = version::parse(HEADER, sent).and_then(version::coordinator_accepts);
     let mut answer = match checked {
         Ok(()) => next.run(req).await,
         Err(e @ version::Mismatch::TooOld { .. }) => ApiError::UpgradeRequired {
