@@ -68,11 +68,12 @@ fn check_result(id: i64, scene: &Scene, result: &UpliftResult) -> ApiResult<()> 
 }
 
 /// The result's series arrays agree in length, and its counts fit SQLite's integers; the
-/// error names the field that does not.
+/// error (400: the body is of the wrong shape, a count beyond i64 as for every integer of the
+/// API) names the field that does not.
 fn check_shape(result: &UpliftResult) -> ApiResult<()> {
     let s = &result.series;
     if s.delta_y.len() != s.t.len() || s.f.len() != s.t.len() {
-        return Err(ApiError::invalid(
+        return Err(ApiError::bad_request(
             "result.series",
             format!(
                 "t, delta_y and f must have one length, not {}, {} and {}",
@@ -90,7 +91,7 @@ fn check_shape(result: &UpliftResult) -> ApiResult<()> {
     ];
     for (field, v) in counts {
         if i64::try_from(v).is_err() {
-            return Err(ApiError::invalid(
+            return Err(ApiError::bad_request(
                 field,
                 format!("{v} is above {} (a signed 64-bit integer)", i64::MAX),
             ));

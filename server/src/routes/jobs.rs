@@ -99,7 +99,8 @@ fn fitting_grain_steps(state: &AppState, req: &ClaimRequest) -> ApiResult<Option
     responses((status = 200, body = ClaimedJob), (status = 204, description = "no job within wait_s"),
               (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
               (status = 413, body = ErrorBody), (status = 415, body = ErrorBody),
-              (status = 422, body = ErrorBody)))]
+              (status = 422, body = ErrorBody), (status = 426, body = ErrorBody, description = "the x-sweep-protocol header names a version older than this coordinator accepts"),
+              (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Claims the next job, long-polling up to `wait_s` seconds when none is queued. With
 /// `seconds_left`, only a job whose estimate fits in that time at the worker's speed.
 pub async fn claim(
@@ -162,7 +163,9 @@ pub async fn claim(
     responses((status = 200, body = HeartbeatResponse), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
               (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
-              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
+              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody),
+              (status = 426, body = ErrorBody, description = "the x-sweep-protocol header names a version older than this coordinator accepts"),
+              (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Renews the lease and records progress; says whether to cancel.
 pub async fn heartbeat(
     State(state): State<AppState>,
@@ -188,7 +191,9 @@ pub async fn heartbeat(
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
               (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
               (status = 415, body = ErrorBody),
-              (status = 422, body = ErrorBody, description = "the result is not the job's (job_hash, result.dt)")))]
+              (status = 422, body = ErrorBody, description = "the result is not the job's (job_hash, result.dt)"),
+              (status = 426, body = ErrorBody, description = "the x-sweep-protocol header names a version older than this coordinator accepts"),
+              (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Completes a job (idempotent for the same lease; a stale token gets 409). With `next`, also
 /// claims the next queued job for that worker (without waiting) and returns it in `next`.
 pub async fn complete(
@@ -246,7 +251,9 @@ pub async fn complete(
     responses((status = 200, body = FailResponse), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody),
               (status = 409, body = ErrorBody), (status = 413, body = ErrorBody),
-              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
+              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody),
+              (status = 426, body = ErrorBody, description = "the x-sweep-protocol header names a version older than this coordinator accepts"),
+              (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Reports a failure: the job is retried until `max_attempts`, then failed with its error;
 /// a deterministic failure (`deterministic`) fails it at once.
 pub async fn fail(

@@ -69,7 +69,7 @@ pub async fn fetch(
     security(("bearer" = [])),
     responses((status = 204, description = "stored (or already there)"), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 404, body = ErrorBody), (status = 413, body = ErrorBody),
-              (status = 422, body = ErrorBody)))]
+              (status = 422, body = ErrorBody), (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Stores a prepared packing (first upload wins; later identical uploads are no-ops).
 pub async fn upload(
     State(state): State<AppState>,

@@ -35,7 +35,8 @@ pub fn router(state: &AppState) -> Router<AppState> {
     security(("bearer" = [])),
     responses((status = 201, body = Created), (status = 400, body = ErrorBody),
               (status = 401, body = ErrorBody), (status = 413, body = ErrorBody),
-              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody)))]
+              (status = 415, body = ErrorBody), (status = 422, body = ErrorBody),
+              (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Validates, expands and stores a sweep.
 pub async fn create(
     State(state): State<AppState>,
@@ -48,9 +49,11 @@ pub async fn create(
 #[utoipa::path(post, path = "/api/sweeps/estimate", request_body = SweepDefinition,
     responses((status = 200, body = Estimate), (status = 400, body = ErrorBody),
               (status = 413, body = ErrorBody), (status = 415, body = ErrorBody),
-              (status = 422, body = ErrorBody)))]
+              (status = 422, body = ErrorBody),
+              (status = 429, body = ErrorBody, description = "the expansions in flight hold the memory budget; see Retry-After")))]
 /// A dry run of `POST /api/sweeps`: the same validation (the same errors, naming the same
-/// fields) and the estimate it would answer, but nothing is stored. Needs no token.
+/// fields) and the estimate it would answer, but nothing is stored. Needs no token; bounded by
+/// the expansion budget (429 with Retry-After beyond it).
 pub async fn estimate(
     State(state): State<AppState>,
     ApiJson(def): ApiJson<SweepDefinition>,
@@ -90,7 +93,8 @@ pub struct Cancelled {
 #[utoipa::path(post, path = "/api/sweeps/{id}/cancel", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
     security(("bearer" = [])),
     responses((status = 200, body = Cancelled), (status = 400, body = ErrorBody), (status = 401, body = ErrorBody),
-              (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+              (status = 404, body = ErrorBody), (status = 409, body = ErrorBody),
+              (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Cancels a sweep; finished results are kept, running jobs stop at their next heartbeat.
 pub async fn cancel(
     State(state): State<AppState>,
