@@ -107,7 +107,6 @@ impl ApiError {
             ApiError::UnsupportedMediaType => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::StorageFull(_) => StatusCode::INSUFFICIENT_STORAGE,
             ApiError::UpgradeRequired { .. } => StatusCode::UPGRADE_REQUIRED,
-            ApiError::Database(e) if sqlx_disk_full(e) => StatusCode::INSUFFICIENT_STORAGE,
             ApiError::Database(_) | ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -144,12 +143,6 @@ impl IntoResponse for ApiError {
             )
                 .into_response();
         }
-        if let ApiError::Database(e) = &self {
-            // Only a full disk reaches here (every other database error is a 500).
-            tracing::warn!(error = %e, "write refused: disk full");
-            let full = ApiError::StorageFull(e.to_string());
-            return full.into_response();
-        }
         let body = ErrorBody {
             error: self.to_string(),
             field: self.field(),
@@ -159,21 +152,6 @@ impl IntoResponse for ApiError {
             return (status, retry, Json(body)).into_response();
         }
         (status, Json(body)).into_response()
-    }
-}
-
-/// SQLite's result code of a full disk (`SQLITE_FULL`), the primary code of
-/// "database or disk is full".
-const SQLITE_FULL: i32 = 13;
-
-/// Whether a sqlx error is SQLite's `SQLITE_FULL` (the disk holding the database is full).
-pub fn sqlx_disk_full(e: &sqlx::Error) -> bool {
-    match e {
-        sqlx::Error::Database(d) => d
-            .code()
-            .and_then(|c| c.parse::<i32>().ok())
-            .is_some_and(|c| c & 0xff == SQLITE_FULL),
-        _ => false,
     }
 }
 

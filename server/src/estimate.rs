@@ -270,12 +270,7 @@ impl ExpansionBudget {
     /// The permits `def` needs: its uplift tests (grid product x realizations, counted
     /// before anything is expanded) in units of [`JOBS_PER_PERMIT`].
     fn weight(def: &SweepDefinition) -> u32 {
-        let jobs = def
-            .grid
-            .values()
-            .fold(u64::from(def.realization_count()), |n, v| {
-                n.saturating_mul(v.len() as u64)
-            });
+        let jobs = def.uplift_test_count();
         let all = EXPANSION_BUDGET_JOBS / JOBS_PER_PERMIT;
         jobs.div_ceil(JOBS_PER_PERMIT).clamp(1, all) as u32
     }

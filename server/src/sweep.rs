@@ -64,6 +64,17 @@ impl SweepDefinition {
             .or(self.preset.map(Preset::realisations))
             .unwrap_or(1)
     }
+
+    /// Uplift tests the definition expands to: the product of its grid's list lengths times
+    /// its realisations (saturating), counted from the lengths alone, before any value is
+    /// looked at.
+    pub fn uplift_test_count(&self) -> u64 {
+        self.grid
+            .values()
+            .fold(u64::from(self.realization_count()), |n, v| {
+                n.saturating_mul(v.len() as u64)
+            })
+    }
 }
 
 /// A count of realisations: an integer (`2.0` too, as JSON Schema's `integer` says) in u32.
@@ -248,9 +259,7 @@ pub fn expand(
     }
     // The job cap first: it costs one multiplication per field, and a body within the size
     // limit can list hundreds of thousands of values, each of which costs a scene to check.
-    let jobs: u64 = def.grid.values().fold(u64::from(realizations), |n, v| {
-        n.saturating_mul(v.len() as u64)
-    });
+    let jobs = def.uplift_test_count();
     if jobs > max_jobs {
         return Err(ApiError::invalid(
             "grid",

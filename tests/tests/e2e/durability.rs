@@ -39,6 +39,17 @@ impl Drop for SmallFs {
     }
 }
 
+/// Sweeps of the file at `db` whose submission has not finished (hidden, `submitting`),
+/// read straight from the file (the API never shows them).
+fn half_stored(db: &Path) -> Result<i64> {
+    let conn = rusqlite::Connection::open(db)?;
+    Ok(conn.query_row(
+        "SELECT COUNT(*) FROM sweeps WHERE submitting = 1",
+        [],
+        |r| r.get(0),
+    )?)
+}
+
 /// Writes zeros into `path` until the filesystem refuses (ENOSPC); returns the bytes written.
 fn fill(path: &Path) -> Result<u64> {
     let mut f = std::fs::File::create(path)?;
@@ -135,14 +146,7 @@ fn a_full_disk_mid_sweep_refuses_writes_then_the_sweep_completes_without_a_resta
         big.status,
         big.body
     );
-    let hidden_after_big = {
-        let conn = rusqlite::Connection::open(&db)?;
-        conn.query_row(
-            "SELECT COUNT(*) FROM sweeps WHERE submitting = 1",
-            [],
-            |r| r.get::<_, i64>(0),
-        )?
-    };
+    let hidden_after_big = half_stored(&db)?;
     fill(&fs.0.join("filler-2"))?;
     let read = server.get(&format!("/api/sweeps/{id}"))?;
     assert_eq!(
@@ -183,15 +187,7 @@ fn a_full_disk_mid_sweep_refuses_writes_then_the_sweep_completes_without_a_resta
     assert_eq!(health_after.status, 200, "{}", health_after.body);
     // The refused submission left nothing behind (removed at once, or retried until it was).
     wait_for("no half-stored sweep", Duration::from_secs(20), || {
-        let conn = rusqlite::Connection::open(&db).ok()?;
-        let n: i64 = conn
-            .query_row(
-                "SELECT COUNT(*) FROM sweeps WHERE submitting = 1",
-                [],
-                |r| r.get(0),
-            )
-            .ok()?;
-        (n == 0).then_some(())
+        (half_stored(&db).ok()? == 0).then_some(())
     })?;
     // Its jobs too: every job belongs to a sweep, or was cancelled with the one removed.
     assert_eq!(
@@ -312,14 +308,7 @@ fn a_second_coordinator_on_the_same_file_exits_at_once_even_during_a_big_submiss
         },
     )?;
     let (took_during, line_during) = second_server(&db)?;
-    let during = {
-        let conn = rusqlite::Connection::open(&db)?;
-        conn.query_row(
-            "SELECT COUNT(*) FROM sweeps WHERE submitting = 1",
-            [],
-            |r| r.get::<_, i64>(0),
-        )?
-    };
+    let during = half_stored(&db)?;
     let created = submit
         .join()
         .map_err(|_| anyhow::anyhow!("submit thread"))??;

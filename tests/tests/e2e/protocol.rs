@@ -57,6 +57,25 @@ fn post_v(
     ))
 }
 
+/// POSTs the recorded body `fixture` to `/api/jobs/{id}/{action}` for the claimed `job`, as
+/// a version-1 worker does: the claim's token filled in, and `field` set when given.
+fn recorded_on(
+    server: &Server,
+    job: &Value,
+    action: &str,
+    fixture: &str,
+    field: Option<(&str, Value)>,
+) -> Result<(u16, Value)> {
+    let mut body = recorded(fixture)?;
+    body["token"] = job["token"].clone();
+    if let Some((name, value)) = field {
+        body[name] = value;
+    }
+    let path = format!("/api/jobs/{}/{action}", job["id"]);
+    let (status, _, answer) = post_v(server, &path, &body, None)?;
+    Ok((status, answer))
+}
+
 #[test]
 fn a_worker_of_the_previous_version_runs_jobs_with_its_recorded_bodies() -> Result<()> {
     let dir = TempDir::new("protocol-v1");
@@ -74,29 +93,14 @@ fn a_worker_of_the_previous_version_runs_jobs_with_its_recorded_bodies() -> Resu
         "the coordinator's versions"
     );
     assert_eq!(job["kind"], "packing");
-    let token = job["token"].clone();
-    let mut beat = recorded("heartbeat.json")?;
-    beat["token"] = token.clone();
-    let (status, _, body) = post_v(
-        &server,
-        &format!("/api/jobs/{}/heartbeat", job["id"]),
-        &beat,
-        None,
-    )?;
+    let (status, body) = recorded_on(&server, &job, "heartbeat", "heartbeat.json", None)?;
     assert_eq!(status, 200, "{body}");
     let params: dem::PackingParams = serde_json::from_value(job["payload"].clone())?;
     let packing = dem::packing::prepare(&params, &dem::Control::none())?;
     let hash = job["packing_hash"].as_str().context("hash")?;
     let put = server.put_bytes(&format!("/api/packings/{hash}"), packing.to_bytes())?;
     assert_eq!(put.status, 204, "{:?}", put.body);
-    let mut done = recorded("complete-packing.json")?;
-    done["token"] = token;
-    let (status, _, body) = post_v(
-        &server,
-        &format!("/api/jobs/{}/complete", job["id"]),
-        &done,
-        None,
-    )?;
+    let (status, body) = recorded_on(&server, &job, "complete", "complete-packing.json", None)?;
     assert_eq!(
         (status, body["status"].as_str()),
         (200, Some("accepted")),
@@ -112,14 +116,13 @@ fn a_worker_of_the_previous_version_runs_jobs_with_its_recorded_bodies() -> Resu
     );
     let scene: dem::Scene = serde_json::from_value(first["payload"].clone())?;
     let result = dem::uplift::run(&scene, &packing, &dem::Control::none())?;
-    let mut done = recorded("complete-uplift.json")?;
-    done["token"] = first["token"].clone();
-    done["result"] = serde_json::to_value(&result)?;
-    let (status, _, body) = post_v(
+    let sent = ("result", serde_json::to_value(&result)?);
+    let (status, body) = recorded_on(
         &server,
-        &format!("/api/jobs/{}/complete", first["id"]),
-        &done,
-        None,
+        &first,
+        "complete",
+        "complete-uplift.json",
+        Some(sent),
     )?;
     assert_eq!(
         (status, body["status"].as_str()),
@@ -130,14 +133,7 @@ fn a_worker_of_the_previous_version_runs_jobs_with_its_recorded_bodies() -> Resu
     claim["request_id"] = json!("v1-worker-2");
     let (status, _, second) = post_v(&server, "/api/jobs/claim", &claim, None)?;
     assert_eq!(status, 200, "{second}");
-    let mut fail = recorded("fail.json")?;
-    fail["token"] = second["token"].clone();
-    let (status, _, body) = post_v(
-        &server,
-        &format!("/api/jobs/{}/fail", second["id"]),
-        &fail,
-        None,
-    )?;
+    let (status, body) = recorded_on(&server, &second, "fail", "fail.json", None)?;
     assert_eq!(status, 200, "{body}");
     let stored = server.sql(&format!(
         "SELECT f0 FROM runs WHERE sweep_id = '{id}' AND v_inf = {}",
