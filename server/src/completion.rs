@@ -1,143 +1,29 @@
 //! Completions: a worker's result is checked against the job's lease and against the job
-//! itself (the content hash the worker names, and the time step, which the job's scene
-//! fixes), and stored at most once; a finished packing releases the uplift tests waiting
+//! itself (the content hash the worker names; the result against the job's scene in
+//! [`report`]), and stored at most once; a finished packing releases the uplift tests waiting
 //! for it. A completion with `next` claims the next job under the request id
 //! `next:<job id>:<token>`, so that its repeats answer the same next job. The result is encoded
 //! and its scene read (the job's payload never changes) before the job writer thread runs
 //! the guarded insert, so the writer only writes.
 
-use dem::{Scene, UpliftResult};
-use protocol::{ClaimedJob, Completion, Measured, PackedSeries};
 use std::sync::{Arc, OnceLock};
 
 use dem::fields::{RESULT_COLUMNS, SCENE_FIELDS};
+use dem::Scene;
+use protocol::{ClaimedJob, Completion, Measured};
 use rusqlite::{params, params_from_iter, Connection, OptionalExtension};
-use serde_json::Value;
 
-use crate::columns::to_sql;
 use crate::error::{ApiError, ApiResult};
 use crate::leased::{Leased, LeasedJob};
 use crate::leases::{claim_on, claimed_before, claimed_job, lease_row, no_job, revivable, revive};
-use crate::results::PreparedResult;
 use crate::store::counts;
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
 
-/// Relative tolerance of the time-step check: the same formula on the same scene gives the
-/// same bits; this allows for a worker built with other float contraction.
-const DT_TOLERANCE: f64 = 1e-9;
+mod report;
 
-/// Refuses a result that was not computed for the job's scene: its time step is the
-/// scene's `time_step()` (dt_fraction, E, tau, v_inf and e_r set it), and its steps are
-/// ceil(duration / dt) (v_inf, tau, stop_displacement and stop_time set the duration), or
-/// fewer when the early stop after the peak fired. One step of slack allows for a worker
-/// whose floats round differently.
-///
-/// Before that, the shape of the result itself: its series' three arrays of one length, and
-/// every count within SQLite's signed 64-bit integers (a larger one would be stored
-/// negative).
-fn check_result(id: i64, scene: &Scene, result: &UpliftResult) -> ApiResult<()> {
-    check_shape(result)?;
-    let dt = scene.time_step();
-    let close = (result.dt - dt).abs() <= DT_TOLERANCE * dt.abs();
-    if !close {
-        return Err(ApiError::invalid(
-            "result.dt",
-            format!(
-                "job {id}: the result's time step {} is not its scene's {dt}: a result of another scene",
-                result.dt
-            ),
-        ));
-    }
-    let steps = (scene.duration() / dt).ceil();
-    let taken = result.steps as f64;
-    let fits = match result.stop_reason {
-        dem::uplift::StopReason::AfterPeak => taken <= steps + 1.0,
-        _ => (taken - steps).abs() <= 1.0,
-    };
-    if !fits {
-        return Err(ApiError::invalid(
-            "result.steps",
-            format!(
-                "job {id}: the result took {} steps, its scene takes {steps}: a result of another scene",
-                result.steps
-            ),
-        ));
-    }
-    Ok(())
-}
-
-/// The result's series arrays agree in length, and its counts fit SQLite's integers; the
-/// error (400: the body is of the wrong shape, a count beyond i64 as for every integer of the
-/// API) names the field that does not.
-fn check_shape(result: &UpliftResult) -> ApiResult<()> {
-    let s = &result.series;
-    if s.delta_y.len() != s.t.len() || s.f.len() != s.t.len() {
-        return Err(ApiError::bad_request(
-            "result.series",
-            format!(
-                "t, delta_y and f must have one length, not {}, {} and {}",
-                s.t.len(),
-                s.delta_y.len(),
-                s.f.len()
-            ),
-        ));
-    }
-    let counts = [
-        ("result.steps", result.steps),
-        ("result.grains", result.grains as u64),
-        ("result.list_builds", result.list_builds),
-        ("result.plate.grains", result.plate.grains as u64),
-    ];
-    for (field, v) in counts {
-        if i64::try_from(v).is_err() {
-            return Err(ApiError::bad_request(
-                field,
-                format!("{v} is above {} (a signed 64-bit integer)", i64::MAX),
-            ));
-        }
-    }
-    Ok(())
-}
-
-/// An uplift job's result with what its row needs from the job: its fit group and the
-/// values of the scene fields and measurements, in the order of [`insert_sql`].
-struct UpliftRow {
-    group_key: String,
-    columns: Vec<rusqlite::types::Value>,
-    prepared: PreparedResult,
-}
-
-/// A worker's result as it came: the result, and its series packed apart when the worker
-/// sent it so (`series_f32`; the result's own series is then empty).
-pub struct Delivered {
-    /// The result.
-    pub result: UpliftResult,
-    /// The series packed by the worker, if it was.
-    pub packed: Option<PackedSeries>,
-}
-
-impl Delivered {
-    /// The result of a completion body: its `result` and `series_f32`; 400 for a packed
-    /// series beside a result that has its own, or without a result.
-    pub fn of(
-        result: Option<UpliftResult>,
-        packed: Option<PackedSeries>,
-    ) -> ApiResult<Option<Delivered>> {
-        match (result, packed) {
-            (None, None) => Ok(None),
-            (None, Some(_)) => Err(ApiError::bad_request(
-                "series_f32",
-                "a packed series comes with the result it belongs to",
-            )),
-            (Some(r), Some(_)) if !r.series.is_empty() => Err(ApiError::bad_request(
-                "series_f32",
-                "the series is sent once: with series_f32, result.series is empty",
-            )),
-            (Some(result), packed) => Ok(Some(Delivered { result, packed })),
-        }
-    }
-}
+use report::{uplift_row, UpliftRow};
+pub use report::{Delivered, Report};
 
 /// Prepares the result of job `id` for the writer; None when the job is not an uplift test
 /// (a packing job's completion carries no result) or does not exist (the writer answers 404).
@@ -186,22 +72,6 @@ async fn prepare(
     }
 }
 
-/// Checks the result of job `id` against its scene ([`check_result`]) and encodes its row.
-fn uplift_row(
-    id: i64,
-    scene: &Scene,
-    result: UpliftResult,
-    packed: Option<PackedSeries>,
-) -> ApiResult<UpliftRow> {
-    check_result(id, scene, &result)?;
-    let prepared = PreparedResult::new(result, packed);
-    Ok(UpliftRow {
-        group_key: dem::fields::group_key(scene, None),
-        columns: stored_values(scene, &prepared.result),
-        prepared,
-    })
-}
-
 /// Whether the result's encoding takes long enough to run off the async runtime: the
 /// snapshot at t_peak (hundreds of KB of JSON) when the scene asks for one.
 fn result_is_large(job: &LeasedJob) -> bool {
@@ -227,21 +97,6 @@ async fn read_job(db: &Db, id: i64, with_scene: bool) -> ApiResult<Option<Leased
         None
     };
     Ok(Some(LeasedJob { hash, scene }))
-}
-
-/// A worker's report that job `id` finished: what `POST /api/jobs/{id}/complete` carries
-/// besides `next`.
-pub struct Report {
-    /// Job id.
-    pub id: i64,
-    /// Fencing token of the lease.
-    pub token: i64,
-    /// The result: required for uplift jobs; a packing job's data is uploaded first.
-    pub result: Option<Delivered>,
-    /// The content hash of the job the worker computed the result for, when it names it.
-    pub job_hash: Option<String>,
-    /// What the job took, when the worker measured it.
-    pub measured: Option<Measured>,
 }
 
 /// Completes a job (`result` is required for uplift jobs; a packing job's data must have been
@@ -484,20 +339,6 @@ fn finish_uplift(
     events::record(conn, id, JobEvent::Done, lease, None)
 }
 
-/// The scene's fields and the result's measurements as the SQL values of their columns, in
-/// the order of [`SCENE_FIELDS`] then [`RESULT_COLUMNS`].
-fn stored_values(scene: &Scene, result: &UpliftResult) -> Vec<rusqlite::types::Value> {
-    let fields = dem::fields::scene_values(scene);
-    let json = serde_json::to_value(result).unwrap_or_default();
-    let scene_part = SCENE_FIELDS
-        .iter()
-        .map(|f| to_sql(fields.get(f.name).unwrap_or(&Value::Null), f.value_type));
-    let result_part = RESULT_COLUMNS
-        .iter()
-        .map(|c| to_sql(&dem::fields::result_value(&json, c), c.value_type));
-    scene_part.chain(result_part).collect()
-}
-
 /// The guarded insert of a result: the service's columns, every scene field and every
 /// stored measurement (from `dem::fields`), the rest of the result, the series and the
 /// snapshot; only if the lease is still current.
@@ -550,194 +391,4 @@ fn insert_result(
         .prepare_cached(insert_sql())?
         .execute(params_from_iter(values))?;
     Ok(n == 1)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use proptest::prelude::*;
-    use serde_json::{json, Value};
-
-    /// The steps the default scene takes: ceil(duration / dt).
-    fn default_steps() -> u64 {
-        let s = Scene::default();
-        (s.duration() / s.time_step()).ceil() as u64
-    }
-
-    /// A completion body of the shape workers send, every value drawn at random: series
-    /// arrays of unrelated lengths, counts anywhere in u64, any finite float, a packed
-    /// series of random bytes, measured figures at random.
-    fn body() -> impl Strategy<Value = Value> {
-        let floats = || prop::collection::vec(-1e6f64..1e6, 0..6);
-        (
-            prop_oneof![
-                (floats(), floats(), floats()),
-                (0usize..6).prop_flat_map(|n| {
-                    let v = move || prop::collection::vec(-1e6f64..1e6, n);
-                    (v(), v(), v())
-                }),
-            ],
-            (
-                // The steps and dt of the default scene half the time, so that bodies also
-                // pass the scene check and reach the encoding.
-                prop_oneof![Just(default_steps()), any::<u64>()],
-                prop_oneof![0u64..100_000, any::<u64>()],
-                prop_oneof![0u64..1000, any::<u64>()],
-                prop_oneof![0u64..1000, any::<u64>()],
-            ),
-            (
-                prop_oneof![Just(Scene::default().time_step()), any::<f64>()],
-                -1e3f64..1e3,
-                any::<i64>(),
-            ),
-            prop::option::of(prop::collection::vec(any::<u8>(), 0..40)),
-            prop::option::of((any::<f64>(), any::<u64>(), any::<f64>(), any::<u32>())),
-        )
-            .prop_map(|((t, dy, f), counts, (dt, f0, token), packed, measured)| {
-                use base64::Engine;
-                let finite = |x: f64| if x.is_finite() { x } else { 0.0 };
-                let mut b = json!({
-                    "token": token,
-                    "result": {
-                        "f0": f0, "t_peak": 0.25, "delta_y_peak": 0.1, "f_post": null,
-                        "f_s": 1.0, "m_h": 2.0, "n_gamma": 1.2, "t_w": 0.3, "rho": 0.8,
-                        "plate": {"grains": counts.3, "width": 4.0, "depth": 4.0,
-                                  "height": 5.0, "mass": 3.0},
-                        "f_initial": -3.0, "steps": counts.0, "dt": finite(dt),
-                        "grains": counts.1, "list_builds": counts.2, "max_overlap": 0.01,
-                        "ledger": {"work_plate": 1.0, "energy_change": 0.5,
-                                   "dissipated": 0.5, "closure": 1e-4},
-                        "wall_s": 0.5,
-                        "series": {"t": t, "delta_y": dy, "f": f}
-                    }
-                });
-                if let Some(bytes) = packed {
-                    b["series_f32"] =
-                        json!(base64::engine::general_purpose::STANDARD.encode(bytes));
-                }
-                if let Some((gs, grains, cs, threads)) = measured {
-                    b["measured"] = json!({"grain_steps": finite(gs), "grains": grains,
-                        "core_seconds": finite(cs), "wall_seconds": 1.0, "threads": threads});
-                }
-                b
-            })
-    }
-
-    /// What the completion path does with a body before the database: parse, check the
-    /// measured figures, pair the packed series, check the result against its scene and
-    /// encode its row. The error's field when refused.
-    fn through_the_door(body: &Value, scene: &Scene) -> Result<UpliftRow, String> {
-        let req: protocol::CompleteRequest =
-            serde_json::from_value(body.clone()).map_err(|e| format!("body: {e}"))?;
-        if let Some(m) = &req.measured {
-            m.check()?;
-        }
-        let delivered = Delivered::of(req.result, req.series_f32)
-            .map_err(|e| e.to_string())?
-            .ok_or("no result")?;
-        uplift_row(7, scene, delivered.result, delivered.packed).map_err(|e| format!("{e:?}"))
-    }
-
-    proptest! {
-        #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
-
-        /// No completion body panics the path, and one that passes has a series of one
-        /// length and counts SQLite stores as they are.
-        #[test]
-        fn no_completion_body_panics_and_what_passes_is_storable(body in body()) {
-            let scene = Scene::default();
-            let outcome = std::panic::catch_unwind(|| through_the_door(&body, &scene));
-            prop_assert!(outcome.is_ok(), "panicked on {}", body);
-            if let Ok(Ok(row)) = outcome {
-                let r = &body["result"];
-                let len = |k: &str| r["series"][k].as_array().map_or(0, Vec::len);
-                prop_assert!(len("t") == len("delta_y") && len("t") == len("f"));
-                for k in ["steps", "grains", "list_builds"] {
-                    prop_assert!(r[k].as_u64().is_some_and(|v| v <= i64::MAX as u64), "{k}");
-                }
-                prop_assert!(row.prepared.series_len >= 0);
-            }
-        }
-
-        /// Any bytes at all as a body: the parse answers an error, never a panic.
-        #[test]
-        fn arbitrary_bytes_never_panic_the_parse(bytes in prop::collection::vec(any::<u8>(), 0..256)) {
-            let outcome = std::panic::catch_unwind(|| {
-                serde_json::from_slice::<protocol::CompleteRequest>(&bytes).is_ok()
-            });
-            prop_assert!(outcome.is_ok());
-        }
-    }
-
-    #[test]
-    fn the_random_bodies_reach_the_encoding() {
-        // Runs the property here too (its own test may run on another thread, in any order).
-        use proptest::test_runner::{RngAlgorithm, TestRng, TestRunner};
-        let config = ProptestConfig {
-            cases: 500,
-            ..ProptestConfig::default()
-        };
-        let rng = TestRng::deterministic_rng(RngAlgorithm::ChaCha);
-        let mut runner = TestRunner::new_with_rng(config, rng);
-        let scene = Scene::default();
-        let passed = std::cell::Cell::new(0);
-        runner
-            .run(&body(), |b| {
-                if through_the_door(&b, &scene).is_ok() {
-                    passed.set(passed.get() + 1);
-                }
-                Ok(())
-            })
-            .unwrap();
-        // Half the bodies have three equal series lengths, half of those the scene's dt, half
-        // of those its steps, and the counts are small 3/8 of the time: ~2 % of 500, ~11
-        // expected (the runner's seed is fixed).
-        eprintln!("{} of 500 random bodies passed every check", passed.get());
-        assert!(
-            passed.get() >= 3,
-            "{} random bodies passed every check",
-            passed.get()
-        );
-    }
-
-    #[test]
-    fn unequal_series_and_counts_above_i64_max_are_refused_naming_the_field() {
-        let scene = Scene::default();
-        let base = json!({"token": 1, "result": {
-            "f0": 1.5, "t_peak": 0.25, "delta_y_peak": 0.1, "f_post": null, "f_s": 1.0,
-            "m_h": 2.0, "n_gamma": 1.2, "t_w": 0.3, "rho": 0.8,
-            "plate": {"grains": 4, "width": 4.0, "depth": 4.0, "height": 5.0, "mass": 3.0},
-            "f_initial": -3.0, "steps": 10, "dt": 0.01, "grains": 120, "list_builds": 2,
-            "max_overlap": 0.01,
-            "ledger": {"work_plate": 1.0, "energy_change": 0.5, "dissipated": 0.5,
-                       "closure": 1e-4},
-            "wall_s": 0.5, "series": {"t": [0.0, 0.1], "delta_y": [0.0], "f": [1.0, 2.0]}}});
-        let err = match through_the_door(&base, &scene) {
-            Err(e) => e,
-            Ok(_) => panic!("unequal series accepted"),
-        };
-        assert!(
-            err.contains("t, delta_y and f must have one length"),
-            "{err}"
-        );
-        assert!(err.contains(r#"field: "result.series""#), "{err}");
-        for field in ["steps", "grains", "list_builds"] {
-            let mut b = base.clone();
-            b["result"]["series"] = json!({"t": [], "delta_y": [], "f": []});
-            b["result"][field] = json!(1u64 << 63);
-            let err = match through_the_door(&b, &scene) {
-                Err(e) => e,
-                Ok(_) => panic!("{field} = 2^63 accepted"),
-            };
-            assert!(err.contains("signed 64-bit"), "{field}: {err}");
-            assert!(
-                err.contains(&format!(r#"field: "result.{field}""#)),
-                "{err}"
-            );
-        }
-        let mut b = base.clone();
-        b["result"]["series"] = json!({"t": [], "delta_y": [], "f": []});
-        b["result"]["plate"]["grains"] = json!(1u64 << 63);
-        assert!(through_the_door(&b, &scene).is_err());
-    }
 }

@@ -47,22 +47,28 @@ impl PreparedResult {
     }
 }
 
+/// The JSON of a small `dem::UpliftResult` with an empty series, as a worker sends it (for
+/// the tests of this module and of `completion`).
+#[cfg(test)]
+pub(crate) fn sample_result_json() -> serde_json::Value {
+    serde_json::json!({
+        "f0": 1.5, "t_peak": 0.25, "delta_y_peak": 0.1, "f_post": null, "f_s": 1.0,
+        "m_h": 2.0, "n_gamma": 1.2, "t_w": 0.3, "rho": 0.8,
+        "plate": {"grains": 4, "width": 4.0, "depth": 4.0, "height": 5.0, "mass": 3.0},
+        "f_initial": -3.0, "steps": 10, "dt": 0.01, "grains": 120, "list_builds": 2,
+        "max_overlap": 0.01,
+        "ledger": {"work_plate": 1.0, "energy_change": 0.5, "dissipated": 0.5,
+                   "closure": 1e-4},
+        "wall_s": 0.5,
+        "series": {"t": [], "delta_y": [], "f": []}})
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn result() -> UpliftResult {
-        let mut r: UpliftResult = serde_json::from_value(serde_json::json!({
-                "f0": 1.5, "t_peak": 0.25, "delta_y_peak": 0.1, "f_post": null, "f_s": 1.0,
-                "m_h": 2.0, "n_gamma": 1.2, "t_w": 0.3, "rho": 0.8,
-                "plate": {"grains": 4, "width": 4.0, "depth": 4.0, "height": 5.0, "mass": 3.0},
-                "f_initial": -3.0, "steps": 10, "dt": 0.01, "grains": 120, "list_builds": 2,
-                "max_overlap": 0.01,
-                "ledger": {"work_plate": 1.0, "energy_change": 0.5, "dissipated": 0.5,
-                           "closure": 1e-4},
-                "wall_s": 0.5,
-                "series": {"t": [], "delta_y": [], "f": []}}))
-        .unwrap();
+        let mut r: UpliftResult = serde_json::from_value(sample_result_json()).unwrap();
         r.series = Series {
             t: vec![0.0, 0.1, 1.0 / 3.0],
             delta_y: vec![0.0, 1e-3, 0.2],

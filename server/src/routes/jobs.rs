@@ -202,12 +202,9 @@ pub async fn complete(
     ApiJson(req): ApiJson<CompleteRequest>,
 ) -> ApiResult<Json<CompleteResponse>> {
     let id = super::job_id(&raw)?;
-    let result = completion::Delivered::of(req.result, req.series_f32)?;
-    if let Some(m) = &req.measured {
-        m.check()
-            .map_err(|field| ApiError::invalid(field, "a finite, non-negative measurement"))?;
-    }
-    let next = match req.next {
+    let token = req.token;
+    let (report, next) = completion::Report::of(id, req)?;
+    let next = match next {
         Some(n) => {
             check_worker("next.worker", &n.worker)?;
             Some((n.worker, lease_ms(&state)))
@@ -216,13 +213,6 @@ pub async fn complete(
     };
     let worker = next.as_ref().map(|n| n.0.clone());
     let claim = next.is_some() && !state.is_stopping();
-    let report = completion::Report {
-        id,
-        token: req.token,
-        result,
-        job_hash: req.job_hash,
-        measured: req.measured,
-    };
     let (outcome, next) =
         completion::complete_and_claim(&state.db, &state.leased, report, next.filter(|_| claim))
             .await?;
@@ -234,7 +224,7 @@ pub async fn complete(
     if let Some(job) = &next {
         state.leased.remember(job);
     }
-    tracing::info!(job = id, token = req.token, ?outcome, "completed");
+    tracing::info!(job = id, token, ?outcome, "completed");
     if let (Some(job), Some(worker)) = (&next, &worker) {
         tracing::info!(job = job.id, kind = job.kind().as_str(), worker = %worker,
                        token = job.token, attempt = job.attempt, "claimed");
