@@ -9,8 +9,8 @@
 //! parameters, the JSON paths into a result), so a field added to `Scene` without its row
 //! fails `cargo test -p dem`.
 //!
-//! One idea, hence the length: two tables (one row per field, about 640 lines) and the tests
-//! that hold them to the types.
+//! The result columns are `fields/results.rs`'s; a scene's values and fit group, derived
+//! from the scene table, are `fields/group.rs`'s.
 //!
 //! Everything else derives from these tables: the service's result inserts, the columns of
 //! its runs API, CSV and fit groups, the convergence knobs
@@ -18,9 +18,15 @@
 //! `GET /api/fields`).
 
 use serde::Serialize;
-use serde_json::{Map, Value};
+use serde_json::Value;
 
 use crate::scene::Scene;
+
+mod group;
+mod results;
+
+pub use group::{group_key, scene_values};
+pub use results::{result_value, ResultColumn, RESULT_COLUMNS};
 
 /// How a value is written in JSON and stored in SQL.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -386,285 +392,15 @@ impl SceneField {
     }
 }
 
-/// The field values of `scene` as a JSON object with every field of [`SCENE_FIELDS`]
-/// (unset optional fields as `null`, flags as booleans).
-pub fn scene_values(scene: &Scene) -> Map<String, Value> {
-    let mut map = match serde_json::to_value(scene) {
-        Ok(Value::Object(m)) => m,
-        _ => Map::new(),
-    };
-    for f in SCENE_FIELDS {
-        if !map.contains_key(f.name) {
-            map.insert(f.name.to_string(), f.default_json());
-        }
-    }
-    map
-}
-
-/// The canonical JSON of `scene` (serde's field order, the shortest round-trip form of each
-/// number, unset optional fields and false flags left out) less the fields named in
-/// `leave_out`.
-fn json_less(scene: &Scene, leave_out: &[&str]) -> String {
-    let map = match serde_json::to_value(scene) {
-        Ok(Value::Object(m)) => m,
-        _ => Map::new(),
-    };
-    let mut out = String::from("{");
-    for f in SCENE_FIELDS {
-        if leave_out.contains(&f.name) {
-            continue;
-        }
-        let Some(v) = map.get(f.name) else { continue };
-        if out.len() > 1 {
-            out.push(',');
-        }
-        out.push_str(&Value::from(f.name).to_string());
-        out.push(':');
-        out.push_str(&v.to_string());
-    }
-    out.push('}');
-    out
-}
-
-/// The group of a scene: its canonical JSON less the fields that vary within a fit group
-/// (`v_inf` and `seed`, [`SceneField::fit_group`]) and less `also` (the knob of a
-/// convergence study, which varies within its groups too). With `also` None this is the fit
-/// group of `F0 = F_s + alpha v_inf`, stored by the service as `group_key`.
-pub fn group_key(scene: &Scene, also: Option<&str>) -> String {
-    let mut leave_out: Vec<&str> = SCENE_FIELDS
-        .iter()
-        .filter(|f| !f.fit_group)
-        .map(|f| f.name)
-        .collect();
-    leave_out.extend(also);
-    json_less(scene, &leave_out)
-}
-
-/// One measurement of an [`UpliftResult`] stored as a column of its own (a column of the
-/// service's `results` table and `runs` view, a field of its runs API and CSV).
-#[derive(Clone, Copy, Debug, Serialize)]
-pub struct ResultColumn {
-    /// The SQL column and JSON name.
-    pub name: &'static str,
-    /// A label for people ("Peak drag F₀").
-    pub label: &'static str,
-    /// The paper's symbol, for table heads and axis titles ("F₀").
-    pub symbol: &'static str,
-    /// Unit in the reduced units ("-": none).
-    pub unit: &'static str,
-    /// Type of the value.
-    #[serde(rename = "type")]
-    pub value_type: ValueType,
-    /// Whether it may be null (`f_post` of a test stopped before 8 d).
-    pub nullable: bool,
-    /// Where it is in the result's JSON (a JSON pointer: `/plate/grains`).
-    pub pointer: &'static str,
-    /// What it is.
-    pub doc: &'static str,
-}
-
-const MEASURED: ResultColumn = ResultColumn {
-    name: "",
-    label: "",
-    symbol: "",
-    unit: "-",
-    value_type: ValueType::Real,
-    nullable: false,
-    pointer: "",
-    doc: "",
-};
-
-/// The measurements of an [`UpliftResult`] that the service stores as columns, in the order
-/// of the `runs` view. The series, the snapshot and the rest of the result (the ledger, the
-/// plate's achieved width and depth, the list builds) are stored whole, not as columns.
-pub const RESULT_COLUMNS: &[ResultColumn] = &[
-    ResultColumn {
-        name: "f0",
-        label: "Peak drag F₀",
-        symbol: "F₀",
-        unit: "mg",
-        pointer: "/f0",
-        doc: "maximum drag over the test",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "t_peak",
-        label: "Time of the peak",
-        symbol: "t_peak",
-        unit: "t_g",
-        pointer: "/t_peak",
-        doc: "time of the maximum drag",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "delta_y_peak",
-        label: "Displacement at the peak",
-        symbol: "δy_peak",
-        unit: "d",
-        pointer: "/delta_y_peak",
-        doc: "plate displacement at the maximum drag",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "f_post",
-        label: "Post-peak drag F_post",
-        symbol: "F_post",
-        unit: "mg",
-        nullable: true,
-        pointer: "/f_post",
-        doc: "mean drag over delta_y in [4 d, 8 d]; null when the test stopped before 8 d",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "f_s",
-        label: "Quasi-static capacity F_s",
-        symbol: "F_s",
-        unit: "mg",
-        pointer: "/f_s",
-        doc: "N_gamma M_h g",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "m_h",
-        label: "Hydrostatic mass M_h",
-        symbol: "M_h",
-        unit: "m",
-        pointer: "/m_h",
-        doc: "rho B H d with the measured density and the achieved B and H",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "n_gamma",
-        label: "N_γ",
-        symbol: "N_γ",
-        pointer: "/n_gamma",
-        doc: "1 + (H/B) tan 15 deg",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "t_w",
-        label: "Wave time t_w",
-        symbol: "t_w",
-        unit: "t_g",
-        pointer: "/t_w",
-        doc: "elastic wave time (H/d) t_c with the achieved H",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "rho",
-        label: "Bulk density ρ",
-        symbol: "ρ",
-        unit: "m/d^3",
-        pointer: "/rho",
-        doc: "bulk density of the packing",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "plate_grains",
-        label: "Plate grains",
-        symbol: "plate grains",
-        value_type: ValueType::Integer,
-        pointer: "/plate/grains",
-        doc: "grains tagged as the plate",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "plate_mass",
-        label: "Plate mass",
-        symbol: "M_plate",
-        unit: "m",
-        pointer: "/plate/mass",
-        doc: "mass of the plate",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "f_initial",
-        label: "Initial drag",
-        symbol: "F(0)",
-        unit: "mg",
-        pointer: "/f_initial",
-        doc: "drag at t = 0, about minus the plate weight",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "steps",
-        label: "Steps",
-        symbol: "steps",
-        value_type: ValueType::Integer,
-        pointer: "/steps",
-        doc: "time steps taken",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "dt",
-        label: "Time step",
-        symbol: "dt",
-        unit: "t_g",
-        pointer: "/dt",
-        doc: "time step dt",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "grains",
-        label: "Grains",
-        symbol: "grains",
-        value_type: ValueType::Integer,
-        pointer: "/grains",
-        doc: "grains in the system, free and prescribed",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "max_overlap",
-        label: "Largest overlap",
-        symbol: "max overlap",
-        pointer: "/max_overlap",
-        doc: "largest overlap over the test, as a fraction of the smaller diameter",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "wall_s",
-        label: "Wall time",
-        symbol: "wall",
-        unit: "s",
-        pointer: "/wall_s",
-        doc: "wall time of the uplift test, packing excluded",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "stop_reason",
-        label: "Stop",
-        symbol: "stop",
-        value_type: ValueType::Text,
-        pointer: "/stop_reason",
-        doc: "why the test ended: displacement, time or after_peak",
-        ..MEASURED
-    },
-    ResultColumn {
-        name: "warnings",
-        label: "Warnings",
-        symbol: "⚠",
-        value_type: ValueType::TextList,
-        pointer: "/warnings",
-        doc: "warnings about the result (an unsafe dt_fraction run with allow_unsafe, a poor energy ledger closure); in SQL a JSON array, NULL when none",
-        ..MEASURED
-    },
-];
-
-/// The value of column `c` in `result` as JSON (`null` where the result has none).
-pub fn result_value(result_json: &Value, c: &ResultColumn) -> Value {
-    result_json
-        .pointer(c.pointer)
-        .cloned()
-        .unwrap_or(Value::Null)
-}
-
 #[cfg(test)]
 mod tests {
+    use super::group::json_less;
     use super::*;
     use crate::scene::Limits;
+    use serde_json::Map;
 
     /// A scene with every optional field set and every flag true, so serde writes them all.
-    fn full_scene() -> Scene {
+    pub(super) fn full_scene() -> Scene {
         Scene {
             stop_time: Some(20.0),
             sample_interval: Some(0.01),
@@ -779,75 +515,5 @@ mod tests {
                 assert_ne!(e.field(), f.name, "{} = {inside} is allowed: {e}", f.name);
             }
         }
-    }
-
-    #[test]
-    fn the_fit_group_leaves_out_v_inf_and_seed_only() {
-        let a = full_scene();
-        let key = group_key(&a, None);
-        // The fit group is serde's text less v_inf and seed.
-        let text = serde_json::to_string(&a).unwrap();
-        let expect = text
-            .replace(&format!("\"v_inf\":{:?},", a.v_inf), "")
-            .replace(&format!("\"seed\":{},", a.seed), "");
-        assert_eq!(key, expect);
-        let b = Scene {
-            v_inf: 3.0,
-            seed: 9,
-            ..a.clone()
-        };
-        assert_eq!(group_key(&b, None), key);
-        let c = Scene {
-            tau: 0.5,
-            ..a.clone()
-        };
-        assert_ne!(group_key(&c, None), key);
-        let d = Scene {
-            dt_fraction: 0.1,
-            ..a.clone()
-        };
-        assert_eq!(
-            group_key(&d, Some("dt_fraction")),
-            group_key(&a, Some("dt_fraction"))
-        );
-        assert!(!group_key(&d, Some("dt_fraction")).contains("dt_fraction"));
-    }
-
-    #[test]
-    fn every_result_column_is_in_a_serialised_result() {
-        // A real result of a small scene (about 100 grains, 0.3 d of uplift).
-        let scene = Scene {
-            plate_width: 4.0,
-            depth_ratio: 0.5,
-            width_ratio: 3.0,
-            clearance_ratio: 0.5,
-            stop_displacement: 0.3,
-            ..Scene::default()
-        };
-        let (_, result) = crate::run_scene(&scene, &crate::Control::default()).unwrap();
-        let value = serde_json::to_value(&result).unwrap();
-        for c in RESULT_COLUMNS {
-            let v = value.pointer(c.pointer);
-            let ok = match (c.value_type, v) {
-                (_, None) => false,
-                (_, Some(Value::Null)) => c.nullable,
-                (ValueType::Real, Some(v)) => v.is_f64() || v.is_i64() || v.is_u64(),
-                (ValueType::Integer, Some(v)) => v.is_u64() || v.is_i64(),
-                (ValueType::Text, Some(v)) => v.is_string(),
-                (ValueType::TextList, Some(v)) => v.is_array(),
-                (ValueType::Bool, Some(v)) => v.is_boolean(),
-            };
-            assert!(ok, "{} at {}: {v:?}", c.name, c.pointer);
-        }
-        let names: std::collections::HashSet<&str> = RESULT_COLUMNS
-            .iter()
-            .map(|c| c.name)
-            .chain(SCENE_FIELDS.iter().map(|f| f.name))
-            .collect();
-        assert_eq!(
-            names.len(),
-            RESULT_COLUMNS.len() + SCENE_FIELDS.len(),
-            "names are unique"
-        );
     }
 }
