@@ -3,8 +3,6 @@
 //! for speed, against what that saves, and whether the difference stands out of the
 //! realisation noise.
 //!
-//! One idea (the studies and their statistics, about 750 lines; the rest is their tests).
-//!
 //! Pure computation over [`RunRecord`]s (one per finished uplift test); the service builds
 //! them from its `runs` view, an offline study from [`record`]. Nothing here runs the engine.
 //!
@@ -56,9 +54,18 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::fields::{Finest, SceneField, SCENE_FIELDS};
 use crate::scene::Scene;
 use crate::uplift::UpliftResult;
+
+mod compare;
+mod knob;
+mod realisations;
+
+pub use compare::alpha_estimate;
+use compare::alpha_of;
+use compare::{compare_stats, f0s, f_posts, mean_cost, relative, seed_alphas, Comparison, Stats};
+pub use knob::Knob;
+pub use realisations::{realisation_counts, realisations_study};
 
 /// One finished uplift test, as a convergence study needs it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -85,144 +92,6 @@ pub struct RunRecord {
     pub grains: usize,
     /// Wall time of the uplift test [s].
     pub wall_s: f64,
-}
-
-/// A numerical knob of a scene: a field that trades accuracy for speed without changing the
-/// physics it stands for, marked as such in [`crate::fields::SCENE_FIELDS`]
-/// ([`SceneField::knob`]), which also says which value is the most accurate. Physical
-/// parameters (B, H/B, e_r, mu, v_inf, tau) are not knobs: changing them changes the answer,
-/// so no value of theirs is "finest". Young's modulus is a knob because the paper's grains
-/// stand for rigid ones (t_c << every other time scale).
-///
-/// A knob is an index into that table; [`Knob::ALL`] holds every knob in table order, and the
-/// associated constants name them for code and tests.
-#[derive(Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct Knob(usize);
-
-/// The knobs of the field table, in its order.
-const fn knob_table<const N: usize>() -> [Knob; N] {
-    let mut out = [Knob(0); N];
-    let (mut i, mut n) = (0, 0);
-    while i < SCENE_FIELDS.len() {
-        if SCENE_FIELDS[i].knob.is_some() {
-            out[n] = Knob(i);
-            n += 1;
-        }
-        i += 1;
-    }
-    out
-}
-
-const fn knob_count() -> usize {
-    let (mut i, mut n) = (0, 0);
-    while i < SCENE_FIELDS.len() {
-        if SCENE_FIELDS[i].knob.is_some() {
-            n += 1;
-        }
-        i += 1;
-    }
-    n
-}
-
-const fn same(a: &str, b: &str) -> bool {
-    let (a, b) = (a.as_bytes(), b.as_bytes());
-    if a.len() != b.len() {
-        return false;
-    }
-    let mut i = 0;
-    while i < a.len() {
-        if a[i] != b[i] {
-            return false;
-        }
-        i += 1;
-    }
-    true
-}
-
-#[allow(non_upper_case_globals)]
-impl Knob {
-    /// Every knob, in the order of the field table.
-    pub const ALL: [Knob; knob_count()] = knob_table();
-
-    /// `dt_fraction` [-]: finest is the smallest.
-    pub const DtFraction: Knob = Knob::named("dt_fraction");
-    /// `youngs_modulus` [mg/d^2]: finest is the largest (stiffest, closest to rigid grains).
-    pub const YoungsModulus: Knob = Knob::named("youngs_modulus");
-    /// `width_ratio` L/B [-]: finest is the largest (least interaction across the period).
-    pub const WidthRatio: Knob = Knob::named("width_ratio");
-    /// `clearance_ratio` [-]: finest is the largest (farthest from the floor).
-    pub const ClearanceRatio: Knob = Knob::named("clearance_ratio");
-    /// `stop_displacement` [d]: finest is the largest (the whole test).
-    pub const StopDisplacement: Knob = Knob::named("stop_displacement");
-    /// `stop_after_peak` [d]: finest is off (None) when present, else the largest.
-    pub const StopAfterPeak: Knob = Knob::named("stop_after_peak");
-
-    /// The knob of field `name`; fails to compile (in a constant) or panics when the field is
-    /// no knob.
-    pub const fn named(name: &str) -> Knob {
-        let mut i = 0;
-        while i < SCENE_FIELDS.len() {
-            if same(SCENE_FIELDS[i].name, name) && SCENE_FIELDS[i].knob.is_some() {
-                return Knob(i);
-            }
-            i += 1;
-        }
-        panic!("not a knob of the field table")
-    }
-
-    /// The knob of a scene field name (`"dt_fraction"`), or None for a field that is not one.
-    pub fn from_field(name: &str) -> Option<Knob> {
-        Knob::ALL.into_iter().find(|k| k.field() == name)
-    }
-
-    /// The field's row in the table.
-    pub fn scene_field(&self) -> &'static SceneField {
-        &SCENE_FIELDS[self.0]
-    }
-
-    /// The scene field name of this knob.
-    pub fn field(&self) -> &'static str {
-        self.scene_field().name
-    }
-
-    /// The value of this knob in `scene` (None: `stop_after_peak` off).
-    pub fn value_of(&self, scene: &Scene) -> Option<f64> {
-        (self.scene_field().value)(scene)
-    }
-
-    /// The most accurate of `values`: the reference the others are compared with, by the
-    /// field's [`Finest`] rule (the smallest `dt_fraction`; the largest `youngs_modulus`,
-    /// `width_ratio`, `clearance_ratio`, `stop_displacement`; for `stop_after_peak`, None
-    /// (off) when one of the values is None, else the largest). None values of the other
-    /// knobs are ignored; None when there is no value at all.
-    pub fn finest(&self, values: &[Option<f64>]) -> Option<f64> {
-        let set = values.iter().flatten().copied().filter(|v| !v.is_nan());
-        match self.scene_field().knob {
-            Some(Finest::Smallest) => set.min_by(f64::total_cmp),
-            Some(Finest::OffElseLargest) if values.iter().any(Option::is_none) => None,
-            _ => set.max_by(f64::total_cmp),
-        }
-    }
-}
-
-impl std::fmt::Debug for Knob {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Knob({})", self.field())
-    }
-}
-
-impl Serialize for Knob {
-    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        s.serialize_str(self.field())
-    }
-}
-
-impl<'de> Deserialize<'de> for Knob {
-    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Knob, D::Error> {
-        let name = String::deserialize(d)?;
-        Knob::from_field(&name)
-            .ok_or_else(|| serde::de::Error::custom(format!("`{name}` is not a knob")))
-    }
 }
 
 /// How far one knob value's measurements lie from the finest value's, relative to them (see
@@ -326,16 +195,6 @@ pub fn record(knob: Option<Knob>, scene: &Scene, result: &UpliftResult) -> RunRe
     }
 }
 
-/// The realisation counts a service studies for `n` realisations: 1, 3, 5, ... below `n`,
-/// and `n` itself.
-pub fn realisation_counts(n: usize) -> Vec<usize> {
-    let mut counts: Vec<usize> = (1..n).step_by(2).collect();
-    if n > 0 {
-        counts.push(n);
-    }
-    counts
-}
-
 /// A float ordered by `total_cmp`, for map keys.
 #[derive(Clone, Copy, Debug)]
 struct Key(f64);
@@ -360,144 +219,6 @@ impl Ord for Key {
 /// A point: (group, v_inf).
 type Point<'a> = (&'a str, Key);
 
-/// Mean, sample standard deviation and count.
-#[derive(Clone, Copy, Debug)]
-struct Stats {
-    mean: f64,
-    sd: f64,
-    n: usize,
-}
-
-impl Stats {
-    fn of(xs: &[f64]) -> Option<Stats> {
-        if xs.is_empty() {
-            return None;
-        }
-        let (mean, sd) = crate::analysis::mean_std(xs);
-        Some(Stats {
-            mean,
-            sd,
-            n: xs.len(),
-        })
-    }
-
-    /// Standard error of the mean, s / sqrt(n).
-    fn se(&self) -> f64 {
-        self.sd / (self.n as f64).sqrt()
-    }
-}
-
-/// alpha = sum v (F0 - F_s) / sum v^2 over the runs with v_inf > 0 [m sqrt(g/d)]; None
-/// when there is none.
-fn alpha_of<'a>(runs: impl IntoIterator<Item = &'a RunRecord>) -> Option<f64> {
-    let (vs, excess): (Vec<f64>, Vec<f64>) = runs
-        .into_iter()
-        .filter(|r| r.v_inf > 0.0)
-        .map(|r| (r.v_inf, r.f0 - r.f_s))
-        .unzip();
-    crate::analysis::fit_slope_fixed_intercept(&vs, &excess, 0.0).map(|fit| fit.slope)
-}
-
-/// alpha over `runs` and its standard error: the sample standard deviation of the per-seed
-/// alphas over sqrt(n_seeds) (0 for one seed) [m sqrt(g/d)].
-pub fn alpha_estimate(runs: &[&RunRecord]) -> Option<(f64, f64)> {
-    let alpha = alpha_of(runs.iter().copied())?;
-    let mut by_seed: BTreeMap<u64, Vec<&RunRecord>> = BTreeMap::new();
-    for r in runs {
-        by_seed.entry(r.seed).or_default().push(r);
-    }
-    let per_seed: Vec<f64> = by_seed
-        .values()
-        .filter_map(|rs| alpha_of(rs.iter().copied()))
-        .collect();
-    let se = Stats::of(&per_seed).map_or(0.0, |s| s.se());
-    Some((alpha, se))
-}
-
-/// Collects dev_c and noise_c over the points of one comparison, and the paired
-/// differences d_cs by seed.
-#[derive(Default)]
-struct Comparison {
-    devs: Vec<f64>,
-    noises: Vec<f64>,
-    paired: BTreeMap<u64, Vec<f64>>,
-}
-
-impl Comparison {
-    /// Adds a point where the value is `value` and the reference `reference` ±
-    /// `reference_se`, with the per-seed values of both (seed, value). A reference of 0 (or
-    /// not finite) has no relative deviation: skipped.
-    fn add(
-        &mut self,
-        value: f64,
-        reference: f64,
-        reference_se: f64,
-        per_seed: &[(u64, f64)],
-        reference_per_seed: &[(u64, f64)],
-    ) {
-        if reference == 0.0 || !reference.is_finite() || !value.is_finite() {
-            return;
-        }
-        self.devs.push(value / reference - 1.0);
-        self.noises.push(reference_se / reference.abs());
-        let by_seed = seed_means(reference_per_seed);
-        for (seed, v) in seed_means(per_seed) {
-            if let Some(r) = by_seed.get(&seed) {
-                if v.is_finite() && r.is_finite() {
-                    self.paired
-                        .entry(seed)
-                        .or_default()
-                        .push((v - r) / reference.abs());
-                }
-            }
-        }
-    }
-
-    fn metric(&self) -> Option<Metric> {
-        if self.devs.is_empty() {
-            return None;
-        }
-        let n = self.devs.len() as f64;
-        let rms = |xs: &[f64]| (xs.iter().map(|x| x * x).sum::<f64>() / n).sqrt();
-        let deviation = rms(&self.devs);
-        let noise = rms(&self.noises);
-        let bias = self.devs.iter().sum::<f64>() / n;
-        let per_seed: Vec<f64> = self
-            .paired
-            .values()
-            .map(|d| d.iter().sum::<f64>() / d.len() as f64)
-            .collect();
-        let seeds = per_seed.len();
-        let (paired_mean, paired_sd) = crate::analysis::mean_std(&per_seed);
-        let paired_bias = (seeds >= 1).then_some(paired_mean);
-        let paired_noise = (seeds >= 2).then(|| paired_sd / (seeds as f64).sqrt());
-        let detectable = paired_noise
-            .map(|se| paired_mean.abs() > crate::analysis::student_t_975(seeds - 1) * se);
-        Some(Metric {
-            deviation,
-            bias,
-            noise,
-            within_noise: deviation <= noise,
-            paired_bias,
-            paired_noise,
-            detectable,
-            seeds,
-            points: self.devs.len(),
-        })
-    }
-}
-
-/// Mean value per seed of (seed, value) pairs.
-fn seed_means(xs: &[(u64, f64)]) -> BTreeMap<u64, f64> {
-    let mut m: BTreeMap<u64, (f64, usize)> = BTreeMap::new();
-    for &(s, v) in xs {
-        let e = m.entry(s).or_insert((0.0, 0));
-        e.0 += v;
-        e.1 += 1;
-    }
-    m.into_iter().map(|(s, (v, k))| (s, v / k as f64)).collect()
-}
-
 /// The runs of a set grouped by point.
 fn by_point<'a>(runs: &[&'a RunRecord]) -> BTreeMap<Point<'a>, Vec<&'a RunRecord>> {
     let mut m: BTreeMap<Point<'a>, Vec<&'a RunRecord>> = BTreeMap::new();
@@ -516,50 +237,6 @@ fn by_group<'a>(runs: &[&'a RunRecord]) -> BTreeMap<&'a str, Vec<&'a RunRecord>>
         m.entry(r.group.as_str()).or_default().push(r);
     }
     m
-}
-
-fn f0s(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
-    runs.iter().map(|r| (r.seed, r.f0)).collect()
-}
-
-fn f_posts(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
-    runs.iter()
-        .filter_map(|r| r.f_post.map(|f| (r.seed, f)))
-        .collect()
-}
-
-/// alpha per seed of a group's runs: (seed, alpha).
-fn seed_alphas(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
-    let mut by_seed: BTreeMap<u64, Vec<&RunRecord>> = BTreeMap::new();
-    for r in runs {
-        by_seed.entry(r.seed).or_default().push(r);
-    }
-    by_seed
-        .into_iter()
-        .filter_map(|(s, rs)| alpha_of(rs.iter().copied()).map(|a| (s, a)))
-        .collect()
-}
-
-/// Mean steps, grain-steps and wall time per run.
-fn mean_cost(runs: &[&RunRecord]) -> (f64, f64, f64) {
-    if runs.is_empty() {
-        return (0.0, 0.0, 0.0);
-    }
-    let n = runs.len() as f64;
-    let sum = |f: &dyn Fn(&RunRecord) -> f64| runs.iter().map(|r| f(r)).sum::<f64>() / n;
-    (
-        sum(&|r| r.steps as f64),
-        sum(&|r| r.steps as f64 * r.grains as f64),
-        sum(&|r| r.wall_s),
-    )
-}
-
-fn relative(x: f64, reference: f64) -> f64 {
-    if reference > 0.0 {
-        x / reference
-    } else {
-        1.0
-    }
 }
 
 fn cmp_value(a: &Option<f64>, b: &Option<f64>) -> Ordering {
@@ -639,121 +316,11 @@ pub fn study(knob: Knob, runs: &[RunRecord]) -> KnobStudy {
     }
 }
 
-/// Adds one point's comparison of the means of `values` and `reference` (seed, value), with
-/// the reference's standard error and the per-seed pairs.
-fn compare_stats(c: &mut Comparison, values: &[(u64, f64)], reference: &[(u64, f64)]) {
-    let plain = |xs: &[(u64, f64)]| xs.iter().map(|x| x.1).collect::<Vec<f64>>();
-    if let (Some(v), Some(f)) = (Stats::of(&plain(values)), Stats::of(&plain(reference))) {
-        c.add(v.mean, f.mean, f.se(), values, reference);
-    }
-}
-
-/// The distinct seeds of `runs`, ascending.
-fn seeds_of(runs: &[&RunRecord]) -> Vec<u64> {
-    let mut s: Vec<u64> = runs.iter().map(|r| r.seed).collect();
-    s.sort_unstable();
-    s.dedup();
-    s
-}
-
-/// The runs of the first `k` seeds (ascending) of `runs`.
-fn first_seeds<'a>(runs: &[&'a RunRecord], k: usize) -> Vec<&'a RunRecord> {
-    let seeds = seeds_of(runs);
-    let keep = &seeds[..k.min(seeds.len())];
-    runs.iter()
-        .copied()
-        .filter(|r| keep.binary_search(&r.seed).is_ok())
-        .collect()
-}
-
-/// The study of the number of realisations: for each count k of `counts` (capped at the
-/// largest number of seeds a point has; zero and repeats dropped), the mean over the first k
-/// seeds (in ascending order) of each point against the mean over all its seeds, and alpha
-/// over the first k seeds of each group against alpha over all. The noise of a point is the
-/// all-seed standard error s / sqrt(n) / |m| (the same for every k); cost relative = k / n,
-/// and the cost figures are per point (sums over the first k seeds' runs / points). The knob
-/// is `realizations`, the finest the largest count. `knob_value` is not used.
-pub fn realisations_study(runs: &[RunRecord], counts: &[usize]) -> KnobStudy {
-    let all: Vec<&RunRecord> = runs.iter().collect();
-    let points = by_point(&all);
-    let groups = by_group(&all);
-    let n_all = points
-        .values()
-        .map(|rs| seeds_of(rs).len())
-        .max()
-        .unwrap_or(0);
-    let mut ks: Vec<usize> = counts
-        .iter()
-        .map(|&k| k.min(n_all))
-        .filter(|&k| k > 0)
-        .collect();
-    ks.sort_unstable();
-    ks.dedup();
-    let study_points = ks
-        .iter()
-        .map(|&k| {
-            let is_finest = k == n_all;
-            let (mut f0, mut f_post, mut alpha) = <(Comparison, Comparison, Comparison)>::default();
-            let mut used = 0usize;
-            let (mut steps, mut grain_steps, mut wall_s) = (0.0, 0.0, 0.0);
-            for rs in points.values() {
-                let sub = first_seeds(rs, k);
-                used += sub.len();
-                for r in &sub {
-                    steps += r.steps as f64;
-                    grain_steps += r.steps as f64 * r.grains as f64;
-                    wall_s += r.wall_s;
-                }
-                for (c, values, reference) in [
-                    (&mut f0, f0s(&sub), f0s(rs)),
-                    (&mut f_post, f_posts(&sub), f_posts(rs)),
-                ] {
-                    let plain = |xs: &[(u64, f64)]| xs.iter().map(|x| x.1).collect::<Vec<f64>>();
-                    if let (Some(v), Some(f)) =
-                        (Stats::of(&plain(&values)), Stats::of(&plain(&reference)))
-                    {
-                        // A subset of the same seeds is no paired comparison: no pairs.
-                        c.add(v.mean, f.mean, f.se(), &[], &[]);
-                    }
-                }
-            }
-            for rs in groups.values() {
-                let sub = first_seeds(rs, k);
-                if let (Some(a), Some((a_all, se_all))) =
-                    (alpha_of(sub.iter().copied()), alpha_estimate(rs))
-                {
-                    alpha.add(a, a_all, se_all, &[], &[]);
-                }
-            }
-            let n_points = points.len().max(1) as f64;
-            KnobPoint {
-                value: Some(k as f64),
-                is_finest,
-                runs: used,
-                f0: f0.metric(),
-                f_post: f_post.metric(),
-                alpha: alpha.metric(),
-                cost: Cost {
-                    steps: steps / n_points,
-                    grain_steps: grain_steps / n_points,
-                    wall_s: wall_s / n_points,
-                    relative: relative(k as f64, n_all as f64),
-                },
-            }
-        })
-        .collect();
-    KnobStudy {
-        knob: "realizations".to_string(),
-        finest: (n_all > 0).then_some(n_all as f64),
-        points: study_points,
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn run(knob: Option<f64>, v: f64, seed: u64, f0: f64) -> RunRecord {
+    pub(super) fn run(knob: Option<f64>, v: f64, seed: u64, f0: f64) -> RunRecord {
         RunRecord {
             knob_value: knob,
             group: "g".into(),
@@ -768,40 +335,11 @@ mod tests {
         }
     }
 
-    fn close(a: f64, b: f64, what: &str) {
+    pub(super) fn close(a: f64, b: f64, what: &str) {
         assert!(
             (a - b).abs() <= 1e-9 * b.abs().max(1.0),
             "{what}: {a} != {b}"
         );
-    }
-
-    #[test]
-    fn knobs_name_their_fields_and_pick_the_finest_value() {
-        for k in Knob::ALL {
-            assert_eq!(Knob::from_field(k.field()), Some(k));
-            let json = serde_json::to_string(&k).unwrap();
-            assert_eq!(json, format!("\"{}\"", k.field()));
-        }
-        assert_eq!(Knob::from_field("v_inf"), None);
-        assert_eq!(Knob::from_field("plate_width"), None);
-        let vs = [Some(0.1), Some(0.05), Some(0.2)];
-        assert_eq!(Knob::DtFraction.finest(&vs), Some(0.05));
-        assert_eq!(Knob::YoungsModulus.finest(&vs), Some(0.2));
-        assert_eq!(Knob::WidthRatio.finest(&vs), Some(0.2));
-        assert_eq!(Knob::ClearanceRatio.finest(&vs), Some(0.2));
-        assert_eq!(Knob::StopDisplacement.finest(&vs), Some(0.2));
-        assert_eq!(Knob::StopAfterPeak.finest(&vs), Some(0.2));
-        assert_eq!(
-            Knob::StopAfterPeak.finest(&[Some(1.0), None, Some(0.5)]),
-            None
-        );
-        assert_eq!(Knob::DtFraction.finest(&[]), None);
-        let scene = Scene {
-            stop_after_peak: Some(1.5),
-            ..Scene::default()
-        };
-        assert_eq!(Knob::StopAfterPeak.value_of(&scene), Some(1.5));
-        assert_eq!(Knob::DtFraction.value_of(&scene), Some(0.05));
     }
 
     #[test]
@@ -831,15 +369,6 @@ mod tests {
         );
         assert!(!group_of(&a, knob).contains("dt_fraction"));
         assert!(!group_of(&a, knob).contains("v_inf"));
-    }
-
-    #[test]
-    fn realisation_counts_are_odd_and_end_at_n() {
-        assert_eq!(realisation_counts(1), vec![1]);
-        assert_eq!(realisation_counts(2), vec![1, 2]);
-        assert_eq!(realisation_counts(5), vec![1, 3, 5]);
-        assert_eq!(realisation_counts(6), vec![1, 3, 5, 6]);
-        assert!(realisation_counts(0).is_empty());
     }
 
     /// Finest dt 0.05: F0 at v = 1 over seeds 1, 2 is 200, 210 (mean 205, s = 7.0711);
@@ -1042,46 +571,6 @@ mod tests {
         let values: Vec<Option<f64>> = back.points.iter().map(|p| p.value).collect();
         assert_eq!(values, vec![None, Some(0.5), Some(1.0)]);
         assert!(back.points[0].is_finest);
-    }
-
-    #[test]
-    fn realisations_compare_the_first_seeds_with_all() {
-        // One point, seeds 1..=4: F0 = 200, 210, 230, 240 (mean 220, s = 18.257).
-        let runs: Vec<RunRecord> = [200.0, 210.0, 230.0, 240.0]
-            .iter()
-            .enumerate()
-            .map(|(i, &f)| run(None, 1.0, 4 - i as u64, f))
-            .collect();
-        // Seeds sorted ascending: seed 1 has F0 240, seed 2 230, seed 3 210, seed 4 200.
-        let s = realisations_study(&runs, &[1, 3, 5]);
-        assert_eq!(s.knob, "realizations");
-        assert_eq!(s.finest, Some(4.0));
-        let ks: Vec<Option<f64>> = s.points.iter().map(|p| p.value).collect();
-        assert_eq!(ks, vec![Some(1.0), Some(3.0), Some(4.0)], "5 capped at 4");
-        let sd = (((20.0f64).powi(2) * 2.0 + 10.0f64.powi(2) * 2.0) / 3.0).sqrt();
-        let noise = sd / 2.0 / 220.0;
-        let one = s.points[0].f0.as_ref().unwrap();
-        close(one.deviation, 240.0 / 220.0 - 1.0, "k = 1");
-        close(one.noise, noise, "all-seed standard error");
-        assert!(!one.within_noise);
-        let three = s.points[1].f0.as_ref().unwrap();
-        close(
-            three.bias,
-            (240.0 + 230.0 + 210.0) / 3.0 / 220.0 - 1.0,
-            "k = 3",
-        );
-        assert!(three.within_noise);
-        let all = &s.points[2];
-        assert!(all.is_finest);
-        close(all.f0.as_ref().unwrap().deviation, 0.0, "k = n");
-        close(s.points[0].cost.relative, 0.25, "1 of 4");
-        close(s.points[1].cost.relative, 0.75, "3 of 4");
-        close(s.points[1].cost.steps, 3000.0, "steps per point");
-        assert_eq!(s.points[1].runs, 3);
-        // alpha: v = 1 only, alpha = F0 - 100 per seed.
-        let a = s.points[0].alpha.as_ref().unwrap();
-        close(a.deviation, 140.0 / 120.0 - 1.0, "alpha k = 1");
-        close(a.noise, sd / 2.0 / 120.0, "alpha noise");
     }
 
     #[test]
