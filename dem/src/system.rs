@@ -8,34 +8,30 @@
 //! sum depends only on the pair list, and block sums (plate force, energies) are combined in
 //! block order, so results are bit-identical on any pool.
 //!
-//! One idea, hence the length: one time step of the system (about 760 lines; the rest is
-//! its tests); the force loop's inner machinery is in [`force_loop`], the drift's in [`drift`].
+//! The force loop's inner machinery is in `force_loop`, the drift's in `drift`, the cut of
+//! the blocks into chunks in `chunks`, the health checks in `check`, what one reads of a
+//! system between steps in `observe`.
 
 use glam::DVec2;
 
-use crate::contact::{normal_force, ContactLaw};
+use crate::contact::ContactLaw;
 use crate::error::DemError;
 use crate::grains::{Grains, Kind};
 use crate::health::{EnergyLedger, HealthLimits};
 use crate::neighbours::{Domain, Pair, PairList};
 use crate::par;
 
+mod check;
+mod chunks;
 mod drift;
 mod force_loop;
+mod observe;
+use chunks::chunk_count;
 use drift::DriftIn;
 use force_loop::{take, total, Batch, ChunkTask, ForceSum, Kernel, Kick, Listed, Motion};
 
 /// Verlet skin [d]: pairs closer than this gap are listed (the LAMMPS reference uses 0.3 d).
 pub const DEFAULT_SKIN: f64 = 0.3;
-
-/// Chunks of blocks the per-step loops over `n_free` free grains are cut into: one per thread
-/// when they run in parallel, at most one per block.
-fn chunk_count(n_free: usize) -> usize {
-    par::tasks(n_free).clamp(1, n_free.div_ceil(BLOCK).max(1))
-}
-
-/// Force evaluations between two cuts of the blocks into chunks from measured times.
-const REBALANCE_EVERY: usize = 50;
 
 /// Free grains per block of the force loop. The block decomposition is fixed (it never
 /// depends on the number of threads), so neither do the sums.
@@ -294,64 +290,6 @@ impl System {
         self.plate_at_build = self.plate_state.displacement;
     }
 
-    /// The saved contact history: (i, j, stretch) for every pair with a non-zero stretch.
-    pub fn history(&self) -> Vec<(u32, u32, f64)> {
-        self.pairs
-            .pairs
-            .iter()
-            .filter(|p| p.stretch != 0.0)
-            .map(|p| (p.i, p.j, p.stretch))
-            .collect()
-    }
-
-    /// The loaded contacts, recomputed from the current state: (i, j, force on i [mg], branch
-    /// vector from i to j [d]), for stress measurements and force-network snapshots.
-    pub fn contact_forces(&self) -> Vec<(usize, usize, DVec2, DVec2)> {
-        let g = &self.grains;
-        let law = &self.law;
-        self.pairs
-            .pairs
-            .iter()
-            .filter_map(|p| {
-                let (i, j) = (p.i as usize, p.j as usize);
-                let d = p.separation(g.pos[i], g.pos[j]);
-                let dist = d.length();
-                let overlap = g.radius[i] + g.radius[j] - dist;
-                if overlap <= 0.0 {
-                    return None;
-                }
-                let n = d / dist;
-                let approach = (g.vel[i] - g.vel[j]).dot(n);
-                let f_n = normal_force(law.k_n, p.gamma_n, overlap, approach);
-                let f_t = -law.k_t * p.stretch;
-                let on_i = -f_n * n + f_t * DVec2::new(-n.y, n.x);
-                (f_n > 0.0 || f_t != 0.0).then_some((i, j, on_i, d))
-            })
-            .collect()
-    }
-
-    /// Elastic energy stored in the contacts, sum of 1/2 k_n delta^2 + 1/2 k_t xi^2 [m g d].
-    pub fn elastic_energy(&self) -> f64 {
-        let g = &self.grains;
-        self.pairs
-            .pairs
-            .iter()
-            .map(|p| {
-                let (i, j) = (p.i as usize, p.j as usize);
-                let d = p.separation(g.pos[i], g.pos[j]);
-                let overlap = (g.radius[i] + g.radius[j] - d.length()).max(0.0);
-                0.5 * (self.law.k_n * overlap * overlap + self.law.k_t * p.stretch * p.stretch)
-            })
-            .sum()
-    }
-
-    /// Kinetic + gravitational + elastic energy [m g d].
-    pub fn total_energy(&self) -> f64 {
-        self.grains.kinetic_energy()
-            + self.grains.potential_energy(self.gravity)
-            + self.elastic_energy()
-    }
-
     /// Current plate state.
     pub fn plate_state(&self) -> PlateState {
         self.plate_state
@@ -606,276 +544,7 @@ impl System {
             );
         }
     }
-
-    /// Cuts the blocks into `chunks` chunks and marks the free grains on which a block of
-    /// another chunk lists a force; kept until the list is rebuilt or the number of chunks
-    /// changes, and recut every [`REBALANCE_EVERY`] evaluations from the chunks' measured
-    /// times. The cut changes which thread does what, never a result.
-    fn cut_chunks(&mut self, chunks: usize) {
-        let n_free = self.grains.n_free;
-        let n_blocks = n_free.div_ceil(BLOCK);
-        let weighted = self.block_contacts.len() == n_blocks;
-        let key = (self.pairs.builds, chunks, weighted);
-        let timed = chunks > 1
-            && self.chunk_steps >= REBALANCE_EVERY
-            && self.chunk_time.len() == chunks
-            && self.bounds.len() == chunks + 1;
-        if self.deferred_for == Some(key) && !timed {
-            return;
-        }
-        // A block costs about one unit per listed pair and one more per contact (at the last
-        // evaluation, when known).
-        let first = &self.pairs.first;
-        let mut cost = Vec::with_capacity(n_blocks + 1);
-        cost.push(0.0f64);
-        for b in 0..n_blocks {
-            let pairs = (first[((b + 1) * BLOCK).min(n_free)] - first[b * BLOCK]) as f64;
-            let contacts = if weighted {
-                self.block_contacts[b] as f64
-            } else {
-                0.0
-            };
-            cost.push(cost[b] + pairs + contacts);
-        }
-        // Each chunk gets work in proportion to its thread's measured speed (work per second
-        // over the last evaluations): cores of a shared machine do not run equally fast.
-        let mut speed = vec![1.0f64; chunks];
-        if timed {
-            for (c, v) in speed.iter_mut().enumerate() {
-                let work = cost[self.bounds[c + 1]] - cost[self.bounds[c]];
-                let t = self.chunk_time[c];
-                if work > 0.0 && t > 0.0 {
-                    *v = work / t;
-                }
-            }
-            let mean = speed.iter().sum::<f64>() / chunks as f64;
-            speed.iter_mut().for_each(|v| *v /= mean);
-        }
-        self.chunk_time.iter_mut().for_each(|t| *t = 0.0);
-        self.chunk_steps = 0;
-        let total_speed: f64 = speed.iter().sum();
-        let mut bounds = vec![0];
-        let mut share = 0.0;
-        for c in 1..chunks {
-            share += speed[c - 1] / total_speed;
-            let target = share * cost[n_blocks];
-            let mut b = *bounds.last().unwrap_or(&0) + 1;
-            // The first block past the target, or the one before it when that is nearer.
-            while b < n_blocks - (chunks - c) && cost[b] < target {
-                b += 1;
-            }
-            if b > bounds[c - 1] + 1 && target - cost[b - 1] < cost[b] - target {
-                b -= 1;
-            }
-            bounds.push(b);
-        }
-        bounds.push(n_blocks);
-        if self.deferred_for == Some(key) && bounds == self.bounds {
-            return;
-        }
-        let mut chunk_of = Vec::with_capacity(n_free.div_ceil(BLOCK));
-        for c in 0..chunks {
-            chunk_of.extend(std::iter::repeat_n(c, bounds[c + 1] - bounds[c]));
-        }
-        self.is_deferred.clear();
-        self.is_deferred.resize(n_free, false);
-        for p in &self.pairs.pairs {
-            let (i, j) = (p.i as usize, p.j as usize);
-            if j < n_free && chunk_of[i / BLOCK] != chunk_of[j / BLOCK] {
-                self.is_deferred[j] = true;
-            }
-        }
-        self.deferred.clear();
-        self.deferred
-            .extend((0..n_free as u32).filter(|&g| self.is_deferred[g as usize]));
-        self.block_deferred.clear();
-        self.block_deferred.resize(n_free.div_ceil(BLOCK), false);
-        for &g in &self.deferred {
-            self.block_deferred[g as usize / BLOCK] = true;
-        }
-        self.bounds = bounds;
-        self.deferred_for = Some(key);
-    }
-
-    /// Health checks after a step: finite state, overlap, escapes.
-    fn check(&self) -> Result<(), DemError> {
-        let (step, time) = (self.step, self.time);
-        if self.sums.max_overlap > self.health.max_overlap || !self.sums.max_overlap.is_finite() {
-            return Err(DemError::Overlap {
-                overlap: self.sums.max_overlap,
-                limit: self.health.max_overlap,
-                step,
-                time,
-            });
-        }
-        if step.is_multiple_of(self.health.check_every) {
-            let gr = &self.grains;
-            for g in 0..gr.n_free {
-                let (p, v, w) = (gr.pos[g], gr.vel[g], gr.spin[g]);
-                if !(p.is_finite()) {
-                    return Err(DemError::NonFinite {
-                        quantity: "position",
-                        grain: g,
-                        step,
-                        time,
-                    });
-                }
-                if !(v.is_finite() && w.is_finite()) {
-                    return Err(DemError::NonFinite {
-                        quantity: "velocity",
-                        grain: g,
-                        step,
-                        time,
-                    });
-                }
-                if self.domain.height.is_none()
-                    && (p.y < self.health.floor || p.y > self.health.ceiling)
-                {
-                    return Err(DemError::Escaped {
-                        grain: g,
-                        y: p.y,
-                        step,
-                        time,
-                    });
-                }
-            }
-            if !self.sums.plate_force.is_finite() {
-                return Err(DemError::NonFinite {
-                    quantity: "plate force",
-                    grain: 0,
-                    step,
-                    time,
-                });
-            }
-        }
-        Ok(())
-    }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// 3,000 free grains (3 blocks), jittered lattice, slightly overlapping, over a floor and
-    /// a plate row, with random velocities of up to 2 sqrt(g d): contacts open, close, slide
-    /// and cross the periodic boundaries.
-    fn jostled_system() -> System {
-        let mut seed = 12345u64;
-        let mut rand = move || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let (nx, ny) = (60, 50);
-        let mut free = Vec::new();
-        for y in 0..ny {
-            for x in 0..nx {
-                let p = DVec2::new(x as f64 + 0.1 * rand(), 1.0 + y as f64 + 0.1 * rand());
-                free.push((p, 0.45 + 0.1 * rand()));
-            }
-        }
-        let mut fixed = Vec::new();
-        for x in 0..nx {
-            fixed.push((DVec2::new(x as f64, 0.0), 0.5, Kind::Floor));
-            fixed.push((DVec2::new(x as f64, ny as f64 + 0.9), 0.5, Kind::Plate));
-        }
-        let mut grains = Grains::new(&free, &fixed);
-        for v in grains.vel.iter_mut().take(grains.n_free) {
-            *v = DVec2::new(rand() - 0.5, rand() - 0.5) * 4.0;
-        }
-        let domain = Domain {
-            width: nx as f64,
-            height: None,
-        };
-        let law = ContactLaw::new(2.0e4, 0.5, 0.5);
-        let dt = 0.05 * (1.0 / law.k_n).sqrt();
-        System::new(grains, domain, law, dt, 1.0)
-    }
-
-    /// Plate state of step `step` of the jostling tests: rising at 1e-4 d per step.
-    fn rising(step: usize, dt: f64) -> PlateState {
-        PlateState {
-            displacement: 1e-4 * step as f64,
-            velocity: 1e-4 / dt,
-        }
-    }
-
-    /// Every bit of the state: positions, velocities, spins, stretches and the ledger.
-    fn bits(s: &System) -> Vec<u64> {
-        let g = &s.grains;
-        let mut b: Vec<u64> = Vec::new();
-        for k in 0..g.len() {
-            b.extend([g.pos[k].x, g.pos[k].y, g.vel[k].x, g.vel[k].y, g.spin[k]].map(f64::to_bits));
-        }
-        b.extend(s.pairs.pairs.iter().map(|p| p.stretch.to_bits()));
-        b.extend(
-            [
-                s.ledger.dissipated_normal,
-                s.ledger.dissipated_tangential,
-                s.ledger.work_plate,
-            ]
-            .map(f64::to_bits),
-        );
-        b
-    }
-
-    /// The batched law and the one-pair-at-a-time law give bit-identical states and sums.
-    #[test]
-    fn batched_law_matches_scalar_law_bit_for_bit() {
-        let mut batched = jostled_system();
-        let dt = batched.dt;
-        let mut scalar = batched.clone();
-        scalar.scalar_law = true;
-        scalar.forces();
-        batched.forces();
-        let mut contacts = 0;
-        for step in 0..300 {
-            batched.advance(rising(step, dt)).unwrap();
-            scalar.advance(rising(step, dt)).unwrap();
-            assert_eq!(batched.sums, scalar.sums, "step {step}");
-            contacts += batched.sums.contacts;
-        }
-        assert!(contacts > 300 * 3000, "too few contacts: {contacts}");
-        assert!(bits(&batched) == bits(&scalar), "states differ");
-    }
-
-    /// Cut into 1, 2 or 3 chunks of blocks (1, 2 or 3 threads), with grains finished inside
-    /// their chunk or after every chunk has run, the force loop gives bit-identical states.
-    #[test]
-    fn chunked_force_loop_is_bit_identical_on_any_number_of_threads() {
-        // Use the pool for this 3,000-grain system; results never depend on it.
-        par::set_min_parallel_items(0);
-        let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .expect("pool");
-            pool.install(|| {
-                let mut s = jostled_system();
-                let dt = s.dt;
-                let mut sums = Vec::new();
-                for step in 0..200 {
-                    s.advance(rising(step, dt)).unwrap();
-                    sums.push(s.sums);
-                }
-                (bits(&s), sums, s.deferred.len())
-            })
-        };
-        let (one, sums1, deferred1) = run(1);
-        assert_eq!(deferred1, 0, "one chunk defers no grain");
-        for threads in [2, 3] {
-            let (b, sums, deferred) = run(threads);
-            if cfg!(feature = "parallel") {
-                // Grains near the chunk boundaries (a row of the lattice, 60 grains each)
-                // are finished after the chunks.
-                assert!(
-                    deferred >= 60,
-                    "{threads} threads: {deferred} deferred grains"
-                );
-            }
-            assert_eq!(sums, sums1, "{threads} threads: step sums differ");
-            assert!(b == one, "{threads} threads: states differ");
-        }
-    }
-}
+mod tests;
