@@ -1,0 +1,303 @@
+//! alpha against the paper's model: against tau (the exponent and the 1/alpha fits) and
+//! against the restitution e_r.
+
+use super::*;
+
+/// Fig. 4: alpha against tau at one depth, and Fig. 12: t_peak against tau.
+pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
+    let rs = of(runs, "validation: Figs. 4 and 12");
+    if rs.is_empty() {
+        let mut a = missing(
+            dir,
+            "fig4-alpha-tau.svg",
+            "Fig. 4",
+            "validation: Figs. 4 and 12",
+        )?;
+        let b = missing(
+            dir,
+            "fig12-t-peak.svg",
+            "Fig. 12",
+            "validation: Figs. 4 and 12",
+        )?;
+        a.markdown.push_str(&b.markdown);
+        return Ok(a);
+    }
+    let b = rs.first().map_or(f64::NAN, |r| r.plate_width);
+    let mut md = format!("## Fig. 4: alpha against tau (B = {b} d, H/B = 1)\n\n");
+    let mut pts = Vec::new();
+    let mut model_pts = Vec::new();
+    let mut table = String::from(
+        "| tau [t_g] | seeds | alpha | model (beta = 2) | alpha / model |\n|---|---|---|---|---|\n",
+    );
+    let mut ratios = Vec::new();
+    let mut loglog = (Vec::new(), Vec::new());
+    let by_tau = group(&rs, |r| key(r.tau));
+    for (tk, g) in &by_tau {
+        let tau = f64::from_bits(*tk);
+        let (a, m_h, t_w, _) = alpha_group(g, 0.0);
+        let model = model_alpha(m_h, t_w, tau, 2.0);
+        pts.push((tau, a.mean, a.se));
+        let r = Est::of(alpha_per_seed(g, 0.0).values().map(|x| x / model));
+        ratios.push((tau, r));
+        if tau >= 0.3 {
+            loglog.0.push(tau.ln());
+            loglog.1.push(a.mean.ln());
+        }
+        let _ = writeln!(
+            table,
+            "| {tau} | {} | {} | {model:.0} | {} |",
+            a.n,
+            a.pm(0),
+            r.pm(3)
+        );
+    }
+    let (m_h, t_w) = (
+        mean(rs.iter().map(|r| r.m_h)),
+        mean(rs.iter().map(|r| r.t_w)),
+    );
+    for k in 0..=60 {
+        let tau = 0.008 * (600.0f64).powf(k as f64 / 60.0);
+        model_pts.push((tau, model_alpha(m_h, t_w, tau, 2.0), 0.0));
+    }
+    let anchor = pts.iter().find(|p| p.0 == 1.0).map_or(f64::NAN, |p| p.1);
+    let guide: Vec<(f64, f64, f64)> = [0.1, 5.0].iter().map(|&t| (t, anchor / t, 0.0)).collect();
+    svg(
+        dir,
+        "fig4-alpha-tau.svg",
+        &Figure {
+            title: format!("alpha against tau, B = {b} d, H/B = 1 (mean ± se)"),
+            x_label: "tau [t_g]".into(),
+            y_label: "alpha [m sqrt(g/d)]".into(),
+            log_x: true,
+            log_y: true,
+            series: vec![
+                Series::new("measured", Style::Points, 0, pts.clone()),
+                Series::new("model, beta = 2", Style::Line, 1, model_pts),
+                Series::new("1/tau (paper's guide)", Style::Dashed, 6, guide),
+            ],
+        },
+        &mut md,
+    )?;
+    md.push_str(&table);
+    let slope = line(&loglog.0, &loglog.1);
+    let all = Est::of(ratios.iter().map(|(_, r)| r.mean));
+    let plateau = match (by_tau.get(&key(0.01)), by_tau.get(&key(0.03))) {
+        (Some(a), Some(b)) => {
+            let (x, y) = (alpha_group(a, 0.0).0, alpha_group(b, 0.0).0);
+            Some((
+                x.mean / y.mean,
+                ((x.se / x.mean).powi(2) + (y.se / y.mean).powi(2)).sqrt() * x.mean / y.mean,
+            ))
+        }
+        _ => None,
+    };
+    let mut rows = Vec::new();
+    if let Some((s, se, _)) = slope {
+        // The model's own exponent over the same taus.
+        let mx: Vec<f64> = loglog.0.clone();
+        let my: Vec<f64> = mx
+            .iter()
+            .map(|lt| model_alpha(m_h, t_w, lt.exp(), 2.0).ln())
+            .collect();
+        let ms = line(&mx, &my).map_or(f64::NAN, |l| l.0);
+        let v = if (s - ms).abs() <= 2.0 * se {
+            format!("agrees with the model's {ms:.2} over the same taus ({:+.1} se); the paper's 1/tau is the model's limit tau >> beta t_w", (s - ms) / se)
+        } else {
+            format!(
+                "differs from the model's {ms:.2} by {:+.2} ({:+.1} se)",
+                s - ms,
+                (s - ms) / se
+            )
+        };
+        let _ = writeln!(md, "\nLog-log slope of alpha against tau over tau >= 0.3: {s:.2} ± {se:.2} (paper: 1/tau for tau > ~0.1 t_g): {v}.");
+        rows.push(Row {
+            figure: format!("Fig. 4: exponent of alpha(tau), tau >= 0.3, B = {b} d, H/B = 1"),
+            paper: "-1 (guide)".into(),
+            ours: format!("{s:.2} ± {se:.2}"),
+            verdict: v,
+        });
+    }
+    if let Some((p, pse)) = plateau {
+        let model = model_alpha(m_h, t_w, 0.01, 2.0) / model_alpha(m_h, t_w, 0.03, 2.0);
+        let z = (p - model) / pse;
+        let v = if z.abs() <= 2.0 {
+            format!("agrees: a plateau, as the model's {model:.3} ({z:+.1} se)")
+        } else {
+            format!(
+                "differs from the model's plateau {model:.3} by {:+.3} ({z:+.1} se)",
+                p - model
+            )
+        };
+        let _ = writeln!(
+            md,
+            "alpha(tau = 0.01) / alpha(tau = 0.03) = {p:.3} ± {pse:.3} (paper: a plateau below ~0.1 t_g; the model with beta = 2 gives {model:.3}): {v}."
+        );
+        rows.push(Row {
+            figure: format!("Fig. 4: plateau, alpha(0.01) / alpha(0.03), B = {b} d, H/B = 1"),
+            paper: format!("plateau (model {model:.3})"),
+            ours: format!("{p:.3} ± {pse:.3}"),
+            verdict: v,
+        });
+    }
+    let _ = writeln!(
+        md,
+        "alpha / model averaged over tau: {:.3} (spread over tau {:.3}).\n",
+        all.mean, all.sd
+    );
+
+    // Fig. 12: t_peak against tau.
+    let _ = writeln!(md, "## Fig. 12: t_peak against tau (B = {b} d, H/B = 1)\n");
+    let mut series = Vec::new();
+    let mut devs = Vec::new();
+    for (k, (vk, g)) in group(&rs, |r| key(r.v_inf)).iter().enumerate() {
+        let v = f64::from_bits(*vk);
+        let p: Vec<(f64, f64, f64)> = group(g, |r| key(r.tau))
+            .iter()
+            .map(|(tk, gt)| {
+                let tau = f64::from_bits(*tk);
+                let e = Est::of(gt.iter().map(|r| r.t_peak));
+                devs.push((e.mean / (tau / (1.0 + tau))).log10());
+                (tau, e.mean, e.se)
+            })
+            .collect();
+        series.push(Series::new(format!("v_inf = {v}"), Style::Points, k, p));
+    }
+    let guide: Vec<(f64, f64, f64)> = (0..=60)
+        .map(|k| {
+            let tau = 0.008 * (600.0f64).powf(k as f64 / 60.0);
+            (tau, tau / (1.0 + tau), 0.0)
+        })
+        .collect();
+    series.push(Series::new(
+        "tau / (1 + tau) (paper's guide)",
+        Style::Dashed,
+        6,
+        guide,
+    ));
+    svg(
+        dir,
+        "fig12-t-peak.svg",
+        &Figure {
+            title: format!("t_peak against tau, B = {b} d, H/B = 1 (mean ± se)"),
+            x_label: "tau [t_g]".into(),
+            y_label: "t_peak [t_g]".into(),
+            log_x: true,
+            log_y: true,
+            series,
+        },
+        &mut md,
+    )?;
+    let mut t12 = String::from(
+        "| tau [t_g] | runs | t_peak [t_g] (mean ± se over v_inf and seeds) | guide tau / (1 + tau) | ratio |\n|---|---|---|---|---|\n",
+    );
+    for (tk, gt) in group(&rs, |r| key(r.tau)) {
+        let tau = f64::from_bits(tk);
+        let e = Est::of(gt.iter().map(|r| r.t_peak));
+        let guide = tau / (1.0 + tau);
+        let _ = writeln!(
+            t12,
+            "| {tau} | {} | {} | {guide:.3} | {:.2} |",
+            e.n,
+            e.pm(3),
+            e.mean / guide
+        );
+    }
+    md.push_str(&t12);
+    md.push('\n');
+    let d = Est::of(devs.iter().copied());
+    let factor = 10f64.powf(d.mean);
+    let rms =
+        10f64.powf((devs.iter().map(|x| x * x).sum::<f64>() / devs.len().max(1) as f64).sqrt());
+    let v = format!(
+        "differs from the paper's visual guide: a factor {factor:.2} above it on average (rms factor {rms:.2} over {} (tau, v_inf) points), most at small tau, where the peak waits for the wave (t_w = {t_w:.2} t_g here) rather than the end of the acceleration",
+        devs.len()
+    );
+    let _ = writeln!(
+        md,
+        "t_peak against the guide t_peak / t_g = (tau/t_g) / (1 + tau/t_g): {v}.\n"
+    );
+    rows.push(Row {
+        figure: "Fig. 12: t_peak against tau / (1 + tau)".into(),
+        paper: "guide".into(),
+        ours: format!("mean factor {factor:.2}, rms factor {rms:.2}"),
+        verdict: v,
+    });
+    Ok(Section { markdown: md, rows })
+}
+
+/// Fig. 5: alpha against e_r.
+pub fn alpha_against_restitution(runs: &[Run], dir: &Path) -> Result<Section> {
+    let rs = of(runs, "validation: Fig. 5");
+    if rs.is_empty() {
+        return missing(dir, "fig5-restitution.svg", "Fig. 5", "validation: Fig. 5");
+    }
+    let mut md = String::from("## Fig. 5: alpha against e_r (B = 10 d, H/B = 2)\n\n");
+    let mut series = Vec::new();
+    let mut table = String::from(
+        "| tau [t_g] | e_r | seeds | alpha | alpha / model |\n|---|---|---|---|---|\n",
+    );
+    let mut rows = Vec::new();
+    for (k, (tk, g)) in group(&rs, |r| key(r.tau)).iter().enumerate() {
+        let tau = f64::from_bits(*tk);
+        let mut p = Vec::new();
+        let mut ends = Vec::new();
+        for (ek, ge) in group(g, |r| key(r.restitution)) {
+            let e = f64::from_bits(ek);
+            let (a, m_h, t_w, _) = alpha_group(&ge, 0.0);
+            let model = model_alpha(m_h, t_w, tau, 2.0);
+            p.push((e, a.mean, a.se));
+            ends.push((e, a));
+            let _ = writeln!(
+                table,
+                "| {tau} | {e} | {} | {} | {:.3} |",
+                a.n,
+                a.pm(0),
+                a.mean / model
+            );
+        }
+        series.push(Series::new(format!("tau = {tau}"), Style::Points, k, p));
+        if let (Some(lo), Some(hi)) = (ends.first(), ends.last()) {
+            let d = hi.1.mean - lo.1.mean;
+            let se = (hi.1.se.powi(2) + lo.1.se.powi(2)).sqrt();
+            let z = d / se;
+            let v = if z.abs() <= 2.0 {
+                format!(
+                    "agrees: no dependence on e_r ({:+.0} %, {z:+.1} se)",
+                    100.0 * d / lo.1.mean
+                )
+            } else {
+                format!(
+                    "differs: alpha changes by {:+.0} % from e_r = {} to {} ({z:+.1} se)",
+                    100.0 * d / lo.1.mean,
+                    lo.0,
+                    hi.0
+                )
+            };
+            rows.push(Row {
+                figure: format!(
+                    "Fig. 5: alpha(e_r = {}) - alpha(e_r = {}), tau = {tau}",
+                    hi.0, lo.0
+                ),
+                paper: "0 (alpha does not depend on e_r)".into(),
+                ours: format!("{d:+.0} ± {se:.0}"),
+                verdict: v,
+            });
+        }
+    }
+    svg(
+        dir,
+        "fig5-restitution.svg",
+        &Figure {
+            title: "alpha against e_r, B = 10 d, H/B = 2 (mean ± se)".into(),
+            x_label: "e_r [-]".into(),
+            y_label: "alpha [m sqrt(g/d)]".into(),
+            log_x: false,
+            log_y: true,
+            series,
+        },
+        &mut md,
+    )?;
+    md.push_str(&table);
+    md.push('\n');
+    Ok(Section { markdown: md, rows })
+}

@@ -1,0 +1,249 @@
+//! The drag law's two terms: F0 against v_inf at each depth (the slope alpha, the
+//! intercept F_s) and the quasi-static N_gamma against depth, each against the paper.
+
+use super::*;
+
+/// Figs. 2 and 3: F0 against v_inf at tau = 1, B = 10 d, H/B = 1-4.
+pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
+    let rs = of(runs, "validation: Figs. 2-3");
+    if rs.is_empty() {
+        return missing(
+            dir,
+            "fig2-3-f0-vinf.svg",
+            "Figs. 2 and 3",
+            "validation: Figs. 2-3",
+        );
+    }
+    let mut md = String::from("## Figs. 2 and 3: F0 against v_inf (B = 10 d, tau = 1 t_g)\n\n");
+    let mut series = Vec::new();
+    let mut table = String::from(
+        "| H/B | seeds | F_s formula [mg] | alpha (F_s fixed, all v_inf) | model (beta = 2) | alpha / model | paper |\n|---|---|---|---|---|---|---|\n",
+    );
+    let mut rows = Vec::new();
+    let by_depth = group(&rs, |r| key(r.depth_ratio));
+    for (k, (hk, g)) in by_depth.iter().enumerate() {
+        let h = f64::from_bits(*hk);
+        let pts: Vec<(f64, f64, f64)> = group(g, |r| key(r.v_inf))
+            .iter()
+            .map(|(v, gv)| {
+                let e = Est::of(gv.iter().map(|r| r.f0));
+                (f64::from_bits(*v), e.mean, e.sd)
+            })
+            .collect();
+        let (a, m_h, t_w, f_s) = alpha_group(g, 0.0);
+        let model = model_alpha(m_h, t_w, 1.0, 2.0);
+        series.push(Series::new(
+            format!("H/B = {h}"),
+            Style::Points,
+            k,
+            pts.clone(),
+        ));
+        let vmax = pts.iter().map(|p| p.0).fold(0.0, f64::max);
+        series.push(Series::new(
+            format!("F_s + {:.0} v_inf", a.mean),
+            Style::Line,
+            k,
+            vec![(0.0, f_s, 0.0), (vmax, f_s + a.mean * vmax, 0.0)],
+        ));
+        let paper = if h == 3.0 { "390 (Fig. 2)" } else { "-" };
+        let ratio = Est::of(alpha_per_seed(g, 0.0).values().map(|x| x / model));
+        let _ = writeln!(
+            table,
+            "| {h} | {} | {f_s:.0} | {} | {model:.0} | {} | {paper} |",
+            a.n,
+            a.pm(0),
+            ratio.pm(3)
+        );
+        if h == 3.0 {
+            series.push(Series::new(
+                "paper: F_s + 390 v_inf (H/B = 3)",
+                Style::Dashed,
+                6,
+                vec![(0.0, f_s, 0.0), (vmax, f_s + 390.0 * vmax, 0.0)],
+            ));
+            rows.push(Row {
+                figure: "Fig. 2: alpha, B = 10 d, H/B = 3, tau = 1".into(),
+                paper: "390 m sqrt(g/d)".into(),
+                ours: a.pm(0),
+                verdict: verdict(a, 390.0),
+            });
+        }
+        if h == 2.0 {
+            rows.push(Row {
+                figure: "Fig. 3: alpha, B = 10 d, H/B = 2, tau = 1 (the paper's 330, if this is its system: the nearest of Table 1 by the model)".into(),
+                paper: "330 m sqrt(g/d)".into(),
+                ours: a.pm(0),
+                verdict: verdict(a, 330.0),
+            });
+        }
+    }
+    // Fig. 3's third system: B = 15 d, H/B = 2 (the paper's 540 by the model, 574).
+    let b15 = of(runs, "validation: Fig. 3,");
+    if !b15.is_empty() {
+        let pts: Vec<(f64, f64, f64)> = group(&b15, |r| key(r.v_inf))
+            .iter()
+            .map(|(v, gv)| {
+                let e = Est::of(gv.iter().map(|r| r.f0));
+                (f64::from_bits(*v), e.mean, e.sd)
+            })
+            .collect();
+        let (a, m_h, t_w, f_s) = alpha_group(&b15, 0.0);
+        let model = model_alpha(m_h, t_w, 1.0, 2.0);
+        let ratio = Est::of(alpha_per_seed(&b15, 0.0).values().map(|x| x / model));
+        series.push(Series::new("B = 15 d, H/B = 2", Style::Points, 5, pts));
+        let _ = writeln!(
+            table,
+            "| 2 (B = 15 d) | {} | {f_s:.0} | {} | {model:.0} | {} | 540 (Fig. 3, if this is its system) |",
+            a.n,
+            a.pm(0),
+            ratio.pm(3)
+        );
+        rows.push(Row {
+            figure: "Fig. 3: alpha, B = 15 d, H/B = 2, tau = 1 (the paper's 540, if this is its system: the nearest of Table 1 by the model)".into(),
+            paper: "540 m sqrt(g/d)".into(),
+            ours: a.pm(0),
+            verdict: verdict(a, 540.0),
+        });
+    }
+    svg(
+        dir,
+        "fig2-3-f0-vinf.svg",
+        &Figure {
+            title: "F0 against v_inf, B = 10 d, tau = 1 (mean ± sd over seeds)".into(),
+            x_label: "v_inf [sqrt(g d)]".into(),
+            y_label: "F0 [mg]".into(),
+            log_x: false,
+            log_y: false,
+            series,
+        },
+        &mut md,
+    )?;
+    md.push_str(&table);
+    md.push_str(
+        "\nalpha is fitted per seed over every v_inf (0.1-5) with F_s fixed by N_gamma M_h g (each run's own\n\
+         measured M_h), as the paper does; errors are standard errors over seeds, bars the standard\n\
+         deviation (as the paper's). The paper gives 390 for B = 10 d, H/B = 3 (Fig. 2) and 330 and\n\
+         540 for two more systems of Fig. 3 that its text does not identify. By the model (beta = 2,\n\
+         tau = 1) the systems of its Table 1 give 291 (B = 10 d, H/B = 2), 382 (B = 10 d, H/B = 3), 453\n\
+         (B = 10 d, H/B = 4), 574 (B = 15 d, H/B = 2) and about 580 (B = 20 d, H/B = 1): 330 and 540\n\
+         are nearest to B = 10 d, H/B = 2 and B = 15 d, H/B = 2, which the rows above compare with\n\
+         them (the B = 15 d runs omit v_inf = 0.1 and 0.2, which do not move the fit).\n\n",
+    );
+    Ok(Section { markdown: md, rows })
+}
+
+/// N_gamma against H/B from the quasi-static runs.
+pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
+    let rs = of(runs, "validation: Figs. 2-3");
+    if !rs.iter().any(|r| r.v_inf == 0.1) {
+        return missing(
+            dir,
+            "n-gamma.svg",
+            "N_gamma against H/B",
+            "validation: Figs. 2-3",
+        );
+    }
+    let mut md = String::from("## N_gamma against H/B (quasi-static runs)\n\n");
+    let mut pts = Vec::new();
+    let mut pts2 = Vec::new();
+    let mut table = String::from(
+        "| H/B | seeds | F0 / (M_h g) at v_inf = 0.1 | (F0 - alpha v_inf) / (M_h g) at v_inf = 0.1 | at v_inf = 0.2 | 1 + (H/B) tan 15 deg |\n|---|---|---|---|---|---|\n",
+    );
+    let (mut xs, mut ys) = (Vec::new(), Vec::new());
+    for (hk, g) in group(&rs, |r| key(r.depth_ratio)) {
+        let h = f64::from_bits(hk);
+        // F0 less the inertial part alpha v_inf (alpha of the same seed, F_s fixed).
+        let alpha = alpha_per_seed(&g, 0.0);
+        let qs = |r: &Run| (r.f0 - alpha.get(&r.seed).copied().unwrap_or(0.0) * r.v_inf) / r.m_h;
+        let at = |v: f64| Est::of(g.iter().filter(|r| r.v_inf == v).map(|r| qs(r)));
+        let raw = Est::of(g.iter().filter(|r| r.v_inf == 0.1).map(|r| r.f0 / r.m_h));
+        let (a, b) = (at(0.1), at(0.2));
+        // The paper states N_gamma for 1 <= H/B <= 3 ("In our system (1 <= H/B <= 3 ...)").
+        for r in g.iter().filter(|r| r.v_inf == 0.1 && h <= 3.0) {
+            xs.push(h);
+            ys.push(qs(r) - 1.0);
+        }
+        pts.push((h, a.mean, a.se));
+        pts2.push((h * 1.02, b.mean, b.se));
+        let _ = writeln!(
+            table,
+            "| {h} | {} | {} | {} | {} | {:.3} |",
+            a.n,
+            raw.pm(3),
+            a.pm(3),
+            b.pm(3),
+            n_gamma(h)
+        );
+    }
+    let guide: Vec<(f64, f64, f64)> = (0..=40)
+        .map(|k| {
+            let h = 0.8 + 0.1 * k as f64;
+            (h, n_gamma(h), 0.0)
+        })
+        .collect();
+    // tan phi from N_gamma - 1 = (H/B) tan phi, least squares through the origin, per run.
+    let sxx: f64 = xs.iter().map(|x| x * x).sum();
+    let tan = xs.iter().zip(&ys).map(|(x, y)| x * y).sum::<f64>() / sxx;
+    let res: f64 = xs.iter().zip(&ys).map(|(x, y)| (y - tan * x).powi(2)).sum();
+    let tan_se = (res / (xs.len() as f64 - 1.0) / sxx).sqrt();
+    let phi = tan.atan().to_degrees();
+    let phi_se = tan_se / (1.0 + tan * tan) * 180.0 / std::f64::consts::PI;
+    svg(
+        dir,
+        "n-gamma.svg",
+        &Figure {
+            title: "N_gamma = F0 / (M_h g) in the quasi-static regime (mean ± se)".into(),
+            x_label: "H/B [-]".into(),
+            y_label: "N_gamma [-]".into(),
+            log_x: false,
+            log_y: false,
+            series: vec![
+                Series::new("(F0 - alpha v) / M_h g, v_inf = 0.1", Style::Points, 0, pts),
+                Series::new(
+                    "(F0 - alpha v) / M_h g, v_inf = 0.2",
+                    Style::Points,
+                    1,
+                    pts2,
+                ),
+                Series::new("1 + (H/B) tan 15 deg (paper)", Style::Dashed, 6, guide),
+            ],
+        },
+        &mut md,
+    )?;
+    md.push_str(&table);
+    // The free line N_gamma = a + (H/B) tan phi: the frustum's angle from the slope alone.
+    let (slope, slope_se, icpt) = line(&xs, &ys).unwrap_or((f64::NAN, f64::NAN, f64::NAN));
+    let icpt = icpt + 1.0;
+    let phi_free = slope.atan().to_degrees();
+    let phi_free_se = slope_se / (1.0 + slope * slope) * 180.0 / std::f64::consts::PI;
+    let z = (phi_free - 15.0) / phi_free_se;
+    let v = if z.abs() <= 2.0 {
+        format!(
+            "the slope agrees: phi = {phi_free:.1} ± {phi_free_se:.1} deg ({z:+.1} se); the peak sits {:.2} M_h g above the formula at every depth",
+            icpt - 1.0
+        )
+    } else {
+        format!("differs: phi = {phi_free:.1} ± {phi_free_se:.1} deg against 15 deg ({z:+.1} se)")
+    };
+    let _ = writeln!(
+        md,
+        "\nN_gamma is the quasi-static F0 less its inertial part alpha v_inf (alpha of the same seed),\n\
+         over M_h g; the fits use H/B = 1-3, the range the paper states N_gamma for. Through the origin, N_gamma - 1 = (H/B) tan phi gives phi = {phi:.1} ± {phi_se:.1}\n\
+         deg; a free line N_gamma = a + (H/B) tan phi gives a = {icpt:.2} (the formula: 1) and phi =\n\
+         {phi_free:.1} ± {phi_free_se:.1} deg (paper: 15 deg): {v}. F0 is the maximum of the drag, so\n\
+         it carries the fluctuations of the force about its plateau; the mean drag over the plateau\n\
+         (1-2 d) is within 10 % of F_s at H/B = 1-3 (`dem/tests/engine/depth.rs`).\n"
+    );
+    let _ = FRICTION_ANGLE;
+    Ok(Section {
+        markdown: md,
+        rows: vec![Row {
+            figure: "N_gamma against H/B (quasi-static, v_inf = 0.1)".into(),
+            paper: "phi = 15 deg".into(),
+            ours: format!(
+                "phi = {phi_free:.1} ± {phi_free_se:.1} deg (free line; intercept {icpt:.2})"
+            ),
+            verdict: v,
+        }],
+    })
+}
