@@ -43,17 +43,16 @@ pub fn bench_params(grains: usize, seed: u64) -> PackingParams {
     let height = area / width;
     // Surface height = clearance B + H + 1.5; put the (unused) plate halfway.
     let depth_ratio = (0.5 * (height - 1.0)) / plate_width;
-    PackingParams {
+    // The paper's material and size range (the scene's defaults), this geometry and seed.
+    crate::Scene {
         plate_width,
         depth_ratio,
         width_ratio: 8.0,
         clearance_ratio: depth_ratio,
-        youngs_modulus: 1e4,
-        restitution: 0.5,
-        friction: 0.5,
-        polydispersity: 0.3,
         seed,
+        ..crate::Scene::default()
     }
+    .packing_params()
 }
 
 /// Settles a bench packing of about `grains` grains.

@@ -22,8 +22,12 @@ use serde_json::Value;
 
 use crate::scene::Scene;
 
+pub(crate) mod declare;
 mod group;
+pub mod markdown;
 mod results;
+
+pub use crate::scene::declaration::SCENE_FIELDS;
 
 pub use group::{group_key, scene_values};
 pub use results::{result_value, ResultColumn, RESULT_COLUMNS};
@@ -99,6 +103,10 @@ pub struct SceneField {
     pub default: Option<f64>,
     /// Allowed values of a number; `None` for a flag or the seed.
     pub range: Option<Range>,
+    /// Why values beyond the range are refused, where the range alone does not say it
+    /// (appended to the refusal).
+    #[serde(skip)]
+    pub why: Option<&'static str>,
     /// What the field means, with the rules that involve other fields.
     pub doc: &'static str,
     /// Whether the settled packing depends on it (it is a field of `PackingParams`).
@@ -115,265 +123,6 @@ pub struct SceneField {
     #[serde(skip)]
     pub value: fn(&Scene) -> Option<f64>,
 }
-
-const fn closed(min: f64, max: f64) -> Option<Range> {
-    Some(Range {
-        min,
-        min_open: false,
-        max,
-    })
-}
-
-const fn positive(max: f64) -> Option<Range> {
-    Some(Range {
-        min: 0.0,
-        min_open: true,
-        max,
-    })
-}
-
-const fn flag(s: bool) -> Option<f64> {
-    Some(if s { 1.0 } else { 0.0 })
-}
-
-/// A plain required float of the physics (neither a packing parameter nor a knob).
-const REAL: SceneField = SceneField {
-    name: "",
-    label: "",
-    symbol: "",
-    unit: "-",
-    value_type: ValueType::Real,
-    optional: false,
-    default: None,
-    range: None,
-    doc: "",
-    packing: false,
-    knob: None,
-    fit_group: true,
-    grid: true,
-    value: |_| None,
-};
-
-/// Every field of [`Scene`], in its serde (declaration) order.
-pub const SCENE_FIELDS: &[SceneField] = &[
-    SceneField {
-        name: "plate_width",
-        label: "Plate width B",
-        symbol: "B",
-        unit: "d",
-        default: Some(10.0),
-        range: closed(2.0, 1000.0),
-        doc: "plate width B",
-        packing: true,
-        value: |s| Some(s.plate_width),
-        ..REAL
-    },
-    SceneField {
-        name: "depth_ratio",
-        label: "Embedment H/B",
-        symbol: "H/B",
-        default: Some(1.0),
-        range: positive(100.0),
-        doc: "H/B: the plate's centre line sits H below the free surface; H = depth_ratio x plate_width >= 2 d",
-        packing: true,
-        value: |s| Some(s.depth_ratio),
-        ..REAL
-    },
-    SceneField {
-        name: "width_ratio",
-        label: "Domain width L/B",
-        symbol: "L/B",
-        default: Some(8.0),
-        range: closed(1.5, 100.0),
-        doc: "L/B: the domain is periodic in x with width L = width_ratio x plate_width >= 12 d",
-        packing: true,
-        knob: Some(Finest::Largest),
-        value: |s| Some(s.width_ratio),
-        ..REAL
-    },
-    SceneField {
-        name: "clearance_ratio",
-        label: "Floor clearance / B",
-        symbol: "c/B",
-        default: Some(1.0),
-        range: closed(0.1, 100.0),
-        doc: "clearance between the fixed floor and the plate, in units of B",
-        packing: true,
-        knob: Some(Finest::Largest),
-        value: |s| Some(s.clearance_ratio),
-        ..REAL
-    },
-    SceneField {
-        name: "youngs_modulus",
-        label: "Young's modulus E",
-        symbol: "E",
-        unit: "mg/d^2",
-        default: Some(1e4),
-        range: closed(1e2, 1e8),
-        doc: "E; the normal stiffness is k_n = E d (a knob: the paper's grains stand for rigid ones)",
-        packing: true,
-        knob: Some(Finest::Largest),
-        value: |s| Some(s.youngs_modulus),
-        ..REAL
-    },
-    SceneField {
-        name: "restitution",
-        label: "Restitution e_r",
-        symbol: "e_r",
-        default: Some(0.5),
-        range: closed(crate::contact::MIN_RESTITUTION, 1.0),
-        doc: "coefficient of restitution e_r of a binary collision",
-        packing: true,
-        value: |s| Some(s.restitution),
-        ..REAL
-    },
-    SceneField {
-        name: "friction",
-        label: "Friction μ",
-        symbol: "μ",
-        default: Some(0.5),
-        range: closed(0.0, 10.0),
-        doc: "Coulomb friction coefficient mu",
-        packing: true,
-        value: |s| Some(s.friction),
-        ..REAL
-    },
-    SceneField {
-        name: "polydispersity",
-        label: "Polydispersity p",
-        symbol: "p",
-        default: Some(0.3),
-        range: closed(0.0, crate::scene::MAX_POLYDISPERSITY),
-        doc: "diameters uniform by number in [(1-p) d, (1+p) d]",
-        packing: true,
-        value: |s| Some(s.polydispersity),
-        ..REAL
-    },
-    SceneField {
-        name: "v_inf",
-        label: "Final velocity v∞",
-        symbol: "v∞",
-        unit: "sqrt(g d)",
-        default: Some(1.0),
-        range: closed(0.0, 100.0),
-        doc: "final uplift velocity of v(t) = v_inf (1 - exp(-t/tau)); 0 holds the plate still (then stop_time is required)",
-        fit_group: false,
-        value: |s| Some(s.v_inf),
-        ..REAL
-    },
-    SceneField {
-        name: "tau",
-        label: "Acceleration time τ",
-        symbol: "τ",
-        unit: "t_g",
-        default: Some(1.0),
-        range: positive(1e4),
-        doc: "acceleration time tau of the prescribed velocity",
-        value: |s| Some(s.tau),
-        ..REAL
-    },
-    SceneField {
-        name: "dt_fraction",
-        label: "Time step fraction",
-        symbol: "dt/t_min",
-        default: Some(0.05),
-        range: positive(crate::scene::MAX_DT_FRACTION),
-        doc: "dt = dt_fraction x min(t_c, tau, t_p), also capped so the fastest grain crosses at most half the skin per step; above 0.8 x the measured stability limit of the contact law only with allow_unsafe",
-        knob: Some(Finest::Smallest),
-        value: |s| Some(s.dt_fraction),
-        ..REAL
-    },
-    SceneField {
-        name: "seed",
-        label: "Seed (first realisation)",
-        symbol: "seed",
-        value_type: ValueType::Integer,
-        default: Some(1.0),
-        doc: "seed of the packing realisation; a sweep's realisation r runs seed + r",
-        packing: true,
-        fit_group: false,
-        grid: false,
-        value: |s| Some(s.seed as f64),
-        ..REAL
-    },
-    SceneField {
-        name: "stop_displacement",
-        label: "Stop displacement",
-        symbol: "δy_stop",
-        unit: "d",
-        default: Some(8.0),
-        range: positive(1e4),
-        doc: "plate displacement delta_y at which the test ends (F_post needs 8 d)",
-        knob: Some(Finest::Largest),
-        value: |s| Some(s.stop_displacement),
-        ..REAL
-    },
-    SceneField {
-        name: "stop_time",
-        label: "Stop time",
-        symbol: "t_stop",
-        unit: "t_g",
-        optional: true,
-        range: positive(1e6),
-        doc: "optional time at which the test ends even if stop_displacement is not reached",
-        value: |s| s.stop_time,
-        ..REAL
-    },
-    SceneField {
-        name: "sample_interval",
-        label: "Sample interval",
-        symbol: "Δt_sample",
-        unit: "t_g",
-        optional: true,
-        range: closed(0.0, 1e6),
-        doc: "time between two samples of the F(t) series; unset: about 1,000 samples over the test; 0: no series",
-        value: |s| s.sample_interval,
-        ..REAL
-    },
-    SceneField {
-        name: "stop_after_peak",
-        label: "Stop after the peak",
-        symbol: "δy_after_peak",
-        unit: "d",
-        optional: true,
-        range: positive(1e4),
-        doc: "early stop: the test ends once the plate has risen this far past the largest drag so far (no F_post unless 8 d came first); unset: off",
-        knob: Some(Finest::OffElseLargest),
-        value: |s| s.stop_after_peak,
-        ..REAL
-    },
-    SceneField {
-        name: "stop_after_peak_not_before",
-        label: "Early stop not before",
-        symbol: "t_guard",
-        unit: "t_g",
-        optional: true,
-        range: closed(0.0, 1e6),
-        doc: "guard of the early stop: stop_after_peak does not fire before this time, so that an early transient maximum is not taken for the peak (the service derives max(2 (t_w + tau), the time to rise 2.5 d)); needs stop_after_peak; unset: no guard",
-        value: |s| s.stop_after_peak_not_before,
-        ..REAL
-    },
-    SceneField {
-        name: "snapshot_at_peak",
-        label: "Snapshot at the peak",
-        symbol: "snapshot",
-        value_type: ValueType::Bool,
-        default: flag(false),
-        doc: "record the grains and the contact force network at t_peak (Figs. 8 and 11)",
-        value: |s| flag(s.snapshot_at_peak),
-        ..REAL
-    },
-    SceneField {
-        name: "allow_unsafe",
-        label: "Allow an unsafe time step",
-        symbol: "unsafe",
-        value_type: ValueType::Bool,
-        default: flag(false),
-        doc: "accept dt_fraction beyond the safe limit (up to 1); the result then carries a warning",
-        value: |s| flag(s.allow_unsafe),
-        ..REAL
-    },
-];
 
 /// The field called `name`.
 pub fn scene_field(name: &str) -> Option<&'static SceneField> {
@@ -399,17 +148,21 @@ mod tests {
     use crate::scene::Limits;
     use serde_json::Map;
 
-    /// A scene with every optional field set and every flag true, so serde writes them all.
+    /// A scene with every optional field set (to a value within its range) and every flag
+    /// true, so serde writes them all; built from the table, so a new field is in it.
     pub(super) fn full_scene() -> Scene {
-        Scene {
-            stop_time: Some(20.0),
-            sample_interval: Some(0.01),
-            stop_after_peak: Some(1.0),
-            stop_after_peak_not_before: Some(2.0),
-            snapshot_at_peak: true,
-            allow_unsafe: true,
-            ..Scene::default()
-        }
+        let map: Map<String, Value> = SCENE_FIELDS
+            .iter()
+            .map(|f| {
+                let v = match (f.value_type, f.default) {
+                    (ValueType::Bool, _) => Value::Bool(true),
+                    (_, None) => Value::from(f.range.map_or(1.0, |r| r.max.min(2.0))),
+                    _ => f.default_json(),
+                };
+                (f.name.to_string(), v)
+            })
+            .collect();
+        serde_json::from_value(Value::Object(map)).unwrap()
     }
 
     #[test]

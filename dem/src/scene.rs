@@ -8,107 +8,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::contact::ContactLaw;
 
+pub(crate) mod declaration;
 mod expected;
 mod validate;
+
+pub use declaration::{PackingParams, Scene};
 
 pub use expected::{
     Estimate, PEAK_GUARD_DISPLACEMENT, PEAK_GUARD_FACTOR, QUASI_STATIC_PEAK_DISPLACEMENT,
 };
-
-/// One dynamic uplift test, in the reduced units of the crate (m, d, g; time in t_g).
-///
-/// Every field has the paper's value as its default, so `{}` is the paper's reference scene
-/// (B = 10 d, H/B = 1, E = 1e4 mg/d^2, e_r = 0.5, mu = 0.5, v_inf = 1, tau = 1).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct Scene {
-    /// Plate width B [d]. Default 10.
-    pub plate_width: f64,
-    /// Embedment ratio H/B [-]: the plate's centre line sits H below the free surface. Default 1.
-    pub depth_ratio: f64,
-    /// Domain width ratio L/B [-]; the domain is periodic in x with width L. Default 8.
-    pub width_ratio: f64,
-    /// Clearance between the fixed floor and the plate, in units of B [-]. Default 1
-    /// (the paper's "at least B above the floor").
-    pub clearance_ratio: f64,
-    /// Young's modulus E [mg/d^2]; the normal stiffness is k_n = E d. Default 1e4.
-    pub youngs_modulus: f64,
-    /// Coefficient of restitution e_r of a binary collision [-], in (0, 1]. Default 0.5.
-    pub restitution: f64,
-    /// Coulomb friction coefficient mu [-]. Default 0.5.
-    pub friction: f64,
-    /// Polydispersity p [-]: diameters uniform by number in [(1-p) d, (1+p) d]. Default 0.3.
-    pub polydispersity: f64,
-    /// Final uplift velocity v_inf [sqrt(g d)] of v(t) = v_inf (1 - exp(-t/tau)). Default 1.
-    /// Zero holds the plate still (then `stop_time` is required).
-    pub v_inf: f64,
-    /// Acceleration time tau [t_g] of the prescribed velocity. Default 1.
-    pub tau: f64,
-    /// Time step as a fraction of the shortest time scale min(t_c, tau, t_p) [-]. Default 1/20.
-    pub dt_fraction: f64,
-    /// Seed of the packing realisation [-]. Default 1.
-    pub seed: u64,
-    /// Plate displacement delta_y at which the test ends [d]. Default 8 (F_post needs 8).
-    pub stop_displacement: f64,
-    /// Optional time at which the test ends even if `stop_displacement` is not reached [t_g].
-    pub stop_time: Option<f64>,
-    /// Interval between two samples of the F(t), delta_y(t) series [t_g]. `None` (default)
-    /// samples about 1,000 points over the test; `0` records no series.
-    pub sample_interval: Option<f64>,
-    /// Early stop after the peak [d]: the test ends once the plate has risen this far beyond
-    /// the displacement at which the largest drag so far was measured. `None` (default): off,
-    /// the test runs to `stop_displacement`. A test that stops early before delta_y = 8 d has
-    /// no F_post; one that finds a later, larger maximum goes on.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub stop_after_peak: Option<f64>,
-    /// Guard of the early stop [t_g]: `stop_after_peak` does not fire before this time, so
-    /// that an early transient maximum (the impact of a fast start, the first pass of the
-    /// elastic wave) is not taken for the peak while the plate is still accelerating.
-    /// `None` (default): no guard. Needs `stop_after_peak`. The service derives it as
-    /// [`Scene::peak_guard_time`] when it chooses the early stop.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub stop_after_peak_not_before: Option<f64>,
-    /// Record the grains (position, velocity, spin) and the contact force network at t_peak,
-    /// as in the paper's Figs. 8 and 11. Default false: the snapshot costs a second run up to
-    /// the peak and a few hundred bytes per grain.
-    #[serde(skip_serializing_if = "is_false")]
-    pub snapshot_at_peak: bool,
-    /// Run even where `dt_fraction` exceeds the measured safe limit ([`Scene::safe_dt_fraction`], up to
-    /// the hard limit [`MAX_DT_FRACTION`]); the result then carries a warning. Default false:
-    /// such scenes are refused with the reason.
-    #[serde(skip_serializing_if = "is_false")]
-    pub allow_unsafe: bool,
-}
-
-fn is_false(b: &bool) -> bool {
-    !*b
-}
-
-impl Default for Scene {
-    fn default() -> Self {
-        Scene {
-            plate_width: 10.0,
-            depth_ratio: 1.0,
-            width_ratio: 8.0,
-            clearance_ratio: 1.0,
-            youngs_modulus: 1e4,
-            restitution: 0.5,
-            friction: 0.5,
-            polydispersity: 0.3,
-            v_inf: 1.0,
-            tau: 1.0,
-            dt_fraction: 0.05,
-            seed: 1,
-            stop_displacement: 8.0,
-            stop_time: None,
-            sample_interval: None,
-            stop_after_peak: None,
-            stop_after_peak_not_before: None,
-            snapshot_at_peak: false,
-            allow_unsafe: false,
-        }
-    }
-}
 
 /// Caps that keep a scene from asking for absurd work; the service may set its own.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -231,33 +139,6 @@ pub const MAX_SEED: u64 = i64::MAX as u64;
 /// t_c sqrt((1-p)^2 / 2), and dt is set from the mean grain's t_c.
 pub const MAX_POLYDISPERSITY: f64 = 0.6;
 
-/// The parameters a settled packing depends on: geometry, material and seed, not the motion.
-///
-/// One packing serves every uplift test that shares these (v_inf, tau, dt_fraction and the
-/// stop rules do not enter).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PackingParams {
-    /// Plate width B [d].
-    pub plate_width: f64,
-    /// Embedment ratio H/B [-].
-    pub depth_ratio: f64,
-    /// Domain width ratio L/B [-].
-    pub width_ratio: f64,
-    /// Floor-to-plate clearance in units of B [-].
-    pub clearance_ratio: f64,
-    /// Young's modulus E [mg/d^2].
-    pub youngs_modulus: f64,
-    /// Restitution e_r [-].
-    pub restitution: f64,
-    /// Friction mu [-].
-    pub friction: f64,
-    /// Polydispersity p [-].
-    pub polydispersity: f64,
-    /// Realisation seed [-].
-    pub seed: u64,
-}
-
 impl PackingParams {
     /// Domain width L = (L/B) B [d].
     pub fn domain_width(&self) -> f64 {
@@ -296,21 +177,6 @@ impl PackingParams {
 }
 
 impl Scene {
-    /// The packing parameters of this scene.
-    pub fn packing_params(&self) -> PackingParams {
-        PackingParams {
-            plate_width: self.plate_width,
-            depth_ratio: self.depth_ratio,
-            width_ratio: self.width_ratio,
-            clearance_ratio: self.clearance_ratio,
-            youngs_modulus: self.youngs_modulus,
-            restitution: self.restitution,
-            friction: self.friction,
-            polydispersity: self.polydispersity,
-            seed: self.seed,
-        }
-    }
-
     /// Collision time t_c = sqrt(m / (E d)) [t_g].
     pub fn collision_time(&self) -> f64 {
         (1.0 / self.youngs_modulus).sqrt()

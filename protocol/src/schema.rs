@@ -25,11 +25,15 @@ pub fn scene() -> Schema {
 
 /// `dem::PackingParams`: the scene fields a packing depends on.
 pub fn packing_params() -> Schema {
-    object(
-        "dem::PackingParams: the scene fields the packing depends on (plate_width, \
-         depth_ratio, width_ratio, clearance_ratio, youngs_modulus, restitution, friction, \
-         polydispersity, seed), all required.",
-    )
+    let names: Vec<&str> = dem::fields::SCENE_FIELDS
+        .iter()
+        .filter(|f| f.packing)
+        .map(|f| f.name)
+        .collect();
+    object(&format!(
+        "dem::PackingParams: the scene fields the packing depends on ({}), all required.",
+        names.join(", ")
+    ))
     .build()
     .into()
 }

@@ -2,7 +2,8 @@
 //! fields ([`SCENE_FIELDS`]) and measurements ([`RESULT_COLUMNS`]) between a few columns the
 //! service adds (ids, the worker, times). The result insert, the runs API and CSV, the fits
 //! and their OpenAPI schemas are built from these lists, so a field added to `dem` reaches
-//! all of them; [`check_schema`] refuses at start-up a database that lacks one of its columns.
+//! all of them; `store::field_columns` makes the columns of `results`, `fits` and the `runs`
+//! view from them at start-up.
 
 use std::sync::OnceLock;
 
@@ -12,8 +13,6 @@ use sqlx::sqlite::SqliteRow;
 use sqlx::Row;
 use utoipa::openapi::schema::{ObjectBuilder, Schema, SchemaType, Type};
 use utoipa::openapi::RefOr;
-
-use crate::store::Db;
 
 /// One column of the runs API and CSV (and of the `runs` view, under the same name).
 #[derive(Clone, Copy, Debug)]
@@ -26,6 +25,9 @@ pub struct Column {
     pub nullable: bool,
     /// What it holds, with its unit.
     pub doc: &'static str,
+    /// Its SQL in the `runs` view, over `results r` joined to `sweep_jobs sj`; `None`:
+    /// the column of `results` of the same name.
+    pub view: Option<&'static str>,
 }
 
 const fn service(
@@ -33,30 +35,46 @@ const fn service(
     value_type: ValueType,
     nullable: bool,
     doc: &'static str,
+    view: &'static str,
 ) -> Column {
     Column {
         name,
         value_type,
         nullable,
         doc,
+        view: Some(view),
     }
 }
 
 /// The service's columns before the scene fields.
 const HEAD: &[Column] = &[
-    service("run_id", ValueType::Integer, false, "the uplift job's id"),
-    service("point", ValueType::Integer, true, "index of the grid point"),
+    service(
+        "run_id",
+        ValueType::Integer,
+        false,
+        "the uplift job's id",
+        "r.job_id",
+    ),
+    service(
+        "point",
+        ValueType::Integer,
+        true,
+        "index of the grid point",
+        "sj.point",
+    ),
     service(
         "realization",
         ValueType::Integer,
         false,
         "realisation index r (seed = scene.seed + r)",
+        "sj.realization",
     ),
     service(
         "reused",
         ValueType::Bool,
         false,
         "whether an earlier sweep had already run it",
+        "sj.reused",
     ),
 ];
 
@@ -67,30 +85,35 @@ const TAIL: &[Column] = &[
         ValueType::Integer,
         false,
         "samples in the F(t) series",
+        "r.series_len",
     ),
     service(
         "worker",
         ValueType::Text,
         true,
         "the worker that delivered it",
+        "r.worker",
     ),
     service(
         "finished_ms",
         ValueType::Integer,
         false,
         "when it was accepted [Unix ms]",
+        "r.finished_ms",
     ),
     service(
         "grain_steps",
         ValueType::Integer,
         false,
         "steps x grains [grain-steps]",
+        "r.steps * r.grains",
     ),
     service(
         "has_snapshot",
         ValueType::Bool,
         false,
         "whether GET /api/runs/{run_id}/snapshot has one",
+        "r.snapshot IS NOT NULL",
     ),
 ];
 
@@ -100,6 +123,7 @@ fn scene_column(f: &SceneField) -> Column {
         value_type: f.value_type,
         nullable: f.optional,
         doc: f.doc,
+        view: None,
     }
 }
 
@@ -109,6 +133,7 @@ fn result_column(c: &ResultColumn) -> Column {
         value_type: c.value_type,
         nullable: c.nullable,
         doc: c.doc,
+        view: None,
     }
 }
 
@@ -236,58 +261,6 @@ pub fn group_values(group_key: &str) -> Result<Map<String, Value>, serde_json::E
             )
         })
         .collect())
-}
-
-/// Why the database does not fit this build's field tables.
-#[derive(Debug, thiserror::Error)]
-pub enum SchemaError {
-    /// The schema could not be read.
-    #[error(transparent)]
-    Sqlx(#[from] sqlx::Error),
-    /// A table or view lacks a column.
-    #[error("`{relation}` has no column `{column}`: add a migration that adds it (ARCHITECTURE.md, \"How to add a scene field\")")]
-    Missing {
-        /// The table or view.
-        relation: &'static str,
-        /// The column.
-        column: &'static str,
-    },
-}
-
-/// Checks that `results` and `runs` have a column for every scene field and measurement and
-/// `fits` one for every group field.
-pub async fn check_schema(db: &Db) -> Result<(), SchemaError> {
-    let columns = |relation: &'static str| async move {
-        let names: Vec<(String,)> = sqlx::query_as("SELECT name FROM pragma_table_info(?)")
-            .bind(relation)
-            .fetch_all(&db.reader)
-            .await?;
-        Ok::<Vec<String>, sqlx::Error>(names.into_iter().map(|(n,)| n).collect())
-    };
-    let stored: Vec<&'static str> = SCENE_FIELDS
-        .iter()
-        .map(|f| f.name)
-        .chain(RESULT_COLUMNS.iter().map(|c| c.name))
-        .collect();
-    for relation in ["results", "runs"] {
-        let have = columns(relation).await?;
-        let wanted = if relation == "runs" {
-            run_columns().iter().map(|c| c.name).collect()
-        } else {
-            stored.clone()
-        };
-        if let Some(column) = wanted.into_iter().find(|c| !have.iter().any(|h| h == c)) {
-            return Err(SchemaError::Missing { relation, column });
-        }
-    }
-    let have = columns("fits").await?;
-    if let Some(f) = group_fields().find(|f| !have.iter().any(|h| h == f.name)) {
-        return Err(SchemaError::Missing {
-            relation: "fits",
-            column: f.name,
-        });
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -203,7 +203,7 @@ pub enum StartError {
     Schema {
         path: PathBuf,
         #[source]
-        source: columns::SchemaError,
+        source: store::field_columns::SchemaError,
     },
     /// The address cannot be bound.
     #[error("cannot listen on {addr}: {source}")]
@@ -253,7 +253,7 @@ pub async fn start(config: Config) -> Result<Running, StartError> {
         },
         store::OpenError::Lock(e) => StartError::Lock(e),
     })?;
-    columns::check_schema(&db)
+    store::field_columns::check(&db)
         .await
         .map_err(|source| StartError::Schema {
             path: config.db.clone(),

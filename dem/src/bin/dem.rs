@@ -78,6 +78,17 @@ enum Command {
         #[arg(long, default_value = "packing")]
         order: dem::bench::GrainOrder,
     },
+    /// Print the scene fields (name, unit, default, range, meaning): as JSON (the table the
+    /// coordinator serves as `GET /api/fields`), or as the Markdown of README's table.
+    Fields {
+        /// Markdown instead of JSON.
+        #[arg(long)]
+        markdown: bool,
+        /// Rewrite the generated blocks (`<!-- begin: NAME -->` ... `<!-- end: NAME -->`)
+        /// of these Markdown files in place with this build's tables.
+        #[arg(long, num_args = 1.., value_name = "FILE")]
+        refresh: Vec<PathBuf>,
+    },
 }
 
 fn main() -> ExitCode {
@@ -241,6 +252,30 @@ fn run(cli: Cli) -> Result<()> {
                     "stats": packing.stats,
                 })
             );
+            Ok(())
+        }
+        Command::Fields { markdown, refresh } => {
+            for path in &refresh {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("cannot read {}", path.display()))?;
+                let (fresh, stale) = dem::fields::markdown::refresh(&text);
+                if !stale.is_empty() {
+                    std::fs::write(path, fresh)
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                    eprintln!("{}: refreshed {}", path.display(), stale.join(", "));
+                }
+            }
+            if !refresh.is_empty() {
+                return Ok(());
+            }
+            if markdown {
+                print!("{}", dem::fields::markdown::scene_table());
+            } else {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(dem::fields::SCENE_FIELDS)?
+                );
+            }
             Ok(())
         }
         Command::Bench {

@@ -44,6 +44,7 @@ use sqlx::sqlite::{
 
 pub(crate) mod counts;
 pub mod events;
+pub mod field_columns;
 pub mod lock;
 pub mod writer;
 
@@ -176,8 +177,20 @@ pub async fn open(path: &Path) -> Result<Db, OpenError> {
             .connect_with(options(path)?)
             .await?;
         let migrated = MIGRATOR.run(&migrator).await;
+        let synced = match migrated {
+            Ok(()) => {
+                let mut conn = migrator.acquire().await?;
+                Some(field_columns::sync(&mut conn).await)
+            }
+            Err(_) => None,
+        };
         migrator.close().await;
         migrated?;
+        if let Some(added) = synced.transpose()? {
+            for column in added {
+                tracing::info!(%column, "added the column of a new field");
+            }
+        }
     }
     let reader = SqlitePoolOptions::new()
         .max_connections(4)
