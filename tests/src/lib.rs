@@ -176,13 +176,25 @@ impl Server {
 
     /// Starts the server on the SQLite file `db` (anywhere; its log stays in `dir`).
     pub fn start_with_db(dir: &TempDir, db: &Path, listen: &str, args: &[&str]) -> Result<Server> {
+        Server::start_exe(&bin("server"), dir, db, listen, args)
+    }
+
+    /// Starts the server binary `exe` (another build than this test's) on the SQLite file
+    /// `db`.
+    pub fn start_exe(
+        exe: &Path,
+        dir: &TempDir,
+        db: &Path,
+        listen: &str,
+        args: &[&str],
+    ) -> Result<Server> {
         let db = db.to_path_buf();
         let log = dir.join(&format!("server-{}.log", listen.replace([':', '.'], "_")));
         let log_file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&log)?;
-        let mut child = Command::new(bin("server"))
+        let mut child = Command::new(exe)
             .arg("--db")
             .arg(&db)
             .args(["--listen", listen])
@@ -417,8 +429,19 @@ impl Worker {
 
     /// Starts `worker --server URL ARGS --name NAME [--token T]`.
     pub fn start_args(dir: &TempDir, server: &Server, name: &str, args: &[&str]) -> Result<Worker> {
+        Worker::start_exe(&bin("worker"), dir, server, name, args)
+    }
+
+    /// Starts the worker binary `exe` (another build than this test's) with `ARGS`.
+    pub fn start_exe(
+        exe: &Path,
+        dir: &TempDir,
+        server: &Server,
+        name: &str,
+        args: &[&str],
+    ) -> Result<Worker> {
         let log = dir.join(&format!("worker-{name}.log"));
-        let mut cmd = Command::new(bin("worker"));
+        let mut cmd = Command::new(exe);
         cmd.args(["--server", &server.url])
             .args(args)
             .args(["--name", name, "--grace-s", "20"])

@@ -29,6 +29,25 @@ fn as_csv(v: &Value) -> String {
     }
 }
 
+/// A value of field `f` other than its default, that leaves a tiny test tiny: a flag true,
+/// an unset field its range's largest value (a stop rule or guard that never fires first),
+/// a number 1 % above its default (or below, at the top of its range), an integer one more.
+fn off_default(f: &dem::fields::SceneField) -> Value {
+    match (f.value_type, f.default, f.range) {
+        (ValueType::Bool, _, _) => json!(true),
+        (_, None, Some(r)) => json!(r.max),
+        (_, None, None) => json!(1.0),
+        (ValueType::Integer, Some(d), _) => json!(d as i64 + 1),
+        (_, Some(d), r) => {
+            let up = d + 0.01 * d.abs().max(1e-3);
+            match r {
+                Some(r) if up > r.max => json!(d - 0.01 * d.abs().max(1e-3)),
+                _ => json!(up),
+            }
+        }
+    }
+}
+
 #[test]
 fn every_scene_field_reaches_the_runs_view_api_csv_and_fits() -> Result<()> {
     let dir = TempDir::new("fields");
@@ -60,6 +79,19 @@ fn every_scene_field_reaches_the_runs_view_api_csv_and_fits() -> Result<()> {
         "sample_interval": 0.01, "stop_after_peak": 5, "snapshot_at_peak": true,
         "allow_unsafe": true
     });
+    // Every field off its default: those the literal leaves out (a field added since) get a
+    // value of their own from the table, so the test covers a new field with no edit.
+    let mut scene = scene;
+    for f in SCENE_FIELDS {
+        if scene.get(f.name).is_none() {
+            scene[f.name] = off_default(f);
+        }
+        ensure!(
+            scene[f.name] != f.default_json(),
+            "{} is at its default in the drift test",
+            f.name
+        );
+    }
     let def = json!({"name": "fields", "scene": scene,
                      "grid": {"clearance_ratio": [0.5, 0.75], "v_inf": [0.5, 1.0]}});
     let id = server.submit(&def)?["id"]

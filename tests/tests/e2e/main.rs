@@ -8,6 +8,7 @@ mod convergence;
 mod crashes;
 mod deadline;
 mod durability;
+mod field_added;
 mod fields;
 mod health;
 mod k8s;
