@@ -160,6 +160,12 @@ pub enum DemError {
         /// Its value in the scene.
         scene: String,
     },
+    /// The scene cannot be handed to another code (LAMMPS) with the same contact law.
+    #[error("cannot write the scene for LAMMPS: {why}")]
+    NotExportable {
+        /// Why, in words.
+        why: String,
+    },
     /// The caller raised the cancellation flag.
     #[error("cancelled at step {step} (t = {time:.6} t_g)")]
     Cancelled {

@@ -29,6 +29,7 @@ pub mod error;
 pub mod fields;
 pub mod grains;
 pub mod health;
+pub mod lammps;
 pub mod motion;
 pub mod neighbours;
 pub mod packing;

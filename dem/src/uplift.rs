@@ -152,39 +152,20 @@ pub struct Options {
     pub plate: PlateRule,
 }
 
-/// Checks that a packing was prepared for this scene's geometry, material and seed.
-fn check_packing(packing: &Packing, scene: &Scene) -> Result<(), DemError> {
-    let want = scene.packing_params();
-    let have = &packing.params;
-    let fields: [(&'static str, f64, f64); 8] = [
-        ("plate_width", have.plate_width, want.plate_width),
-        ("depth_ratio", have.depth_ratio, want.depth_ratio),
-        ("width_ratio", have.width_ratio, want.width_ratio),
-        (
-            "clearance_ratio",
-            have.clearance_ratio,
-            want.clearance_ratio,
-        ),
-        ("youngs_modulus", have.youngs_modulus, want.youngs_modulus),
-        ("restitution", have.restitution, want.restitution),
-        ("friction", have.friction, want.friction),
-        ("polydispersity", have.polydispersity, want.polydispersity),
-    ];
-    for (field, a, b) in fields {
+/// Checks that a packing was prepared for this scene's geometry, material and seed: every
+/// field of [`crate::PackingParams`] (the scene fields declared `packing`) equal.
+pub(crate) fn check_packing(packing: &Packing, scene: &Scene) -> Result<(), DemError> {
+    let want = serde_json::to_value(scene.packing_params()).unwrap_or_default();
+    let have = serde_json::to_value(&packing.params).unwrap_or_default();
+    for f in crate::fields::SCENE_FIELDS.iter().filter(|f| f.packing) {
+        let (a, b) = (&have[f.name], &want[f.name]);
         if a != b {
             return Err(DemError::PackingMismatch {
-                field,
+                field: f.name,
                 packing: a.to_string(),
                 scene: b.to_string(),
             });
         }
-    }
-    if have.seed != want.seed {
-        return Err(DemError::PackingMismatch {
-            field: "seed",
-            packing: have.seed.to_string(),
-            scene: want.seed.to_string(),
-        });
     }
     Ok(())
 }

@@ -78,6 +78,27 @@ enum Command {
         #[arg(long, default_value = "packing")]
         order: dem::bench::GrainOrder,
     },
+    /// Write a prepared packing as a LAMMPS data file (DATA) and its include file (DATA.in:
+    /// the contact law, time step and masses) for bench/lammps/in.uplift-same, which runs
+    /// the same uplift test in LAMMPS. Prints the plate cut out of it as JSON.
+    LammpsData {
+        /// Scene file (JSON): its geometry, material and seed must be the packing's.
+        scene: PathBuf,
+        /// The packing (from `dem prepare`).
+        #[arg(long)]
+        packing: PathBuf,
+        /// The data file to write (the include file goes beside it, as DATA.in).
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the packing as LAMMPS gets it (no tangential contact history, which a
+        /// data file cannot hold), for `dem run --packing`: the paired run's starting point.
+        #[arg(long)]
+        bare_packing: Option<PathBuf>,
+        /// Also write our contact force on every grain at t = 0 (`id fx fy`, mg) from the
+        /// same state, to compare with LAMMPS' setup forces.
+        #[arg(long)]
+        forces: Option<PathBuf>,
+    },
     /// Print the scene fields (name, unit, default, range, meaning): as JSON (the table the
     /// coordinator serves as `GET /api/fields`), or as the Markdown of README's table.
     Fields {
@@ -251,6 +272,45 @@ fn run(cli: Cli) -> Result<()> {
                     "grains": packing.grains.len(),
                     "stats": packing.stats,
                 })
+            );
+            Ok(())
+        }
+        Command::LammpsData {
+            scene,
+            packing,
+            out,
+            bare_packing,
+            forces,
+        } => {
+            let scene = read_scene(&scene)?;
+            let bytes = std::fs::read(&packing)
+                .with_context(|| format!("cannot read {}", packing.display()))?;
+            let packing =
+                Packing::from_bytes(&bytes).with_context(|| format!("{}", packing.display()))?;
+            let export = dem::lammps::export(&scene, &packing)?;
+            let write = |path: &Path, text: &[u8]| {
+                std::fs::write(path, text)
+                    .with_context(|| format!("cannot write {}", path.display()))
+            };
+            write(&out, export.data.as_bytes())?;
+            let mut include = out.clone().into_os_string();
+            include.push(".in");
+            write(Path::new(&include), export.include.as_bytes())?;
+            if let Some(p) = bare_packing {
+                write(&p, &export.packing.to_bytes())?;
+            }
+            if let Some(p) = forces {
+                let mut text =
+                    String::from("# id fx fy: contact force on the grain at t = 0 [mg]\n");
+                for (k, f) in export.forces.iter().enumerate() {
+                    text.push_str(&format!("{} {:.17e} {:.17e}\n", k + 1, f.x, f.y));
+                }
+                write(&p, text.as_bytes())?;
+            }
+            println!(
+                "{}",
+                serde_json::json!({"atoms": export.forces.len(), "plate": export.plate,
+                                   "dt": scene.time_step()})
             );
             Ok(())
         }
