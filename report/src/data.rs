@@ -68,31 +68,48 @@ pub fn pending(db: &Connection) -> Result<(i64, i64)> {
     .context("reading the sweeps' states")
 }
 
+/// The columns read of every run: every scene field and every stored measurement, named by
+/// `dem::fields` (the table the service makes the `runs` view from), so that the report
+/// reads no list of its own.
+fn run_columns() -> Vec<&'static str> {
+    dem::fields::SCENE_FIELDS
+        .iter()
+        .map(|f| f.name)
+        .chain(dem::fields::RESULT_COLUMNS.iter().map(|c| c.name))
+        .collect()
+}
+
 /// Every run of the validation sweeps ([`LATEST`]).
 pub fn runs(db: &Connection) -> Result<Vec<Run>> {
+    let columns = run_columns();
     let mut st = db.prepare(&format!(
-        "{LATEST} SELECT s.name, r.plate_width, r.depth_ratio, r.youngs_modulus, r.restitution, r.v_inf,
-                r.tau, r.seed, r.f0, r.t_peak, r.f_post, r.f_s, r.m_h, r.t_w
+        "{LATEST} SELECT s.name, {}
          FROM runs r JOIN sweeps s ON s.id = r.sweep_id
          WHERE s.id IN (SELECT id FROM latest)
-         ORDER BY s.name, r.run_id"
+         ORDER BY s.name, r.run_id",
+        columns
+            .iter()
+            .map(|c| format!("r.{c}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     ))?;
     let rows = st.query_map([], |r| {
+        let at = |name: &str| 1 + columns.iter().position(|c| *c == name).unwrap_or(usize::MAX - 1);
         Ok(Run {
             sweep: r.get(0)?,
-            plate_width: r.get(1)?,
-            depth_ratio: r.get(2)?,
-            youngs_modulus: r.get(3)?,
-            restitution: r.get(4)?,
-            v_inf: r.get(5)?,
-            tau: r.get(6)?,
-            seed: r.get(7)?,
-            f0: r.get(8)?,
-            t_peak: r.get(9)?,
-            f_post: r.get(10)?,
-            f_s: r.get(11)?,
-            m_h: r.get(12)?,
-            t_w: r.get(13)?,
+            plate_width: r.get(at("plate_width"))?,
+            depth_ratio: r.get(at("depth_ratio"))?,
+            youngs_modulus: r.get(at("youngs_modulus"))?,
+            restitution: r.get(at("restitution"))?,
+            v_inf: r.get(at("v_inf"))?,
+            tau: r.get(at("tau"))?,
+            seed: r.get(at("seed"))?,
+            f0: r.get(at("f0"))?,
+            t_peak: r.get(at("t_peak"))?,
+            f_post: r.get(at("f_post"))?,
+            f_s: r.get(at("f_s"))?,
+            m_h: r.get(at("m_h"))?,
+            t_w: r.get(at("t_w"))?,
         })
     })?;
     rows.collect::<Result<Vec<_>, _>>().context("reading runs")

@@ -32,7 +32,7 @@ pub struct Config {
     #[arg(long, default_value_t = 100_000, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     pub max_jobs: u64,
     /// Prior rate of uplift tests for core-second estimates, used until finished jobs have
-    /// reported their own (`server::rates`) [grain-steps per core-second].
+    /// reported their own (`server::analysis::rates`) [grain-steps per core-second].
     #[arg(long, default_value_t = DEFAULT_GRAIN_STEPS_PER_CORE_SECOND, value_parser = positive)]
     pub grain_steps_per_core_second: f64,
     /// Prior rate of packing preparation (estimated grain-steps of the settling), used until
@@ -73,7 +73,7 @@ pub struct Config {
 /// Override with `--grain-steps-per-core-second`.
 pub const DEFAULT_GRAIN_STEPS_PER_CORE_SECOND: f64 = 3.3e7;
 
-/// Prior of the packing rate (see [`crate::rates`]): preparation measured on one core
+/// Prior of the packing rate (see [`crate::analysis::rates`]): preparation measured on one core
 /// against `PackingParams::estimated_grain_steps`.
 pub const DEFAULT_PACKING_GRAIN_STEPS_PER_CORE_SECOND: f64 = 3.0e7;
 

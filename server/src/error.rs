@@ -162,3 +162,13 @@ pub fn rusqlite_disk_full(e: &rusqlite::Error) -> bool {
 
 /// Result of a handler.
 pub type ApiResult<T> = Result<T, ApiError>;
+
+/// `a.b` (or `b` when `a` is empty).
+pub fn join(base: &str, name: &str) -> String {
+    if base.is_empty() {
+        name.to_string()
+    } else {
+        format!("{base}.{name}")
+    }
+}
+

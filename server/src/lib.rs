@@ -30,30 +30,13 @@ use tokio::sync::Notify;
 use tower_http::compression::CompressionLayer;
 use tower_http::trace::TraceLayer;
 
-pub mod auth;
-pub mod backup;
-pub mod columns;
-pub mod completion;
+pub mod analysis;
+pub mod api;
 pub mod config;
-pub mod convergence;
+pub mod definition;
 pub mod error;
-pub mod estimate;
-pub mod extract;
-pub mod feed;
-pub mod fits;
-pub mod leased;
-pub mod leases;
-pub mod openapi;
-pub mod rates;
-pub mod requires;
-pub mod results;
-pub mod routes;
-pub mod runs;
-pub mod sql;
-pub mod status;
+pub mod jobs;
 pub mod store;
-pub mod submission;
-pub mod sweep;
 mod tasks;
 
 pub use config::{
@@ -82,19 +65,19 @@ pub struct Inner {
     /// Woken when `stopping` is set.
     pub stop: Notify,
     /// The SQL console (one child process per statement, capped).
-    pub sql: sql::Console,
+    pub sql: store::console::Console,
     /// The progress snapshot every event stream reads.
-    pub feed: feed::Feed,
+    pub feed: analysis::feed::Feed,
     /// The cap on open event streams.
-    pub streams: feed::Streams,
+    pub streams: analysis::feed::Streams,
     /// Convergence studies, kept until the sweep's finished runs change.
-    pub studies: convergence::Cache,
-    /// Each sweep's measured cost, kept between requests ([`status::ActualCache`]).
-    pub actuals: status::ActualCache,
+    pub studies: analysis::convergence::Cache,
+    /// Each sweep's measured cost, kept between requests ([`analysis::status::ActualCache`]).
+    pub actuals: analysis::status::ActualCache,
     /// The jobs leased out, as their claims answered them (what completions check).
-    pub leased: leased::Leased,
+    pub leased: jobs::lease_cache::Leased,
     /// The memory bound of sweep expansions (estimates and submissions).
-    pub expansions: estimate::ExpansionBudget,
+    pub expansions: analysis::estimate::ExpansionBudget,
 }
 
 impl std::ops::Deref for AppState {
@@ -107,18 +90,18 @@ impl std::ops::Deref for AppState {
 impl AppState {
     /// State over an opened database.
     pub fn new(db: store::Db, config: Config) -> Self {
-        let sql = sql::Console::new(
+        let sql = store::console::Console::new(
             config
                 .sql_console_exe
                 .clone()
-                .unwrap_or_else(sql::default_exe),
+                .unwrap_or_else(store::console::default_exe),
             config.db.clone(),
             config.sql_concurrency,
-            sql::Limits {
+            store::console::Limits {
                 max_rows: config.sql_max_rows,
                 max_bytes: config.sql_max_mib << 20,
                 time_limit_ms: config.sql_time_limit.as_millis() as u64,
-                max_value_bytes: sql::MAX_VALUE_BYTES,
+                max_value_bytes: store::console::MAX_VALUE_BYTES,
                 heap_bytes: (config.sql_memory_mib as i64) << 20,
             },
         );
@@ -130,12 +113,12 @@ impl AppState {
             work: Notify::new(),
             stopping: AtomicBool::new(false),
             stop: Notify::new(),
-            feed: feed::Feed::new(),
-            streams: feed::Streams::new(config_streams),
-            studies: convergence::Cache::default(),
-            actuals: status::ActualCache::default(),
-            leased: leased::Leased::default(),
-            expansions: estimate::ExpansionBudget::default(),
+            feed: analysis::feed::Feed::new(),
+            streams: analysis::feed::Streams::new(config_streams),
+            studies: analysis::convergence::Cache::default(),
+            actuals: analysis::status::ActualCache::default(),
+            leased: jobs::lease_cache::Leased::default(),
+            expansions: analysis::estimate::ExpansionBudget::default(),
         }))
     }
 
@@ -148,15 +131,16 @@ impl AppState {
 /// The whole HTTP API.
 pub fn app(state: AppState) -> Router {
     Router::new()
-        .merge(routes::sweeps::router(&state))
-        .merge(routes::sweep_runs::router())
-        .merge(routes::events::router())
-        .merge(routes::jobs::router(&state))
-        .merge(routes::packings::router(&state))
-        .merge(routes::runs::router())
-        .merge(routes::sql::router(&state))
-        .merge(routes::meta::router())
-        .merge(routes::web::router())
+        .merge(api::sweeps::router(&state))
+        .merge(api::sweep_runs::router())
+        .merge(api::events::router())
+        .merge(api::jobs::router(&state))
+        .merge(api::packings::router(&state))
+        .merge(api::runs::router())
+        .merge(api::sql::router(&state))
+        .merge(api::meta::router())
+        .merge(api::openapi::router())
+        .merge(api::web::router())
         // Every body is within BODY_LIMIT unless its route says more (packings, completions):
         // a route's own DefaultBodyLimit, set closer to the handler, wins.
         .layer(DefaultBodyLimit::max(BODY_LIMIT))
@@ -271,15 +255,15 @@ pub async fn start(config: Config) -> Result<Running, StartError> {
     })?;
     let lease_ms = config.lease.as_millis() as i64;
     let recovered = async {
-        submission::recover(&db).await?;
-        leases::grant_grace(&db, lease_ms).await
+        jobs::submission::recover(&db).await?;
+        jobs::leases::grant_grace(&db, lease_ms).await
     };
     if let Err(e) = recovered.await {
         return Err(StartError::Recover(e.to_string()));
     }
     let state = AppState::new(db, config);
     tokio::spawn(tasks::reaper(state.clone()));
-    tokio::spawn(feed::run(state.clone()));
+    tokio::spawn(analysis::feed::run(state.clone()));
     tokio::spawn(tasks::sweep_watcher(state.clone()));
     let router = app(state.clone());
     let stopping = state.clone();

@@ -6,7 +6,7 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use server::sweep::SweepDefinition;
+use server::definition::SweepDefinition;
 
 /// Coordinator of uplift-test sweeps: REST API, SQLite store, job leases for pull workers.
 #[derive(Parser)]
@@ -47,16 +47,16 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    // The SQL console's child: one statement, then exit (see server::sql).
-    if std::env::args_os().nth(1).as_deref() == Some(std::ffi::OsStr::new(server::sql::CHILD_ARG)) {
-        return server::sql::child_main();
+    // The SQL console's child: one statement, then exit (see server::store::console).
+    if std::env::args_os().nth(1).as_deref() == Some(std::ffi::OsStr::new(server::store::console::CHILD_ARG)) {
+        return server::store::console::child_main();
     }
     let mut cli: Cli = match cli::parse("server") {
         Ok(c) => c,
         Err(code) => return code,
     };
     if let Some(Command::Backup { db, to }) = cli.command.take() {
-        return match server::backup::backup(&db, &to) {
+        return match server::store::backup::backup(&db, &to) {
             Ok(r) => {
                 say(format_args!(
                     "backup: {} -> {} ({} bytes, {} finished uplift tests, {:.2} s)",
@@ -127,7 +127,7 @@ async fn serve(cli: Cli) -> Result<()> {
     say(format_args!("listening on {url}"));
     for def in definitions {
         let name = def.name.clone();
-        match server::submission::submit_sweep(&running.state, def).await {
+        match server::jobs::submission::submit_sweep(&running.state, def).await {
             Ok(c) => {
                 say(format_args!(
                     "submitted sweep {:?}: {} ({} uplift tests, {:.0} core-seconds estimated)",

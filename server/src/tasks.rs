@@ -1,12 +1,14 @@
 //! The coordinator's background tasks: the lease reaper and the sweep watcher (the
-//! progress feed is [`crate::feed`]).
+//! progress feed is [`crate::analysis::feed`]).
 
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
 use crate::error::ApiError;
 use crate::store::now_ms;
-use crate::{fits, leases, AppState};
+use crate::analysis::fits;
+use crate::jobs::leases;
+use crate::AppState;
 
 /// Requeues expired leases, a few times per lease length.
 pub(crate) async fn reaper(state: AppState) {
@@ -26,7 +28,7 @@ pub(crate) async fn reaper(state: AppState) {
 /// Whether a summary over a running sweep's jobs, last computed at `at` in `took`, may be
 /// computed again: at most once per max(2 s, 20 x `took`), so that a 100,000-job sweep is not
 /// re-read on every result (the fits here, the measured cost in
-/// [`crate::status::ActualCache`]).
+/// [`crate::analysis::status::ActualCache`]).
 pub(crate) fn recompute_due(at: Instant, took: Duration) -> bool {
     at.elapsed() >= (took * 20).max(Duration::from_secs(2))
 }

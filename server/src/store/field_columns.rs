@@ -1,7 +1,7 @@
 //! The part of the schema that comes from `dem::fields`, made at start-up after the
 //! migrations: a column of `results` for every scene field and measurement, a column of
 //! `fits` for every fit-group field, and the `runs` view over both with every column of the
-//! runs API ([`crate::columns::run_columns`]) plus `sweep_id` and `group_key`.
+//! runs API ([`crate::store::columns::run_columns`]) plus `sweep_id` and `group_key`.
 //!
 //! A field added to `dem` thus needs no migration: the first start of a build that has it
 //! adds its columns (rows stored before get the field's default, the value they ran with;
@@ -12,7 +12,7 @@ use dem::fields::{SceneField, ValueType, RESULT_COLUMNS, SCENE_FIELDS};
 use sqlx::sqlite::SqliteConnection;
 use sqlx::Connection;
 
-use crate::columns::{group_fields, run_columns};
+use crate::store::columns::{group_fields, run_columns};
 use crate::store::Db;
 
 /// A column that `dem::fields` asks of a table.

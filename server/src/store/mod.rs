@@ -42,10 +42,14 @@ use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
 
-pub(crate) mod counts;
+pub mod backup;
+pub mod columns;
+pub mod console;
 pub mod events;
 pub mod field_columns;
 pub mod lock;
+pub mod packings;
+pub mod runs;
 pub mod writer;
 
 /// The migrations, embedded in the binary at build time.

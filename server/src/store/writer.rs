@@ -300,20 +300,16 @@ fn begin(conn: &rusqlite::Connection) -> Result<(), Failure> {
     })
 }
 
-/// Rolls the open transaction back, with the notes of its counts.
+/// Rolls the open transaction back.
 fn rollback(conn: &rusqlite::Connection) {
-    super::counts::clear();
     let _ = conn.execute_batch("ROLLBACK");
 }
 
-/// Adds the transaction's counts and commits; rolls back when either fails.
+/// Commits; rolls back when that fails.
 fn commit(conn: &rusqlite::Connection) -> Result<(), Failure> {
-    let outcome = super::counts::apply(conn)
-        .map_err(|e| Failure::of(&e, "sweep counts"))
-        .and_then(|()| {
-            conn.execute_batch("COMMIT")
-                .map_err(|e| Failure::of(&e, "commit"))
-        });
+    let outcome = conn
+        .execute_batch("COMMIT")
+        .map_err(|e| Failure::of(&e, "commit"));
     if outcome.is_err() {
         rollback(conn);
     }
@@ -321,7 +317,7 @@ fn commit(conn: &rusqlite::Connection) -> Result<(), Failure> {
 }
 
 /// Runs every call of `batch` in its own savepoint: a call that fails is rolled back
-/// alone, with its notes of the counts, and answers its database error.
+/// alone, and answers its database error.
 ///
 /// A failure that SQLite answers by rolling back the whole transaction itself (it may do so
 /// on `SQLITE_FULL`, `SQLITE_IOERR`, `SQLITE_NOMEM`) takes the calls before it with it: the
@@ -332,7 +328,6 @@ fn with_savepoints(
     batch: &mut [Box<dyn Call>],
 ) -> Result<(), Failure> {
     for call in batch {
-        let notes = super::counts::mark();
         if let Err(e) = cached(conn, "SAVEPOINT op") {
             // Not run: its outcome stays the error of its first run.
             if conn.is_autocommit() {
@@ -345,11 +340,9 @@ fn with_savepoints(
         });
         if let Err(failure) = released {
             if conn.is_autocommit() {
-                super::counts::clear();
                 return Err(failure);
             }
             let _ = conn.execute_batch("ROLLBACK TO op; RELEASE op");
-            super::counts::rollback_to(notes);
         }
     }
     Ok(())

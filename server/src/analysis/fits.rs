@@ -1,0 +1,346 @@
+//! Fits of F0 = F_s + alpha v_inf per group of a sweep (all scene fields but v_inf and seed),
+//! with `dem::analysis`: alpha with F_s fixed at the group's mean measured f_s, the
+//! free-intercept fit, the spread of alpha across realisations (one fixed-intercept fit per
+//! seed, then their standard deviation), the model's alpha from the measured M_h and t_w with
+//! beta = 2, and beta fitted over all groups of the sweep.
+
+use std::collections::BTreeMap;
+use std::sync::OnceLock;
+
+use dem::analysis;
+use dem::fields::ValueType;
+use rusqlite::types::Value as SqlValue;
+use serde::Serialize;
+use serde_json::{Map, Value};
+use utoipa::ToSchema;
+
+use crate::store::columns;
+use crate::error::{ApiError, ApiResult};
+use crate::store::{now_ms, Db};
+
+/// One row of `fits`.
+#[derive(Clone, Debug, Serialize, ToSchema)]
+pub struct Fit {
+    /// Canonical JSON of the group's scene, v_inf and seed left out
+    /// (`dem::fields::group_key`).
+    pub group_key: String,
+    /// The group's scene fields: every field of `dem::fields::SCENE_FIELDS` but v_inf and
+    /// seed, by name (unset optional fields null).
+    #[serde(flatten)]
+    #[schema(value_type = Object)]
+    pub group: Map<String, Value>,
+    /// Finished uplift tests in the group.
+    pub runs: i64,
+    /// Distinct v_inf values.
+    pub velocities: i64,
+    /// Distinct seeds.
+    pub realizations: i64,
+    /// Fixed intercept F_s: mean f_s of the group's runs [mg].
+    pub f_s: f64,
+    /// alpha with the intercept fixed at f_s [m sqrt(g/d)].
+    pub alpha: Option<f64>,
+    pub alpha_error: Option<f64>,
+    /// alpha of the free-intercept fit.
+    pub alpha_free: Option<f64>,
+    pub intercept_free: Option<f64>,
+    pub alpha_free_error: Option<f64>,
+    /// Standard deviation across realisations of the per-seed alpha.
+    pub alpha_spread: Option<f64>,
+    /// Mean measured M_h [m] and t_w [t_g].
+    pub m_h: f64,
+    pub t_w: f64,
+    /// The model's alpha with beta = 2.
+    pub model_alpha: f64,
+    /// beta fitted over the sweep, and the model's alpha with it.
+    pub beta: Option<f64>,
+    pub model_alpha_beta: Option<f64>,
+}
+
+/// What a fit needs of one run: its group, abscissa, seed and measurements.
+#[derive(sqlx::FromRow)]
+struct RunRow {
+    group_key: String,
+    v_inf: f64,
+    seed: i64,
+    f0: f64,
+    f_s: f64,
+    m_h: f64,
+    t_w: f64,
+}
+
+fn finite(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+/// Computes the fits of a sweep from its runs.
+fn compute(rows: &[RunRow]) -> ApiResult<Vec<Fit>> {
+    let mut groups: BTreeMap<&str, Vec<&RunRow>> = BTreeMap::new();
+    for r in rows {
+        groups.entry(&r.group_key).or_default().push(r);
+    }
+    let mut fits: Vec<Fit> = groups
+        .values()
+        .map(|runs| {
+            let first = runs[0];
+            let group = columns::group_values(&first.group_key)
+                .map_err(|e| ApiError::Internal(format!("group_key {}: {e}", first.group_key)))?;
+            let tau = group.get("tau").and_then(Value::as_f64).unwrap_or(f64::NAN);
+            let xs: Vec<f64> = runs.iter().map(|r| r.v_inf).collect();
+            let ys: Vec<f64> = runs.iter().map(|r| r.f0).collect();
+            let (f_s, _) = analysis::mean_std(&runs.iter().map(|r| r.f_s).collect::<Vec<_>>());
+            let (m_h, _) = analysis::mean_std(&runs.iter().map(|r| r.m_h).collect::<Vec<_>>());
+            let (t_w, _) = analysis::mean_std(&runs.iter().map(|r| r.t_w).collect::<Vec<_>>());
+            let fixed = analysis::fit_slope_fixed_intercept(&xs, &ys, f_s);
+            let free = analysis::fit_line(&xs, &ys);
+            let mut by_seed: BTreeMap<i64, Vec<&RunRow>> = BTreeMap::new();
+            for r in runs {
+                by_seed.entry(r.seed).or_default().push(r);
+            }
+            let per_seed: Vec<f64> = by_seed
+                .values()
+                .filter_map(|rs| {
+                    let xs: Vec<f64> = rs.iter().map(|r| r.v_inf).collect();
+                    let ys: Vec<f64> = rs.iter().map(|r| r.f0).collect();
+                    let (c, _) = analysis::mean_std(&rs.iter().map(|r| r.f_s).collect::<Vec<_>>());
+                    analysis::fit_slope_fixed_intercept(&xs, &ys, c).map(|f| f.slope)
+                })
+                .collect();
+            let alpha_spread = (per_seed.len() >= 2).then(|| analysis::mean_std(&per_seed).1);
+            let mut velocities: Vec<f64> = xs.clone();
+            velocities.sort_by(f64::total_cmp);
+            velocities.dedup();
+            Ok(Fit {
+                group_key: first.group_key.clone(),
+                group,
+                runs: runs.len() as i64,
+                velocities: velocities.len() as i64,
+                realizations: by_seed.len() as i64,
+                f_s,
+                alpha: fixed.and_then(|f| finite(f.slope)),
+                alpha_error: fixed.and_then(|f| finite(f.slope_error)),
+                alpha_free: free.and_then(|f| finite(f.slope)),
+                intercept_free: free.and_then(|f| finite(f.intercept)),
+                alpha_free_error: free.and_then(|f| finite(f.slope_error)),
+                alpha_spread: alpha_spread.and_then(finite),
+                m_h,
+                t_w,
+                model_alpha: analysis::model_alpha(m_h, t_w, tau, 2.0),
+                beta: None,
+                model_alpha_beta: None,
+            })
+        })
+        .collect::<ApiResult<_>>()?;
+    let tau = |f: &Fit| {
+        f.group
+            .get("tau")
+            .and_then(Value::as_f64)
+            .unwrap_or(f64::NAN)
+    };
+    let measured: Vec<(f64, f64, f64, f64)> = fits
+        .iter()
+        .filter_map(|f| f.alpha.map(|a| (a, f.m_h, f.t_w, tau(f))))
+        .collect();
+    if let Some(beta) = analysis::fit_beta(&measured) {
+        for f in &mut fits {
+            f.beta = Some(beta);
+            f.model_alpha_beta = finite(analysis::model_alpha(f.m_h, f.t_w, tau(f), beta));
+        }
+    }
+    Ok(fits)
+}
+
+/// A stored row of `fits` less its group fields (rebuilt from `group_key`).
+#[derive(sqlx::FromRow)]
+struct StoredFit {
+    group_key: String,
+    runs: i64,
+    velocities: i64,
+    realizations: i64,
+    f_s: f64,
+    alpha: Option<f64>,
+    alpha_error: Option<f64>,
+    alpha_free: Option<f64>,
+    intercept_free: Option<f64>,
+    alpha_free_error: Option<f64>,
+    alpha_spread: Option<f64>,
+    m_h: f64,
+    t_w: f64,
+    model_alpha: f64,
+    beta: Option<f64>,
+    model_alpha_beta: Option<f64>,
+}
+
+/// The sweep's rows of `fits` as stored (what the sweep watcher last computed, see
+/// `tasks.rs`), in group order. Only reads.
+pub async fn stored(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
+    let rows: Vec<StoredFit> = sqlx::query_as(&format!(
+        "SELECT group_key, {} FROM fits WHERE sweep_id = ? ORDER BY group_key",
+        STATS.join(", ")
+    ))
+    .bind(sweep_id)
+    .fetch_all(&db.reader)
+    .await?;
+    rows.into_iter()
+        .map(|r| {
+            let group = columns::group_values(&r.group_key)
+                .map_err(|e| ApiError::Internal(format!("group_key {}: {e}", r.group_key)))?;
+            Ok(Fit {
+                group_key: r.group_key,
+                group,
+                runs: r.runs,
+                velocities: r.velocities,
+                realizations: r.realizations,
+                f_s: r.f_s,
+                alpha: r.alpha,
+                alpha_error: r.alpha_error,
+                alpha_free: r.alpha_free,
+                intercept_free: r.intercept_free,
+                alpha_free_error: r.alpha_free_error,
+                alpha_spread: r.alpha_spread,
+                m_h: r.m_h,
+                t_w: r.t_w,
+                model_alpha: r.model_alpha,
+                beta: r.beta,
+                model_alpha_beta: r.model_alpha_beta,
+            })
+        })
+        .collect()
+}
+
+/// The insert of one row of `fits`: the sweep, the group's key and scene fields (every
+/// group field of `dem::fields`), its statistics and the time.
+fn insert_sql() -> &'static str {
+    static SQL: OnceLock<String> = OnceLock::new();
+    SQL.get_or_init(|| {
+        let mut names = vec!["sweep_id", "group_key"];
+        names.extend(columns::group_fields().map(|f| f.name));
+        names.extend(STATS);
+        names.push("updated_ms");
+        let marks = vec!["?"; names.len()].join(", ");
+        format!("INSERT INTO fits ({}) VALUES ({marks})", names.join(", "))
+    })
+}
+
+/// The statistics columns of `fits`, in the order [`refresh`] binds them.
+const STATS: [&str; 15] = [
+    "runs",
+    "velocities",
+    "realizations",
+    "f_s",
+    "alpha",
+    "alpha_error",
+    "alpha_free",
+    "intercept_free",
+    "alpha_free_error",
+    "alpha_spread",
+    "m_h",
+    "t_w",
+    "model_alpha",
+    "beta",
+    "model_alpha_beta",
+];
+
+/// Recomputes the sweep's rows of `fits` from its runs and returns them.
+pub async fn refresh(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
+    let rows: Vec<RunRow> = sqlx::query_as(
+        "SELECT group_key, v_inf, seed, f0, f_s, m_h, t_w
+         FROM runs WHERE sweep_id = ? ORDER BY run_id",
+    )
+    .bind(sweep_id)
+    .fetch_all(&db.reader)
+    .await?;
+    let fits = compute(&rows)?;
+    let now = now_ms();
+    let rows: Vec<Vec<SqlValue>> = fits
+        .iter()
+        .map(|f| insert_values(sweep_id, f, now))
+        .collect();
+    let sweep = sweep_id.to_string();
+    // On the job writer, like every write: answered after its COMMIT, and a COMMIT that
+    // fails (a full disk) leaves no transaction open behind it (store::writer).
+    db.write(move |conn| {
+        conn.prepare_cached("DELETE FROM fits WHERE sweep_id = ?")?
+            .execute([&sweep])?;
+        let mut insert = conn.prepare_cached(insert_sql())?;
+        for row in &rows {
+            insert.execute(rusqlite::params_from_iter(row))?;
+        }
+        Ok(Ok(()))
+    })
+    .await?;
+    Ok(fits)
+}
+
+/// The values of one row of `fits`, in the order of [`insert_sql`]: the sweep, the group's
+/// key and scene fields (flags as 0/1), its statistics ([`STATS`]) and the time [Unix ms].
+fn insert_values(sweep_id: &str, f: &Fit, now_ms: i64) -> Vec<SqlValue> {
+    let real = |x: Option<f64>| x.map_or(SqlValue::Null, SqlValue::Real);
+    let mut row = vec![
+        SqlValue::Text(sweep_id.to_string()),
+        SqlValue::Text(f.group_key.clone()),
+    ];
+    for field in columns::group_fields() {
+        let v = f.group.get(field.name).unwrap_or(&Value::Null);
+        row.push(match field.value_type {
+            ValueType::Bool => v
+                .as_bool()
+                .map_or(SqlValue::Null, |b| SqlValue::Integer(i64::from(b))),
+            ValueType::Integer => v.as_i64().map_or(SqlValue::Null, SqlValue::Integer),
+            _ => real(v.as_f64()),
+        });
+    }
+    row.extend([
+        SqlValue::Integer(f.runs),
+        SqlValue::Integer(f.velocities),
+        SqlValue::Integer(f.realizations),
+        SqlValue::Real(f.f_s),
+        real(f.alpha),
+        real(f.alpha_error),
+        real(f.alpha_free),
+        real(f.intercept_free),
+        real(f.alpha_free_error),
+        real(f.alpha_spread),
+        SqlValue::Real(f.m_h),
+        SqlValue::Real(f.t_w),
+        SqlValue::Real(f.model_alpha),
+        real(f.beta),
+        real(f.model_alpha_beta),
+        SqlValue::Integer(now_ms),
+    ]);
+    row
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(v: f64, seed: i64, f0: f64) -> RunRow {
+        RunRow {
+            group_key: dem::fields::group_key(&dem::Scene::default(), None),
+            v_inf: v,
+            seed,
+            f0,
+            f_s: 100.0,
+            m_h: 100.0,
+            t_w: 0.1,
+        }
+    }
+
+    #[test]
+    fn exact_line_gives_its_slope_and_no_spread() {
+        let rows: Vec<RunRow> = [1, 2]
+            .iter()
+            .flat_map(|&s| [0.5, 1.0, 2.0].map(|v| run(v, s, 100.0 + 300.0 * v)))
+            .collect();
+        let fits = compute(&rows).expect("fits");
+        assert_eq!(fits.len(), 1);
+        let f = &fits[0];
+        let alpha = f.alpha.expect("fixed-intercept fit");
+        assert!((alpha - 300.0).abs() < 1e-9, "alpha {alpha}");
+        assert!((f.alpha_free.unwrap() - 300.0).abs() < 1e-9);
+        assert!(f.alpha_spread.unwrap() < 1e-9);
+        assert_eq!((f.runs, f.velocities, f.realizations), (6, 3, 2));
+        let model = analysis::model_alpha(100.0, 0.1, 1.0, 2.0);
+        assert!((f.model_alpha - model).abs() < 1e-9);
+    }
+}
