@@ -94,7 +94,12 @@ pub fn runs(db: &Connection) -> Result<Vec<Run>> {
             .join(", ")
     ))?;
     let rows = st.query_map([], |r| {
-        let at = |name: &str| 1 + columns.iter().position(|c| *c == name).unwrap_or(usize::MAX - 1);
+        let at = |name: &str| {
+            1 + columns
+                .iter()
+                .position(|c| *c == name)
+                .unwrap_or(usize::MAX - 1)
+        };
         Ok(Run {
             sweep: r.get(0)?,
             plate_width: r.get(at("plate_width"))?,

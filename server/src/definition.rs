@@ -152,4 +152,3 @@ pub fn packing_hash(params_json: &str) -> String {
 pub fn uplift_hash(scene_json: &str) -> String {
     hex_sha256(&["uplift", dem::VERSION, scene_json])
 }
-

@@ -171,4 +171,3 @@ pub fn join(base: &str, name: &str) -> String {
         format!("{base}.{name}")
     }
 }
-

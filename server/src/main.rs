@@ -48,7 +48,9 @@ enum Command {
 
 fn main() -> ExitCode {
     // The SQL console's child: one statement, then exit (see server::store::console).
-    if std::env::args_os().nth(1).as_deref() == Some(std::ffi::OsStr::new(server::store::console::CHILD_ARG)) {
+    if std::env::args_os().nth(1).as_deref()
+        == Some(std::ffi::OsStr::new(server::store::console::CHILD_ARG))
+    {
         return server::store::console::child_main();
     }
     let mut cli: Cli = match cli::parse("server") {

@@ -4,10 +4,10 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use crate::error::ApiError;
-use crate::store::now_ms;
 use crate::analysis::fits;
+use crate::error::ApiError;
 use crate::jobs::leases;
+use crate::store::now_ms;
 use crate::AppState;
 
 /// Requeues expired leases, a few times per lease length.

@@ -9,9 +9,9 @@
 use dem::convergence::{self, Knob, KnobStudy, RunRecord};
 use dem::Scene;
 
+use crate::definition::SweepDefinition;
 use crate::error::{ApiError, ApiResult};
 use crate::store::Db;
-use crate::definition::SweepDefinition;
 
 /// The knobs a sweep varies: its grid fields that are knobs with two values or more, in
 /// the grid's (sorted) order.

@@ -10,12 +10,12 @@ use protocol::JobKind;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::error::{ApiError, ApiResult};
 use crate::analysis::rates::{Rate, RateSource, Rates};
 use crate::analysis::requires::Setting;
-use crate::store::Db;
 use crate::definition::{Output, SweepDefinition};
+use crate::error::{ApiError, ApiResult};
 use crate::jobs::expansion::{self, Expansion};
+use crate::store::Db;
 use crate::AppState;
 
 /// Result of a submission.

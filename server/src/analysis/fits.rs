@@ -14,8 +14,8 @@ use serde::Serialize;
 use serde_json::{Map, Value};
 use utoipa::ToSchema;
 
-use crate::store::columns;
 use crate::error::{ApiError, ApiResult};
+use crate::store::columns;
 use crate::store::{now_ms, Db};
 
 /// One row of `fits`.

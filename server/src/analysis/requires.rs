@@ -31,9 +31,9 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use utoipa::ToSchema;
 
-use crate::error::ApiError;
-use crate::error::join;
 use crate::definition::{Output, SweepDefinition, DEFAULT_REQUIRES};
+use crate::error::join;
+use crate::error::ApiError;
 
 /// What a preset delivers (its default `requires`).
 pub fn preset_outputs(preset: Preset) -> Vec<Output> {

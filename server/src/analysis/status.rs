@@ -10,11 +10,11 @@
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::error::{ApiError, ApiResult};
 use crate::analysis::requires::Setting;
-use crate::definition::{Output, DEFAULT_REQUIRES};
-use crate::store::{now_ms, Db};
 use crate::definition::SweepDefinition;
+use crate::definition::{Output, DEFAULT_REQUIRES};
+use crate::error::{ApiError, ApiResult};
+use crate::store::{now_ms, Db};
 
 /// A sweep's row of `sweeps`: name, definition (JSON), state, created_ms, finished_ms,
 /// uplift_tests, reused, grain_steps, core_seconds.

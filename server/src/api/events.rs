@@ -14,9 +14,9 @@ use axum::routing::get;
 use axum::{Json, Router};
 use tokio::sync::{watch, OwnedSemaphorePermit};
 
-use crate::error::{ApiResult, ErrorBody};
 use crate::analysis::feed::Snapshot;
 use crate::analysis::status::{self, Progress};
+use crate::error::{ApiResult, ErrorBody};
 use crate::AppState;
 
 /// Routes of this resource.

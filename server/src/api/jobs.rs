@@ -13,11 +13,11 @@ use protocol::{
     FailResponse, HeartbeatRequest, HeartbeatResponse,
 };
 
-use crate::jobs::completion;
-use crate::error::{ApiError, ApiResult, ErrorBody};
-use crate::api::extract::ApiJson;
-use crate::jobs::leases::{self, Failure};
 use crate::api::auth;
+use crate::api::extract::ApiJson;
+use crate::error::{ApiError, ApiResult, ErrorBody};
+use crate::jobs::completion;
+use crate::jobs::leases::{self, Failure};
 use crate::{AppState, LARGE_BODY_LIMIT};
 
 /// Routes of this resource.

@@ -44,7 +44,9 @@ pub async fn fields() -> Json<Fields> {
         scene: dem::fields::SCENE_FIELDS,
         results: dem::fields::RESULT_COLUMNS,
         runs: crate::store::runs::csv_columns().collect(),
-        fit_group: crate::store::columns::group_fields().map(|f| f.name).collect(),
+        fit_group: crate::store::columns::group_fields()
+            .map(|f| f.name)
+            .collect(),
     })
 }
 
@@ -85,4 +87,3 @@ pub async fn healthz(State(state): State<AppState>) -> (StatusCode, Json<Health>
         }),
     )
 }
-

@@ -1,10 +1,10 @@
 //! The OpenAPI description, generated from the handlers' `#[utoipa::path]` and the types'
 //! `ToSchema`, so it follows the code; served as `GET /api/openapi.json`.
 
-use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
-use utoipa::openapi::{RefOr, ResponseBuilder};
 use axum::routing::get;
 use axum::{Json, Router};
+use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+use utoipa::openapi::{RefOr, ResponseBuilder};
 use utoipa::{Modify, OpenApi};
 
 use crate::api::{events, jobs, meta, packings, runs, sql, sweep_runs, sweeps};

@@ -10,10 +10,10 @@ use axum::response::IntoResponse;
 use axum::routing::get;
 use axum::Router;
 
+use crate::api::auth;
+use crate::definition::{canonical_json, packing_hash};
 use crate::error::{ApiError, ApiResult, ErrorBody};
 use crate::store::packings;
-use crate::definition::{canonical_json, packing_hash};
-use crate::api::auth;
 use crate::{AppState, LARGE_BODY_LIMIT};
 
 /// Routes of this resource.

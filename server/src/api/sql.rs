@@ -10,10 +10,10 @@ use axum::Router;
 use serde::Deserialize;
 use utoipa::ToSchema;
 
-use crate::error::{ApiError, ApiResult, ErrorBody};
-use crate::api::extract::ApiJson;
-use crate::store::console::SqlAnswer;
 use crate::api::auth;
+use crate::api::extract::ApiJson;
+use crate::error::{ApiError, ApiResult, ErrorBody};
+use crate::store::console::SqlAnswer;
 use crate::AppState;
 
 /// Routes of this resource.

@@ -9,10 +9,10 @@ use axum::{Json, Router};
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::error::{ApiResult, ErrorBody};
 use crate::analysis::fits::Fit;
-use crate::store::runs::{self, Run};
 use crate::analysis::status::{self, FailedJob};
+use crate::error::{ApiResult, ErrorBody};
+use crate::store::runs::{self, Run};
 use crate::AppState;
 
 /// Routes of this resource.
@@ -117,7 +117,8 @@ pub async fn convergence(
     let (_, definition, ..) = status::sweep_row(&state.db, &id).await?;
     let definition = status::parse_definition(&definition)?;
     let knobs =
-        crate::analysis::convergence::cached_studies(&state.db, &state.studies, &id, &definition).await?;
+        crate::analysis::convergence::cached_studies(&state.db, &state.studies, &id, &definition)
+            .await?;
     Ok(Json(Convergence {
         sweep_id: id,
         knobs,

@@ -10,14 +10,14 @@ use axum::{Json, Router};
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::error::{ApiResult, ErrorBody};
 use crate::analysis::estimate::{self, Estimate};
-use crate::api::extract::ApiJson;
 use crate::analysis::status::{self, Counts, SweepDetail, SweepSummary};
-use crate::jobs::submission::{self, Created};
-use crate::definition::SweepDefinition;
 use crate::api::auth;
+use crate::api::extract::ApiJson;
+use crate::definition::SweepDefinition;
+use crate::error::{ApiResult, ErrorBody};
 use crate::jobs::leases;
+use crate::jobs::submission::{self, Created};
 use crate::AppState;
 
 /// Routes of this resource.

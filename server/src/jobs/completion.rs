@@ -15,7 +15,9 @@ use rusqlite::{params, params_from_iter, Connection, OptionalExtension};
 
 use crate::error::{ApiError, ApiResult};
 use crate::jobs::lease_cache::{Leased, LeasedJob};
-use crate::jobs::leases::{claim_on, claimed_before, claimed_job, lease_row, no_job, revivable, revive};
+use crate::jobs::leases::{
+    claim_on, claimed_before, claimed_job, lease_row, no_job, revivable, revive,
+};
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::{now_ms, Db};
 

@@ -64,7 +64,6 @@ pub struct Expansion {
     pub settings: Vec<Setting>,
 }
 
-
 /// Estimated grain-steps of preparing a packing (the engine's empirical settling estimate).
 fn packing_grain_steps(scene: &Scene) -> f64 {
     scene.packing_params().estimated_grain_steps()

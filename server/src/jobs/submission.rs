@@ -17,12 +17,12 @@ use rusqlite::params;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::error::{ApiError, ApiResult};
 use crate::analysis::estimate::{expand, rates, Estimate, Submitted};
 use crate::analysis::rates::Rates;
-use crate::store::{now_ms, Db};
 use crate::definition::SweepDefinition;
+use crate::error::{ApiError, ApiResult};
 use crate::jobs::expansion::Expansion;
+use crate::store::{now_ms, Db};
 use crate::AppState;
 
 mod jobs;

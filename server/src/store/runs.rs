@@ -6,8 +6,8 @@ use serde_json::{Map, Value};
 use utoipa::openapi::schema::Schema;
 use utoipa::openapi::RefOr;
 
-use crate::store::columns::{self, run_columns};
 use crate::error::ApiResult;
+use crate::store::columns::{self, run_columns};
 use crate::store::Db;
 
 /// One finished uplift test: every column of [`run_columns`] (the service's ids, every scene

@@ -8,9 +8,9 @@ use dem::{Scene, UpliftResult};
 use protocol::{ClaimNext, CompleteRequest, Measured, PackedSeries};
 use serde_json::Value;
 
-use crate::store::columns::to_sql;
 use crate::error::{ApiError, ApiResult};
 use crate::jobs::results::PreparedResult;
+use crate::store::columns::to_sql;
 use dem::fields::{RESULT_COLUMNS, SCENE_FIELDS};
 
 /// Relative tolerance of the time-step check: the same formula on the same scene gives the

@@ -9,9 +9,9 @@ use protocol::JobKind;
 use rusqlite::{params, Connection, OptionalExtension};
 
 use crate::analysis::estimate::NewWork;
+use crate::jobs::expansion::{PackingSpec, UpliftSpec};
 use crate::store::events::{self, JobEvent, Lease};
 use crate::store::now_ms;
-use crate::jobs::expansion::{PackingSpec, UpliftSpec};
 
 /// A job as a submission asks for it.
 struct NewJob<'a> {
