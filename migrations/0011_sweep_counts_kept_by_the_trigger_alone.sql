@@ -1,10 +1,13 @@
--- `sweep_counts` has one owner again: the `job_counted` trigger counts every change of a
--- job's state or expirations, the claim and the stored result included. 0009 had the job
--- writer count those two itself (skipped by the trigger through `jobs.self_counted`), for
--- about 10 % of the coordinator's CPU per round trip; two owners of one table proved one too
--- many (issue "a field declared once, the server by concern"), and the trigger counts a
--- change whoever makes it. The trigger's body is 0005's, unchanged; its WHEN loses the
--- `self_counted` test, and the column goes.
+-- `sweep_counts` has one owner: its triggers. Until now Rust wrote it too: the job writer
+-- counted a claim and a stored result itself (0009, skipped by the trigger through
+-- `jobs.self_counted`), and the submission added each chunk's memberships (0005). Now
+-- - `job_counted` counts every change of a job's state or expirations, the claim and the
+--   stored result included (0005's body, unchanged; its WHEN loses the `self_counted` test,
+--   and the column goes);
+-- - `sweep_job_counted` (new) adds a job's share when it joins a sweep, as
+--   `sweep_job_uncounted` (0008) takes it away when it leaves;
+-- - `sweep_uncounted` (new) removes a removed sweep's rows.
+-- The counts are then right whichever statement changes a job. Cost: docs/performance.md.
 DROP TRIGGER job_counted;
 
 CREATE TRIGGER job_counted AFTER UPDATE OF state, expirations ON jobs
@@ -35,3 +38,26 @@ BEGIN
 END;
 
 ALTER TABLE jobs DROP COLUMN self_counted;
+
+CREATE TRIGGER sweep_job_counted AFTER INSERT ON sweep_jobs
+BEGIN
+    INSERT INTO sweep_counts (sweep_id, kind, state, n, grain_steps, new_grain_steps,
+                              max_grain_steps, first_started_ms, expirations)
+    SELECT NEW.sweep_id, j.kind, j.state, 1, j.est_grain_steps,
+           CASE WHEN NEW.reused THEN 0.0 ELSE j.est_grain_steps END, j.est_grain_steps,
+           CASE WHEN NEW.reused THEN NULL ELSE j.started_ms END, j.expirations
+    FROM jobs j WHERE j.id = NEW.job_id
+    ON CONFLICT (sweep_id, kind, state) DO UPDATE SET
+        n = n + 1, grain_steps = grain_steps + excluded.grain_steps,
+        new_grain_steps = new_grain_steps + excluded.new_grain_steps,
+        max_grain_steps = MAX(COALESCE(max_grain_steps, excluded.max_grain_steps),
+                              excluded.max_grain_steps),
+        first_started_ms = COALESCE(MIN(first_started_ms, excluded.first_started_ms),
+                                    first_started_ms, excluded.first_started_ms),
+        expirations = expirations + excluded.expirations;
+END;
+
+CREATE TRIGGER sweep_uncounted AFTER DELETE ON sweeps
+BEGIN
+    DELETE FROM sweep_counts WHERE sweep_id = OLD.id;
+END;

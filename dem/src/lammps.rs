@@ -207,16 +207,17 @@ mod tests {
     use crate::contact::damping_ratio_for_restitution;
 
     #[test]
-    fn the_tsuji_coefficient_gives_our_damping_over_the_allowed_restitutions() {
-        for k in 0..=17 {
-            let e_r = 0.15 + 0.05 * k as f64;
+    fn the_tsuji_coefficient_gives_our_damping_where_the_fit_reaches() {
+        // Tsuji's alpha spans [alpha(1), alpha(0)] = [3e-4, 1.2728]: 2 zeta = 1.2728 is our
+        // clipped law's e_r = 0.234, so e_r from 0.25 to 0.95 is within reach.
+        for k in 0..=14 {
+            let e_r = 0.25 + 0.05 * k as f64;
             let zeta = damping_ratio_for_restitution(e_r);
             let e = tsuji_coefficient(zeta).expect("in range");
             assert!((tsuji_alpha(e) - 2.0 * zeta).abs() < 1e-12, "e_r {e_r}");
         }
-        // e_r = 1: no damping, alpha(1) = 0 to the fit's rounding (its coefficients sum to
-        // 3e-4, so e is just below 1).
-        let e = tsuji_coefficient(0.0);
-        assert!(e.is_none() || e.is_some_and(|e| e > 0.99));
+        // Below 0.234 the damping is beyond the fit: refused, not clipped.
+        assert!(tsuji_coefficient(damping_ratio_for_restitution(0.2)).is_none());
+        assert!(tsuji_coefficient(damping_ratio_for_restitution(0.24)).is_some());
     }
 }

@@ -1,6 +1,6 @@
 //! The rows one chunk of a submission writes, on the job writer: each job upserted by its
 //! content hash (new, reused as it is when finished, requeued when failed or cancelled),
-//! its membership in the sweep, and the sweep's kept counts for what changed ([`Tallies`]).
+//! its membership in the sweep (whose share of the kept counts migration 0011's trigger adds).
 //! [`Chunk`] is what a chunk stored.
 
 use std::collections::HashMap;
@@ -34,16 +34,13 @@ fn priority(kind: JobKind) -> i64 {
     }
 }
 
-/// A job as [`upsert_job`] left it, with what the kept counts need.
+/// A job as [`upsert_job`] left it.
 struct Member {
     id: i64,
     /// State before this submission; None when new.
     before: Option<String>,
     /// State now.
     state: String,
-    grain_steps: f64,
-    started_ms: Option<i64>,
-    expirations: i64,
 }
 
 /// Inserts the job if new; requeues it if an earlier sweep left it failed or cancelled.
@@ -77,25 +74,16 @@ fn upsert_job(conn: &Connection, job: &NewJob<'_>, max_attempts: i64) -> rusqlit
             id,
             before: None,
             state: job.initial_state.to_string(),
-            grain_steps: job.grain_steps,
-            started_ms: None,
-            expirations: 0,
         });
     }
     let mut m = conn
-        .prepare_cached(
-            "SELECT id, state, est_grain_steps, started_ms, expirations
-             FROM jobs WHERE kind = ? AND hash = ?",
-        )?
+        .prepare_cached("SELECT id, state FROM jobs WHERE kind = ? AND hash = ?")?
         .query_row(params![job.kind.as_str(), job.hash], |r| {
             let state: String = r.get(1)?;
             Ok(Member {
                 id: r.get(0)?,
                 before: Some(state.clone()),
                 state,
-                grain_steps: r.get(2)?,
-                started_ms: r.get(3)?,
-                expirations: r.get(4)?,
             })
         })?;
     match m.state.as_str() {
@@ -115,68 +103,6 @@ fn upsert_job(conn: &Connection, job: &NewJob<'_>, max_attempts: i64) -> rusqlit
         _ => {}
     }
     Ok(m)
-}
-
-/// What a chunk adds to one row of `sweep_counts`.
-#[derive(Default)]
-struct Tally {
-    n: i64,
-    grain_steps: f64,
-    new_grain_steps: f64,
-    max_grain_steps: f64,
-    first_started_ms: Option<i64>,
-    expirations: i64,
-}
-
-/// The kept counts a chunk adds, by (kind, state).
-#[derive(Default)]
-struct Tallies(HashMap<(&'static str, String), Tally>);
-
-impl Tallies {
-    fn add(&mut self, kind: JobKind, m: &Member, reused: bool) {
-        let t = self.0.entry((kind.as_str(), m.state.clone())).or_default();
-        t.n += 1;
-        t.grain_steps += m.grain_steps;
-        if !reused {
-            t.new_grain_steps += m.grain_steps;
-            if let Some(s) = m.started_ms {
-                t.first_started_ms = Some(t.first_started_ms.map_or(s, |f| f.min(s)));
-            }
-        }
-        t.max_grain_steps = t.max_grain_steps.max(m.grain_steps);
-        t.expirations += m.expirations;
-    }
-
-    /// Adds them to `sweep_counts`: one upsert per (kind, state).
-    fn apply(&self, conn: &Connection, sweep_id: &str) -> rusqlite::Result<()> {
-        let mut stmt = conn.prepare_cached(
-            "INSERT INTO sweep_counts (sweep_id, kind, state, n, grain_steps, new_grain_steps,
-                                       max_grain_steps, first_started_ms, expirations)
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)
-             ON CONFLICT (sweep_id, kind, state) DO UPDATE SET
-                 n = n + excluded.n, grain_steps = grain_steps + excluded.grain_steps,
-                 new_grain_steps = new_grain_steps + excluded.new_grain_steps,
-                 max_grain_steps = MAX(COALESCE(max_grain_steps, excluded.max_grain_steps),
-                                       excluded.max_grain_steps),
-                 first_started_ms = COALESCE(MIN(first_started_ms, excluded.first_started_ms),
-                                             first_started_ms, excluded.first_started_ms),
-                 expirations = expirations + excluded.expirations",
-        )?;
-        for ((kind, state), t) in &self.0 {
-            stmt.execute(params![
-                sweep_id,
-                kind,
-                state,
-                t.n,
-                t.grain_steps,
-                t.new_grain_steps,
-                t.max_grain_steps,
-                t.first_started_ms,
-                t.expirations
-            ])?;
-        }
-        Ok(())
-    }
 }
 
 /// What one chunk of jobs stored: the new work (its grain-steps and counts in `work`), the
@@ -208,7 +134,6 @@ pub(super) fn store_packings(
 ) -> rusqlite::Result<Chunk> {
     let now = now_ms();
     let mut out = Chunk::default();
-    let mut tallies = Tallies::default();
     let mut member = member_statement(conn)?;
     for p in packings {
         conn.prepare_cached(
@@ -236,9 +161,7 @@ pub(super) fn store_packings(
         }
         out.packings.push((p.hash.clone(), staged));
         member.execute(params![sweep_id, m.id, None::<i64>, p.realization, done])?;
-        tallies.add(JobKind::Packing, &m, done);
     }
-    tallies.apply(conn, sweep_id)?;
     Ok(out)
 }
 
@@ -251,7 +174,6 @@ pub(super) fn store_uplifts(
     max_attempts: i64,
 ) -> rusqlite::Result<Chunk> {
     let mut out = Chunk::default();
-    let mut tallies = Tallies::default();
     let mut member = member_statement(conn)?;
     for u in uplifts {
         let job = NewJob {
@@ -278,9 +200,7 @@ pub(super) fn store_uplifts(
             out.staged.push(m.id);
         }
         member.execute(params![sweep_id, m.id, u.point, u.realization, done])?;
-        tallies.add(JobKind::Uplift, &m, done);
     }
-    tallies.apply(conn, sweep_id)?;
     Ok(out)
 }
 

@@ -53,7 +53,6 @@ pub async fn abandon(db: &Db, id: &str) -> ApiResult<()> {
         }
     }
     db.write(move |conn| {
-        conn.execute("DELETE FROM sweep_counts WHERE sweep_id = ?", [&*id])?;
         conn.execute("DELETE FROM fits WHERE sweep_id = ?", [&*id])?;
         conn.execute("DELETE FROM sweeps WHERE id = ?", [&*id])?;
         Ok(Ok(()))
