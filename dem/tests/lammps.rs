@@ -97,6 +97,36 @@ fn our_restitution(law: ContactLaw, d1: f64, d2: f64, dt: f64) -> f64 {
     (sys.grains.vel[1].x - sys.grains.vel[0].x) / 1.0
 }
 
+/// The 1D clipped spring-dashpot collision of two disks of diameter `d` (mass d^2) at
+/// relative speed 1 from a gap of 0.02 d, by velocity Verlet, its dashpot seeing either the
+/// predicted velocity v_{n+1/2} + (dt/2) a_n (our engine) or the half-step velocity v_{n+1/2}
+/// (LAMMPS' `fix nve/sphere`): the restitution.
+fn model_restitution(law: ContactLaw, d: f64, dt: f64, predicted: bool) -> f64 {
+    let m = d * d;
+    let gamma = law.gamma_n(0.5 * m);
+    let (mut x1, mut x2, mut v1, mut v2) = (0.0, d + 0.02, 0.5, -0.5);
+    let (mut a1, mut a2) = (0.0, 0.0);
+    for _ in 0..(0.2 / dt).ceil() as u64 {
+        let (h1, h2) = (v1 + 0.5 * dt * a1, v2 + 0.5 * dt * a2);
+        x1 += dt * h1;
+        x2 += dt * h2;
+        let (u1, u2) = if predicted {
+            (h1 + 0.5 * dt * a1, h2 + 0.5 * dt * a2)
+        } else {
+            (h1, h2)
+        };
+        let overlap = d - (x2 - x1);
+        let f = if overlap > 0.0 {
+            dem::contact::normal_force(law.k_n, gamma, overlap, u1 - u2)
+        } else {
+            0.0
+        };
+        (a1, a2) = (-f / m, f / m);
+        (v1, v2) = (h1 + 0.5 * dt * a1, h2 + 0.5 * dt * a2);
+    }
+    v2 - v1
+}
+
 #[test]
 fn a_binary_collision_in_lammps_rebounds_with_our_restitution() {
     let dir = scratch("collision");
@@ -132,6 +162,20 @@ fn a_binary_collision_in_lammps_rebounds_with_our_restitution() {
                 (theirs / ours - 1.0).abs() < 5e-3,
                 "D = {d}, dt = {dt}: LAMMPS {theirs} against ours {ours}"
             );
+            // What is left is the velocity the dashpot sees (docs/lammps-paired.md): the
+            // codes differ by what the two integrator models differ by, within 30 %.
+            let model = model_restitution(law, d, dt, true) - model_restitution(law, d, dt, false);
+            println!(
+                "  ours - LAMMPS {:+.5}, model predicted - half-step {model:+.5}",
+                ours - theirs
+            );
+            if dt_fraction == scene.dt_fraction {
+                assert!(
+                    ((ours - theirs) - model).abs() <= 0.3 * model.abs(),
+                    "D = {d}: ours - LAMMPS {} against the model's {model}",
+                    ours - theirs
+                );
+            }
             if dt_fraction < scene.dt_fraction {
                 assert!(
                     (theirs / s.restitution - 1.0).abs() < 5e-3,

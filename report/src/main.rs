@@ -31,6 +31,10 @@ struct Cli {
     /// The depth study's section to include (written by the dem example `depth_study`).
     #[arg(long, default_value = "docs/validation/depth.md")]
     depth: PathBuf,
+    /// The paired study against LAMMPS (written by `bench/lammps-paired`), whose conclusion
+    /// the report quotes and links.
+    #[arg(long, default_value = "docs/lammps-paired.md")]
+    lammps_paired: PathBuf,
     /// Wait until every validation sweep has ended (checking every 30 s) before writing.
     #[arg(long)]
     wait: bool,
@@ -160,6 +164,29 @@ fn run(cli: &Cli) -> Result<()> {
                 md,
                 "(The depth study's section {} is missing: {e}.)\n",
                 cli.depth.display()
+            );
+        }
+    }
+    // The second opinion: the paired study's own conclusion, quoted as it wrote it.
+    let _ = writeln!(md, "## A second opinion: LAMMPS on the same packings\n");
+    match std::fs::read_to_string(&cli.lammps_paired) {
+        Ok(text) => {
+            let conclusion = text
+                .split("## Conclusion\n")
+                .nth(1)
+                .and_then(|rest| rest.split("\n\n").find(|p| !p.trim().is_empty()))
+                .unwrap_or("(no conclusion in it)");
+            let _ = writeln!(
+                md,
+                "From [lammps-paired.md](lammps-paired.md), where every figure and verdict is: {}\n",
+                conclusion.trim()
+            );
+        }
+        Err(e) => {
+            let _ = writeln!(
+                md,
+                "(The paired study {} is missing: {e}.)\n",
+                cli.lammps_paired.display()
             );
         }
     }
