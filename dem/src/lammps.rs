@@ -117,6 +117,9 @@ pub struct Export {
     pub forces: Vec<DVec2>,
     /// The plate cut out of the packing.
     pub plate: PlateGeometry,
+    /// Mean number of loaded contacts per free grain at t = 0, floor and plate contacts
+    /// included (the coordination number z) [-].
+    pub contacts_per_grain: f64,
     /// The packing without its tangential history, which LAMMPS gets too: the one our side
     /// of a paired run starts from.
     pub packing: Packing,
@@ -143,10 +146,13 @@ pub fn export(scene: &Scene, packing: &Packing) -> Result<Export, DemError> {
         &[],
     );
     let mut forces = vec![DVec2::ZERO; g.len()];
+    let mut ends = 0usize;
     for (i, j, on_i, _) in sys.contact_forces() {
         forces[i] += on_i;
         forces[j] -= on_i;
+        ends += usize::from(g.kind[i] == Kind::Free) + usize::from(g.kind[j] == Kind::Free);
     }
+    let free = g.kind.iter().filter(|k| **k == Kind::Free).count();
     let (mut ylo, mut yhi) = (f64::INFINITY, f64::NEG_INFINITY);
     for k in 0..g.len() {
         ylo = ylo.min(g.pos[k].y - g.radius[k]);
@@ -197,6 +203,7 @@ pub fn export(scene: &Scene, packing: &Packing) -> Result<Export, DemError> {
         include,
         forces,
         plate: cut.geometry,
+        contacts_per_grain: ends as f64 / free.max(1) as f64,
         packing: bare,
     })
 }

@@ -310,7 +310,8 @@ fn run(cli: Cli) -> Result<()> {
             println!(
                 "{}",
                 serde_json::json!({"atoms": export.forces.len(), "plate": export.plate,
-                                   "dt": scene.time_step()})
+                                   "contacts_per_grain": export.contacts_per_grain,
+                                   "packing": packing.stats, "dt": scene.time_step()})
             );
             Ok(())
         }
