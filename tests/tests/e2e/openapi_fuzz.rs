@@ -58,7 +58,10 @@ fn schemathesis_finds_nothing_against_the_openapi_document() -> Result<()> {
         .args(["--config-file", config])
         .args(["run", &format!("{}/api/openapi.json", server.url)])
         .args(["-H", &format!("Authorization: Bearer {token}")])
-        .args(["--max-examples", "20", "--seed", "12", "--workers", "2"])
+        // One worker: with two, hypothesis (under schemathesis) parses lambda sources in two
+        // threads at once, and CPython 3.11's AST constructor then fails now and then with
+        // "recursion depth mismatch", a crash of the tool that reads as a finding.
+        .args(["--max-examples", "20", "--seed", "12", "--workers", "1"])
         .args(["--request-timeout", "10"])
         .args(["--exclude-path", "/api/events"])
         .args(["--exclude-path", "/api/sweeps/{id}/events"])
