@@ -309,7 +309,7 @@ fn main() {
         );
     }
     // The conclusion, from the numbers: the slowest lift of each protocol is its angle of
-    // repose; how far the fastest lift is from it says whether the lift was slow enough.
+    // repose; the fastest lift against it says whether the angle still moves with the lift.
     let slowest = variants
         .iter()
         .map(|(v, _)| v.lift)
@@ -325,19 +325,43 @@ fn main() {
     let slow = at(slowest);
     let pooled = slow.iter().map(|s| s.2).sum::<f64>() / slow.len() as f64;
     let pooled_se = (slow.iter().map(|s| s.4 * s.4).sum::<f64>()).sqrt() / slow.len() as f64;
+    // Per protocol, the fastest lift against the slowest: is the fast heap flatter?
+    let fastest = variants.iter().map(|(v, _)| v.lift).fold(0.0, f64::max);
+    let protocol_of = |name: &str| name.split(", lift").next().unwrap_or(name).to_string();
+    let mut by_lift = Vec::new();
+    for fast in at(fastest) {
+        let Some(slow) = slow
+            .iter()
+            .find(|s| protocol_of(s.0) == protocol_of(fast.0))
+        else {
+            continue;
+        };
+        let (d, se) = (fast.2 - slow.2, (fast.4 * fast.4 + slow.4 * slow.4).sqrt());
+        let word = if (d / se).abs() <= 2.0 {
+            "as steep as".to_string()
+        } else if d < 0.0 {
+            format!("{:.1} deg flatter ({:.1} σ) than", -d, (d / se).abs())
+        } else {
+            format!("{d:.1} deg steeper ({:.1} σ) than", (d / se).abs())
+        };
+        by_lift.push(format!(
+            "with the {}, the heaps at lift {fastest} are {word} at {slowest}",
+            protocol_of(fast.0)
+        ));
+    }
     let _ = writeln!(
         md,
         "\nAt the slowest lift ({slowest} √(gd)) the angle of repose is {pooled:.1} ± {pooled_se:.1} deg \
-         over both protocols; the paper's friction angle of {PAPER_PHI_DEG} deg {} it. A faster lift \
-         leaves a flatter heap (the collapse is then partly dynamic), so the fast-lift rows are a \
-         lower bound, not the angle of repose.\n",
+         over both protocols; the paper's friction angle of {PAPER_PHI_DEG} deg {} it. Against the \
+         lift speed: {}.\n",
         if ((pooled - PAPER_PHI_DEG) / pooled_se).abs() <= 2.0 {
             "agrees with"
         } else if pooled > PAPER_PHI_DEG {
             "lies below"
         } else {
             "lies above"
-        }
+        },
+        by_lift.join("; ")
     );
     if let Err(e) = std::fs::write(&out, md) {
         eprintln!("angle_of_repose: cannot write {}: {e}", out.display());

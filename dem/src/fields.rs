@@ -4,13 +4,14 @@
 //! default, allowed range, documentation, and two roles: whether the packing depends on the
 //! field ([`SceneField::packing`]) and whether it is a fidelity knob ([`SceneField::knob`]).
 //! [`RESULT_COLUMNS`] lists the measurements of an [`UpliftResult`] that the service stores
-//! as columns of their own. Tests in this module check both tables against the types (the
-//! names, the order, the defaults, the ranges that [`Scene::validate`] enforces, the packing
-//! parameters, the JSON paths into a result), so a field added to `Scene` without its row
-//! fails `cargo test -p dem`.
+//! as columns of their own. [`SCENE_FIELDS`] and [`Scene`] are generated together from the
+//! one declaration in `scene/declaration.rs` (by `fields/declare.rs`); tests in this module
+//! still check the table against the types (the names, the order, the defaults, the ranges
+//! that [`Scene::validate`] enforces, the packing parameters, the JSON paths into a result).
 //!
 //! The result columns are `fields/results.rs`'s; a scene's values and fit group, derived
-//! from the scene table, are `fields/group.rs`'s.
+//! from the scene table, are `fields/group.rs`'s; the Markdown of the documents is
+//! `fields/markdown.rs`'s.
 //!
 //! Everything else derives from these tables: the service's result inserts, the columns of
 //! its runs API, CSV and fit groups, the convergence knobs

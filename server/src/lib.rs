@@ -182,13 +182,6 @@ pub enum StartError {
     /// The start-up recovery (interrupted submissions, lease grace) failed.
     #[error("database: start-up recovery: {0}")]
     Recover(String),
-    /// The database lacks a column of a scene field or measurement of this build.
-    #[error("database {path}: {source}")]
-    Schema {
-        path: PathBuf,
-        #[source]
-        source: store::field_columns::SchemaError,
-    },
     /// The address cannot be bound.
     #[error("cannot listen on {addr}: {source}")]
     Bind {
@@ -237,12 +230,6 @@ pub async fn start(config: Config) -> Result<Running, StartError> {
         },
         store::OpenError::Lock(e) => StartError::Lock(e),
     })?;
-    store::field_columns::check(&db)
-        .await
-        .map_err(|source| StartError::Schema {
-            path: config.db.clone(),
-            source,
-        })?;
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
         .map_err(|source| StartError::Bind {

@@ -307,6 +307,17 @@ impl Server {
         &self.http
     }
 
+    /// The text of `GET /api/sweeps/{id}/runs.csv`.
+    pub fn runs_csv(&self, id: &str) -> Result<String> {
+        Ok(self
+            .authed(
+                self.http
+                    .get(format!("{}/api/sweeps/{id}/runs.csv", self.url)),
+            )
+            .send()?
+            .text()?)
+    }
+
     /// Submits a sweep; fails unless 201. Returns the answer body.
     pub fn submit(&self, def: &Value) -> Result<Value> {
         let a = self.post("/api/sweeps", def)?;

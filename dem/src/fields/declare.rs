@@ -87,20 +87,16 @@ impl Range {
     }
 }
 
-/// The table row of the field `name` (a declared name, so always there).
-fn row(name: &'static str) -> &'static SceneField {
-    super::scene_field(name).unwrap_or(&BASE)
-}
-
-/// A float field against its range: finite, and within the range when it has one.
-pub(crate) fn check_real(name: &'static str, v: f64) -> Result<(), SceneError> {
+/// A float field `f` at value `v` against its range: finite, and within the range when it
+/// has one.
+pub(crate) fn check_real(f: &SceneField, v: f64) -> Result<(), SceneError> {
+    let name = f.name;
     if !v.is_finite() {
         return Err(SceneError::NotFinite {
             field: name,
             value: v,
         });
     }
-    let f = row(name);
     let Some(r) = f.range else { return Ok(()) };
     let below = if r.min_open { v <= r.min } else { v < r.min };
     if below || v > r.max {
@@ -118,16 +114,16 @@ pub(crate) fn check_real(name: &'static str, v: f64) -> Result<(), SceneError> {
 }
 
 /// An optional float field: unset is allowed, a value is checked as a float.
-pub(crate) fn check_optional(name: &'static str, v: Option<f64>) -> Result<(), SceneError> {
-    v.map_or(Ok(()), |v| check_real(name, v))
+pub(crate) fn check_optional(f: &SceneField, v: Option<f64>) -> Result<(), SceneError> {
+    v.map_or(Ok(()), |v| check_real(f, v))
 }
 
 /// An integer field: at most SQLite's largest integer, [`MAX_SEED`], so that it is stored
 /// and printed back as given.
-pub(crate) fn check_integer(name: &'static str, v: u64) -> Result<(), SceneError> {
+pub(crate) fn check_integer(f: &SceneField, v: u64) -> Result<(), SceneError> {
     if v > MAX_SEED {
         return Err(SceneError::OutOfRange {
-            field: name,
+            field: f.name,
             value: v as f64,
             allowed: format!("[0, {MAX_SEED}] (a signed 64-bit integer)"),
         });
@@ -156,10 +152,10 @@ macro_rules! scene_fields {
     (@number integer, $v:expr) => { Some($v as f64) };
     (@number flag, $v:expr) => { $crate::fields::declare::flag($v) };
 
-    (@check real, $n:expr, $v:expr) => { $crate::fields::declare::check_real($n, $v) };
-    (@check optional, $n:expr, $v:expr) => { $crate::fields::declare::check_optional($n, $v) };
-    (@check integer, $n:expr, $v:expr) => { $crate::fields::declare::check_integer($n, $v) };
-    (@check flag, $n:expr, $v:expr) => { Ok::<(), $crate::error::SceneError>(()) };
+    (@check real, $f:expr, $v:expr) => { $crate::fields::declare::check_real($f, $v) };
+    (@check optional, $f:expr, $v:expr) => { $crate::fields::declare::check_optional($f, $v) };
+    (@check integer, $f:expr, $v:expr) => { $crate::fields::declare::check_integer($f, $v) };
+    (@check flag, $f:expr, $v:expr) => {{ let _ = ($f, $v); Ok::<(), $crate::error::SceneError>(()) }};
 
     (@is_packing packing) => { true };
     (@is_packing scene) => { false };
@@ -239,9 +235,15 @@ macro_rules! scene_fields {
             /// Checks every field on its own: floats finite and within their declared range,
             /// integers within SQLite's. The first violation names the field.
             pub(crate) fn check_field_ranges(&self) -> Result<(), $crate::error::SceneError> {
+                // The table's rows come in the fields' order, with the same cfg: each field
+                // takes the next row, with no search by name.
+                let mut rows = SCENE_FIELDS.iter();
                 $(
                     $(#[cfg($cfg)])?
-                    $crate::fields::declare::scene_fields!(@check $kind, stringify!($name), self.$name)?;
+                    {
+                        let row = rows.next().unwrap_or(&$crate::fields::declare::BASE);
+                        $crate::fields::declare::scene_fields!(@check $kind, row, self.$name)?;
+                    }
                 )*
                 Ok(())
             }

@@ -6,14 +6,13 @@
 //! A field added to `dem` thus needs no migration: the first start of a build that has it
 //! adds its columns (rows stored before get the field's default, the value they ran with;
 //! a new measurement is NULL in them) and re-creates the view. The hand-written migrations
-//! stay for everything else. [`check`] then confirms that every column is there.
+//! stay for everything else.
 
 use dem::fields::{SceneField, ValueType, RESULT_COLUMNS, SCENE_FIELDS};
 use sqlx::sqlite::SqliteConnection;
 use sqlx::Connection;
 
 use crate::store::columns::{group_fields, run_columns};
-use crate::store::Db;
 
 /// A column that `dem::fields` asks of a table.
 struct Wanted {
@@ -115,43 +114,6 @@ pub(crate) async fn sync(conn: &mut SqliteConnection) -> Result<Vec<String>, sql
     }
     tx.commit().await?;
     Ok(added)
-}
-
-/// Why the database does not fit this build's field tables.
-#[derive(Debug, thiserror::Error)]
-pub enum SchemaError {
-    /// The schema could not be read.
-    #[error(transparent)]
-    Sqlx(#[from] sqlx::Error),
-    /// A table or view lacks a column.
-    #[error("`{relation}` has no column `{column}` although start-up adds the field columns: the database was changed by hand or by a newer build")]
-    Missing {
-        /// The table or view.
-        relation: &'static str,
-        /// The column.
-        column: &'static str,
-    },
-}
-
-/// Checks that `results` and `runs` have a column for every scene field and measurement,
-/// `runs` every column of the runs API, and `fits` one for every group field.
-pub async fn check(db: &Db) -> Result<(), SchemaError> {
-    let mut conn = db.reader.acquire().await?;
-    let wanted: [(&'static str, Vec<&'static str>); 3] = [
-        (
-            "results",
-            results_columns().iter().map(|w| w.name).collect(),
-        ),
-        ("runs", run_columns().iter().map(|c| c.name).collect()),
-        ("fits", fits_columns().iter().map(|w| w.name).collect()),
-    ];
-    for (relation, names) in wanted {
-        let have = column_names(&mut conn, relation).await?;
-        if let Some(column) = names.into_iter().find(|c| !have.iter().any(|h| h == c)) {
-            return Err(SchemaError::Missing { relation, column });
-        }
-    }
-    Ok(())
 }
 
 #[cfg(test)]

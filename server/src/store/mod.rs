@@ -180,20 +180,16 @@ pub async fn open(path: &Path) -> Result<Db, OpenError> {
             .max_connections(1)
             .connect_with(options(path)?)
             .await?;
-        let migrated = MIGRATOR.run(&migrator).await;
-        let synced = match migrated {
-            Ok(()) => {
-                let mut conn = migrator.acquire().await?;
-                Some(field_columns::sync(&mut conn).await)
-            }
-            Err(_) => None,
-        };
+        // Then the columns and the view that come from dem::fields (store::field_columns).
+        let added = async {
+            MIGRATOR.run(&migrator).await?;
+            let mut conn = migrator.acquire().await?;
+            Ok::<_, OpenError>(field_columns::sync(&mut conn).await?)
+        }
+        .await;
         migrator.close().await;
-        migrated?;
-        if let Some(added) = synced.transpose()? {
-            for column in added {
-                tracing::info!(%column, "added the column of a new field");
-            }
+        for column in added? {
+            tracing::info!(%column, "added the column of a new field");
         }
     }
     let reader = SqlitePoolOptions::new()

@@ -17,6 +17,12 @@ use serde_json::{json, Value};
 use tests::browser::Browser;
 use tests::{Server, TempDir, Worker};
 
+/// `xs` in ascending order.
+fn sorted(mut xs: Vec<f64>) -> Vec<f64> {
+    xs.sort_by(f64::total_cmp);
+    xs
+}
+
 /// The field that only the feature build has.
 const FIELD: &str = "extra_test_field";
 
@@ -125,46 +131,42 @@ fn a_field_declared_once_reaches_the_view_csv_fits_and_page() -> Result<()> {
         let payload: Value = serde_json::from_str(r[1].as_str().context("payload")?)?;
         assert_eq!(r[0], payload[FIELD], "runs view against the job's scene");
     }
-    let mut seen: Vec<f64> = rows.iter().filter_map(|r| r[0].as_f64()).collect();
-    seen.sort_by(f64::total_cmp);
+    let seen = sorted(rows.iter().filter_map(|r| r[0].as_f64()).collect());
     assert_eq!(seen, vec![0.5, 0.5, 2.0, 2.0]);
 
     // The runs API and the CSV.
     let api = server.get(&format!("/api/sweeps/{id}/runs"))?.body;
-    let mut from_api: Vec<f64> = api
-        .as_array()
-        .context("runs")?
-        .iter()
-        .filter_map(|r| r[FIELD].as_f64())
-        .collect();
-    from_api.sort_by(f64::total_cmp);
+    let from_api = sorted(
+        api.as_array()
+            .context("runs")?
+            .iter()
+            .filter_map(|r| r[FIELD].as_f64())
+            .collect(),
+    );
     assert_eq!(from_api, seen);
-    let csv = server
-        .client()
-        .get(format!("{}/api/sweeps/{id}/runs.csv", server.url))
-        .send()?
-        .text()?;
+    let csv = server.runs_csv(&id)?;
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().context("CSV header")?.split(',').collect();
     let k = header
         .iter()
         .position(|h| *h == FIELD)
         .context("the CSV has the column")?;
-    let mut from_csv: Vec<f64> = lines
-        .filter_map(|l| l.split(',').nth(k).and_then(|c| c.parse().ok()))
-        .collect();
-    from_csv.sort_by(f64::total_cmp);
+    let from_csv = sorted(
+        lines
+            .filter_map(|l| l.split(',').nth(k).and_then(|c| c.parse().ok()))
+            .collect(),
+    );
     assert_eq!(from_csv, seen);
 
     // The fits: one group per value, in the API and in the table.
     let fits = server.get(&format!("/api/sweeps/{id}/fits"))?.body;
-    let mut groups: Vec<f64> = fits
-        .as_array()
-        .context("fits")?
-        .iter()
-        .filter_map(|f| f[FIELD].as_f64())
-        .collect();
-    groups.sort_by(f64::total_cmp);
+    let groups = sorted(
+        fits.as_array()
+            .context("fits")?
+            .iter()
+            .filter_map(|f| f[FIELD].as_f64())
+            .collect(),
+    );
     assert_eq!(groups, vec![0.5, 2.0], "{fits}");
     let table = server.sql(&format!(
         "SELECT {FIELD}, runs FROM fits WHERE sweep_id = '{id}' ORDER BY {FIELD}"

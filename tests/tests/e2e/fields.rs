@@ -128,11 +128,7 @@ fn every_scene_field_reaches_the_runs_view_api_csv_and_fits() -> Result<()> {
         .iter()
         .map(|r| (r["run_id"].as_i64().unwrap_or(-1), r))
         .collect();
-    let csv = server
-        .client()
-        .get(format!("{}/api/sweeps/{id}/runs.csv", server.url))
-        .send()?
-        .text()?;
+    let csv = server.runs_csv(&id)?;
     let mut lines = csv.lines();
     let header: Vec<&str> = lines.next().context("CSV header")?.split(',').collect();
     let cells: BTreeMap<i64, Vec<&str>> = lines
