@@ -37,10 +37,11 @@
 //! (few seeds, large scatter of the differences).
 //!
 //! F_post uses only the runs whose F_post exists (tests that reached delta_y = 8 d). alpha is
-//! compared per group: alpha = sum v (F0 - F_s) / sum v^2 over the group's runs with v > 0
-//! (the paper's fit with F_s fixed by each run's own formula value), its noise the standard
-//! deviation of the finest's per-seed alphas over sqrt(n_seeds) relative to its alpha, and
-//! its paired differences those of the per-seed alphas.
+//! compared per group by the one group fit ([`crate::group_fit`]): alpha = sum v (F0 - F_s) /
+//! sum v^2 over the group's runs with v > 0 (the paper's fit with F_s fixed by each run's own
+//! formula value), its noise the finest's jackknife standard error over seeds relative to its
+//! alpha (sd / sqrt(n_seeds) of the per-seed alphas on a balanced grid), and its paired
+//! differences those of the per-seed alphas.
 //!
 //! The finest value compared with itself has deviation 0, paired noise 0 and, as its noise,
 //! the standard error of its own means: the band within which the other values' deviations

@@ -28,6 +28,7 @@ pub mod convergence;
 pub mod error;
 pub mod fields;
 pub mod grains;
+pub mod group_fit;
 pub mod health;
 pub mod lammps;
 pub mod motion;

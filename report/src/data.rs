@@ -9,6 +9,8 @@ use rusqlite::{Connection, OpenFlags};
 pub struct Run {
     /// Name of the sweep it belongs to.
     pub sweep: String,
+    /// The run's fit group (`runs.group_key`: its scene less v_inf and seed).
+    pub group_key: String,
     pub plate_width: f64,
     pub depth_ratio: f64,
     pub youngs_modulus: f64,
@@ -83,7 +85,7 @@ fn run_columns() -> Vec<&'static str> {
 pub fn runs(db: &Connection) -> Result<Vec<Run>> {
     let columns = run_columns();
     let mut st = db.prepare(&format!(
-        "{LATEST} SELECT s.name, {}
+        "{LATEST} SELECT s.name, r.group_key, {}
          FROM runs r JOIN sweeps s ON s.id = r.sweep_id
          WHERE s.id IN (SELECT id FROM latest)
          ORDER BY s.name, r.run_id",
@@ -95,13 +97,14 @@ pub fn runs(db: &Connection) -> Result<Vec<Run>> {
     ))?;
     let rows = st.query_map([], |r| {
         let at = |name: &str| {
-            1 + columns
+            2 + columns
                 .iter()
                 .position(|c| *c == name)
-                .unwrap_or(usize::MAX - 1)
+                .unwrap_or(usize::MAX - 2)
         };
         Ok(Run {
             sweep: r.get(0)?,
+            group_key: r.get(1)?,
             plate_width: r.get(at("plate_width"))?,
             depth_ratio: r.get(at("depth_ratio"))?,
             youngs_modulus: r.get(at("youngs_modulus"))?,

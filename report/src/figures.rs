@@ -15,7 +15,7 @@ use dem::analysis::{fit_beta, model_alpha, n_gamma, FRICTION_ANGLE};
 
 use crate::data::Run;
 use crate::plot::{Figure, Series, Style};
-use crate::stats::{alpha_per_seed, key, line, verdict, Est};
+use crate::stats::{alpha_est, group_fit, key, line, verdict, Est};
 
 mod alpha;
 mod collapse;
@@ -89,13 +89,8 @@ fn svg(dir: &Path, name: &str, fig: &Figure, md: &mut String) -> Result<()> {
     Ok(())
 }
 
-/// alpha per seed and its estimate, with the group's mean M_h and t_w.
+/// The group fit's alpha as an estimate, with the group's mean M_h, t_w and F_s.
 fn alpha_group(runs: &[&Run], v_min: f64) -> (Est, f64, f64, f64) {
-    let a = alpha_per_seed(runs, v_min);
-    (
-        Est::of(a.values().copied()),
-        mean(runs.iter().map(|r| r.m_h)),
-        mean(runs.iter().map(|r| r.t_w)),
-        mean(runs.iter().map(|r| r.f_s)),
-    )
+    let fit = group_fit(runs, v_min);
+    (alpha_est(&fit), fit.m_h, fit.t_w, fit.f_s)
 }

@@ -38,6 +38,10 @@ struct Cli {
     /// Wait until every validation sweep has ended (checking every 30 s) before writing.
     #[arg(long)]
     wait: bool,
+    /// Also write the report's alpha per sweep and fit group as JSON to this file (the one
+    /// group fit of `dem::group_fit`, as the service's `fits` give it for the same runs).
+    #[arg(long)]
+    fits_json: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -85,6 +89,10 @@ fn run(cli: &Cli) -> Result<()> {
             "note: {} holds no finished run of a sweep named 'validation: ...' yet (submit examples/validation/*.json)",
             cli.db.display()
         );
+    }
+    if let Some(path) = &cli.fits_json {
+        let text = serde_json::to_string_pretty(&stats::fits_by_group(&runs))?;
+        std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))?;
     }
     let cost = data::cost(&db)?;
     let dir = cli

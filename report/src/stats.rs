@@ -1,10 +1,12 @@
-//! Statistics over realisations: means with standard deviations and errors, alpha per seed
-//! (F0 = F_s + alpha v_inf with F_s fixed by each run's formula value, the paper's fit), and
+//! Statistics over realisations: means with standard deviations and errors, the one group fit
+//! of alpha (F0 = F_s + alpha v_inf with F_s fixed by each run's formula value, the paper's
+//! fit; `dem::group_fit`), and
 //! the verdict rule of the report.
 
 use std::collections::BTreeMap;
 
-use dem::analysis::{fit_line, fit_slope_fixed_intercept, mean_std};
+use dem::analysis::{fit_line, mean_std};
+use dem::group_fit::{fit_group, GroupFit, GroupRun};
 
 use crate::data::Run;
 
@@ -34,6 +36,15 @@ impl Est {
             n,
         }
     }
+    /// The estimate of k x (mean, sd and se scaled by k).
+    pub fn scaled(self, k: f64) -> Est {
+        Est {
+            mean: self.mean * k,
+            sd: self.sd * k.abs(),
+            se: self.se * k.abs(),
+            n: self.n,
+        }
+    }
     /// "mean ± se" with `k` decimals.
     pub fn pm(&self, k: usize) -> String {
         format!("{:.*} ± {:.*}", k, self.mean, k, self.se)
@@ -45,19 +56,58 @@ pub fn key(x: f64) -> u64 {
     x.to_bits()
 }
 
-/// alpha per seed of `runs` (one group): the fixed-intercept slope of F0 - F_s against v_inf
-/// over the runs with v_inf >= `v_min` [m sqrt(g/d)].
-pub fn alpha_per_seed(runs: &[&Run], v_min: f64) -> BTreeMap<i64, f64> {
-    let mut by: BTreeMap<i64, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
-    for r in runs.iter().filter(|r| r.v_inf >= v_min) {
-        let e = by.entry(r.seed).or_default();
-        e.0.push(r.v_inf);
-        e.1.push(r.f0 - r.f_s);
+/// The one group fit ([`dem::group_fit::fit_group`]) of `runs` (one group), over the runs
+/// with v_inf >= `v_min` [sqrt(g d)]: the same alpha the service's fits, its convergence
+/// studies and the depth study give for the same runs.
+pub fn group_fit(runs: &[&Run], v_min: f64) -> GroupFit {
+    let rs: Vec<GroupRun> = runs
+        .iter()
+        .filter(|r| r.v_inf >= v_min)
+        .map(|r| GroupRun {
+            seed: r.seed as u64,
+            v_inf: r.v_inf,
+            f0: r.f0,
+            f_s: r.f_s,
+            m_h: r.m_h,
+            t_w: r.t_w,
+        })
+        .collect();
+    let tau = runs.first().map_or(f64::NAN, |r| r.tau);
+    fit_group(&rs, tau, &BTreeMap::new())
+}
+
+/// The group fit of every (sweep, fit group) of `runs`, for `--fits-json`: the sweep's name,
+/// the group key, alpha and its jackknife error, alpha_qs, the seeds and the runs.
+pub fn fits_by_group(runs: &[Run]) -> Vec<serde_json::Value> {
+    let mut by: BTreeMap<(&str, &str), Vec<&Run>> = BTreeMap::new();
+    for r in runs {
+        by.entry((&r.sweep, &r.group_key)).or_default().push(r);
     }
     by.into_iter()
-        .filter(|(_, (v, _))| v.len() >= 2)
-        .filter_map(|(s, (v, y))| fit_slope_fixed_intercept(&v, &y, 0.0).map(|f| (s, f.slope)))
+        .map(|((sweep, key), rs)| {
+            let fit = group_fit(&rs, 0.0);
+            serde_json::json!({
+                "sweep": sweep,
+                "group_key": key,
+                "alpha": fit.alpha,
+                "alpha_error": fit.alpha_error,
+                "alpha_qs": fit.alpha_qs,
+                "realizations": fit.realizations,
+                "runs": fit.runs,
+            })
+        })
         .collect()
+}
+
+/// alpha of a group fit as an estimate: alpha ± its jackknife error over the seeds, with the
+/// spread of the per-seed alphas as sd [m sqrt(g/d)].
+pub fn alpha_est(fit: &GroupFit) -> Est {
+    Est {
+        mean: fit.alpha.unwrap_or(f64::NAN),
+        sd: fit.alpha_spread.unwrap_or(f64::NAN),
+        se: fit.alpha_error.unwrap_or(f64::NAN),
+        n: fit.realizations,
+    }
 }
 
 /// Slope and its standard error of the free line through (x, y).

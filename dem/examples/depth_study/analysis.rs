@@ -1,10 +1,12 @@
-//! Statistics of the depth study: alpha per seed (three intercepts), means with standard
-//! errors over seeds, paired differences between variants on the same seeds, the 1/alpha
-//! against tau fits with bootstrap errors, and the joint fit of beta and the wave-time factor.
+//! Statistics of the depth study: the one group fit (`dem::group_fit`) per depth and tau and
+//! its per-seed alphas (three intercepts), means with standard errors over seeds, paired
+//! differences between variants on the same seeds, the 1/alpha against tau fits with
+//! jackknife errors, and the joint fit of beta and the wave-time factor.
 
 use std::collections::BTreeMap;
 
-use dem::analysis::{fit_line, fit_slope_fixed_intercept, mean_std, model_alpha};
+use dem::analysis::{mean_std, model_alpha};
+use dem::group_fit::{fit_group, fit_inverse_alpha, GroupFit, GroupRun, Intercept};
 use rand::{Rng, SeedableRng};
 
 use super::plan::{V_INF, V_QS};
@@ -89,51 +91,78 @@ fn bits(x: f64) -> u64 {
     x.to_bits()
 }
 
-/// Per-seed fits, by (variant, H/B, tau), then seed.
-pub fn seed_fits(runs: &[Record]) -> BTreeMap<FitKey, BTreeMap<u64, SeedFit>> {
-    let mut by: BTreeMap<(Variant, u64, u64, u64), Vec<&Record>> = BTreeMap::new();
-    let mut qs: BTreeMap<(Variant, u64, u64), f64> = BTreeMap::new();
+/// The one group fit (`dem::group_fit`) per (variant, H/B, tau) over all its runs, as the
+/// service would fit the same runs; each seed's quasi-static F0 (v_inf = 0.1, tau = 1) is the
+/// intercept of `alpha_qs` at every tau.
+pub fn group_fits(runs: &[Record]) -> BTreeMap<FitKey, GroupFit> {
+    let mut groups: BTreeMap<FitKey, Vec<GroupRun>> = BTreeMap::new();
+    let mut qs: BTreeMap<(Variant, u64), BTreeMap<u64, f64>> = BTreeMap::new();
     for r in runs {
         let s = &r.job.scene;
         let v = Variant::of(r);
         if s.v_inf <= V_QS {
-            qs.insert((v, bits(s.depth_ratio), s.seed), r.f0);
-        } else {
-            by.entry((v, bits(s.depth_ratio), bits(s.tau), s.seed))
+            qs.entry((v.clone(), bits(s.depth_ratio)))
                 .or_default()
-                .push(r);
+                .insert(s.seed, r.f0);
         }
+        groups
+            .entry((v, bits(s.depth_ratio), bits(s.tau)))
+            .or_default()
+            .push(GroupRun {
+                seed: s.seed,
+                v_inf: s.v_inf,
+                f0: r.f0,
+                f_s: r.f_s,
+                m_h: r.m_h,
+                t_w: r.t_w,
+            });
+    }
+    groups
+        .into_iter()
+        .map(|((variant, depth, tau), rs)| {
+            let none = BTreeMap::new();
+            let q = qs.get(&(variant.clone(), depth)).unwrap_or(&none);
+            let fit = fit_group(&rs, f64::from_bits(tau), q);
+            ((variant, depth, tau), fit)
+        })
+        .collect()
+}
+
+/// Per-seed fits, by (variant, H/B, tau), then seed, of the seeds that ran every v_inf of
+/// [`V_INF`]: each seed's values of its group fit ([`group_fits`]), with the seed's own means
+/// of F_s, M_h, t_w and plate grains over its runs at v_inf > 0.1.
+pub fn seed_fits(runs: &[Record]) -> BTreeMap<FitKey, BTreeMap<u64, SeedFit>> {
+    let fits = group_fits(runs);
+    let mut by: BTreeMap<(FitKey, u64), Vec<&Record>> = BTreeMap::new();
+    for r in runs.iter().filter(|r| r.job.scene.v_inf > V_QS) {
+        let s = &r.job.scene;
+        by.entry(((Variant::of(r), bits(s.depth_ratio), bits(s.tau)), s.seed))
+            .or_default()
+            .push(r);
     }
     let mut out: BTreeMap<FitKey, BTreeMap<u64, SeedFit>> = BTreeMap::new();
-    for ((variant, depth, tau, seed), mut rs) in by {
+    for ((key, seed), rs) in by {
         if rs.len() < V_INF.len() {
             continue;
         }
-        rs.sort_by(|a, b| a.job.scene.v_inf.total_cmp(&b.job.scene.v_inf));
-        let vs: Vec<f64> = rs.iter().map(|r| r.job.scene.v_inf).collect();
-        let f0: Vec<f64> = rs.iter().map(|r| r.f0).collect();
-        let excess: Vec<f64> = rs.iter().map(|r| r.f0 - r.f_s).collect();
+        let Some(seed_alpha) = fits.get(&key).and_then(|f| f.per_seed.get(&seed)) else {
+            continue;
+        };
         let n = rs.len() as f64;
         let mean = |f: &dyn Fn(&Record) -> f64| rs.iter().map(|r| f(r)).sum::<f64>() / n;
         let (f_s, m_h, t_w) = (mean(&|r| r.f_s), mean(&|r| r.m_h), mean(&|r| r.t_w));
-        let free = fit_line(&vs, &f0);
-        let alpha_qs = qs
-            .get(&(variant.clone(), depth, seed))
-            .and_then(|&q| fit_slope_fixed_intercept(&vs, &f0, q))
-            .map_or(f64::NAN, |f| f.slope);
+        let tau = f64::from_bits(key.2);
         let fit = SeedFit {
-            alpha: fit_slope_fixed_intercept(&vs, &excess, 0.0).map_or(f64::NAN, |f| f.slope),
-            alpha_free: free.map_or(f64::NAN, |f| f.slope),
-            alpha_qs,
-            model: model_alpha(m_h, t_w, f64::from_bits(tau), 2.0),
+            alpha: seed_alpha.alpha.unwrap_or(f64::NAN),
+            alpha_free: seed_alpha.alpha_free.unwrap_or(f64::NAN),
+            alpha_qs: seed_alpha.alpha_qs.unwrap_or(f64::NAN),
+            model: model_alpha(m_h, t_w, tau, 2.0),
             f_s,
             m_h,
             t_w,
             plate_grains: mean(&|r| r.plate_grains as f64),
         };
-        out.entry((variant, depth, tau))
-            .or_default()
-            .insert(seed, fit);
+        out.entry(key).or_default().insert(seed, fit);
     }
     out
 }
@@ -184,9 +213,9 @@ pub fn paired<T>(a: &BTreeMap<u64, T>, b: &BTreeMap<u64, T>, f: impl Fn(&T) -> f
     Est::of(a.iter().filter_map(|(s, x)| b.get(s).map(|y| f(x) - f(y))))
 }
 
-/// The 1/alpha = t_w'/M_h + tau/(beta M_h) fit of one depth over its taus: beta, the
-/// effective t_w' [t_g] and its ratio to the model's H t_c, with bootstrap standard errors
-/// over seeds (1000 resamples of the seeds, the same resample at every tau).
+/// The 1/alpha = t_w'/M_h + tau/(beta M_h) fit of one depth over its taus
+/// (`dem::group_fit::fit_inverse_alpha`): beta, the effective t_w' [t_g] and its ratio to the
+/// model's H t_c, with jackknife standard errors over the seeds every tau has.
 #[derive(Clone, Copy, Debug)]
 pub struct TauFit {
     pub beta: Est,
@@ -196,57 +225,31 @@ pub struct TauFit {
     pub m_h: f64,
 }
 
-/// Fits 1/alpha against tau. `per_tau`: (tau, per-seed alpha by seed, per-seed M_h, t_w).
+/// Fits 1/alpha against `taus` for the baseline at `depth` [-], alpha with `intercept`.
 pub fn tau_fit(
-    per_tau: &[(f64, BTreeMap<u64, SeedFit>)],
-    pick: fn(&SeedFit) -> f64,
+    fits: &BTreeMap<FitKey, GroupFit>,
+    depth: f64,
+    taus: &[f64],
+    intercept: Intercept,
 ) -> Option<TauFit> {
-    let seeds: Vec<u64> = per_tau.first()?.1.keys().copied().collect();
-    let m_h = Est::of(per_tau.iter().flat_map(|(_, m)| m.values().map(|f| f.m_h))).mean;
-    let t_w = Est::of(per_tau.iter().flat_map(|(_, m)| m.values().map(|f| f.t_w))).mean;
-    let fit = |sample: &[u64]| -> Option<(f64, f64)> {
-        let mut taus = Vec::new();
-        let mut inv = Vec::new();
-        for (tau, m) in per_tau {
-            let a = Est::of(sample.iter().filter_map(|s| m.get(s)).map(pick)).mean;
-            if a.is_finite() && a > 0.0 {
-                taus.push(*tau);
-                inv.push(1.0 / a);
-            }
-        }
-        let line = fit_line(&taus, &inv)?;
-        (line.slope > 0.0).then(|| (1.0 / (line.slope * m_h), line.intercept * m_h))
+    let groups: Vec<(f64, &GroupFit)> = taus
+        .iter()
+        .filter_map(|&t| {
+            fits.get(&(Variant::baseline(), bits(depth), bits(t)))
+                .map(|f| (t, f))
+        })
+        .collect();
+    let f = fit_inverse_alpha(&groups, intercept)?;
+    let est = |mean: f64, se: Option<f64>| Est {
+        mean,
+        se: se.unwrap_or(f64::NAN),
+        n: f.seeds,
     };
-    let (beta, t_w_eff) = fit(&seeds)?;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2024);
-    let (mut betas, mut tws) = (Vec::new(), Vec::new());
-    for _ in 0..1000 {
-        let sample: Vec<u64> = (0..seeds.len())
-            .map(|_| seeds[rng.gen_range(0..seeds.len())])
-            .collect();
-        if let Some((b, t)) = fit(&sample) {
-            betas.push(b);
-            tws.push(t);
-        }
-    }
-    let sd = |xs: &[f64]| mean_std(xs).1;
     Some(TauFit {
-        beta: Est {
-            mean: beta,
-            se: sd(&betas),
-            n: seeds.len(),
-        },
-        t_w_eff: Est {
-            mean: t_w_eff,
-            se: sd(&tws),
-            n: seeds.len(),
-        },
-        ratio: Est {
-            mean: t_w_eff / t_w,
-            se: sd(&tws) / t_w,
-            n: seeds.len(),
-        },
-        m_h,
+        beta: est(f.beta, f.beta_error),
+        t_w_eff: est(f.t_w_eff, f.t_w_eff_error),
+        ratio: est(f.t_w_eff / f.t_w, f.t_w_eff_error.map(|e| e / f.t_w)),
+        m_h: f.m_h,
     })
 }
 

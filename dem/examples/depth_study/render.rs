@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 
 use dem::analysis::student_t_975;
+use dem::group_fit::{GroupFit, Intercept};
 
 use super::analysis::{self as an, Est, SeedFit, Variant};
 use super::plan::{DEPTHS, TAUS};
@@ -34,6 +35,7 @@ fn diff(a: Est, b: Est) -> (f64, f64, f64) {
 /// The whole of docs/validation/depth.md.
 pub fn markdown(d: &StudyData) -> String {
     let fits = an::seed_fits(&d.runs);
+    let groups = an::group_fits(&d.runs);
     let qs = an::quasi_static(&d.runs);
     let mut out = String::new();
     let core_s: f64 = d.runs.iter().map(|r| r.wall_s).sum::<f64>()
@@ -63,7 +65,7 @@ pub fn markdown(d: &StudyData) -> String {
          measured M_h = rho B H d. Errors are standard errors over seeds.\n"
     );
 
-    out.push_str(&findings(d, &fits));
+    out.push_str(&findings(d, &fits, &groups));
 
     // 1. alpha / model per depth at tau = 1.
     let _ = writeln!(out, "### alpha against the model per depth (tau = 1 t_g)\n");
@@ -127,8 +129,9 @@ pub fn markdown(d: &StudyData) -> String {
         out,
         "The model reads 1/alpha = t_w / M_h + tau / (beta M_h): a straight line in tau whose slope\n\
          gives beta and whose intercept gives the effective wave time t_w' (model: t_w = H t_c).\n\
-         Fitted per depth over tau = {TAUS:?} t_g on the mean alpha (F_s fixed) of each tau;\n\
-         errors by bootstrap over the seeds (1000 resamples).\n"
+         Fitted per depth over tau = {TAUS:?} t_g on each tau's group-fit alpha (F_s fixed;\n\
+         `dem::group_fit`, the service's fit); errors by the jackknife over the seeds every tau has\n\
+         (the joint fit over depths below: bootstrap over the seeds, 1000 resamples).\n"
     );
     let _ = writeln!(
         out,
@@ -149,8 +152,8 @@ pub fn markdown(d: &StudyData) -> String {
             .iter()
             .map(|(t, m)| format!("{t}: {:.0}", Est::of(m.values().map(|s| s.alpha)).mean))
             .collect();
-        let a = an::tau_fit(&per_tau, |s| s.alpha);
-        let b = an::tau_fit(&per_tau, |s| s.alpha_qs);
+        let a = an::tau_fit(&groups, h, &TAUS, Intercept::Formula);
+        let b = an::tau_fit(&groups, h, &TAUS, Intercept::QuasiStatic);
         let txt = |f: &Option<an::TauFit>, g: fn(&an::TauFit) -> Est, k: usize| {
             f.as_ref().map_or("-".into(), |f| g(f).text(k))
         };
@@ -288,7 +291,11 @@ pub fn markdown(d: &StudyData) -> String {
 }
 
 /// The findings, with their numbers: what the tables below show, in words.
-fn findings(d: &StudyData, fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>) -> String {
+fn findings(
+    d: &StudyData,
+    fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>,
+    groups: &BTreeMap<an::FitKey, GroupFit>,
+) -> String {
     let mut out = String::from("### Findings\n\n");
     let ratio = |h: f64| base(fits, h, 1.0).map(|f| Est::of(f.values().map(|s| s.alpha / s.model)));
     let alpha = |h: f64| base(fits, h, 1.0).map(|f| Est::of(f.values().map(|s| s.alpha)));
@@ -340,7 +347,7 @@ fn findings(d: &StudyData, fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>) 
             .filter_map(|&t| base(fits, h, t).map(|m| (t, m.clone())))
             .collect();
         joint.extend(per_tau.iter().cloned());
-        if let Some(f) = an::tau_fit(&per_tau, |s| s.alpha) {
+        if let Some(f) = an::tau_fit(groups, h, &TAUS, Intercept::Formula) {
             betas.push(format!("{} (H/B = {h})", f.beta.text(2)));
             tws.push(format!("{} (H/B = {h})", f.ratio.text(2)));
         }
@@ -415,13 +422,7 @@ fn findings(d: &StudyData, fits: &BTreeMap<an::FitKey, BTreeMap<u64, SeedFit>>) 
         if not.is_empty() { "none".into() } else { not.join("; ") }
     );
     // What sets alpha at depth, from the same numbers.
-    let fit_of = |h: f64| {
-        let per_tau: Vec<(f64, BTreeMap<u64, SeedFit>)> = TAUS
-            .iter()
-            .filter_map(|&t| base(fits, h, t).map(|m| (t, m.clone())))
-            .collect();
-        an::tau_fit(&per_tau, |s| s.alpha)
-    };
+    let fit_of = |h: f64| an::tau_fit(groups, h, &TAUS, Intercept::Formula);
     let small_tau = |h: f64| base(fits, h, TAUS[0]).map(|f| Est::of(f.values().map(|s| s.alpha)));
     let wave_at = |h: f64| {
         let ws: Vec<&&super::WaveRecord> = waves

@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 
 use super::{Metric, RunRecord};
+use crate::group_fit::{GroupFit, GroupRun};
 
 /// Mean, sample standard deviation and count.
 #[derive(Clone, Copy, Debug)]
@@ -33,31 +34,34 @@ impl Stats {
     }
 }
 
-/// alpha = sum v (F0 - F_s) / sum v^2 over the runs with v_inf > 0 [m sqrt(g/d)]; None
-/// when there is none.
-pub(super) fn alpha_of<'a>(runs: impl IntoIterator<Item = &'a RunRecord>) -> Option<f64> {
-    let (vs, excess): (Vec<f64>, Vec<f64>) = runs
+/// The one group fit ([`crate::group_fit::fit_group`]) of a set of runs. M_h and t_w are
+/// not recorded here: the fit's alpha and its errors do not use them.
+fn group_fit<'a>(runs: impl IntoIterator<Item = &'a RunRecord>) -> GroupFit {
+    let runs: Vec<GroupRun> = runs
         .into_iter()
-        .filter(|r| r.v_inf > 0.0)
-        .map(|r| (r.v_inf, r.f0 - r.f_s))
-        .unzip();
-    crate::analysis::fit_slope_fixed_intercept(&vs, &excess, 0.0).map(|fit| fit.slope)
+        .map(|r| GroupRun {
+            seed: r.seed,
+            v_inf: r.v_inf,
+            f0: r.f0,
+            f_s: r.f_s,
+            m_h: f64::NAN,
+            t_w: f64::NAN,
+        })
+        .collect();
+    crate::group_fit::fit_group(&runs, f64::NAN, &BTreeMap::new())
 }
 
-/// alpha over `runs` and its standard error: the sample standard deviation of the per-seed
-/// alphas over sqrt(n_seeds) (0 for one seed) [m sqrt(g/d)].
+/// alpha of the group fit, sum v (F0 - F_s) / sum v^2 over the runs with v_inf > 0
+/// [m sqrt(g/d)]; None when there is none.
+pub(super) fn alpha_of<'a>(runs: impl IntoIterator<Item = &'a RunRecord>) -> Option<f64> {
+    group_fit(runs).alpha
+}
+
+/// alpha over `runs` and its standard error, both from the group fit: the jackknife over
+/// seeds (0 for one seed) [m sqrt(g/d)].
 pub fn alpha_estimate(runs: &[&RunRecord]) -> Option<(f64, f64)> {
-    let alpha = alpha_of(runs.iter().copied())?;
-    let mut by_seed: BTreeMap<u64, Vec<&RunRecord>> = BTreeMap::new();
-    for r in runs {
-        by_seed.entry(r.seed).or_default().push(r);
-    }
-    let per_seed: Vec<f64> = by_seed
-        .values()
-        .filter_map(|rs| alpha_of(rs.iter().copied()))
-        .collect();
-    let se = Stats::of(&per_seed).map_or(0.0, |s| s.se());
-    Some((alpha, se))
+    let fit = group_fit(runs.iter().copied());
+    fit.alpha.map(|a| (a, fit.alpha_error.unwrap_or(0.0)))
 }
 
 /// Collects dev_c and noise_c over the points of one comparison, and the paired
@@ -154,15 +158,12 @@ pub(super) fn f_posts(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
         .collect()
 }
 
-/// alpha per seed of a group's runs: (seed, alpha).
+/// alpha per seed of a group's runs, from the group fit: (seed, alpha).
 pub(super) fn seed_alphas(runs: &[&RunRecord]) -> Vec<(u64, f64)> {
-    let mut by_seed: BTreeMap<u64, Vec<&RunRecord>> = BTreeMap::new();
-    for r in runs {
-        by_seed.entry(r.seed).or_default().push(r);
-    }
-    by_seed
+    group_fit(runs.iter().copied())
+        .per_seed
         .into_iter()
-        .filter_map(|(s, rs)| alpha_of(rs.iter().copied()).map(|a| (s, a)))
+        .filter_map(|(s, a)| a.alpha.map(|a| (s, a)))
         .collect()
 }
 

@@ -37,7 +37,7 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         let (a, m_h, t_w, _) = alpha_group(g, 0.0);
         let model = model_alpha(m_h, t_w, tau, 2.0);
         pts.push((tau, a.mean, a.se));
-        let r = Est::of(alpha_per_seed(g, 0.0).values().map(|x| x / model));
+        let r = a.scaled(1.0 / model);
         ratios.push((tau, r));
         if tau >= 0.3 {
             loglog.0.push(tau.ln());

@@ -46,7 +46,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
             vec![(0.0, f_s, 0.0), (vmax, f_s + a.mean * vmax, 0.0)],
         ));
         let paper = if h == 3.0 { "390 (Fig. 2)" } else { "-" };
-        let ratio = Est::of(alpha_per_seed(g, 0.0).values().map(|x| x / model));
+        let ratio = a.scaled(1.0 / model);
         let _ = writeln!(
             table,
             "| {h} | {} | {f_s:.0} | {} | {model:.0} | {} | {paper} |",
@@ -89,7 +89,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
             .collect();
         let (a, m_h, t_w, f_s) = alpha_group(&b15, 0.0);
         let model = model_alpha(m_h, t_w, 1.0, 2.0);
-        let ratio = Est::of(alpha_per_seed(&b15, 0.0).values().map(|x| x / model));
+        let ratio = a.scaled(1.0 / model);
         series.push(Series::new("B = 15 d, H/B = 2", Style::Points, 5, pts));
         let _ = writeln!(
             table,
@@ -153,8 +153,9 @@ pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
     for (hk, g) in group(&rs, |r| key(r.depth_ratio)) {
         let h = f64::from_bits(hk);
         // F0 less the inertial part alpha v_inf (alpha of the same seed, F_s fixed).
-        let alpha = alpha_per_seed(&g, 0.0);
-        let qs = |r: &Run| (r.f0 - alpha.get(&r.seed).copied().unwrap_or(0.0) * r.v_inf) / r.m_h;
+        let fit = group_fit(&g, 0.0);
+        let seed_alpha = |s: i64| fit.per_seed.get(&(s as u64)).and_then(|a| a.alpha);
+        let qs = |r: &Run| (r.f0 - seed_alpha(r.seed).unwrap_or(0.0) * r.v_inf) / r.m_h;
         let at = |v: f64| Est::of(g.iter().filter(|r| r.v_inf == v).map(|r| qs(r)));
         let raw = Est::of(g.iter().filter(|r| r.v_inf == 0.1).map(|r| r.f0 / r.m_h));
         let (a, b) = (at(0.1), at(0.2));

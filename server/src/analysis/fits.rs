@@ -9,6 +9,7 @@ use std::sync::OnceLock;
 
 use dem::analysis;
 use dem::fields::ValueType;
+use dem::group_fit::{self, GroupFit, GroupRun};
 use rusqlite::types::Value as SqlValue;
 use serde::Serialize;
 use serde_json::{Map, Value};
@@ -35,11 +36,19 @@ pub struct Fit {
     pub velocities: i64,
     /// Distinct seeds.
     pub realizations: i64,
-    /// Fixed intercept F_s: mean f_s of the group's runs [mg].
+    /// Mean formula capacity F_s = N_gamma M_h g of the group's runs [mg].
     pub f_s: f64,
-    /// alpha with the intercept fixed at f_s [m sqrt(g/d)].
+    /// alpha with F_s fixed by each run's formula value, sum v (F0 - F_s) / sum v^2 over the
+    /// runs (`dem::group_fit`, the paper's convention) [m sqrt(g/d)].
     pub alpha: Option<f64>,
+    /// Standard error of `alpha`: the delete-one-seed jackknife over the group's seeds
+    /// (null with one seed) [m sqrt(g/d)].
     pub alpha_error: Option<f64>,
+    /// alpha with each seed's measured quasi-static F0 (its runs at v_inf <= 0.1 sqrt(gd))
+    /// as intercept, over its faster runs, and its jackknife error; null without such runs
+    /// [m sqrt(g/d)].
+    pub alpha_qs: Option<f64>,
+    pub alpha_qs_error: Option<f64>,
     /// alpha of the free-intercept fit.
     pub alpha_free: Option<f64>,
     pub intercept_free: Option<f64>,
@@ -72,81 +81,59 @@ fn finite(x: f64) -> Option<f64> {
     x.is_finite().then_some(x)
 }
 
-/// Computes the fits of a sweep from its runs.
+/// Computes the fits of a sweep from its runs: one [`group_fit::fit_group`] per group, and
+/// beta over the sweep's groups.
 fn compute(rows: &[RunRow]) -> ApiResult<Vec<Fit>> {
-    let mut groups: BTreeMap<&str, Vec<&RunRow>> = BTreeMap::new();
+    let mut groups: BTreeMap<&str, Vec<GroupRun>> = BTreeMap::new();
     for r in rows {
-        groups.entry(&r.group_key).or_default().push(r);
+        groups.entry(&r.group_key).or_default().push(GroupRun {
+            seed: r.seed as u64,
+            v_inf: r.v_inf,
+            f0: r.f0,
+            f_s: r.f_s,
+            m_h: r.m_h,
+            t_w: r.t_w,
+        });
     }
-    let mut fits: Vec<Fit> = groups
-        .values()
-        .map(|runs| {
-            let first = runs[0];
-            let group = columns::group_values(&first.group_key)
-                .map_err(|e| ApiError::Internal(format!("group_key {}: {e}", first.group_key)))?;
+    let mut fits: Vec<(f64, GroupFit, Fit)> = groups
+        .iter()
+        .map(|(key, runs)| {
+            let group = columns::group_values(key)
+                .map_err(|e| ApiError::Internal(format!("group_key {key}: {e}")))?;
             let tau = group.get("tau").and_then(Value::as_f64).unwrap_or(f64::NAN);
-            let xs: Vec<f64> = runs.iter().map(|r| r.v_inf).collect();
-            let ys: Vec<f64> = runs.iter().map(|r| r.f0).collect();
-            let (f_s, _) = analysis::mean_std(&runs.iter().map(|r| r.f_s).collect::<Vec<_>>());
-            let (m_h, _) = analysis::mean_std(&runs.iter().map(|r| r.m_h).collect::<Vec<_>>());
-            let (t_w, _) = analysis::mean_std(&runs.iter().map(|r| r.t_w).collect::<Vec<_>>());
-            let fixed = analysis::fit_slope_fixed_intercept(&xs, &ys, f_s);
-            let free = analysis::fit_line(&xs, &ys);
-            let mut by_seed: BTreeMap<i64, Vec<&RunRow>> = BTreeMap::new();
-            for r in runs {
-                by_seed.entry(r.seed).or_default().push(r);
-            }
-            let per_seed: Vec<f64> = by_seed
-                .values()
-                .filter_map(|rs| {
-                    let xs: Vec<f64> = rs.iter().map(|r| r.v_inf).collect();
-                    let ys: Vec<f64> = rs.iter().map(|r| r.f0).collect();
-                    let (c, _) = analysis::mean_std(&rs.iter().map(|r| r.f_s).collect::<Vec<_>>());
-                    analysis::fit_slope_fixed_intercept(&xs, &ys, c).map(|f| f.slope)
-                })
-                .collect();
-            let alpha_spread = (per_seed.len() >= 2).then(|| analysis::mean_std(&per_seed).1);
-            let mut velocities: Vec<f64> = xs.clone();
-            velocities.sort_by(f64::total_cmp);
-            velocities.dedup();
-            Ok(Fit {
-                group_key: first.group_key.clone(),
+            let g = group_fit::fit_group(runs, tau, &BTreeMap::new());
+            let fit = Fit {
+                group_key: key.to_string(),
                 group,
-                runs: runs.len() as i64,
-                velocities: velocities.len() as i64,
-                realizations: by_seed.len() as i64,
-                f_s,
-                alpha: fixed.and_then(|f| finite(f.slope)),
-                alpha_error: fixed.and_then(|f| finite(f.slope_error)),
-                alpha_free: free.and_then(|f| finite(f.slope)),
-                intercept_free: free.and_then(|f| finite(f.intercept)),
-                alpha_free_error: free.and_then(|f| finite(f.slope_error)),
-                alpha_spread: alpha_spread.and_then(finite),
-                m_h,
-                t_w,
-                model_alpha: analysis::model_alpha(m_h, t_w, tau, 2.0),
+                runs: g.runs as i64,
+                velocities: g.velocities as i64,
+                realizations: g.realizations as i64,
+                f_s: g.f_s,
+                alpha: g.alpha,
+                alpha_error: g.alpha_error,
+                alpha_qs: g.alpha_qs,
+                alpha_qs_error: g.alpha_qs_error,
+                alpha_free: g.alpha_free,
+                intercept_free: g.intercept_free,
+                alpha_free_error: g.alpha_free_error,
+                alpha_spread: g.alpha_spread,
+                m_h: g.m_h,
+                t_w: g.t_w,
+                model_alpha: g.model_alpha,
                 beta: None,
                 model_alpha_beta: None,
-            })
+            };
+            Ok((tau, g, fit))
         })
         .collect::<ApiResult<_>>()?;
-    let tau = |f: &Fit| {
-        f.group
-            .get("tau")
-            .and_then(Value::as_f64)
-            .unwrap_or(f64::NAN)
-    };
-    let measured: Vec<(f64, f64, f64, f64)> = fits
-        .iter()
-        .filter_map(|f| f.alpha.map(|a| (a, f.m_h, f.t_w, tau(f))))
-        .collect();
-    if let Some(beta) = analysis::fit_beta(&measured) {
-        for f in &mut fits {
+    let by_tau: Vec<(f64, &GroupFit)> = fits.iter().map(|(t, g, _)| (*t, g)).collect();
+    if let Some(beta) = group_fit::fit_beta(&by_tau) {
+        for (tau, _, f) in &mut fits {
             f.beta = Some(beta);
-            f.model_alpha_beta = finite(analysis::model_alpha(f.m_h, f.t_w, tau(f), beta));
+            f.model_alpha_beta = finite(analysis::model_alpha(f.m_h, f.t_w, *tau, beta));
         }
     }
-    Ok(fits)
+    Ok(fits.into_iter().map(|(_, _, f)| f).collect())
 }
 
 /// A stored row of `fits` less its group fields (rebuilt from `group_key`).
@@ -159,6 +146,8 @@ struct StoredFit {
     f_s: f64,
     alpha: Option<f64>,
     alpha_error: Option<f64>,
+    alpha_qs: Option<f64>,
+    alpha_qs_error: Option<f64>,
     alpha_free: Option<f64>,
     intercept_free: Option<f64>,
     alpha_free_error: Option<f64>,
@@ -193,6 +182,8 @@ pub async fn stored(db: &Db, sweep_id: &str) -> ApiResult<Vec<Fit>> {
                 f_s: r.f_s,
                 alpha: r.alpha,
                 alpha_error: r.alpha_error,
+                alpha_qs: r.alpha_qs,
+                alpha_qs_error: r.alpha_qs_error,
                 alpha_free: r.alpha_free,
                 intercept_free: r.intercept_free,
                 alpha_free_error: r.alpha_free_error,
@@ -222,13 +213,15 @@ fn insert_sql() -> &'static str {
 }
 
 /// The statistics columns of `fits`, in the order [`refresh`] binds them.
-const STATS: [&str; 15] = [
+const STATS: [&str; 17] = [
     "runs",
     "velocities",
     "realizations",
     "f_s",
     "alpha",
     "alpha_error",
+    "alpha_qs",
+    "alpha_qs_error",
     "alpha_free",
     "intercept_free",
     "alpha_free_error",
@@ -296,6 +289,8 @@ fn insert_values(sweep_id: &str, f: &Fit, now_ms: i64) -> Vec<SqlValue> {
         SqlValue::Real(f.f_s),
         real(f.alpha),
         real(f.alpha_error),
+        real(f.alpha_qs),
+        real(f.alpha_qs_error),
         real(f.alpha_free),
         real(f.intercept_free),
         real(f.alpha_free_error),

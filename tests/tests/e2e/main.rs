@@ -14,6 +14,7 @@ mod health;
 mod k8s;
 mod leases;
 mod numbers;
+mod one_alpha;
 mod openapi_fuzz;
 mod protocol;
 mod requires;
