@@ -36,6 +36,7 @@ pub mod neighbours;
 pub mod packing;
 pub mod par;
 pub mod plate;
+pub mod precision;
 pub mod scene;
 pub mod snapshot;
 pub mod system;

@@ -26,16 +26,19 @@ pub struct SweepDefinition {
     /// then 1 d and 0.5 d after the peak); for a required field it is refused.
     #[schema(value_type = Object)]
     pub grid: BTreeMap<String, Vec<Option<f64>>>,
-    /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...), 1 to
-    /// 1000. Default:
-    /// the preset's (paper 5, draft 3), else 1.
-    #[serde(
-        default,
-        skip_serializing_if = "Option::is_none",
-        deserialize_with = "some_realizations"
-    )]
-    #[schema(minimum = 1, maximum = 1000)]
-    pub realizations: Option<u32>,
+    /// Packing realisations per grid point (seeds scene.seed, scene.seed + 1, ...): a count,
+    /// 1 to 1000 (default: the preset's, paper 5 and draft 3, else 1), or with a `precision`
+    /// the range `{"min": 3, "max": 20}` (2 <= min <= max <= 1000) within which seeds are
+    /// added until the target is met.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub realizations: Option<Realizations>,
+    /// A relative standard error to reach instead of a fixed count of realisations, for one
+    /// output: `{"alpha": 0.03}` (alpha per fit group), `{"f0": 0.02}` or `{"f_post": 0.02}`
+    /// (the mean per grid point). Needs `realizations` as `{min, max}` and the output among
+    /// those required. See `dem::precision`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub precision: Option<Precision>,
     /// The outputs needed (`f0`, `t_peak`, `f_post`, `series`, `snapshot`); the service
     /// derives the cheapest settings that deliver them ([`crate::analysis::requires`]). Default: the
     /// preset's, else `f0`, `t_peak`, `f_post`, `series` (nothing derived).
@@ -49,22 +52,132 @@ pub struct SweepDefinition {
 }
 
 impl SweepDefinition {
-    /// Realisations per grid point: `realizations`, else the preset's, else 1.
+    /// Realisations per grid point to start with: the count, or the range's `min`; without
+    /// `realizations`, the preset's, else 1.
     pub fn realization_count(&self) -> u32 {
-        self.realizations
-            .or(self.preset.map(Preset::realisations))
-            .unwrap_or(1)
+        match self.realizations {
+            Some(Realizations::Count(n)) => n,
+            Some(Realizations::Range { min, .. }) => min,
+            None => self.preset.map(Preset::realisations).unwrap_or(1),
+        }
     }
 
-    /// Uplift tests the definition expands to: the product of its grid's list lengths times
-    /// its realisations (saturating), counted from the lengths alone, before any value is
-    /// looked at.
+    /// The most realisations a grid point can get: the count, or the range's `max`.
+    pub fn realization_max(&self) -> u32 {
+        match self.realizations {
+            Some(Realizations::Range { max, .. }) => max,
+            _ => self.realization_count(),
+        }
+    }
+
+    /// Uplift tests the definition can expand to: the product of its grid's list lengths
+    /// times its most realisations (saturating), counted from the lengths alone, before any
+    /// value is looked at.
     pub fn uplift_test_count(&self) -> u64 {
         self.grid
             .values()
-            .fold(u64::from(self.realization_count()), |n, v| {
+            .fold(u64::from(self.realization_max()), |n, v| {
                 n.saturating_mul(v.len() as u64)
             })
+    }
+}
+
+/// `realizations`: a count, or a range for a precision target.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(untagged)]
+pub enum Realizations {
+    /// This many seeds per grid point.
+    Count(u32),
+    /// From `min` seeds, up to `max`, as the precision target needs.
+    Range {
+        /// Seeds every unit runs first [-].
+        min: u32,
+        /// Seeds no unit goes beyond [-].
+        max: u32,
+    },
+}
+
+impl<'de> Deserialize<'de> for Realizations {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct Range {
+            #[serde(deserialize_with = "realizations")]
+            min: u32,
+            #[serde(deserialize_with = "realizations")]
+            max: u32,
+        }
+        let v = Value::deserialize(d)?;
+        if v.is_object() {
+            let r: Range = serde_json::from_value(v).map_err(serde::de::Error::custom)?;
+            Ok(Realizations::Range {
+                min: r.min,
+                max: r.max,
+            })
+        } else {
+            realizations(v)
+                .map(Realizations::Count)
+                .map_err(serde::de::Error::custom)
+        }
+    }
+}
+
+/// A precision target: the relative standard error [-] to reach for one output.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Precision {
+    /// alpha per fit group: its jackknife standard error over |alpha| [-].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<f64>,
+    /// F0 per grid point: s / sqrt(n) / |mean F0| [-].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f0: Option<f64>,
+    /// F_post per grid point: s / sqrt(n) / |mean F_post| [-].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub f_post: Option<f64>,
+}
+
+/// The output a precision target is stated for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// alpha per fit group.
+    Alpha,
+    /// F0 per grid point.
+    F0,
+    /// F_post per grid point.
+    FPost,
+}
+
+impl Target {
+    /// The name on the wire.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Target::Alpha => "alpha",
+            Target::F0 => "f0",
+            Target::FPost => "f_post",
+        }
+    }
+    /// The output the target needs among those required.
+    pub fn output(self) -> Output {
+        match self {
+            Target::Alpha | Target::F0 => Output::F0,
+            Target::FPost => Output::FPost,
+        }
+    }
+}
+
+impl Precision {
+    /// The targets named, with their values.
+    pub fn targets(&self) -> Vec<(Target, f64)> {
+        [
+            (Target::Alpha, self.alpha),
+            (Target::F0, self.f0),
+            (Target::FPost, self.f_post),
+        ]
+        .into_iter()
+        .filter_map(|(t, v)| v.map(|v| (t, v)))
+        .collect()
     }
 }
 
@@ -76,11 +189,6 @@ fn realizations<'de, D: serde::Deserializer<'de>>(d: D) -> Result<u32, D::Error>
             "invalid value: integer `{n}`, expected a count of realisations"
         ))
     })
-}
-
-/// [`realizations`] for an optional field: present means given.
-fn some_realizations<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<u32>, D::Error> {
-    realizations(d).map(Some)
 }
 
 /// Most realisations per grid point.

@@ -4,7 +4,7 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use crate::analysis::fits;
+use crate::analysis::{fits, precision};
 use crate::error::ApiError;
 use crate::jobs::leases;
 use crate::store::now_ms;
@@ -47,8 +47,14 @@ pub(crate) async fn sweep_watcher(state: AppState) {
     let mut tick = tokio::time::interval(Duration::from_millis(250));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut refreshed: HashMap<String, Refreshed> = HashMap::new();
+    let mut looked = precision::Looked::default();
     while !state.is_stopping() {
         tick.tick().await;
+        // Before ending sweeps: a precision sweep whose tests have all ended may be given
+        // more seeds.
+        if let Err(e) = precision::decide_all(&state, &mut looked).await {
+            tracing::error!(error = %e, "sweep watcher: precision");
+        }
         if let Err(e) = finish_sweeps(&state).await {
             tracing::error!(error = %e, "sweep watcher");
         }
@@ -91,21 +97,25 @@ async fn finish_sweeps(state: &AppState) -> Result<(), ApiError> {
     let ended: Vec<(String,)> = sqlx::query_as(
         "SELECT s.id FROM sweeps s WHERE s.state = 'active' AND s.submitting = 0
            AND NOT EXISTS (SELECT 1 FROM sweep_counts c WHERE c.sweep_id = s.id
-                             AND c.state IN ('waiting', 'queued', 'leased') AND c.n > 0)",
+                             AND c.state IN ('waiting', 'queued', 'leased') AND c.n > 0)
+           AND NOT EXISTS (SELECT 1 FROM precision_units u WHERE u.sweep_id = s.id
+                             AND u.state = 'sampling')",
     )
     .fetch_all(&state.db.reader)
     .await?;
     for (id,) in ended {
         fits::refresh(&state.db, &id).await?;
+        let outcome = precision::outcome(&state.db, &id).await?;
         let sweep = id.clone();
         state
             .db
             .write(move |conn| {
                 conn.prepare_cached(
-                    "UPDATE sweeps SET state = 'done', finished_ms = ?
+                    "UPDATE sweeps SET state = 'done', finished_ms = ?,
+                            precision_outcome = COALESCE(?, precision_outcome)
                      WHERE id = ? AND state = 'active'",
                 )?
-                .execute(rusqlite::params![now_ms(), &sweep])?;
+                .execute(rusqlite::params![now_ms(), outcome, &sweep])?;
                 Ok(Ok(()))
             })
             .await?;

@@ -10,6 +10,7 @@ use protocol::JobKind;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use crate::analysis::precision::{self, PrecisionEstimate};
 use crate::analysis::rates::{Rate, RateSource, Rates};
 use crate::analysis::requires::Setting;
 use crate::definition::{Output, SweepDefinition};
@@ -200,6 +201,9 @@ pub struct Estimate {
     /// Each setting derived from `requires` (or set by the preset, or left to the user),
     /// with why and what it saves on this sweep.
     pub settings: Vec<Setting>,
+    /// A precision sweep's expected seeds and cost (the figures above are its first seeds').
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub precision: Option<PrecisionEstimate>,
 }
 
 impl Estimate {
@@ -238,7 +242,24 @@ impl Estimate {
             rates: used,
             requires: expansion.requires.clone(),
             settings: expansion.settings.clone(),
+            precision: None,
         }
+    }
+
+    /// Adds a precision sweep's expectation ([`precision::estimate`]) to the estimate of its
+    /// first seeds.
+    pub async fn with_precision(
+        mut self,
+        db: &Db,
+        def: &SweepDefinition,
+        expansion: &Expansion,
+    ) -> ApiResult<Estimate> {
+        if let Some(plan) = &expansion.precision {
+            self.precision = Some(
+                precision::estimate(db, def, plan, self.uplift_tests, self.core_seconds).await?,
+            );
+        }
+        Ok(self)
     }
 }
 
@@ -327,5 +348,7 @@ pub async fn estimate(state: &AppState, definition: &SweepDefinition) -> ApiResu
     let _permit = state.expansions.try_take(definition)?;
     let expansion = expand(state, definition).await?;
     let submitted = dry_run(&state.db, &expansion).await?;
-    Ok(Estimate::new(&expansion, &submitted, &rates(state).await?))
+    Estimate::new(&expansion, &submitted, &rates(state).await?)
+        .with_precision(&state.db, definition, &expansion)
+        .await
 }

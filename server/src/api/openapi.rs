@@ -40,6 +40,7 @@ pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
         sweep_runs::runs_csv,
         sweep_runs::failed,
         sweep_runs::fits,
+        sweep_runs::precision,
         sweep_runs::convergence,
         events::events,
         sweeps::cancel,

@@ -10,8 +10,9 @@ use serde::Serialize;
 use utoipa::ToSchema;
 
 use crate::analysis::fits::Fit;
+use crate::analysis::precision::PrecisionState;
 use crate::analysis::status::{self, FailedJob};
-use crate::error::{ApiResult, ErrorBody};
+use crate::error::{ApiError, ApiResult, ErrorBody};
 use crate::store::runs::{self, Run};
 use crate::AppState;
 
@@ -22,6 +23,7 @@ pub fn router() -> Router<AppState> {
         .route("/api/sweeps/{id}/runs.csv", get(runs_csv))
         .route("/api/sweeps/{id}/failed", get(failed))
         .route("/api/sweeps/{id}/fits", get(fits))
+        .route("/api/sweeps/{id}/precision", get(precision))
         .route("/api/sweeps/{id}/convergence", get(convergence))
 }
 
@@ -81,6 +83,23 @@ pub async fn fits(
     let id = super::sweep_id(&raw)?;
     status::sweep_row(&state.db, &id).await?;
     Ok(Json(crate::analysis::fits::stored(&state.db, &id).await?))
+}
+
+#[utoipa::path(get, path = "/api/sweeps/{id}/precision", params(("id" = uuid::Uuid, Path, description = "sweep id (UUID)")),
+    responses((status = 200, body = PrecisionState), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// A precision sweep's target and its units (fit groups or grid points): the seeds each has
+/// been given, the relative standard error it reached against the target, and which are
+/// still sampling; beside them what the estimate expected. 404 for a sweep that states no
+/// precision. Only reads.
+pub async fn precision(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<Json<PrecisionState>> {
+    let id = super::sweep_id(&raw)?;
+    crate::analysis::precision::state_of(&state.db, &id)
+        .await?
+        .map(Json)
+        .ok_or_else(|| ApiError::not_found("id", format!("sweep {id} states no precision")))
 }
 
 /// The convergence studies of a sweep.

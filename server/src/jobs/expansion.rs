@@ -6,13 +6,15 @@
 //! the result is deserialised into `dem::Scene`, so every field rule is `dem`'s own.
 
 use std::collections::{BTreeMap, HashMap};
+use std::ops::Range;
 
 use dem::{Limits, PackingParams, Scene};
 use serde_json::Value;
 
+use crate::analysis::precision::{self, PrecisionPlan, Unit};
 use crate::analysis::requires::{self, Plan, Setting, Tally};
 use crate::definition::{
-    canonical_json, packing_hash, uplift_hash, Output, SweepDefinition, MAX_REALIZATIONS,
+    canonical_json, packing_hash, uplift_hash, Output, SweepDefinition, Target, MAX_REALIZATIONS,
 };
 use crate::error::{join, ApiError};
 
@@ -62,6 +64,8 @@ pub struct Expansion {
     /// The settings derived from them (or set by the preset, or left to the user), with why
     /// and what each saves.
     pub settings: Vec<Setting>,
+    /// The precision target and its units, when the sweep states one.
+    pub precision: Option<PrecisionPlan>,
 }
 
 /// Estimated grain-steps of preparing a packing (the engine's empirical settling estimate).
@@ -120,12 +124,24 @@ fn first_duplicate(values: &[Option<f64>]) -> Option<usize> {
         .min()
 }
 
-/// Validates the whole definition and expands it. Nothing is stored; the first problem is
-/// returned with the field it concerns.
+/// Validates the whole definition and expands it: every grid point with its first
+/// realisations (all of them, or a precision sweep's `min`). Nothing is stored; the first
+/// problem is returned with the field it concerns.
 pub fn expand(
     def: &SweepDefinition,
     limits: &Limits,
     max_jobs: u64,
+) -> Result<Expansion, ApiError> {
+    expand_seeds(def, limits, max_jobs, None)
+}
+
+/// [`expand`], or with `seeds` only the given grid points, each with the given range of
+/// realisations (a precision sweep's added seeds).
+pub fn expand_seeds(
+    def: &SweepDefinition,
+    limits: &Limits,
+    max_jobs: u64,
+    seeds: Option<&BTreeMap<usize, Range<u32>>>,
 ) -> Result<Expansion, ApiError> {
     if def.name.chars().count() > 200 {
         return Err(ApiError::invalid("name", "at most 200 characters"));
@@ -141,6 +157,7 @@ pub fn expand(
             format!("must be in [1, {MAX_REALIZATIONS}], got {realizations}"),
         ));
     }
+    let target = precision::check(def, &plan.requires)?;
     if def.grid.is_empty() {
         return Err(ApiError::invalid(
             "grid",
@@ -198,7 +215,17 @@ pub fn expand(
     let mut packing_index: HashMap<String, usize> = HashMap::new();
     let mut uplifts = Vec::with_capacity(jobs as usize);
     let mut tally = Tally::default();
-    for point in 0..points {
+    let mut units: BTreeMap<String, Vec<i64>> = BTreeMap::new();
+    let first = 0..realizations;
+    let chosen: Vec<(usize, Range<u32>)> = match seeds {
+        Some(m) => m
+            .iter()
+            .filter(|(&p, _)| p < points)
+            .map(|(&p, r)| (p, r.clone()))
+            .collect(),
+        None => (0..points).map(|p| (p, first.clone())).collect(),
+    };
+    for (point, range) in chosen {
         let mut obj = def.scene.clone();
         let mut rest = point;
         for (field, values) in fields.iter().rev() {
@@ -206,7 +233,18 @@ pub fn expand(
             rest /= values.len();
         }
         let scene = deserialize_scene(Value::Object(obj), "grid")?;
-        for r in 0..realizations {
+        if let Some((t, _)) = target {
+            let unit = match t {
+                Target::Alpha => {
+                    let mut probe = scene.clone();
+                    probe.seed = base.seed;
+                    dem::fields::group_key(&plan.apply(probe, &mut Tally::default()), None)
+                }
+                Target::F0 | Target::FPost => point.to_string(),
+            };
+            units.entry(unit).or_default().push(point as i64);
+        }
+        for r in range {
             let mut scene = scene.clone();
             scene.seed = base.seed.checked_add(u64::from(r)).ok_or_else(|| {
                 ApiError::invalid("scene.seed", "scene.seed + realizations overflows")
@@ -242,11 +280,22 @@ pub fn expand(
             });
         }
     }
+    let precision = target.map(|(target, value)| PrecisionPlan {
+        target,
+        value,
+        min: realizations,
+        max: def.realization_max(),
+        units: units
+            .into_iter()
+            .map(|(key, points)| Unit { key, points })
+            .collect(),
+    });
     Ok(Expansion {
         packings,
         uplifts,
         settings: plan.settings(&tally),
         requires: plan.requires,
+        precision,
     })
 }
 

@@ -19,7 +19,7 @@ use utoipa::ToSchema;
 
 use crate::analysis::estimate::{expand, rates, Estimate, Submitted};
 use crate::analysis::rates::Rates;
-use crate::definition::SweepDefinition;
+use crate::definition::{Realizations, SweepDefinition};
 use crate::error::{ApiError, ApiResult};
 use crate::jobs::expansion::Expansion;
 use crate::store::{now_ms, Db};
@@ -132,7 +132,7 @@ async fn store_in_chunks(
             .write_bulk(move |conn| {
                 let end = (start + SUBMIT_CHUNK).min(expansion.uplifts.len());
                 let uplifts = &expansion.uplifts[start..end];
-                store_uplifts(conn, &id, uplifts, &staged, max_attempts).map(Ok)
+                store_uplifts(conn, &id, uplifts, &staged, max_attempts, None).map(Ok)
             })
             .await?;
         total.add(chunk);
@@ -148,7 +148,9 @@ async fn store_in_chunks(
         grain_steps,
         work: total.work,
     };
-    let estimate = Estimate::new(&expansion, &submitted, &sweep.rates);
+    let estimate = Estimate::new(&expansion, &submitted, &sweep.rates)
+        .with_precision(db, &sweep.definition, &expansion)
+        .await?;
     let requires = serde_json::to_string(&expansion.requires)
         .map_err(|e| ApiError::Internal(e.to_string()))?;
     let settings = serde_json::to_string(&expansion.settings)
@@ -157,8 +159,11 @@ async fn store_in_chunks(
         serde_json::to_string(&estimate).map_err(|e| ApiError::Internal(e.to_string()))?;
     let core_seconds = estimate.core_seconds;
     {
-        let id = id.clone();
+        let (id, expansion) = (id.clone(), expansion.clone());
         db.write(move |conn| {
+            if let Some(plan) = &expansion.precision {
+                crate::analysis::precision::store_units(conn, &id, plan)?;
+            }
             conn.prepare_cached(
                 "UPDATE sweeps SET reused = ?, grain_steps = ?, core_seconds = ?, requires = ?,
                                    settings = ?, estimate = ?, submitting = 0
@@ -181,6 +186,46 @@ async fn store_in_chunks(
     Ok((submitted, estimate))
 }
 
+/// Queues one staged job: a packing job at once, an uplift test when its packing is done
+/// (otherwise the packing's completion does).
+const QUEUE_STAGED: &str = "UPDATE jobs SET state = 'queued'
+     WHERE id = ? AND state = 'waiting'
+       AND (kind = 'packing' OR EXISTS (
+            SELECT 1 FROM jobs p WHERE p.kind = 'packing'
+              AND p.hash = jobs.packing_hash AND p.state = 'done'))";
+
+/// Adds the jobs of `expansion` to the stored sweep `sweep_id` within the caller's
+/// transaction (a precision sweep's added seeds: a few hundred jobs at most, so one call of
+/// the job writer): packings, uplift tests (new ones at `priority`), their memberships, the
+/// staged jobs queued as [`release`] would, and the sweep's count of uplift tests. Returns
+/// the uplift tests added.
+pub(crate) fn store_added(
+    conn: &rusqlite::Connection,
+    sweep_id: &str,
+    expansion: &Expansion,
+    max_attempts: i64,
+    priority: i64,
+) -> rusqlite::Result<usize> {
+    let mut total = store_packings(conn, sweep_id, &expansion.packings, max_attempts)?;
+    let staged: HashMap<String, bool> = total.packings.iter().cloned().collect();
+    let uplifts = store_uplifts(
+        conn,
+        sweep_id,
+        &expansion.uplifts,
+        &staged,
+        max_attempts,
+        Some(priority),
+    )?;
+    total.add(uplifts);
+    let mut queue = conn.prepare_cached(QUEUE_STAGED)?;
+    for id in &total.staged {
+        queue.execute([id])?;
+    }
+    conn.prepare_cached("UPDATE sweeps SET uplift_tests = uplift_tests + ? WHERE id = ?")?
+        .execute(params![expansion.uplifts.len() as i64, sweep_id])?;
+    Ok(expansion.uplifts.len())
+}
+
 /// Queues the staged jobs of a stored sweep, [`SUBMIT_CHUNK`] per call: a packing job at
 /// once, an uplift test when its packing is done (otherwise the packing's completion does).
 async fn release(db: &Db, ids: Vec<i64>) -> ApiResult<()> {
@@ -188,13 +233,7 @@ async fn release(db: &Db, ids: Vec<i64>) -> ApiResult<()> {
     for start in (0..ids.len()).step_by(SUBMIT_CHUNK) {
         let ids = ids.clone();
         db.write_bulk(move |conn| {
-            let mut stmt = conn.prepare_cached(
-                "UPDATE jobs SET state = 'queued'
-                 WHERE id = ? AND state = 'waiting'
-                   AND (kind = 'packing' OR EXISTS (
-                        SELECT 1 FROM jobs p WHERE p.kind = 'packing'
-                          AND p.hash = jobs.packing_hash AND p.state = 'done'))",
-            )?;
+            let mut stmt = conn.prepare_cached(QUEUE_STAGED)?;
             for id in &ids[start..(start + SUBMIT_CHUNK).min(ids.len())] {
                 stmt.execute([id])?;
             }
@@ -229,8 +268,9 @@ pub async fn submit_sweep(state: &AppState, mut definition: SweepDefinition) -> 
     let expansion = expand(state, &definition).await?;
     let expand_s = t.elapsed().as_secs_f64();
     // Stored with the realisations it ran (the preset's when it named none).
-    let realizations = definition.realization_count();
-    definition.realizations = Some(realizations);
+    if !matches!(definition.realizations, Some(Realizations::Range { .. })) {
+        definition.realizations = Some(Realizations::Count(definition.realization_count()));
+    }
     let id = uuid::Uuid::new_v4().hyphenated().to_string();
     let sweep = NewSweep {
         id: id.clone(),

@@ -16,6 +16,7 @@ mod leases;
 mod numbers;
 mod one_alpha;
 mod openapi_fuzz;
+mod precision;
 mod protocol;
 mod requires;
 mod slurm;

@@ -24,6 +24,8 @@ struct NewJob<'a> {
     initial_state: &'a str,
     grain_steps: f64,
     grains: usize,
+    /// Claim order: lower first ([`priority`], or a precision sweep's added seeds').
+    priority: i64,
 }
 
 /// Claim order of a kind: lower first (packings before the uplift tests that wait for them).
@@ -59,7 +61,7 @@ fn upsert_job(conn: &Connection, job: &NewJob<'_>, max_attempts: i64) -> rusqlit
                 job.hash,
                 job.packing_hash,
                 job.payload,
-                priority(job.kind),
+                job.priority,
                 job.initial_state,
                 max_attempts,
                 job.grain_steps,
@@ -149,6 +151,7 @@ pub(super) fn store_packings(
             initial_state: "waiting",
             grain_steps: p.grain_steps,
             grains: p.grains,
+            priority: priority(JobKind::Packing),
         };
         let m = upsert_job(conn, &job, max_attempts)?;
         let done = m.before.as_deref() == Some("done");
@@ -165,13 +168,15 @@ pub(super) fn store_packings(
     Ok(out)
 }
 
-/// Stores a chunk of a sweep's uplift tests and their memberships.
+/// Stores a chunk of a sweep's uplift tests and their memberships; new ones get `priority`
+/// when given (else the kind's).
 pub(super) fn store_uplifts(
     conn: &Connection,
     sweep_id: &str,
     uplifts: &[UpliftSpec],
     packing_staged: &HashMap<String, bool>,
     max_attempts: i64,
+    priority_of_new: Option<i64>,
 ) -> rusqlite::Result<Chunk> {
     let mut out = Chunk::default();
     let mut member = member_statement(conn)?;
@@ -184,6 +189,7 @@ pub(super) fn store_uplifts(
             initial_state: "waiting",
             grain_steps: u.grain_steps,
             grains: u.grains,
+            priority: priority_of_new.unwrap_or(priority(JobKind::Uplift)),
         };
         let m = upsert_job(conn, &job, max_attempts)?;
         let done = m.before.as_deref() == Some("done");
@@ -204,10 +210,13 @@ pub(super) fn store_uplifts(
     Ok(out)
 }
 
+/// The membership of a job in a sweep; a packing that a precision sweep's earlier seeds or
+/// another unit's decision made a member already stays as it is.
 fn member_statement(conn: &Connection) -> rusqlite::Result<rusqlite::CachedStatement<'_>> {
     conn.prepare_cached(
         "INSERT INTO sweep_jobs (sweep_id, job_id, point, realization, reused)
-         VALUES (?, ?, ?, ?, ?)",
+         VALUES (?, ?, ?, ?, ?)
+         ON CONFLICT (sweep_id, job_id) DO NOTHING",
     )
 }
 

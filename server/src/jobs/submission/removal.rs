@@ -54,6 +54,8 @@ pub async fn abandon(db: &Db, id: &str) -> ApiResult<()> {
     }
     db.write(move |conn| {
         conn.execute("DELETE FROM fits WHERE sweep_id = ?", [&*id])?;
+        conn.execute("DELETE FROM precision_decisions WHERE sweep_id = ?", [&*id])?;
+        conn.execute("DELETE FROM precision_units WHERE sweep_id = ?", [&*id])?;
         conn.execute("DELETE FROM sweeps WHERE id = ?", [&*id])?;
         Ok(Ok(()))
     })
