@@ -44,7 +44,8 @@ function sweepView(view, id) {
   const tableWrap = el('div', { class: 'table-wrap', id: 'runs-table' });
   const failedBox = el('div', { id: 'failed' });
   const convBox = el('section', { id: 'convergence', hidden: true });
-  view.append(head, plots, convBox,
+  const precisionBox = el('section', { id: 'precision', hidden: true });
+  view.append(head, precisionBox, plots, convBox,
     el('h2', {}, 'Runs ', el('a', { href: `/api/sweeps/${id}/runs.csv`, download: '', id: 'csv-link', style: 'font-size:.85rem;font-weight:400' }, 'download CSV')),
     tableWrap,
     el('h2', {}, 'Failed jobs'), failedBox);
@@ -65,7 +66,7 @@ function sweepView(view, id) {
         progressBar(p, d.uplift_tests), countsLine(p),
         el('div', { class: 'summary', style: 'margin-top:.5rem' },
           el('span', {}, 'grid: ', el('b', {}, grid)),
-          el('span', {}, 'realisations: ', el('b', {}, d.definition.realizations ?? 1)),
+          el('span', {}, 'realisations: ', el('b', {}, realisationsText(d.definition))),
           el('span', {}, 'uplift tests: ', el('b', {}, d.uplift_tests), ` (${d.reused} reused)`),
           el('span', {}, 'estimate: ', el('b', {}, fmtDuration(d.core_seconds)), ' core time',
             d.estimate ? ` (${d.estimate.rate_source} rate)` : ''),
@@ -106,6 +107,11 @@ function sweepView(view, id) {
     renderTable(state, tableWrap, pick);
     renderFailed(state, failedBox);
     showConvergence(convBox, conv.status === 200 ? conv.body.knobs : [], () => alive);
+    if (state.detail && state.detail.definition.precision) {
+      const pr = await api(`/api/sweeps/${id}/precision`);
+      if (!alive) return;
+      renderPrecision(precisionBox, pr.status === 200 ? pr.body : null);
+    }
     if (state.picked === null && state.runs.length) pick(state.runs[0].run_id);
   };
 
@@ -401,6 +407,41 @@ function renderTable(state, wrap, pick) {
     const tr = e.target.closest('tr[data-run]');
     if (tr) pick(Number(tr.dataset.run));
   };
+}
+
+/** The realisations of a definition: a count, or "3–20 (to a precision)". */
+function realisationsText(def) {
+  const r = def.realizations ?? 1;
+  if (typeof r === 'object' && r !== null) return `${r.min}–${r.max}, added until the precision target is met`;
+  return String(r);
+}
+
+/**
+ * The precision panel of GET /api/sweeps/{id}/precision: the target, each unit's seeds and
+ * the relative standard error it reached against the target, and which still sample.
+ */
+function renderPrecision(box, p) {
+  if (!p) { box.hidden = true; box.replaceChildren(); return; }
+  box.hidden = false;
+  const pct = (x) => (x === null || x === undefined ? '–' : `${(100 * x).toFixed(2)} %`);
+  const what = p.target === 'alpha' ? 'α per fit group' : `${p.target === 'f0' ? 'F₀' : 'F_post'} per grid point`;
+  const stateText = { sampling: 'still sampling', met: 'target met', max_reached: 'max reached, target not met', no_result: 'no result', stopped: 'stopped (sweep ended)' };
+  const label = (u) => {
+    if (p.target !== 'alpha') return `point ${u.unit}`;
+    const varied = Object.entries(u.group).filter(([k, v]) => v !== null && k !== 'seed');
+    return varied.length ? varied.slice(0, 4).map(([k, v]) => `${k} ${fmt(v)}`).join(', ') : u.unit;
+  };
+  const ex = p.expected;
+  box.replaceChildren(el('div', { class: 'card' },
+    el('h2', {}, 'Precision'),
+    el('p', {}, `Target: relative standard error of ${what} ≤ ${pct(p.value)}, with ${p.min} to ${p.max} seeds. `,
+      el('b', { id: 'precision-summary' }, `${p.met} met, ${p.max_reached} at max, ${p.sampling} sampling`), ` of ${p.units.length}; ${p.seeds} seeds in all.`,
+      ex ? ` Expected ${ex.expected_seeds} seeds per unit (noise ${pct(ex.relative_sd)} per seed, ${ex.noise_source === 'prior' ? 'a prior' : `from ${ex.noise_samples} earlier ${p.target === 'alpha' ? 'groups' : 'points'}`}).` : ''),
+    el('div', { class: 'table-wrap' }, el('table', { id: 'precision-table' },
+      el('thead', {}, el('tr', {}, ...['unit', 'seeds', 'reached', 'target', 'state'].map((t) => el('th', { class: t === 'unit' || t === 'state' ? 'text' : '' }, t)))),
+      el('tbody', {}, ...p.units.map((u) => el('tr', { 'data-unit': u.unit, class: u.state },
+        el('td', { class: 'text' }, label(u)), el('td', {}, u.seeds), el('td', {}, pct(u.achieved)),
+        el('td', {}, pct(p.value)), el('td', { class: 'text' }, stateText[u.state] || u.state))))))));
 }
 
 function renderFailed(state, box) {

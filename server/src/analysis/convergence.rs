@@ -41,7 +41,7 @@ type Row = (
 /// realisation).
 pub async fn studies(db: &Db, sweep_id: &str, def: &SweepDefinition) -> ApiResult<Vec<KnobStudy>> {
     let knobs = knobs_of(def);
-    let realizations = def.realization_count() as usize;
+    let realizations = def.realization_max() as usize;
     if knobs.is_empty() && realizations < 2 {
         return Ok(Vec::new());
     }

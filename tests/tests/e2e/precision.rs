@@ -376,3 +376,48 @@ fn an_alpha_target_samples_per_fit_group_and_the_fits_show_what_it_reached() -> 
     }
     Ok(())
 }
+
+#[test]
+fn the_page_shows_each_units_precision_against_its_target() -> Result<()> {
+    let dir = TempDir::new("precision-page");
+    let server = Server::start(&dir, &[])?;
+    let _worker = Worker::start(&dir, &server, "w1", 2)?;
+    let id = submit(&server, &f0_sweep(0.05, 20))?;
+    server.wait_sweep(&id, Duration::from_secs(120))?;
+    let p = precision(&server, &id)?;
+    let browser = tests::browser::Browser::start(1280, 2000)?;
+    browser.goto(&format!("{}/#/sweep/{id}", server.url))?;
+    let rows = browser.wait_until(
+        "the precision table",
+        "(t => t && t.rows.length > 1 && [...t.tBodies[0].rows].map(r => [r.dataset.unit, \
+         ...[...r.cells].map(c => c.textContent)]))(document.getElementById('precision-table'))",
+        Duration::from_secs(20),
+    )?;
+    let rows = rows.as_array().context("rows")?;
+    let units = p["units"].as_array().context("units")?;
+    assert_eq!(rows.len(), units.len());
+    for (row, u) in rows.iter().zip(units) {
+        assert_eq!(row[0], u["unit"]);
+        assert_eq!(
+            row[2].as_str(),
+            Some(u["seeds"].to_string().as_str()),
+            "{row}"
+        );
+        let shown = format!(
+            "{:.2} %",
+            100.0 * u["achieved"].as_f64().context("achieved")?
+        );
+        assert_eq!(row[3].as_str(), Some(shown.as_str()), "{row}");
+        assert_eq!(row[4], "5.00 %");
+        let state = if u["state"] == "met" {
+            "target met"
+        } else {
+            "max reached, target not met"
+        };
+        assert_eq!(row[5].as_str(), Some(state), "{row}");
+    }
+    let summary = browser.eval("document.getElementById('precision-summary').textContent")?;
+    let want = format!("{} met, {} at max, 0 sampling", p["met"], p["max_reached"]);
+    assert_eq!(summary.as_str(), Some(want.as_str()));
+    Ok(())
+}
