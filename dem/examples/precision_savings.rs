@@ -402,13 +402,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             for &er in &ers {
                 let mut cost = 0.0;
                 for &v in &vs {
-                    let mut s = Scene::default();
-                    s.plate_width = num(base, "plate_width");
-                    s.depth_ratio = num(base, "depth_ratio");
-                    s.youngs_modulus = num(base, "youngs_modulus");
-                    s.restitution = er;
-                    s.tau = tau;
-                    s.v_inf = v;
+                    let s = Scene {
+                        plate_width: num(base, "plate_width"),
+                        depth_ratio: num(base, "depth_ratio"),
+                        youngs_modulus: num(base, "youngs_modulus"),
+                        restitution: er,
+                        tau,
+                        v_inf: v,
+                        ..Scene::default()
+                    };
                     let e = s.estimate();
                     cost += e.grains as f64 * e.steps as f64 / RATE;
                 }
