@@ -15,7 +15,10 @@ use dem::analysis::{fit_beta, model_alpha, n_gamma, FRICTION_ANGLE};
 
 use crate::data::Run;
 use crate::plot::{Figure, Series, Style};
-use crate::stats::{alpha_est, group_fit, key, line, verdict, Est};
+use crate::stats::{alpha_est, group_fit, key, verdict, Est};
+use crate::verdicts::{
+    against, exponent, friction_angle, linearity, t_peak_against_guide, uniform,
+};
 
 mod alpha;
 mod collapse;

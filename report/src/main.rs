@@ -10,6 +10,7 @@ mod data;
 mod figures;
 mod plot;
 mod stats;
+mod verdicts;
 
 use std::fmt::Write;
 use std::path::PathBuf;

@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 
-use dem::analysis::{fit_line, mean_std};
+use dem::analysis::mean_std;
 use dem::group_fit::{fit_group, GroupFit, GroupRun};
 
 use crate::data::Run;
@@ -108,11 +108,6 @@ pub fn alpha_est(fit: &GroupFit) -> Est {
         se: fit.alpha_error.unwrap_or(f64::NAN),
         n: fit.realizations,
     }
-}
-
-/// Slope and its standard error of the free line through (x, y).
-pub fn line(xs: &[f64], ys: &[f64]) -> Option<(f64, f64, f64)> {
-    fit_line(xs, ys).map(|f| (f.slope, f.slope_error, f.intercept))
 }
 
 /// The verdict of a measured value against the paper's: agreement when the difference is

@@ -30,7 +30,6 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         "| tau [t_g] | seeds | alpha | model (beta = 2) | alpha / model |\n|---|---|---|---|---|\n",
     );
     let mut ratios = Vec::new();
-    let mut loglog = (Vec::new(), Vec::new());
     let by_tau = group(&rs, |r| key(r.tau));
     for (tk, g) in &by_tau {
         let tau = f64::from_bits(*tk);
@@ -39,10 +38,6 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         pts.push((tau, a.mean, a.se));
         let r = a.scaled(1.0 / model);
         ratios.push((tau, r));
-        if tau >= 0.3 {
-            loglog.0.push(tau.ln());
-            loglog.1.push(a.mean.ln());
-        }
         let _ = writeln!(
             table,
             "| {tau} | {} | {} | {model:.0} | {} |",
@@ -79,7 +74,10 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         &mut md,
     )?;
     md.push_str(&table);
-    let slope = line(&loglog.0, &loglog.1);
+    // The paper: alpha ~ 1/tau "for tau >~ 0.1 t_g".
+    let tau_min = 0.1;
+    let measured: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
+    let slope = exponent(&measured, tau_min);
     let all = Est::of(ratios.iter().map(|(_, r)| r.mean));
     let plateau = match (by_tau.get(&key(0.01)), by_tau.get(&key(0.03))) {
         (Some(a), Some(b)) => {
@@ -92,29 +90,33 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         _ => None,
     };
     let mut rows = Vec::new();
-    if let Some((s, se, _)) = slope {
-        // The model's own exponent over the same taus.
-        let mx: Vec<f64> = loglog.0.clone();
-        let my: Vec<f64> = mx
+    if let Some((s, se, n)) = slope {
+        // Against the paper's -1, and, a separate row, against the model's own exponent over
+        // the same taus.
+        let paper = against(s, se, -1.0, "");
+        let model_pts: Vec<(f64, f64)> = measured
             .iter()
-            .map(|lt| model_alpha(m_h, t_w, lt.exp(), 2.0).ln())
+            .map(|&(t, _)| (t, model_alpha(m_h, t_w, t, 2.0)))
             .collect();
-        let ms = line(&mx, &my).map_or(f64::NAN, |l| l.0);
-        let v = if (s - ms).abs() <= 2.0 * se {
-            format!("agrees with the model's {ms:.2} over the same taus ({:+.1} se); the paper's 1/tau is the model's limit tau >> beta t_w", (s - ms) / se)
-        } else {
-            format!(
-                "differs from the model's {ms:.2} by {:+.2} ({:+.1} se)",
-                s - ms,
-                (s - ms) / se
-            )
-        };
-        let _ = writeln!(md, "\nLog-log slope of alpha against tau over tau >= 0.3: {s:.2} ± {se:.2} (paper: 1/tau for tau > ~0.1 t_g): {v}.");
+        let ms = exponent(&model_pts, tau_min).map_or(f64::NAN, |m| m.0);
+        let model = against(s, se, (ms * 100.0).round() / 100.0, "");
+        let _ = writeln!(
+            md,
+            "\nLog-log slope of alpha against tau over tau >= {tau_min} ({n} taus): {s:.2} ± {se:.2}. Against the\n\
+             paper's 1/tau: {}. Against the model's {ms:.2} over the same taus (beta = 2): {}.",
+            paper.text, model.text
+        );
         rows.push(Row {
-            figure: format!("Fig. 4: exponent of alpha(tau), tau >= 0.3, B = {b} d, H/B = 1"),
-            paper: "-1 (guide)".into(),
+            figure: format!("Fig. 4: exponent of alpha(tau), tau >= {tau_min}, B = {b} d, H/B = 1"),
+            paper: "-1 (alpha ~ 1/tau)".into(),
             ours: format!("{s:.2} ± {se:.2}"),
-            verdict: v,
+            verdict: paper.text,
+        });
+        rows.push(Row {
+            figure: format!("Fig. 4: exponent of alpha(tau) against the model, tau >= {tau_min}"),
+            paper: format!("{ms:.2} (model, beta = 2)"),
+            ours: format!("{s:.2} ± {se:.2}"),
+            verdict: model.text,
         });
     }
     if let Some((p, pse)) = plateau {
@@ -204,23 +206,34 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
     }
     md.push_str(&t12);
     md.push('\n');
+    // The paper's statements: t_peak ~ tau for tau << t_g and ~ t_g for tau >> t_g, its
+    // guide (tau / t_g) / (1 + tau / t_g) drawn "for visual reference": tested as a band
+    // of a factor 2 about the guide, per tau (mean over v_inf and seeds).
+    let per_tau: Vec<(f64, f64)> = group(&rs, |r| key(r.tau))
+        .iter()
+        .map(|(tk, gt)| {
+            (
+                f64::from_bits(*tk),
+                Est::of(gt.iter().map(|r| r.t_peak)).mean,
+            )
+        })
+        .collect();
+    const BAND: f64 = 2.0;
+    let v = t_peak_against_guide(&per_tau, BAND);
     let d = Est::of(devs.iter().copied());
     let factor = 10f64.powf(d.mean);
-    let rms =
-        10f64.powf((devs.iter().map(|x| x * x).sum::<f64>() / devs.len().max(1) as f64).sqrt());
-    let v = format!(
-        "differs from the paper's visual guide: a factor {factor:.2} above it on average (rms factor {rms:.2} over {} (tau, v_inf) points), most at small tau, where the peak waits for the wave (t_w = {t_w:.2} t_g here) rather than the end of the acceleration",
-        devs.len()
-    );
     let _ = writeln!(
         md,
-        "t_peak against the guide t_peak / t_g = (tau/t_g) / (1 + tau/t_g): {v}.\n"
+        "t_peak against the guide t_peak / t_g = (tau/t_g) / (1 + tau/t_g), within a factor {BAND}: {}\n\
+         (over {} (tau, v_inf) points the mean factor is {factor:.2}; t_w = {t_w:.2} t_g here).\n",
+        v.text,
+        devs.len()
     );
     rows.push(Row {
-        figure: "Fig. 12: t_peak against tau / (1 + tau)".into(),
-        paper: "guide".into(),
-        ours: format!("mean factor {factor:.2}, rms factor {rms:.2}"),
-        verdict: v,
+        figure: "Fig. 12: t_peak against (tau / t_g) / (1 + tau / t_g)".into(),
+        paper: format!("the guide, within a factor {BAND}"),
+        ours: format!("mean factor {factor:.2}"),
+        verdict: v.text,
     });
     Ok(Section { markdown: md, rows })
 }

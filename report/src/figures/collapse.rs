@@ -140,11 +140,19 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
          velocities or more; alpha with F_s fixed). beta fitted on log alpha over all groups:\n\
          {beta:.2} ± {beta_se:.2} (jackknife over groups); the model with beta = 2 misses the groups by a\n\
          factor exp(rms log residual) = {:.2}. {v}. With the wave time free as well, 1/alpha =\n\
-         tau / (beta M_h) + f t_w / M_h gives beta = {beta2:.2} ± {beta2_se:.2} and t_w' = ({f2:.2} ± {f2_se:.2}) H t_c:\n\
-         the points lie below the paper's curve mostly because the column is set in motion in about\n\
-         {f2:.1} H t_c rather than H t_c (the depth study below measures both per depth); beta then\n\
-         {}.\n",
+         tau / (beta M_h) + f t_w / M_h gives beta = {beta2:.2} ± {beta2_se:.2} and t_w' = ({f2:.2} ± {f2_se:.2}) H t_c\n\
+         (the depth study below measures both per depth): {}; beta then {}.\n",
         rms.exp(),
+        {
+            let zf = (f2 - 1.0) / f2_se;
+            if zf.abs() <= 2.0 {
+                format!("the wave time agrees with the model's H t_c ({zf:+.1} se), so the distance of the points from the paper's curve is not the wave time's")
+            } else if f2 > 1.0 {
+                format!("the column is set in motion in {f2:.1} H t_c rather than the model's H t_c ({zf:+.1} se), which moves the points below the paper's curve")
+            } else {
+                format!("the column is set in motion in {f2:.1} H t_c, sooner than the model's H t_c ({zf:+.1} se), which moves the points above the paper's curve")
+            }
+        },
         if ((beta2 - 2.0) / beta2_se).abs() <= 2.0 {
             format!("agrees with 2 ({:+.1} se)", (beta2 - 2.0) / beta2_se)
         } else {

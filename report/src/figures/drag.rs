@@ -182,13 +182,11 @@ pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
             (h, n_gamma(h), 0.0)
         })
         .collect();
-    // tan phi from N_gamma - 1 = (H/B) tan phi, least squares through the origin, per run.
-    let sxx: f64 = xs.iter().map(|x| x * x).sum();
-    let tan = xs.iter().zip(&ys).map(|(x, y)| x * y).sum::<f64>() / sxx;
-    let res: f64 = xs.iter().zip(&ys).map(|(x, y)| (y - tan * x).powi(2)).sum();
-    let tan_se = (res / (xs.len() as f64 - 1.0) / sxx).sqrt();
-    let phi = tan.atan().to_degrees();
-    let phi_se = tan_se / (1.0 + tan * tan) * 180.0 / std::f64::consts::PI;
+    // tan phi from N_gamma - 1 = (H/B) tan phi: through the formula's intercept 1 (the
+    // paper's formula, the main row) and by a free line (the second row), per run.
+    let n_gammas: Vec<f64> = ys.iter().map(|y| y + 1.0).collect();
+    let (phi, phi_se, _) =
+        friction_angle(&xs, &n_gammas, false).unwrap_or((f64::NAN, f64::NAN, 1.0));
     svg(
         dir,
         "n-gamma.svg",
@@ -213,38 +211,69 @@ pub fn n_gamma_against_depth(runs: &[Run], dir: &Path) -> Result<Section> {
     )?;
     md.push_str(&table);
     // The free line N_gamma = a + (H/B) tan phi: the frustum's angle from the slope alone.
-    let (slope, slope_se, icpt) = line(&xs, &ys).unwrap_or((f64::NAN, f64::NAN, f64::NAN));
-    let icpt = icpt + 1.0;
-    let phi_free = slope.atan().to_degrees();
-    let phi_free_se = slope_se / (1.0 + slope * slope) * 180.0 / std::f64::consts::PI;
-    let z = (phi_free - 15.0) / phi_free_se;
-    let v = if z.abs() <= 2.0 {
-        format!(
-            "the slope agrees: phi = {phi_free:.1} ± {phi_free_se:.1} deg ({z:+.1} se); the peak sits {:.2} M_h g above the formula at every depth",
-            icpt - 1.0
-        )
-    } else {
-        format!("differs: phi = {phi_free:.1} ± {phi_free_se:.1} deg against 15 deg ({z:+.1} se)")
+    let (phi_free, phi_free_se, icpt) =
+        friction_angle(&xs, &n_gammas, true).unwrap_or((f64::NAN, f64::NAN, f64::NAN));
+    let main = against(phi, phi_se, 15.0, " deg");
+    let free = against(phi_free, phi_free_se, 15.0, " deg");
+    // Whether the measured N_gamma sits above the formula by the same amount at every depth.
+    let offsets: Vec<(f64, f64)> = offsets_by_depth(&xs, &n_gammas);
+    let offset_sentence = match uniform(&offsets) {
+        Some((u, m)) if u.agrees => format!(
+            "the measured N_gamma lies {m:+.2} from the formula at every depth ({})",
+            u.text
+        ),
+        Some((u, _)) => format!(
+            "its offset from the formula changes with depth ({}: {})",
+            u.text,
+            offsets
+                .iter()
+                .map(|(o, se)| format!("{o:+.2} ± {se:.2}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        None => "one depth only: no offset across depths to judge".into(),
     };
     let _ = writeln!(
         md,
         "\nN_gamma is the quasi-static F0 less its inertial part alpha v_inf (alpha of the same seed),\n\
-         over M_h g; the fits use H/B = 1-3, the range the paper states N_gamma for. Through the origin, N_gamma - 1 = (H/B) tan phi gives phi = {phi:.1} ± {phi_se:.1}\n\
-         deg; a free line N_gamma = a + (H/B) tan phi gives a = {icpt:.2} (the formula: 1) and phi =\n\
-         {phi_free:.1} ± {phi_free_se:.1} deg (paper: 15 deg): {v}. F0 is the maximum of the drag, so\n\
-         it carries the fluctuations of the force about its plateau; the mean drag over the plateau\n\
-         (1-2 d) is within 10 % of F_s at H/B = 1-3 (`dem/tests/engine/depth.rs`).\n"
+         over M_h g; the fits use H/B = 1-3, the range the paper states N_gamma for. Through the\n\
+         formula's intercept 1, N_gamma - 1 = (H/B) tan phi gives phi = {phi:.1} ± {phi_se:.1} deg\n\
+         (paper: 15 deg): {}. A free line N_gamma = a + (H/B) tan phi gives a = {icpt:.2} (the\n\
+         formula: 1) and phi = {phi_free:.1} ± {phi_free_se:.1} deg: {}; {offset_sentence}. F0 is\n\
+         the maximum of the drag, so it carries the fluctuations of the force about its plateau.\n",
+        main.text, free.text
     );
     let _ = FRICTION_ANGLE;
     Ok(Section {
         markdown: md,
-        rows: vec![Row {
-            figure: "N_gamma against H/B (quasi-static, v_inf = 0.1)".into(),
-            paper: "phi = 15 deg".into(),
-            ours: format!(
-                "phi = {phi_free:.1} ± {phi_free_se:.1} deg (free line; intercept {icpt:.2})"
-            ),
-            verdict: v,
-        }],
+        rows: vec![
+            Row {
+                figure: "N_gamma = 1 + (H/B) tan phi against H/B (quasi-static, v_inf = 0.1)"
+                    .into(),
+                paper: "phi = 15 deg".into(),
+                ours: format!("phi = {phi:.1} ± {phi_se:.1} deg (through N_gamma(0) = 1)"),
+                verdict: main.text,
+            },
+            Row {
+                figure: "N_gamma, free line a + (H/B) tan phi".into(),
+                paper: "a = 1, phi = 15 deg".into(),
+                ours: format!("phi = {phi_free:.1} ± {phi_free_se:.1} deg, a = {icpt:.2}"),
+                verdict: free.text,
+            },
+        ],
     })
+}
+
+/// Per depth (in ascending order) the mean of N_gamma less the formula 1 + (H/B) tan 15 deg,
+/// and its standard error over the runs.
+fn offsets_by_depth(xs: &[f64], n_gammas: &[f64]) -> Vec<(f64, f64)> {
+    let mut by: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for (x, n) in xs.iter().zip(n_gammas) {
+        by.entry(key(*x)).or_default().push(n - n_gamma(*x));
+    }
+    by.values()
+        .map(|v| Est::of(v.iter().copied()))
+        .filter(|e| e.n >= 2)
+        .map(|e| (e.mean, e.se))
+        .collect()
 }

@@ -36,13 +36,22 @@ pub fn f_post(runs: &[Run], dir: &Path) -> Result<Section> {
                 .iter()
                 .filter_map(|r| r.f_post.map(|f| (r.v_inf, f)))
                 .unzip();
-            if let Some((s, se, _)) = line(&xs, &ys) {
-                let v = if s > 2.0 * se {
-                    format!(
-                        "agrees: F_post grows with v_inf, slope {s:.0} ± {se:.0} mg per sqrt(gd)"
-                    )
-                } else {
-                    format!("differs: no significant growth (slope {s:.0} ± {se:.0})")
+            // The paper: F_post "linearly increases with" v_inf at tau = 4: growth, and no
+            // curvature a quadratic would take up.
+            if let Some((lin, s, se)) = linearity(&xs, &ys) {
+                let grows = s > 2.0 * se;
+                let v = match (grows, lin.agrees) {
+                    (true, true) => format!(
+                        "agrees: F_post grows with v_inf ({s:.0} ± {se:.0} mg per sqrt(gd)) and {}",
+                        lin.text.trim_start_matches("agrees: ")
+                    ),
+                    (true, false) => format!(
+                        "differs: it grows ({s:.0} ± {se:.0} mg per sqrt(gd)) but not linearly; {}",
+                        lin.text.trim_start_matches("differs: ")
+                    ),
+                    (false, _) => {
+                        format!("differs: no significant growth (slope {s:.0} ± {se:.0})")
+                    }
                 };
                 rows.push(Row {
                     figure: format!("Fig. 10: F_post(v_inf) at tau = {tau}"),
