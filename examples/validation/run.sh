@@ -11,11 +11,12 @@ PORT=${PORT:-18414}
 WORKERS=${WORKERS:-2}
 BIN=${CARGO_TARGET_DIR:-target}/release
 cargo build --release -p server -p report
-cargo build --release -p dem --example depth_study
+cargo build --release -p dem --example depth_study --example mechanism
 submit=()
 for f in examples/validation/*.json; do submit+=(--submit "$f"); done
 nice -n 19 "$BIN/server" --db "$DB" --listen "127.0.0.1:$PORT" --local-workers "$WORKERS" "${submit[@]}" &
 server=$!
 trap 'kill "$server" 2>/dev/null || true' EXIT
 nice -n 19 "$BIN/examples/depth_study"
+nice -n 19 "$BIN/examples/mechanism"
 "$BIN/validation-report" --db "$DB" --out docs/validation.md --wait

@@ -32,6 +32,9 @@ struct Cli {
     /// The depth study's section to include (written by the dem example `depth_study`).
     #[arg(long, default_value = "docs/validation/depth.md")]
     depth: PathBuf,
+    /// The mechanism's section to include (written by the dem example `mechanism`).
+    #[arg(long, default_value = "docs/validation/mechanism.md")]
+    mechanism: PathBuf,
     /// The paired study against LAMMPS (written by `bench/lammps-paired`), whose conclusion
     /// the report quotes and links.
     #[arg(long, default_value = "docs/lammps-paired.md")]
@@ -173,6 +176,22 @@ fn run(cli: &Cli) -> Result<()> {
                 md,
                 "(The depth study's section {} is missing: {e}.)\n",
                 cli.depth.display()
+            );
+        }
+    }
+    match std::fs::read_to_string(&cli.mechanism) {
+        Ok(text) => {
+            let _ = writeln!(
+                md,
+                "## The mechanism: how much of the column moves at the peak\n"
+            );
+            md.push_str(&text);
+        }
+        Err(e) => {
+            let _ = writeln!(
+                md,
+                "(The mechanism's section {} is missing: {e}.)\n",
+                cli.mechanism.display()
             );
         }
     }
