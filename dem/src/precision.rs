@@ -6,7 +6,8 @@
 //! for F0 or F_post (s / sqrt(n) / |mean| over its seeds). A unit runs `min` seeds first;
 //! whenever every test of its current seeds has ended, [`decide`] looks at the achieved
 //! relative error e_n at n seeds against the target t:
-//! - e_n <= t: the target is met, no more work;
+//! - e_n u(n) <= t, with u(n) the 80 % upper confidence factor of a standard error read off
+//!   n seeds ([`upper_bound_factor`]): the target is met, no more work;
 //! - n >= max: the target is out of reach within `max`, the results are kept as they are;
 //! - otherwise the unit grows to n' seeds. A standard error falls as 1 / sqrt(n), so the
 //!   seeds that reach the target are n_t = ceil(n (e_n / t)^2); n' = clamp(n_t, n + 1,
@@ -48,7 +49,7 @@ pub fn decide(seeds: u32, achieved: Option<f64>, target: f64, max: u32) -> Decis
     let Some(e) = achieved else {
         return Decision::NoResult;
     };
-    if e <= target {
+    if e * upper_bound_factor(seeds) <= target {
         return Decision::Met;
     }
     if seeds >= max {
@@ -62,6 +63,23 @@ pub fn decide(seeds: u32, achieved: Option<f64>, target: f64, max: u32) -> Decis
     let cap = seeds.saturating_mul(2).min(max);
     let to = wanted.min(f64::from(cap)).max(f64::from(seeds + 1)) as u32;
     Decision::Grow { to: to.min(max) }
+}
+
+/// The one-sided 80 % upper confidence factor of a standard error estimated from n seeds:
+/// sqrt((n - 1) / chi2_0.2(n - 1)), chi2's 20 % quantile by Wilson and Hilferty (2.12 at 3
+/// seeds, 1.56 at 5, 1.35 at 8, 1 as n grows; 1 for n <= 1). A unit is met only when this
+/// bound of its error is below the target: a scatter read off 3 seeds is itself uncertain
+/// by a factor of about 2, and a rule that stopped on the estimate alone stopped early
+/// exactly the groups whose first seeds happened to agree (docs/precision.md).
+pub fn upper_bound_factor(seeds: u32) -> f64 {
+    if seeds <= 1 {
+        return 1.0;
+    }
+    let k = f64::from(seeds - 1);
+    let z = -0.8416; // the standard normal's 20 % quantile
+    let a = 2.0 / (9.0 * k);
+    let q = k * (1.0 - a + z * a.sqrt()).powi(3);
+    (k / q.max(1e-9)).sqrt()
 }
 
 /// Seeds expected for a target `target` given a relative per-seed standard deviation
@@ -131,7 +149,10 @@ mod tests {
 
     #[test]
     fn met_max_and_no_result_end_the_unit() {
-        assert_eq!(decide(3, Some(0.03), 0.03, 20), Decision::Met);
+        // Met only when the 80 % upper bound of the error is within the target: 3 seeds at
+        // 1.4 % (bound 2.97 %) meet 3 %, at 3 % (bound 6.4 %) they do not.
+        assert_eq!(decide(3, Some(0.014), 0.03, 20), Decision::Met);
+        assert_eq!(decide(3, Some(0.03), 0.03, 20), Decision::Grow { to: 4 });
         assert_eq!(decide(3, Some(0.0), 0.03, 20), Decision::Met, "zero noise");
         assert_eq!(decide(20, Some(0.05), 0.03, 20), Decision::MaxReached);
         assert_eq!(decide(3, None, 0.03, 20), Decision::NoResult);
@@ -140,6 +161,15 @@ mod tests {
             decide(3, Some(f64::INFINITY), 0.03, 20),
             Decision::Grow { to: 6 }
         );
+    }
+
+    #[test]
+    fn the_upper_bound_factor_is_chi_squares_and_tends_to_one() {
+        // Exact: sqrt(2 / 0.4463) = 2.117 at 3 seeds, sqrt(4 / 1.6488) = 1.558 at 5.
+        assert!((upper_bound_factor(3) - 2.117).abs() < 0.01, "{}", upper_bound_factor(3));
+        assert!((upper_bound_factor(5) - 1.558).abs() < 0.01, "{}", upper_bound_factor(5));
+        assert!(upper_bound_factor(200) < 1.07 && upper_bound_factor(200) > 1.0);
+        assert_eq!(upper_bound_factor(1), 1.0);
     }
 
     #[test]
