@@ -166,8 +166,16 @@ mod tests {
     #[test]
     fn the_upper_bound_factor_is_chi_squares_and_tends_to_one() {
         // Exact: sqrt(2 / 0.4463) = 2.117 at 3 seeds, sqrt(4 / 1.6488) = 1.558 at 5.
-        assert!((upper_bound_factor(3) - 2.117).abs() < 0.01, "{}", upper_bound_factor(3));
-        assert!((upper_bound_factor(5) - 1.558).abs() < 0.01, "{}", upper_bound_factor(5));
+        assert!(
+            (upper_bound_factor(3) - 2.117).abs() < 0.01,
+            "{}",
+            upper_bound_factor(3)
+        );
+        assert!(
+            (upper_bound_factor(5) - 1.558).abs() < 0.01,
+            "{}",
+            upper_bound_factor(5)
+        );
         assert!(upper_bound_factor(200) < 1.07 && upper_bound_factor(200) > 1.0);
         assert_eq!(upper_bound_factor(1), 1.0);
     }

@@ -13,9 +13,10 @@ use std::path::Path;
 use anyhow::Result;
 use dem::analysis::{fit_beta, model_alpha, n_gamma, FRICTION_ANGLE};
 
+use crate::budget::verdict_with_budget;
 use crate::data::Run;
 use crate::plot::{Figure, Series, Style};
-use crate::stats::{alpha_est, group_fit, key, verdict, Est};
+use crate::stats::{alpha_est, group_fit, key, Est};
 use crate::verdicts::{
     against, exponent, friction_angle, linearity, t_peak_against_guide, uniform,
 };

@@ -6,6 +6,7 @@
 //!
 //!   cargo run --release -p report -- --db data/validation.sqlite --out docs/validation.md
 
+mod budget;
 mod data;
 mod figures;
 mod plot;
@@ -32,6 +33,10 @@ struct Cli {
     /// The depth study's section to include (written by the dem example `depth_study`).
     #[arg(long, default_value = "docs/validation/depth.md")]
     depth: PathBuf,
+    /// The depth study's raw runs, whose paired variants give each alpha row its error
+    /// budget (fit window, intercept, domain, preparation, plate rule).
+    #[arg(long, default_value = "docs/validation/depth-runs.json")]
+    depth_runs: PathBuf,
     /// The mechanism's section to include (written by the dem example `mechanism`).
     #[arg(long, default_value = "docs/validation/mechanism.md")]
     mechanism: PathBuf,
@@ -86,6 +91,7 @@ fn run(cli: &Cli) -> Result<()> {
             std::thread::sleep(std::time::Duration::from_secs(30));
         }
     }
+    budget::load(&cli.depth_runs)?;
     let db = data::open(&cli.db)?;
     let runs = data::runs(&db)?;
     if runs.is_empty() {

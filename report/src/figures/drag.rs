@@ -65,7 +65,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
                 figure: "Fig. 2: alpha, B = 10 d, H/B = 3, tau = 1".into(),
                 paper: "390 m sqrt(g/d)".into(),
                 ours: a.pm(0),
-                verdict: verdict(a, 390.0),
+                verdict: verdict_with_budget(a, 390.0, 3.0),
             });
         }
         if h == 2.0 {
@@ -73,7 +73,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
                 figure: "Fig. 3: alpha, B = 10 d, H/B = 2, tau = 1 (the paper's 330, if this is its system: the nearest of Table 1 by the model)".into(),
                 paper: "330 m sqrt(g/d)".into(),
                 ours: a.pm(0),
-                verdict: verdict(a, 330.0),
+                verdict: verdict_with_budget(a, 330.0, 2.0),
             });
         }
     }
@@ -102,7 +102,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
             figure: "Fig. 3: alpha, B = 15 d, H/B = 2, tau = 1 (the paper's 540, if this is its system: the nearest of Table 1 by the model)".into(),
             paper: "540 m sqrt(g/d)".into(),
             ours: a.pm(0),
-            verdict: verdict(a, 540.0),
+            verdict: verdict_with_budget(a, 540.0, 2.0),
         });
     }
     svg(
