@@ -76,6 +76,60 @@ function logspace(lo, hi, n) {
   return Array.from({ length: n }, (_, i) => 10 ** (a + (b - a) * i / (n - 1)));
 }
 
+/** The label of a log axis' tick: 0.02, 500, 2e-4 (exponent form below 1e-3 and from 1e5). */
+function tickLabel(v) {
+  const a = Math.abs(v);
+  return a < 1e-3 || a >= 1e5 ? v.toExponential(0).replace('e+', 'e') : String(Number(v.toPrecision(1)));
+}
+
+/** The ticks of a log axis over [a, b] (log10 of the data): decades when it spans more than
+ * 2.2 of them (every other, or sparser, beyond 6 decades), 1, 2 and 5 per decade from 0.8
+ * decade, 1 to 6 and 8 below; never a label at every minor tick (plotly's default 2, 3,
+ * ... 9 over a decade, whose labels collide). A plotly axis' {tickmode, tickvals, ticktext}. */
+function logTicks(a, b) {
+  const span = b - a;
+  let mantissas = [1, 2, 3, 4, 5, 6, 8];
+  let step = 1;
+  if (span > 2.2) { mantissas = [1]; step = Math.max(1, Math.ceil(span / 6)); } else if (span >= 0.8) mantissas = [1, 2, 5];
+  const tickvals = [];
+  for (let k = Math.floor(a); k <= Math.ceil(b); k++) {
+    if (k % step !== 0) continue;
+    for (const m of mantissas) {
+      const l = Math.log10(m) + k;
+      if (l >= a && l <= b) tickvals.push(Number((m * 10 ** k).toPrecision(1)));
+    }
+  }
+  return { tickmode: 'array', tickvals, ticktext: tickvals.map(tickLabel) };
+}
+
+/** A log axis over the positive `values` (the data, error bars included), padded by 5 % and
+ * at least 0.6 decade wide, with the ticks of `logTicks`; `extra` overrides. */
+function logAxis(title, values, extra) {
+  const axis = { title: { text: title }, type: 'log', automargin: true };
+  const xs = values.filter((v) => Number.isFinite(v) && v > 0);
+  if (!xs.length) return Object.assign(axis, extra || {});
+  let a = Math.log10(xs.reduce((m, v) => Math.min(m, v), Infinity));
+  let b = Math.log10(xs.reduce((m, v) => Math.max(m, v), 0));
+  const pad = Math.max(0.05 * (b - a) + 0.08, (0.6 - (b - a)) / 2);
+  a -= pad; b += pad;
+  return Object.assign(axis, { range: [a, b], autorange: false }, logTicks(a, b), extra || {});
+}
+
+/** Every x (or y) value of `traces`, with the ends of their y error bars: what a log axis
+ * must show. */
+function axisValues(traces, key) {
+  const out = [];
+  for (const t of traces) {
+    const vs = t[key] || [];
+    const err = key === 'y' && t.error_y && t.error_y.visible ? t.error_y.array || [] : [];
+    vs.forEach((v, i) => {
+      out.push(v);
+      if (err[i]) out.push(v + err[i], v - err[i]);
+    });
+  }
+  return out;
+}
+
 // ---------------------------------------------------------------------------------------
 // Scene fields and run columns: what GET /api/fields says (dem's field table), loaded once
 // before the first view. The page lists no field of its own.
@@ -122,6 +176,18 @@ const PALETTE = ['#1f77b4', '#d62728', '#2ca02c', '#9467bd', '#ff7f0e', '#17becf
   '#e377c2', '#7f7f7f', '#bcbd22'];
 
 const PLOT_CONFIG = { responsive: true, displaylogo: false, modeBarButtonsToRemove: ['select2d', 'lasso2d'] };
+
+/** `text` broken into lines of at most `width` characters (at spaces), joined by <br> for
+ * a plotly annotation, whose text does not wrap by itself. */
+function wrapLines(text, width) {
+  const lines = [];
+  let line = '';
+  for (const word of text.split(' ')) {
+    if (line && line.length + 1 + word.length > width) { lines.push(line); line = word; } else line = line ? `${line} ${word}` : word;
+  }
+  if (line) lines.push(line);
+  return lines.join('<br>');
+}
 
 /** A layout with no axes and a message in the middle: a plot with nothing to draw says why. */
 function emptyLayout(message) {
@@ -257,7 +323,8 @@ function submitView(view) {
   const OUTPUTS = ['f0', 't_peak', 'f_post', 'series', 'snapshot'];
   const DEFAULT_OUTPUTS = ['f0', 't_peak', 'f_post', 'series'];
   const outputBoxes = OUTPUTS.map((o) => el('input', { type: 'checkbox', id: `f-requires-${o}`, 'data-output': o, checked: DEFAULT_OUTPUTS.includes(o) }));
-  const requiresEl = el('span', { id: 'f-requires' }, ...outputBoxes.flatMap((b) => [b, el('label', { for: b.id, style: 'margin-right:.8rem' }, b.dataset.output)]));
+  // Each box inside its label, so that the two sit together (and a click on the name ticks it).
+  const requiresEl = el('span', { id: 'f-requires', class: 'checks' }, ...outputBoxes.map((b) => el('label', { class: 'check', 'data-output': b.dataset.output }, b, b.dataset.output)));
   const token = el('input', { id: 'f-token', type: 'password', placeholder: 'only if the server has one', value: localStorage.getItem('sweepToken') || '' });
   const gridEl = el('div', { class: 'form-grid' },
     el('span', { class: 'head' }, 'scene field [unit]'), el('span', { class: 'head' }, 'value (empty: default)'),
@@ -284,7 +351,7 @@ function submitView(view) {
     el('div', { class: 'card form-grid' },
       el('label', { for: 'f-name' }, 'Name'), name, el('span', {}), nameErr,
       el('label', { for: 'f-realizations' }, 'Realisations', el('small', {}, 'seeds seed, seed+1, …')), realizations, el('span', {}), realErr,
-      el('label', { for: 'f-requires-f0' }, 'Outputs required', el('small', {}, 'the service derives the cheapest settings')), requiresEl, el('span', {}), el('span', {}),
+      el('label', { for: 'f-requires-f0' }, 'Outputs required', el('small', {}, 'the service derives the cheapest settings')), requiresEl, el('span', {}),
       el('label', { for: 'f-token' }, 'Access token', el('small', {}, 'kept in this browser')), token, el('span', {})),
     el('div', { class: 'card' }, gridEl),
     estimate, errorBox,
@@ -354,13 +421,18 @@ function submitView(view) {
     if (r.status === 200) {
       const e = r.body;
       estimate.className = 'card estimate';
-      estimate.replaceChildren(el('b', {}, 'Estimate: '),
+      // replaceChildren writes a null as the text "null": leave the absent parts out.
+      const missing = (e.delivers || []).filter((x) => x.required && x.tests < x.of);
+      estimate.replaceChildren(...[el('b', {}, 'Estimate: '),
         `${e.uplift_tests} uplift tests (${e.reused_uplift_tests} reused, ${e.new_uplift_tests} to run), `,
         `${e.packings} packings (${e.new_packings} to prepare), ${fmt(e.grain_steps, 3)} grain-steps ≈ `,
         el('b', { 'data-core-seconds': e.core_seconds }, fmtDuration(e.core_seconds)), ` of one core (${e.rate_source} rate).`,
         e.settings && e.settings.length
           ? el('ul', { class: 'settings', id: 'estimate-settings' }, ...e.settings.map((x) => el('li', { 'data-field': x.field, 'data-source': x.source }, x.summary)))
-          : null);
+          : null,
+        missing.length
+          ? el('ul', { class: 'settings', id: 'estimate-missing' }, ...missing.map((x) => el('li', { class: 'warn', 'data-output': x.output, 'data-field': x.field }, x.summary)))
+          : null].filter((c) => c !== null));
     } else {
       estimate.className = 'card estimate error';
       estimate.textContent = 'The server refuses this sweep:';

@@ -109,13 +109,16 @@ function renderConvergence(box, knobs) {
   box.replaceChildren(el('h2', {}, 'Convergence'),
     el('p', { class: 'muted' }, 'How far F₀, F_post and α move when a numerical knob (or the number of realisations) is traded for speed. ✓: the deviation is within the realisation noise of the answer; "bias detectable": the per-seed paired differences show the bias at this number of seeds (95 %).'),
     el('div', { class: 'plots' }, ...cards.map((c) => c.card)));
-  const layout = (range) => baseLayout('cost relative to the finest [–]', '|deviation| from the finest [–]', {
-    xaxis: { title: { text: 'cost relative to the finest [–]' }, type: 'log', automargin: true },
-    yaxis: { title: { text: '|deviation| from the finest [–]' }, type: 'log', automargin: true, range, autorange: !range },
+  const layout = (traces, range) => baseLayout('cost relative to the finest [–]', '|deviation| from the finest [–]', {
+    xaxis: logAxis('cost relative to the finest [–]', axisValues(traces, 'x')),
+    yaxis: range
+      ? Object.assign({ title: { text: '|deviation| from the finest [–]' }, type: 'log', automargin: true, range, autorange: false }, logTicks(range[0], range[1]))
+      : logAxis('|deviation| from the finest [–]', axisValues(traces, 'y')),
   });
   return Promise.all(cards.map((c) => {
     const { traces, range } = convTraces(c.study);
-    return Plotly.react(c.pid, traces, layout(range), PLOT_CONFIG);
+    const empty = emptyLayout('No finished run to compare yet.');
+    return Plotly.react(c.pid, traces, traces.length ? layout(traces, range) : empty, PLOT_CONFIG);
   }))
     .then(() => { box.dataset.knobs = String(knobs.length); });
 }

@@ -7,14 +7,30 @@
 // ---------------------------------------------------------------------------------------
 // View: one sweep
 
-/** The outputs a sweep requires and each setting derived from them, with why and what it saves. */
+/** The outputs a sweep requires, what its tests will and will not deliver of each (the
+ * server's plan: `delivers`), and each setting derived, with why and what it saves. */
 function settingsCard(d) {
   const settings = d.settings || [];
+  const named = d.definition && (d.definition.requires || d.definition.preset);
+  const delivered = (x) => (x.tests === x.of ? 'all' : (x.tests === 0 ? 'none' : 'some'));
   return el('div', { class: 'card', id: 'settings' },
-    el('div', {}, 'requires: ', el('b', { id: 'requires' }, (d.requires || []).join(', '))),
+    el('div', {}, 'requires: ', el('b', { id: 'requires' }, (d.requires || []).join(', ')),
+      named ? null : el('span', { class: 'muted' }, ' (the default: the sweep names none)')),
+    d.delivers
+      ? el('ul', { class: 'delivers', id: 'delivers' }, ...d.delivers.map((x) => el('li', {
+        'data-output': x.output, 'data-delivered': delivered(x), 'data-required': String(x.required),
+        'data-field': x.field, class: x.required && x.tests < x.of ? 'missing' : null,
+      }, x.summary)))
+      : null,
     settings.length
       ? el('ul', { class: 'settings' }, ...settings.map((s) => el('li', { 'data-field': s.field, 'data-source': s.source }, s.summary)))
       : el('p', { class: 'muted' }, 'No setting derived: the tests run the scene as given.'));
+}
+
+/** What the plan delivers of `output` ({output, required, tests, of, field, why, summary}),
+ * or null for a sweep stored before plans said. */
+function deliveryOf(detail, output) {
+  return (detail.delivers || []).find((x) => x.output === output) || null;
 }
 
 /** Predicted against measured core time, once the sweep has ended and its jobs reported. */
@@ -117,7 +133,10 @@ function sweepView(view, id) {
     const run = state.runs.find((x) => x.run_id === runId) || {};
     const s = r.body;
     if (!s.delta_y || s.delta_y.length === 0) {
-      const why = (state.detail.requires || []).includes('series') ? 'this run recorded no series' : 'this sweep does not require series, so its tests record none';
+      const plan = deliveryOf(state.detail, 'series');
+      const required = plan ? plan.required : (state.detail.requires || []).includes('series');
+      const why = !required ? 'this sweep does not require series, so its tests record none'
+        : (plan && plan.tests < plan.of ? plan.why : 'this run recorded no series');
       Plotly.react('plot-trace', [], emptyLayout(`No F(δ_y) series: ${why}.`), PLOT_CONFIG);
     } else {
       Plotly.react('plot-trace', [{
@@ -287,10 +306,12 @@ function drawPlots(state) {
       hovertemplate: 'τ/t_w %{x:.4g}<br>α t_w/M_h %{y:.4g}<extra></extra>',
     });
   }
-  draw('plot-alpha', alphaTraces, baseLayout(titleOf('tau'), AXIS.alpha, {
-    xaxis: { title: { text: titleOf('tau') }, type: 'log', automargin: true },
-    yaxis: { title: { text: AXIS.alpha }, type: 'log', automargin: true },
-  }));
+  // Log plots with nothing to draw say so rather than show bare log axes.
+  const noFit = 'No α yet: a fit needs finished runs at two velocities or more in a group.';
+  draw('plot-alpha', alphaTraces, alphaTraces.length ? baseLayout(titleOf('tau'), AXIS.alpha, {
+    xaxis: logAxis(titleOf('tau'), axisValues(alphaTraces, 'x')),
+    yaxis: logAxis(AXIS.alpha, axisValues(alphaTraces, 'y')),
+  }) : emptyLayout(noFit));
   if (positive.length) {
     const xs = positive.map((f) => f.tau / f.t_w);
     const xr = logspace(Math.min(...xs) / 3, Math.max(...xs) * 3, 80);
@@ -299,19 +320,25 @@ function drawPlots(state) {
       collapseTraces.push({ x: xr, y: xr.map((x) => 1 / (x / beta + 1)), type: 'scatter', mode: 'lines', meta: 'model', name: `β = ${fmt(beta, 3)} (fitted)`, line: { color: '#333', width: 1.2, dash: 'dash' }, hoverinfo: 'skip' });
     }
   }
-  draw('plot-collapse', collapseTraces, baseLayout(AXIS.collapse_x, AXIS.collapse_y, {
-    xaxis: { title: { text: AXIS.collapse_x }, type: 'log', automargin: true },
-    yaxis: { title: { text: AXIS.collapse_y }, type: 'log', automargin: true },
-  }));
+  draw('plot-collapse', collapseTraces, collapseTraces.length ? baseLayout(AXIS.collapse_x, AXIS.collapse_y, {
+    xaxis: logAxis(AXIS.collapse_x, axisValues(collapseTraces, 'x')),
+    yaxis: logAxis(AXIS.collapse_y, axisValues(collapseTraces, 'y')),
+  }) : emptyLayout(noFit));
 
-  // F_post against v_inf; a sweep that does not require it has none to draw, and says so.
+  // F_post against v_inf; a sweep whose plan delivers it from no test has none to draw, and
+  // says why (the plan of the server; for a sweep stored before plans, what it requires).
   const requires = state.detail.requires || [];
-  if (requires.includes('f_post')) {
+  const post = deliveryOf(state.detail, 'f_post');
+  const fpost = document.getElementById('plot-fpost');
+  if (post ? post.tests > 0 || runs.some((r) => r.f_post !== null && r.f_post !== undefined) : requires.includes('f_post')) {
+    if (fpost) delete fpost.dataset.empty;
     draw('plot-fpost', perVelocityTraces(runs, byV, 'f_post', false, fits), baseLayout(titleOf('v_inf'), titleOf('f_post')));
+  } else if (post && post.required) {
+    if (fpost) fpost.dataset.empty = 'f_post not delivered';
+    draw('plot-fpost', [], emptyLayout(`No F_post from any of the ${post.of} tests, although the sweep requires it:<br>${wrapLines(post.why + '.', 56)}`));
   } else {
-    const fpost = document.getElementById('plot-fpost');
     if (fpost) fpost.dataset.empty = 'f_post not required';
-    draw('plot-fpost', [], emptyLayout('No F_post: this sweep does not require f_post, so its tests end before δ_y = 8 d (see its settings).'));
+    draw('plot-fpost', [], emptyLayout(wrapLines('No F_post: this sweep does not require f_post, so its tests end before δ_y = 8 d (see its settings).', 56)));
   }
 
   // t_peak against tau with the guide.
@@ -333,11 +360,10 @@ function drawPlots(state) {
     const xr = allPositive ? logspace(lo / 2, hi * 2, 60) : Array.from({ length: 60 }, (_, j) => hi * 1.1 * j / 59);
     tpeakTraces.push({ x: xr, y: xr.map((x) => x / (1 + x)), type: 'scatter', mode: 'lines', meta: 'guide', name: 'guide (τ/t_g)/(1 + τ/t_g)', line: { color: '#333', width: 1.2, dash: 'dot' }, hoverinfo: 'skip' });
   }
-  const axType = allPositive ? 'log' : 'linear';
-  draw('plot-tpeak', tpeakTraces, baseLayout(titleOf('tau'), titleOf('t_peak'), {
-    xaxis: { title: { text: titleOf('tau') }, type: axType, automargin: true },
-    yaxis: { title: { text: titleOf('t_peak') }, type: axType, automargin: true },
-  }));
+  draw('plot-tpeak', tpeakTraces, baseLayout(titleOf('tau'), titleOf('t_peak'), allPositive ? {
+    xaxis: logAxis(titleOf('tau'), axisValues(tpeakTraces, 'x')),
+    yaxis: logAxis(titleOf('t_peak'), axisValues(tpeakTraces, 'y')),
+  } : {}));
 
   Promise.all(plotsDone).then(() => {
     if (!state.plotted && runs.length) {

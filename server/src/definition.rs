@@ -105,6 +105,15 @@ pub enum Output {
 }
 
 impl Output {
+    /// Every output, in order.
+    pub const ALL: [Output; 5] = [
+        Output::F0,
+        Output::TPeak,
+        Output::FPost,
+        Output::Series,
+        Output::Snapshot,
+    ];
+
     /// The name on the wire.
     pub fn as_str(self) -> &'static str {
         match self {

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::analysis::rates::{Rate, RateSource, Rates};
-use crate::analysis::requires::Setting;
+use crate::analysis::requires::{Delivery, Setting};
 use crate::definition::{Output, SweepDefinition};
 use crate::error::{ApiError, ApiResult};
 use crate::jobs::expansion::{self, Expansion};
@@ -200,6 +200,10 @@ pub struct Estimate {
     /// Each setting derived from `requires` (or set by the preset, or left to the user),
     /// with why and what it saves on this sweep.
     pub settings: Vec<Setting>,
+    /// What the tests deliver of each output, required or not, and why a test does not
+    /// (the scene as it will run, settings applied).
+    #[serde(default)]
+    pub delivers: Vec<Delivery>,
 }
 
 impl Estimate {
@@ -238,6 +242,7 @@ impl Estimate {
             rates: used,
             requires: expansion.requires.clone(),
             settings: expansion.settings.clone(),
+            delivers: expansion.delivers.clone(),
         }
     }
 }

@@ -10,7 +10,7 @@
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::analysis::requires::Setting;
+use crate::analysis::requires::{Delivery, Setting};
 use crate::definition::SweepDefinition;
 use crate::definition::{Output, DEFAULT_REQUIRES};
 use crate::error::{ApiError, ApiResult};
@@ -208,6 +208,9 @@ pub struct SweepDetail {
     pub requires: Vec<Output>,
     /// The settings derived from them, with why and what each saves.
     pub settings: Vec<Setting>,
+    /// What the tests deliver of each output, required or not, from the plan at submission
+    /// (the estimate's `delivers`); null for sweeps stored before it was kept.
+    pub delivers: Option<Vec<Delivery>>,
     /// The estimate answered at submission (rates and their source); null for sweeps
     /// stored before it was kept.
     #[schema(value_type = Object)]
@@ -443,7 +446,12 @@ pub async fn detail(db: &Db, actuals: &ActualCache, id: &str, rate: f64) -> ApiR
     let remaining = remaining_of(&rows, rate);
     let (requires, settings, estimate) = requires_row(db, id).await?;
     let actual = actuals.get(db, id, &rows, cs).await?;
+    let delivers = estimate
+        .as_ref()
+        .and_then(|e| e.get("delivers"))
+        .and_then(|d| serde_json::from_value(d.clone()).ok());
     Ok(SweepDetail {
+        delivers,
         requires,
         settings,
         estimate,

@@ -10,7 +10,7 @@ use std::collections::{BTreeMap, HashMap};
 use dem::{Limits, PackingParams, Scene};
 use serde_json::Value;
 
-use crate::analysis::requires::{self, Plan, Setting, Tally};
+use crate::analysis::requires::{self, Delivery, Plan, Setting, Tally};
 use crate::definition::{
     canonical_json, packing_hash, uplift_hash, Output, SweepDefinition, MAX_REALIZATIONS,
 };
@@ -62,6 +62,8 @@ pub struct Expansion {
     /// The settings derived from them (or set by the preset, or left to the user), with why
     /// and what each saves.
     pub settings: Vec<Setting>,
+    /// What the tests deliver of each output, required or not ([`Plan::deliveries`]).
+    pub delivers: Vec<Delivery>,
 }
 
 /// Estimated grain-steps of preparing a packing (the engine's empirical settling estimate).
@@ -246,6 +248,7 @@ pub fn expand(
         packings,
         uplifts,
         settings: plan.settings(&tally),
+        delivers: plan.deliveries(&tally),
         requires: plan.requires,
     })
 }
@@ -275,6 +278,79 @@ mod tests {
         assert_eq!(&seeds[..4], &[7, 8, 7, 8]);
         let distinct: std::collections::HashSet<_> = e.uplifts.iter().map(|u| &u.hash).collect();
         assert_eq!(distinct.len(), 12);
+    }
+
+    /// The delivery of `output` in an expansion.
+    fn delivery(e: &Expansion, output: Output) -> &Delivery {
+        e.delivers
+            .iter()
+            .find(|d| d.output == output)
+            .expect("every output has a delivery")
+    }
+
+    #[test]
+    fn the_plan_says_what_each_output_gets_and_why_not() {
+        // The example sweep (examples/small-sweep.json): the default requires f_post, but
+        // the scene stops at 2 d, so no test delivers it.
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../examples/small-sweep.json"
+        ))
+        .expect("the example sweep is readable");
+        let e = expand(&def(&text), &Limits::default(), 1000).expect("valid sweep");
+        assert_eq!(e.uplifts.len(), 16);
+        assert_eq!(e.delivers.len(), Output::ALL.len());
+        let post = delivery(&e, Output::FPost);
+        assert!(post.required);
+        assert_eq!((post.tests, post.of), (0, 16));
+        assert_eq!(post.field.as_deref(), Some("scene.stop_displacement"));
+        assert!(
+            post.summary.starts_with(
+                "f_post: required, but delivered by none of the 16 tests: stop_displacement = 2 d"
+            ),
+            "{}",
+            post.summary
+        );
+        for o in [Output::F0, Output::TPeak, Output::Series] {
+            let d = delivery(&e, o);
+            assert_eq!(
+                (d.required, d.tests, d.field.as_deref()),
+                (true, 16, None),
+                "{d:?}"
+            );
+        }
+        let snap = delivery(&e, Output::Snapshot);
+        assert_eq!((snap.required, snap.tests), (false, 0));
+
+        // requires f0: the derived early stop (no field of the user's) keeps F_post out,
+        // the derived sample_interval = 0 the series; half the grid asks for a snapshot.
+        let d = def(r#"{"scene": {"plate_width": 4, "width_ratio": 3},
+                        "grid": {"v_inf": [1, 2]}, "realizations": 2, "requires": ["f0"]}"#);
+        let e = expand(&d, &Limits::default(), 1000).expect("valid sweep");
+        let post = delivery(&e, Output::FPost);
+        assert_eq!((post.required, post.tests, post.of), (false, 0, 4));
+        assert_eq!(post.field.as_deref(), Some("stop_after_peak"));
+        assert_eq!(
+            delivery(&e, Output::Series).field.as_deref(),
+            Some("sample_interval")
+        );
+        assert_eq!(delivery(&e, Output::TPeak).tests, 4);
+
+        // A stop_time that ends half the tests before 8 d: delivered by the other half.
+        let d = def(
+            r#"{"scene": {"plate_width": 4, "width_ratio": 3, "stop_time": 12, "tau": 0.1},
+                        "grid": {"v_inf": [0.5, 2]}}"#,
+        );
+        let e = expand(&d, &Limits::default(), 1000).expect("valid sweep");
+        let post = delivery(&e, Output::FPost);
+        assert_eq!((post.tests, post.of), (1, 2), "{post:?}");
+        assert_eq!(post.field.as_deref(), Some("scene.stop_time"));
+        assert!(
+            post.summary
+                .contains("delivered by 1 of the 2 tests; not by the others: stop_time = 12 t_g"),
+            "{}",
+            post.summary
+        );
     }
 
     #[test]

@@ -53,6 +53,91 @@ fn console_errors(browser: &Browser) -> Result<Vec<Value>> {
         .collect())
 }
 
+/// The numbers of a JSON array (NaN for what is not one).
+fn numbers_of(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .map(|a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
+        .unwrap_or_default()
+}
+
+/// The tick labels of every log axis of a plot: `[(axis, [(text, left, right, top, bottom)])]`,
+/// in page pixels.
+fn log_axis_labels(browser: &Browser, plot: &str) -> Result<Vec<(String, Vec<Value>)>> {
+    let v = browser.execute(
+        "const div = document.getElementById(arguments[0]);
+         const out = [];
+         for (const ax of ['x', 'y']) {
+           const axis = div && div._fullLayout && div._fullLayout[ax + 'axis'];
+           if (!axis || axis.type !== 'log') continue;
+           const labels = [...div.querySelectorAll(`.${ax}tick text`)].map((t) => {
+             const r = t.getBoundingClientRect();
+             return [t.textContent, r.left, r.right, r.top, r.bottom];
+           });
+           out.push([ax, labels]);
+         }
+         return out;",
+        json!([plot]),
+    )?;
+    let mut out = Vec::new();
+    for axis in v.as_array().context("axes")? {
+        let name = axis[0].as_str().context("axis name")?.to_string();
+        out.push((name, axis[1].as_array().context("labels")?.clone()));
+    }
+    Ok(out)
+}
+
+/// Checks the log axes of `plot`: at least two labels each, no two overlapping (2 px apart
+/// at least), every label a number, and with `one_two_five` every label's mantissa 1, 2 or 5
+/// (decades or 1-2-5 steps; not plotly's 2, 3, ... 9 at every minor tick). Returns the
+/// labels, for the log.
+fn check_log_axes(browser: &Browser, plot: &str, one_two_five: bool) -> Result<Vec<String>> {
+    let axes = log_axis_labels(browser, plot)?;
+    ensure!(!axes.is_empty(), "{plot}: no log axis");
+    let mut shown = Vec::new();
+    for (axis, labels) in axes {
+        ensure!(labels.len() >= 2, "{plot} {axis}: {} labels", labels.len());
+        let mut boxes = Vec::new();
+        for l in &labels {
+            let text = l[0]
+                .as_str()
+                .context("label text")?
+                .replace('\u{2212}', "-");
+            let v: f64 = text
+                .parse()
+                .with_context(|| format!("{plot} {axis}: label {text:?} is not a number"))?;
+            ensure!(v > 0.0, "{plot} {axis}: label {v}");
+            if one_two_five {
+                let mantissa = v / 10f64.powf(v.log10().floor());
+                ensure!(
+                    [1.0, 2.0, 5.0, 10.0]
+                        .iter()
+                        .any(|m| (mantissa - m).abs() < 1e-6),
+                    "{plot} {axis}: label {text} is neither a decade nor a 1-2-5 step"
+                );
+            }
+            // Each label's extent along its axis: x labels left to right, y labels top to
+            // bottom.
+            let f = |i: usize| l[i].as_f64().unwrap_or(f64::NAN);
+            boxes.push(if axis == "x" {
+                (f(1), f(2))
+            } else {
+                (f(3), f(4))
+            });
+            shown.push(format!("{axis}:{text}"));
+        }
+        boxes.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for w in boxes.windows(2) {
+            ensure!(
+                w[1].0 >= w[0].1 + 2.0,
+                "{plot} {axis}: labels overlap: {:?} and {:?} ({shown:?})",
+                w[0],
+                w[1]
+            );
+        }
+    }
+    Ok(shown)
+}
+
 #[test]
 fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     let dir = TempDir::new("web");
@@ -188,6 +273,12 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
             "{plot}: {n} {meta} points drawn, expected {expected}"
         );
     }
+    // Log axes label decades or 1-2-5 steps, never every minor tick, and no two collide
+    // (tau in {0.3, 1}: the alpha plot's model lines span 0.15 to 2).
+    for plot in ["plot-alpha", "plot-collapse", "plot-tpeak"] {
+        let labels = check_log_axes(&browser, plot, true)?;
+        println!("{plot}: log axis labels {labels:?}");
+    }
     // Axis titles carry units.
     let titles = browser.eval(
         "[...document.querySelectorAll('#plot-f0 .xtitle, #plot-f0 .ytitle, #plot-alpha .ytitle')].map(t => t.textContent)",
@@ -314,6 +405,12 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
     );
     browser.screenshot(&out.join("sweep-convergence.png"))?;
 
+    // The convergence plots' log axes: labelled without collisions.
+    for study in &studies {
+        let knob = study["knob"].as_str().context("knob")?;
+        check_log_axes(&browser, &format!("plot-conv-{knob}"), false)?;
+    }
+
     // The form: the server's estimate, then its field error for an invalid grid value.
     browser.resize(1280, 1500)?;
     browser.goto(&format!("{}/#/submit", server.url))?;
@@ -321,6 +418,96 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
         "the estimate",
         "document.querySelector('[data-core-seconds]')",
         Duration::from_secs(20),
+    )?;
+    // The estimate line ends with its rate, not with a "null" where no setting is derived.
+    let line = browser.eval("document.getElementById('estimate').textContent")?;
+    let line = line.as_str().context("estimate text")?.to_string();
+    ensure!(
+        line.ends_with("rate).") && !line.contains("null"),
+        "estimate line: {line:?}"
+    );
+    // Each "Outputs required" box sits just left of its name, on its line, and the name
+    // ticks it.
+    let boxes = browser.eval(
+        "[...document.querySelectorAll('#f-requires input[type=checkbox]')].map((b) => {
+           const label = b.closest('label');
+           const text = label && [...label.childNodes].find((n) => n.nodeType === 3);
+           if (!text) return [b.dataset.output, null];
+           const range = document.createRange(); range.selectNodeContents(text);
+           const t = range.getBoundingClientRect(), r = b.getBoundingClientRect();
+           return [b.dataset.output, text.textContent, r.left, r.right, (r.top + r.bottom) / 2,
+                   t.left, t.right, (t.top + t.bottom) / 2];
+         })",
+    )?;
+    let boxes = boxes.as_array().context("boxes")?.clone();
+    ensure!(boxes.len() == 5, "five output boxes: {boxes:?}");
+    let mut previous_right = f64::NEG_INFINITY;
+    let mut previous_mid = f64::NAN;
+    for b in &boxes {
+        let f = |i: usize| b[i].as_f64().unwrap_or(f64::NAN);
+        ensure!(b[1] == b[0], "the box of {} is labelled {}", b[0], b[1]);
+        let gap = f(5) - f(3);
+        ensure!(
+            (0.0..=12.0).contains(&gap),
+            "{}: {gap} px between the box and its name",
+            b[0]
+        );
+        ensure!(
+            (f(4) - f(7)).abs() <= 4.0,
+            "{}: box centre {} px, name centre {} px",
+            b[0],
+            f(4),
+            f(7)
+        );
+        // The next box follows the previous name on the same line, or starts a new one.
+        ensure!(
+            f(2) > previous_right || (f(4) - previous_mid).abs() > 8.0,
+            "{}: the box overlaps the name before it",
+            b[0]
+        );
+        previous_right = f(6);
+        previous_mid = f(4);
+    }
+    // The form's first card keeps its three columns: every label of it starts at one x.
+    let lefts = browser.eval(
+        "['f-name', 'f-realizations', 'f-requires-f0', 'f-token'].map((id) =>
+           document.querySelector(`#submit-form .card label[for=\"${id}\"]`).getBoundingClientRect().left)",
+    )?;
+    let lefts = numbers_of(&lefts);
+    ensure!(
+        lefts.len() == 4 && lefts.iter().all(|l| (l - lefts[0]).abs() < 1.0),
+        "the form's labels in one column: {lefts:?}"
+    );
+    let toggled = browser.eval(
+        "(() => { const b = document.getElementById('f-requires-snapshot'); const before = b.checked;
+                  b.closest('label').click(); const after = b.checked; b.closest('label').click();
+                  return [before, after, b.checked]; })()",
+    )?;
+    ensure!(
+        toggled == json!([false, true, false]),
+        "a click on the name ticks its box: {toggled}"
+    );
+    // A stop at 2 d with the default requires: the estimate says f_post will not come.
+    browser.execute(
+        "const i = document.getElementById('f-scene-stop_displacement'); i.value = '2';
+         i.dispatchEvent(new Event('input', {bubbles: true}));",
+        json!([]),
+    )?;
+    let missing = browser.wait_until(
+        "the estimate's missing f_post",
+        "(li => li && li.textContent)(document.querySelector('#estimate-missing li[data-output=f_post]'))",
+        Duration::from_secs(20),
+    )?;
+    ensure!(
+        missing
+            .as_str()
+            .is_some_and(|t| t.contains("stop_displacement = 2 d")),
+        "{missing}"
+    );
+    browser.execute(
+        "const i = document.getElementById('f-scene-stop_displacement'); i.value = '';
+         i.dispatchEvent(new Event('input', {bubbles: true}));",
+        json!([]),
     )?;
     browser.execute(
         "const i = document.getElementById('f-grid-v_inf'); i.value = '1, -1';
@@ -496,7 +683,7 @@ fn a_sweep_of_1000_runs_is_plotted_quickly() -> Result<()> {
 fn page_shows_what_a_sweep_requires_and_says_why_a_plot_is_empty() -> Result<()> {
     let dir = TempDir::new("web-requires");
     let server = Server::start(&dir, &[])?;
-    let _worker = Worker::start(&dir, &server, "w1", 2)?;
+    let worker = Worker::start(&dir, &server, "w1", 2)?;
     let scene = json!({"plate_width": 4, "depth_ratio": 1, "width_ratio": 3,
                        "youngs_modulus": 1000});
     let created = server.submit(&json!({"name": "f0 only", "scene": scene,
@@ -516,7 +703,7 @@ fn page_shows_what_a_sweep_requires_and_says_why_a_plot_is_empty() -> Result<()>
     let requires = browser.eval("document.getElementById('requires').textContent")?;
     ensure!(requires == json!("f0"), "requires shown: {requires}");
     let items = browser.eval(
-        "[...document.querySelectorAll('#settings li')].map(li => [li.dataset.field, li.textContent])",
+        "[...document.querySelectorAll('#settings ul.settings li')].map(li => [li.dataset.field, li.textContent])",
     )?;
     let summaries: Vec<Value> = detail["settings"]
         .as_array()
@@ -581,7 +768,107 @@ fn page_shows_what_a_sweep_requires_and_says_why_a_plot_is_empty() -> Result<()>
             .is_some_and(|t| t.contains("does not require series")),
         "{trace}"
     );
+    // What the plan delivers, as the API says it: f0 and t_peak from every test, F_post not.
+    let delivers = browser.eval(
+        "[...document.querySelectorAll('#delivers li')].map(li => [li.dataset.output, li.dataset.delivered, li.textContent])",
+    )?;
+    let expected: Vec<Value> = detail["delivers"]
+        .as_array()
+        .context("delivers")?
+        .iter()
+        .map(|d| {
+            let shown = if d["tests"] == d["of"] {
+                "all"
+            } else if d["tests"] == 0 {
+                "none"
+            } else {
+                "some"
+            };
+            json!([d["output"], shown, d["summary"]])
+        })
+        .collect();
+    ensure!(
+        delivers == json!(expected),
+        "deliveries on the page {delivers} against the API's {expected:?}"
+    );
     browser.screenshot(&artefacts().join("sweep-requires.png"))?;
+
+    // The example sweep of the README (examples/small-sweep.json): it names no `requires`,
+    // so it requires the default f_post, but its scene stops at 2 d. Its page says that no
+    // test will deliver F_post and why, from the server's plan, and draws no empty F_post
+    // plot. No worker runs it: the plan is known at submission.
+    drop(worker);
+    let example = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../examples/small-sweep.json"
+    ))?;
+    let example: Value = serde_json::from_str(&example)?;
+    let created = server.submit(&example)?;
+    let example_id = created["id"].as_str().context("id")?.to_string();
+    let plan = server.get(&format!("/api/sweeps/{example_id}"))?.body;
+    let post = plan["delivers"]
+        .as_array()
+        .context("delivers")?
+        .iter()
+        .find(|d| d["output"] == "f_post")
+        .context("f_post's delivery")?
+        .clone();
+    ensure!(
+        post["required"] == json!(true)
+            && post["tests"] == json!(0)
+            && post["of"] == json!(16)
+            && post["field"] == json!("scene.stop_displacement"),
+        "{post}"
+    );
+    browser.goto(&format!("{}/#/sweep/{example_id}", server.url))?;
+    browser.wait_until(
+        "the example's plots",
+        "document.getElementById('view').dataset.plottedRuns === '0'",
+        Duration::from_secs(20),
+    )?;
+    let requires = browser.eval("document.getElementById('settings').firstChild.textContent")?;
+    ensure!(
+        requires
+            == json!("requires: f0, t_peak, f_post, series (the default: the sweep names none)"),
+        "{requires}"
+    );
+    let line = browser.eval(
+        "(li => li && [li.dataset.delivered, li.className, li.textContent])(document.querySelector('#delivers li[data-output=f_post]'))",
+    )?;
+    ensure!(
+        line[0] == "none" && line[1] == "missing" && line[2] == post["summary"],
+        "the example's f_post line: {line}"
+    );
+    let message = browser.wait_until(
+        "the example's F_post message",
+        // Its lines (plotly's tspans) joined by spaces; no line wider than the plot.
+        "(t => t && [[...t.querySelectorAll('tspan.line')].map((l) => l.textContent).join(' '),
+                     [...t.querySelectorAll('tspan.line')].every((l) => l.getBoundingClientRect().width
+                        <= document.getElementById('plot-fpost').getBoundingClientRect().width)])
+           (document.querySelector('#plot-fpost .annotation-text'))",
+        Duration::from_secs(10),
+    )?;
+    ensure!(
+        message[1] == json!(true),
+        "a line of the message is wider than its plot: {message}"
+    );
+    let message = &message[0];
+    ensure!(
+        message.as_str().is_some_and(|t| t
+            .starts_with("No F_post from any of the 16 tests, although the sweep requires it")
+            && t.contains("stop_displacement = 2 d ends the test before delta_y = 8 d")),
+        "{message}"
+    );
+    let ticks = browser.eval("document.querySelectorAll('#plot-fpost .xtick').length")?;
+    ensure!(ticks == json!(0), "no empty F_post axes: {ticks} ticks");
+    for output in ["f0", "t_peak", "series"] {
+        let d = browser.execute(
+            "return document.querySelector(`#delivers li[data-output=\"${arguments[0]}\"]`).dataset.delivered;",
+            json!([output]),
+        )?;
+        ensure!(d == json!("all"), "{output}: {d}");
+    }
+    browser.screenshot(&artefacts().join("sweep-example-plan.png"))?;
     let errors = console_errors(&browser)?;
     ensure!(errors.is_empty(), "console errors: {errors:?}");
     Ok(())
