@@ -12,6 +12,7 @@
 //!   packings serialise to versioned bytes ([`Packing::to_bytes`]).
 //! - [`uplift::run`] runs the test on a packing and returns an [`UpliftResult`].
 //! - [`System`] is the time stepper underneath (grains, Verlet list, contact law).
+//! - [`vtk`] writes a [`snapshot::Snapshot`] as VTK XML PolyData for ParaView and OVITO.
 //! - [`convergence`] compares finished runs across a numerical knob (dt, stiffness, ...) or
 //!   the number of realisations: deviation, noise and cost against the finest value.
 //!
@@ -41,6 +42,7 @@ pub mod system;
 #[cfg(feature = "parallel")]
 mod team;
 pub mod uplift;
+pub mod vtk;
 pub mod wave;
 
 pub use control::Control;

@@ -40,6 +40,11 @@ enum Command {
         /// docs/accuracy.md measures what each gives up.
         #[arg(long, value_parser = ["paper", "draft"])]
         preset: Option<String>,
+        /// Write the snapshot at the peak as VTK XML PolyData (`DIR/peak.vtp`: grains as
+        /// points, contacts as lines, for ParaView and OVITO) into this folder, made if
+        /// missing; sets `snapshot_at_peak` (the test is replayed to its peak).
+        #[arg(long, value_name = "DIR")]
+        vtk: Option<PathBuf>,
     },
     /// Prepare the settled packing of a scene and write it to a file.
     Prepare {
@@ -202,9 +207,16 @@ fn run(cli: Cli) -> Result<()> {
             threads,
             quiet,
             preset,
+            vtk,
         } => {
             let preset = preset.as_deref().and_then(dem::Preset::from_name);
-            let scene = read_scene_with(&scene, preset)?;
+            let mut scene = read_scene_with(&scene, preset)?;
+            if let Some(dir) = &vtk {
+                scene.snapshot_at_peak = true;
+                // Made before the run, so that a folder that cannot be written fails at once.
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot make {}", dir.display()))?;
+            }
             let pool = pool(threads)?;
             pool.install(|| -> Result<()> {
                 let packing = match packing_file {
@@ -230,6 +242,24 @@ fn run(cli: Cli) -> Result<()> {
                 let result = uplift::run(&scene, &packing, &ctl)?;
                 for w in &result.warnings {
                     eprintln!("dem: warning: {w}");
+                }
+                if let Some(dir) = &vtk {
+                    let snapshot = result
+                        .snapshot
+                        .as_ref()
+                        .ok_or_else(|| anyhow!("the run recorded no snapshot for --vtk"))?;
+                    let path = dir.join("peak.vtp");
+                    std::fs::write(&path, dem::vtk::polydata(snapshot))
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                    if !quiet {
+                        eprintln!(
+                            "dem: wrote {} ({} grains, {} contacts at t = {} t_g)",
+                            path.display(),
+                            snapshot.len(),
+                            snapshot.contacts.i.len(),
+                            snapshot.t
+                        );
+                    }
                 }
                 if let Some(path) = out {
                     let text = serde_json::to_string_pretty(&result)?;

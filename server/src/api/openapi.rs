@@ -52,6 +52,7 @@ pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
         runs::result,
         runs::series,
         runs::snapshot,
+        runs::snapshot_vtp,
         sql::query,
         meta::healthz,
         openapi,

@@ -1,5 +1,6 @@
 //! `/api/runs/{id}`: one finished uplift test in full, its F(delta_y) series and, when its
-//! scene asked for one, its snapshot at t_peak.
+//! scene asked for one, its snapshot at t_peak (as JSON, or as VTK XML PolyData for ParaView
+//! and OVITO).
 
 use axum::extract::{Path, State};
 use axum::http::header;
@@ -19,6 +20,7 @@ pub fn router() -> Router<AppState> {
         .route("/api/runs/{id}", get(result))
         .route("/api/runs/{id}/series", get(series))
         .route("/api/runs/{id}/snapshot", get(snapshot))
+        .route("/api/runs/{id}/snapshot.vtp", get(snapshot_vtp))
 }
 
 #[utoipa::path(get, path = "/api/runs/{id}", params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "run id (= job id)")),
@@ -80,15 +82,52 @@ pub async fn snapshot(
     Path(raw): Path<String>,
 ) -> ApiResult<impl IntoResponse> {
     let id = super::job_id(&raw)?;
+    let text = snapshot_text(&state, id).await?;
+    // Stored as the JSON the worker computed: served as it is, without a parse.
+    Ok(([(header::CONTENT_TYPE, "application/json")], text))
+}
+
+/// The stored snapshot JSON of run `id`: 404 naming `id` when there is no such run or it
+/// has no snapshot.
+async fn snapshot_text(state: &AppState, id: i64) -> ApiResult<String> {
     let text = runs::column_of(&state.db, id, runs::RunColumn::Snapshot)
         .await?
         .ok_or_else(|| ApiError::not_found("id", format!("no finished run {id}")))?;
-    let text = text.ok_or_else(|| {
+    text.ok_or_else(|| {
         ApiError::not_found(
             "id",
             format!("run {id} has no snapshot (its scene did not set snapshot_at_peak)"),
         )
-    })?;
-    // Stored as the JSON the worker computed: served as it is, without a parse.
-    Ok(([(header::CONTENT_TYPE, "application/json")], text))
+    })
+}
+
+#[utoipa::path(get, path = "/api/runs/{id}/snapshot.vtp", params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "run id (= job id)")),
+    responses((status = 200, description = "the snapshot at t_peak as VTK XML PolyData (ASCII): one point per grain with point data radius [d], velocity [sqrt(g d)], angular_velocity [sqrt(g/d)], grain_id, kind (0 free, 1 floor, 2 plate); one line cell per loaded contact with cell data normal_force and tangential_force [mg]; field data time [t_g], delta_y [d], drag [mg], domain_width [d]", content_type = "application/xml", body = String),
+              (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
+/// A run's snapshot at t_peak as a `.vtp` file (`dem::vtk::polydata`), to open in ParaView
+/// or OVITO (404 naming `id` for a run without one, or no such run).
+pub async fn snapshot_vtp(
+    State(state): State<AppState>,
+    Path(raw): Path<String>,
+) -> ApiResult<impl IntoResponse> {
+    let id = super::job_id(&raw)?;
+    let text = snapshot_text(&state, id).await?;
+    // A snapshot of 15,000 grains is a few MB of JSON: parsed and written off the runtime.
+    let vtp = tokio::task::spawn_blocking(move || {
+        serde_json::from_str::<dem::snapshot::Snapshot>(&text)
+            .map(|s| dem::vtk::polydata(&s))
+            .map_err(|e| ApiError::Internal(format!("stored snapshot of run {id}: {e}")))
+    })
+    .await
+    .map_err(|e| ApiError::Internal(e.to_string()))??;
+    Ok((
+        [
+            (header::CONTENT_TYPE, "application/xml".to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"run-{id}-peak.vtp\""),
+            ),
+        ],
+        vtp,
+    ))
 }

@@ -24,5 +24,6 @@ mod sweep;
 mod threads;
 mod tls;
 mod validation_cost;
+mod vtk;
 mod web;
 mod web_api;
