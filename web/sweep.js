@@ -1,6 +1,7 @@
 // The sweep page's view of one sweep (#/sweep/ID): what it requires and the settings
 // derived from it, progress, estimate against actual cost, the F0(v_inf) and alpha(tau)
-// plots, the runs table, failed jobs and the convergence panel. Loaded before app.js, whose
+// plots, the runs table, failed jobs, the convergence panel and, when asked for, a run's
+// grains at its peak (drawn by grains.js). Loaded before app.js, whose
 // helpers, field table and router it uses once the page runs.
 'use strict';
 
@@ -57,10 +58,15 @@ function sweepView(view, id) {
     plotCard('plot-fpost', 'F_post against v∞', 'Mean force over δ_y = 4–8 d (paper Fig. 10); runs stopped before 8 d have none.'),
     plotCard('plot-tpeak', 't_peak against τ', 'Runs, with the guide (τ/t_g)/(1 + τ/t_g) (paper Fig. 12).'),
     plotCard('plot-trace', 'F(δ_y) of one run', 'Pick a run in a plot or in the table.'));
+  // The grains of the picked run at its peak, drawn by grains.js when asked for (a run
+  // whose scene recorded a snapshot).
+  const grainsButton = el('button', { class: 'secondary', id: 'show-grains', type: 'button', hidden: true }, 'Show the grains at the peak');
+  const grainsBox = el('section', { class: 'card grains', id: 'grains', hidden: true });
+  plots.lastElementChild.append(grainsButton);
   const tableWrap = el('div', { class: 'table-wrap', id: 'runs-table' });
   const failedBox = el('div', { id: 'failed' });
   const convBox = el('section', { id: 'convergence', hidden: true });
-  view.append(head, plots, convBox,
+  view.append(head, plots, grainsBox, convBox,
     el('h2', {}, 'Runs ', el('a', { href: `/api/sweeps/${id}/runs.csv`, download: '', id: 'csv-link', style: 'font-size:.85rem;font-weight:400' }, 'download CSV')),
     tableWrap,
     el('h2', {}, 'Failed jobs'), failedBox);
@@ -127,6 +133,10 @@ function sweepView(view, id) {
 
   const pick = async (runId) => {
     state.picked = runId;
+    const picked = state.runs.find((x) => x.run_id === runId) || {};
+    grainsButton.hidden = !picked.has_snapshot;
+    grainsButton.textContent = `Show the grains of run ${runId} at the peak`;
+    grainsButton.onclick = () => showRunGrains(grainsBox, runId, () => alive);
     for (const tr of tableWrap.querySelectorAll('tr[data-run]')) tr.classList.toggle('picked', Number(tr.dataset.run) === runId);
     const r = await api(`/api/runs/${runId}/series`);
     if (!alive || r.status !== 200) return;
@@ -463,4 +473,37 @@ async function showConvergence(box, knobs, alive) {
   if (!alive()) return;
   box.hidden = false;
   renderConvergence(box, knobs);
+}
+
+// ---------------------------------------------------------------------------------------
+// The grains at the peak (drawn by /static/grains.js, loaded the first time a user asks)
+
+let grainsScript = null;
+function loadGrains() {
+  if (!grainsScript) {
+    grainsScript = new Promise((resolve, reject) => {
+      const s = el('script', { src: '/static/grains.js' });
+      s.onload = resolve;
+      s.onerror = () => { grainsScript = null; reject(new Error('grains.js did not load')); };
+      document.head.append(s);
+    });
+  }
+  return grainsScript;
+}
+
+/** Shows the snapshot of run `runId` in `box`: the script and the snapshot are fetched now. */
+async function showRunGrains(box, runId, alive) {
+  box.hidden = false;
+  box.replaceChildren(el('p', { class: 'muted' }, `Loading the grains of run ${runId}…`));
+  try {
+    const [, r] = await Promise.all([loadGrains(), api(`/api/runs/${runId}/snapshot`)]);
+    if (!alive()) return;
+    if (r.status !== 200) { box.replaceChildren(el('p', { class: 'estimate error' }, (r.body && r.body.error) || `error ${r.status}`)); return; }
+    showGrains(box, r.body, runId);
+    box.append(el('p', { class: 'muted' }, 'The same snapshot for ParaView or OVITO: ',
+      el('a', { href: `/api/runs/${runId}/snapshot.vtp`, id: 'grains-vtp' }, `run-${runId}-peak.vtp`), '.'));
+    box.scrollIntoView({ block: 'nearest' });
+  } catch (e) {
+    box.replaceChildren(el('p', { class: 'estimate error' }, e.message));
+  }
 }

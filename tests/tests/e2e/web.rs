@@ -873,3 +873,207 @@ fn page_shows_what_a_sweep_requires_and_says_why_a_plot_is_empty() -> Result<()>
     ensure!(errors.is_empty(), "console errors: {errors:?}");
     Ok(())
 }
+
+#[test]
+fn page_draws_a_runs_grains_at_the_peak_to_scale_and_fast() -> Result<()> {
+    let dir = TempDir::new("web-grains");
+    let out = artefacts();
+    let server = Server::start(&dir, &[])?;
+    let worker = Worker::start(&dir, &server, "w1", 1)?;
+    let mut scene = tiny_scene();
+    scene["stop_displacement"] = json!(1.0);
+    let created = server.submit(&json!({"name": "grains", "scene": scene,
+        "grid": {"v_inf": [1.0]}, "requires": ["f0", "series", "snapshot"]}))?;
+    let id = created["id"].as_str().context("id")?.to_string();
+    server.wait_sweep(&id, Duration::from_secs(60))?;
+    drop(worker);
+    let runs = server.get(&format!("/api/sweeps/{id}/runs"))?.body;
+    let run = runs[0]["run_id"].as_i64().context("run")?;
+    let snap = server.get(&format!("/api/runs/{run}/snapshot"))?.body;
+    let g = &snap["grains"];
+    let n = g["x"].as_array().context("grains")?.len();
+    let contacts = snap["contacts"]["i"].as_array().context("contacts")?.len();
+
+    let browser = Browser::start(1280, 1800)?;
+    browser.goto(&format!("{}/#/sweep/{id}", server.url))?;
+    browser.wait_until(
+        "the picked run's grains button",
+        "(b => b && !b.hidden)(document.getElementById('show-grains'))",
+        Duration::from_secs(20),
+    )?;
+    // Nothing of the drawing is loaded until asked for.
+    let loaded = browser.eval(
+        "performance.getEntriesByType('resource').some((e) => e.name.endsWith('/static/grains.js'))",
+    )?;
+    ensure!(
+        loaded == json!(false),
+        "grains.js loaded before it was asked for"
+    );
+    browser.execute("document.getElementById('show-grains').click();", json!([]))?;
+    browser.wait_until(
+        "the grains drawn",
+        "(c => c && c.dataset.grains)(document.getElementById('grains-canvas'))",
+        Duration::from_secs(20),
+    )?;
+    let drawn = browser.eval(
+        "(c => [Number(c.dataset.grains), Number(c.dataset.lines), c.width, c.height,
+                Number(c.dataset.scale), Number(c.dataset.y1), Number(c.dataset.vmax)])
+           (document.getElementById('grains-canvas'))",
+    )?;
+    let d = numbers_of(&drawn);
+    ensure!(
+        d[0] == n as f64 && d[1] == contacts as f64,
+        "drew {} grains and {} contact lines; the snapshot has {n} and {contacts}",
+        d[0],
+        d[1]
+    );
+    // To scale: the canvas is L wide and as tall as the packing's extent, at one scale.
+    let (xs, ys, rs) = (
+        numbers_of(&g["x"]),
+        numbers_of(&g["y"]),
+        numbers_of(&g["radius"]),
+    );
+    let width = snap["width"].as_f64().context("width")?;
+    let y0 = (0..n).map(|k| ys[k] - rs[k]).fold(f64::INFINITY, f64::min);
+    let y1 = (0..n)
+        .map(|k| ys[k] + rs[k])
+        .fold(f64::NEG_INFINITY, f64::max);
+    let scale = d[2] / width;
+    ensure!(
+        (d[4] - scale).abs() < 1e-9 * scale && (d[5] - y1).abs() < 1e-9,
+        "scale {} px/d against {scale}, top {} against {y1}",
+        d[4],
+        d[5]
+    );
+    ensure!(
+        (d[3] - (y1 - y0) * scale).abs() <= 1.0,
+        "canvas {} x {} px for a packing {width} d x {} d",
+        d[2],
+        d[3],
+        y1 - y0
+    );
+    let inside = browser.eval(
+        "(c => c.getBoundingClientRect().right <= document.getElementById('grains').getBoundingClientRect().right)
+           (document.getElementById('grains-canvas'))",
+    )?;
+    ensure!(inside == json!(true), "the canvas overflows its card");
+    // Without the network over them, each grain's centre pixel is its colour: the speed's
+    // on the colour map (256 levels from 0 to the legend's top) for a free grain, grey for
+    // the floor, red for the plate.
+    browser.execute(
+        "const b = document.getElementById('grains-network'); b.click();",
+        json!([]),
+    )?;
+    let centres: Vec<[f64; 2]> = (0..n)
+        .map(|k| [xs[k] * scale, (y1 - ys[k]) * scale])
+        .collect();
+    let pixels = browser.execute(
+        "const c = document.getElementById('grains-canvas');
+         const ctx = c.getContext('2d');
+         return arguments[0].map(([x, y]) => [...ctx.getImageData(Math.floor(x), Math.floor(y), 1, 1).data].slice(0, 3));",
+        json!([centres]),
+    )?;
+    let expected = browser.execute(
+        "const g = arguments[0], vmax = arguments[1];
+         return g.x.map((_, k) => g.kind[k] === 1 ? [154, 163, 178] : g.kind[k] === 2 ? [200, 66, 59]
+           : (() => { const b = Math.min(255, Math.floor(Math.hypot(g.vx[k], g.vy[k]) / vmax * 256));
+                      return mapColour((b + 0.5) / 256); })());",
+        json!([g, d[6]]),
+    )?;
+    let (pixels, expected) = (
+        pixels.as_array().context("pixels")?,
+        expected.as_array().context("colours")?,
+    );
+    let mut wrong = Vec::new();
+    for k in 0..n {
+        let (p, e) = (numbers_of(&pixels[k]), numbers_of(&expected[k]));
+        if p.iter().zip(&e).any(|(a, b)| (a - b).abs() > 6.0) {
+            wrong.push((k, p, e));
+        }
+    }
+    ensure!(
+        wrong.is_empty(),
+        "{} of {n} grain centres not in their colour: {:?}",
+        wrong.len(),
+        &wrong[..wrong.len().min(5)]
+    );
+    let kinds = numbers_of(&g["kind"]);
+    ensure!(
+        kinds.contains(&1.0) && kinds.contains(&2.0),
+        "the floor and the plate are drawn"
+    );
+    // With the network: the midpoint of the strongest contact is the network's dark line.
+    browser.execute(
+        "document.getElementById('grains-network').click();",
+        json!([]),
+    )?;
+    let f_n = numbers_of(&snap["contacts"]["f_n"]);
+    let (ci, cj) = (
+        numbers_of(&snap["contacts"]["i"]),
+        numbers_of(&snap["contacts"]["j"]),
+    );
+    let strongest = (0..contacts)
+        .filter(|&k| (xs[ci[k] as usize] - xs[cj[k] as usize]).abs() < width / 2.0)
+        .max_by(|&a, &b| f_n[a].total_cmp(&f_n[b]))
+        .context("a contact")?;
+    let (i, j) = (ci[strongest] as usize, cj[strongest] as usize);
+    let mid = [
+        0.5 * (xs[i] + xs[j]) * scale,
+        (y1 - 0.5 * (ys[i] + ys[j])) * scale,
+    ];
+    let pixel = browser.execute(
+        "const ctx = document.getElementById('grains-canvas').getContext('2d');
+         return [...ctx.getImageData(Math.floor(arguments[0]), Math.floor(arguments[1]), 1, 1).data].slice(0, 3);",
+        json!(mid),
+    )?;
+    let pixel = numbers_of(&pixel);
+    ensure!(
+        pixel.iter().all(|&c| c < 70.0),
+        "the strongest contact's line at its midpoint: {pixel:?}"
+    );
+    // The legend names the quantities with their units.
+    let legend = browser.eval("document.getElementById('grains-legend').textContent")?;
+    let legend = legend.as_str().context("legend")?.to_string();
+    ensure!(
+        legend.contains("speed |v| of free grains [√(g d)]")
+            && legend.contains("floor")
+            && legend.contains("plate")
+            && legend.contains("line width ∝ f_n")
+            && legend.contains(" mg"),
+        "legend: {legend}"
+    );
+    let vtp = browser.eval("document.getElementById('grains-vtp').getAttribute('href')")?;
+    ensure!(
+        vtp == json!(format!("/api/runs/{run}/snapshot.vtp")),
+        "{vtp}"
+    );
+    browser.screenshot(&out.join("grains.png"))?;
+
+    // The frame rate at 15,000 grains: a full draw from the columns every animation frame
+    // for 3 s, in this headless chromium (software rendering).
+    browser.execute(
+        "window.__fps = null;
+         grainsFrameRate(document.getElementById('grains'), 15000, 3).then((r) => { window.__fps = r; });",
+        json!([]),
+    )?;
+    let fps = browser.wait_until("the frame rate", "window.__fps", Duration::from_secs(30))?;
+    browser.screenshot(&out.join("grains-15000.png"))?;
+    let rate = fps["fps"].as_f64().context("fps")?;
+    let grains = fps["grains"].as_i64().context("grains")?;
+    println!(
+        "grains at 15,000: {} grains, {} contacts, {} frames in {:.2} s: {rate:.1} frames/s",
+        grains,
+        fps["contacts"],
+        fps["frames"],
+        fps["seconds"].as_f64().unwrap_or(0.0)
+    );
+    std::fs::write(
+        out.join("metrics-grains.json"),
+        serde_json::to_string_pretty(&fps)?,
+    )?;
+    ensure!(grains == 15_000, "15,000 grains: {grains}");
+    ensure!(rate >= 30.0, "{rate:.1} frames/s at {grains} grains");
+    let errors = console_errors(&browser)?;
+    ensure!(errors.is_empty(), "console errors: {errors:?}");
+    Ok(())
+}

@@ -166,9 +166,14 @@ fn the_page_and_its_files_are_served_from_the_binary_and_the_list_streams() -> R
         !html.contains("convergence.js"),
         "the convergence panel's code loads on demand, not with the page"
     );
+    assert!(
+        !html.contains("grains.js"),
+        "the grains' drawing loads on demand, not with the page"
+    );
     for (path, kind) in [
         ("/static/app.js", "text/javascript"),
         ("/static/convergence.js", "text/javascript"),
+        ("/static/grains.js", "text/javascript"),
         ("/static/style.css", "text/css"),
         ("/static/plotly-basic-3.7.0.min.js", "text/javascript"),
         ("/static/plotly-LICENSE.txt", "text/plain"),
