@@ -23,6 +23,11 @@
 //!
 //! Default without `requires` and preset: `f0`, `t_peak`, `f_post` and `series`, every output
 //! but the snapshot, which is what a sweep ran before `requires` existed: no setting changes.
+//!
+//! What each output gets ([`Plan::deliveries`], one [`Delivery`] per output): from the scenes
+//! as they will run, the tests that deliver it and, for the first that does not, the field
+//! and the reason ([`shortfall`], the rule [`Plan::check`] refuses an explicit field with).
+//! A sweep without `requires` is never refused for it; its deliveries say what is missing.
 
 use std::collections::{BTreeMap, BTreeSet};
 
