@@ -1,6 +1,7 @@
 //! The dynamic uplift test: tag the plate in a settled packing, pull it up with the prescribed
 //! velocity, and measure the drag F(t), its maximum F0, t_peak and F_post.
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
@@ -254,6 +255,46 @@ pub fn run_with(
     options: &Options,
     ctl: &Control,
 ) -> Result<UpliftResult, DemError> {
+    run_inner(scene, packing, options, ctl, None)
+}
+
+/// What a run records of its frames and who gets them: every `interval` [t_g].
+struct Frames<'a> {
+    interval: f64,
+    on_frame: &'a mut dyn FnMut(Snapshot) -> ControlFlow<()>,
+}
+
+/// [`run_with`] that also hands `on_frame` the grains and contact forces (a [`Snapshot`])
+/// at t = 0, then every `interval` [t_g] (rounded to whole steps, at least one) and at the
+/// last step: the steps at which a series of the same `sample_interval` samples, so frame k
+/// is at the time, displacement and drag of sample k. The run keeps no frame: `on_frame`
+/// writes or drops each one as it comes (the `dem` binary's `--vtk` writes `.vtp` files);
+/// its `Break` stops the run with [`DemError::Cancelled`]. Only `interval > 0` is
+/// meaningful; anything else records the first and last frames.
+pub fn run_with_frames(
+    scene: &Scene,
+    packing: &Packing,
+    options: &Options,
+    ctl: &Control,
+    interval: f64,
+    on_frame: &mut dyn FnMut(Snapshot) -> ControlFlow<()>,
+) -> Result<UpliftResult, DemError> {
+    run_inner(
+        scene,
+        packing,
+        options,
+        ctl,
+        Some(Frames { interval, on_frame }),
+    )
+}
+
+fn run_inner(
+    scene: &Scene,
+    packing: &Packing,
+    options: &Options,
+    ctl: &Control,
+    mut frames: Option<Frames<'_>>,
+) -> Result<UpliftResult, DemError> {
     let started = Instant::now();
     check_packing(packing, scene)?;
     let (mut sys, plate) = initial_system(scene, packing, options, &Control::none())?;
@@ -294,6 +335,25 @@ pub fn run_with(
     } else {
         StopReason::Displacement
     };
+    let frame_every = match &frames {
+        Some(f) if f.interval > 0.0 => ((f.interval / dt).round() as u64).max(1),
+        _ => u64::MAX,
+    };
+    // A frame at step n, its time n dt as the series has it.
+    let frame = |sys: &System, n: u64, frames: &mut Option<Frames<'_>>| -> Result<(), DemError> {
+        if let Some(f) = frames {
+            let mut snap = Snapshot::of(sys);
+            snap.t = n as f64 * dt;
+            if (f.on_frame)(snap).is_break() {
+                return Err(DemError::Cancelled {
+                    step: n,
+                    time: n as f64 * dt,
+                });
+            }
+        }
+        Ok(())
+    };
+    frame(&sys, 0, &mut frames)?;
     let mut taken = 0u64;
     for n in 1..=steps {
         let t = n as f64 * dt;
@@ -317,6 +377,9 @@ pub fn run_with(
             && scene.stop_after_peak_not_before.is_none_or(|t0| t >= t0);
         if n % sample_every == 0 || ((n == steps || early) && interval > 0.0) {
             series.push(s);
+        }
+        if n % frame_every == 0 || n == steps || early {
+            frame(&sys, n, &mut frames)?;
         }
         if early {
             stop_reason = StopReason::AfterPeak;

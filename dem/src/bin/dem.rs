@@ -45,6 +45,11 @@ enum Command {
         /// missing; sets `snapshot_at_peak` (the test is replayed to its peak).
         #[arg(long, value_name = "DIR")]
         vtk: Option<PathBuf>,
+        /// With --vtk, also write the grains every DT [t_g] of the test (and at its first and
+        /// last steps) as DIR/frame-NNNNN.vtp and their series DIR/frames.pvd (ParaView and
+        /// OVITO play it); at most 2,000 frames.
+        #[arg(long, value_name = "DT", requires = "vtk")]
+        frame_interval: Option<f64>,
     },
     /// Prepare the settled packing of a scene and write it to a file.
     Prepare {
@@ -198,6 +203,56 @@ fn progress(label: &'static str, quiet: bool) -> impl Fn(f64) + Sync {
     }
 }
 
+/// Most frames `dem run --frame-interval` writes.
+const MAX_FRAMES: usize = 2_000;
+
+/// Runs the test writing each frame as `dir/frame-NNNNN.vtp` as it comes, then
+/// `dir/frames.pvd`, their series with each frame's time [t_g].
+fn run_with_frames(
+    scene: &Scene,
+    packing: &Packing,
+    ctl: &Control,
+    interval: f64,
+    dir: &Path,
+) -> Result<uplift::UpliftResult> {
+    let mut written: Vec<(f64, String)> = Vec::new();
+    let mut failed: Option<anyhow::Error> = None;
+    let mut on_frame = |snap: dem::snapshot::Snapshot| {
+        let name = format!("frame-{:05}.vtp", written.len());
+        let path = dir.join(&name);
+        match std::fs::write(&path, dem::vtk::polydata(&snap)) {
+            Ok(()) => {
+                written.push((snap.t, name));
+                std::ops::ControlFlow::Continue(())
+            }
+            Err(e) => {
+                failed = Some(anyhow!(e).context(format!("cannot write {}", path.display())));
+                std::ops::ControlFlow::Break(())
+            }
+        }
+    };
+    let result = uplift::run_with_frames(
+        scene,
+        packing,
+        &uplift::Options::default(),
+        ctl,
+        interval,
+        &mut on_frame,
+    );
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    let result = result?;
+    let frames: Vec<dem::vtk::Frame<'_>> = written
+        .iter()
+        .map(|(t, file)| dem::vtk::Frame { t: *t, file })
+        .collect();
+    let pvd = dir.join("frames.pvd");
+    std::fs::write(&pvd, dem::vtk::collection(&frames))
+        .with_context(|| format!("cannot write {}", pvd.display()))?;
+    Ok(result)
+}
+
 fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run {
@@ -208,9 +263,26 @@ fn run(cli: Cli) -> Result<()> {
             quiet,
             preset,
             vtk,
+            frame_interval,
         } => {
             let preset = preset.as_deref().and_then(dem::Preset::from_name);
             let mut scene = read_scene_with(&scene, preset)?;
+            if let Some(dt) = frame_interval {
+                if !(dt.is_finite() && dt > 0.0) {
+                    return Err(anyhow!(
+                        "--frame-interval must be a time above 0 t_g, got {dt}"
+                    ));
+                }
+                // Frames at t = 0, every dt and at the end: as many as the series would hold.
+                let frames = (scene.expected_duration() / dt).floor() + 2.0;
+                if frames > MAX_FRAMES as f64 {
+                    return Err(anyhow!(
+                        "--frame-interval {dt} t_g makes about {frames:.0} frames of this {:.3} t_g test, more than {MAX_FRAMES}: choose at least {:.3e} t_g",
+                        scene.expected_duration(),
+                        scene.expected_duration() / (MAX_FRAMES - 2) as f64
+                    ));
+                }
+            }
             if let Some(dir) = &vtk {
                 scene.snapshot_at_peak = true;
                 // Made before the run, so that a folder that cannot be written fails at once.
@@ -239,7 +311,10 @@ fn run(cli: Cli) -> Result<()> {
                     progress: Some(&report),
                     cancel: None,
                 };
-                let result = uplift::run(&scene, &packing, &ctl)?;
+                let result = match (frame_interval, &vtk) {
+                    (Some(dt), Some(dir)) => run_with_frames(&scene, &packing, &ctl, dt, dir)?,
+                    _ => uplift::run(&scene, &packing, &ctl)?,
+                };
                 for w in &result.warnings {
                     eprintln!("dem: warning: {w}");
                 }

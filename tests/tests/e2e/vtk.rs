@@ -275,3 +275,165 @@ fn the_coordinator_serves_a_runs_snapshot_as_vtp_and_404s_without_one() -> Resul
     );
     Ok(())
 }
+
+/// The `(timestep, file)` of every `DataSet` of a `.pvd`.
+fn pvd_entries(text: &str) -> Result<Vec<(f64, String)>> {
+    let attr = |line: &str, name: &str| -> Option<String> {
+        let start = line.find(&format!("{name}=\""))? + name.len() + 2;
+        let end = line[start..].find('"')? + start;
+        Some(line[start..end].to_string())
+    };
+    text.lines()
+        .filter(|l| l.trim_start().starts_with("<DataSet"))
+        .map(|l| {
+            let t = attr(l, "timestep").context("timestep")?.parse()?;
+            Ok((t, attr(l, "file").context("file")?))
+        })
+        .collect()
+}
+
+#[test]
+fn dem_run_frame_interval_writes_a_pvd_series_whose_frames_are_the_series_samples() -> Result<()> {
+    let dir = TempDir::new("vtk-frames");
+    let scene = dir.join("scene.json");
+    let mut s = tiny_scene();
+    s["stop_displacement"] = json!(1.0);
+    // The series at the frames' interval: frame k is sample k.
+    s["sample_interval"] = json!(0.1);
+    std::fs::write(&scene, s.to_string())?;
+    let out_dir = dir.join("vtk-out");
+    let result = dir.join("result.json");
+    let run = Command::new(bin("dem"))
+        .arg("run")
+        .arg(&scene)
+        .arg("--vtk")
+        .arg(&out_dir)
+        .args(["--frame-interval", "0.1", "--quiet", "--threads", "1"])
+        .arg("--out")
+        .arg(&result)
+        .output()?;
+    ensure!(
+        run.status.success(),
+        "dem run --frame-interval: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let result: Value = serde_json::from_slice(&std::fs::read(&result)?)?;
+    let series = &result["series"];
+    let (t, dy, f) = (
+        numbers(&series["t"]),
+        numbers(&series["delta_y"]),
+        numbers(&series["f"]),
+    );
+    let grains = result["grains"].as_i64().context("grains")?;
+    let pvd = pvd_entries(&std::fs::read_to_string(out_dir.join("frames.pvd"))?)?;
+    ensure!(
+        pvd.len() == t.len() && pvd.len() > 10,
+        "{} frames listed, {} series samples",
+        pvd.len(),
+        t.len()
+    );
+    let files: Vec<std::path::PathBuf> = pvd.iter().map(|(_, f)| out_dir.join(f)).collect();
+    let paths: Vec<&Path> = files.iter().map(|p| p.as_path()).collect();
+    let read = read_with_vtk(&paths)?;
+    for (k, frame) in read.iter().enumerate() {
+        ensure!(
+            frame["points"] == json!(grains),
+            "frame {k}: {} points",
+            frame["points"]
+        );
+        ensure!(
+            frame["lines"].as_i64().is_some_and(|n| n > 50),
+            "frame {k}: {} contacts",
+            frame["lines"]
+        );
+        let field = |name: &str| -> Result<f64> {
+            let (_, v, _) = vtk_array(frame, "field_data", name)?;
+            v.first().copied().context("a value")
+        };
+        same(&format!("frame {k} time"), &[field("time")?], &[t[k]])?;
+        same(&format!("frame {k} pvd timestep"), &[pvd[k].0], &[t[k]])?;
+        same(
+            &format!("frame {k} delta_y"),
+            &[field("delta_y")?],
+            &[dy[k]],
+        )?;
+        same(&format!("frame {k} drag"), &[field("drag")?], &[f[k]])?;
+    }
+    // The plate rises between the first frame and the last: the frames are the motion.
+    let plate_y = |frame: &Value| -> Result<f64> {
+        let (_, kinds, _) = vtk_array(frame, "point_data", "kind")?;
+        let xyz = frame["xyz"].as_array().context("points")?;
+        let ys: Vec<f64> = kinds
+            .iter()
+            .zip(xyz)
+            .filter(|(k, _)| **k == 2.0)
+            .map(|(_, p)| p[1].as_f64().unwrap_or(f64::NAN))
+            .collect();
+        Ok(ys.iter().sum::<f64>() / ys.len() as f64)
+    };
+    let rise = plate_y(&read[read.len() - 1])? - plate_y(&read[0])?;
+    let last = dy[dy.len() - 1];
+    ensure!(
+        (rise - last).abs() < 1e-9,
+        "the plate's grains rose {rise} d over the frames, the series says {last} d"
+    );
+    ensure!(out_dir.join("peak.vtp").exists(), "the peak's file too");
+    // Recording frames changes nothing of the run: the same result without them.
+    let plain_result = dir.join("plain.json");
+    let plain = Command::new(bin("dem"))
+        .arg("run")
+        .arg(&scene)
+        .arg("--vtk")
+        .arg(dir.join("plain"))
+        .args(["--quiet", "--threads", "1"])
+        .arg("--out")
+        .arg(&plain_result)
+        .output()?;
+    ensure!(
+        plain.status.success(),
+        "{}",
+        String::from_utf8_lossy(&plain.stderr)
+    );
+    let plain: Value = serde_json::from_slice(&std::fs::read(&plain_result)?)?;
+    for key in ["f0", "t_peak", "steps", "series", "snapshot"] {
+        ensure!(
+            plain[key] == result[key],
+            "{key} differs with frames recorded"
+        );
+    }
+    println!(
+        "dem run --frame-interval 0.1: {} frames of {grains} grains read back by VTK",
+        read.len()
+    );
+
+    // A bad interval is one line naming the flag, before any frame is written.
+    for (dt, says) in [("0", "above 0"), ("1e-6", "more than 2000")] {
+        let bad_dir = dir.join(&format!("bad-{dt}"));
+        let out = Command::new(bin("dem"))
+            .arg("run")
+            .arg(&scene)
+            .arg("--vtk")
+            .arg(&bad_dir)
+            .args(["--frame-interval", dt, "--quiet"])
+            .output()?;
+        let err = String::from_utf8_lossy(&out.stderr);
+        ensure!(
+            !out.status.success()
+                && err.lines().count() == 1
+                && err.contains("--frame-interval")
+                && err.contains(says),
+            "--frame-interval {dt}: {err}"
+        );
+        ensure!(!bad_dir.exists(), "nothing made for --frame-interval {dt}");
+    }
+    let out = Command::new(bin("dem"))
+        .arg("run")
+        .arg(&scene)
+        .args(["--frame-interval", "0.1"])
+        .output()?;
+    ensure!(
+        !out.status.success(),
+        "--frame-interval without --vtk is refused"
+    );
+    Ok(())
+}
