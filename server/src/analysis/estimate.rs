@@ -12,7 +12,7 @@ use utoipa::ToSchema;
 
 use crate::analysis::precision::{self, PrecisionEstimate};
 use crate::analysis::rates::{Rate, RateSource, Rates};
-use crate::analysis::requires::Setting;
+use crate::analysis::requires::{Delivery, Setting};
 use crate::definition::{Output, SweepDefinition};
 use crate::error::{ApiError, ApiResult};
 use crate::jobs::expansion::{self, Expansion};
@@ -204,6 +204,10 @@ pub struct Estimate {
     /// A precision sweep's expected seeds and cost (the figures above are its first seeds').
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub precision: Option<PrecisionEstimate>,
+    /// What the tests deliver of each output, required or not, and why a test does not
+    /// (the scene as it will run, settings applied).
+    #[serde(default)]
+    pub delivers: Vec<Delivery>,
 }
 
 impl Estimate {
@@ -243,6 +247,7 @@ impl Estimate {
             requires: expansion.requires.clone(),
             settings: expansion.settings.clone(),
             precision: None,
+            delivers: expansion.delivers.clone(),
         }
     }
 
