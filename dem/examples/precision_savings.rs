@@ -337,9 +337,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "\nAt the same mean standard error ({:.2} % against {:.2} %), the precision way {} {:.0} % of the\n\
          core-hours ({:.3} against {:.3}); its answers lie {:.2} % (rms) from the 8-seed alpha against the\n\
          paper way's {:.2} %, so {}. {} of {} groups stopped at {MIN} seeds; {} reached the cache's {MAX_CACHED}.\n\
-         A stopping rule that reads the same seeds' scatter is optimistic for the groups it stops\n\
-         early (their standard error is itself a 3-seed estimate), which is why the deviation from\n\
-         all 8 seeds is the fairer judge.\n",
+         The policy meets a target only when the 80 % upper bound of a unit's error is within it\n\
+         (2.12 times a 3-seed estimate); a stopping rule that reads the same seeds' scatter is still\n\
+         optimistic for the groups it stops early, which is why the deviation from all 8 seeds is\n\
+         the fairer judge.\n",
         100.0 * adaptive_error,
         100.0 * paper_error,
         if saving >= 0.0 { "saves" } else { "costs an extra" },

@@ -169,38 +169,18 @@ fn run(cli: &Cli) -> Result<()> {
     for s in &sections {
         md.push_str(&s.markdown);
     }
-    match std::fs::read_to_string(&cli.depth) {
-        Ok(text) => {
-            let _ = writeln!(
-                md,
-                "## What sets alpha at depth, and the modelling choices\n"
-            );
-            md.push_str(&text);
-        }
-        Err(e) => {
-            let _ = writeln!(
-                md,
-                "(The depth study's section {} is missing: {e}.)\n",
-                cli.depth.display()
-            );
-        }
-    }
-    match std::fs::read_to_string(&cli.mechanism) {
-        Ok(text) => {
-            let _ = writeln!(
-                md,
-                "## The mechanism: how much of the column moves at the peak\n"
-            );
-            md.push_str(&text);
-        }
-        Err(e) => {
-            let _ = writeln!(
-                md,
-                "(The mechanism's section {} is missing: {e}.)\n",
-                cli.mechanism.display()
-            );
-        }
-    }
+    include_section(
+        &mut md,
+        "What sets alpha at depth, and the modelling choices",
+        "depth study's",
+        &cli.depth,
+    );
+    include_section(
+        &mut md,
+        "The mechanism: how much of the column moves at the peak",
+        "mechanism's",
+        &cli.mechanism,
+    );
     // The second opinion: the paired study's own conclusion, quoted as it wrote it.
     let _ = writeln!(md, "## A second opinion: LAMMPS on the same packings\n");
     match std::fs::read_to_string(&cli.lammps_paired) {
@@ -231,4 +211,22 @@ fn run(cli: &Cli) -> Result<()> {
         dir.display()
     );
     Ok(())
+}
+
+/// Appends the generated section at `path` under the heading `title`, or a line saying
+/// that `whose` section is missing.
+fn include_section(md: &mut String, title: &str, whose: &str, path: &std::path::Path) {
+    match std::fs::read_to_string(path) {
+        Ok(text) => {
+            let _ = writeln!(md, "## {title}\n");
+            md.push_str(&text);
+        }
+        Err(e) => {
+            let _ = writeln!(
+                md,
+                "(The {whose} section {} is missing: {e}.)\n",
+                path.display()
+            );
+        }
+    }
 }
