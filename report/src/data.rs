@@ -11,6 +11,8 @@ pub struct Run {
     pub sweep: String,
     /// The run's fit group (`runs.group_key`: its scene less v_inf and seed).
     pub group_key: String,
+    /// The run's id (`runs.run_id`, the uplift test's job id).
+    pub run_id: i64,
     pub plate_width: f64,
     pub depth_ratio: f64,
     pub youngs_modulus: f64,
@@ -85,7 +87,7 @@ fn run_columns() -> Vec<&'static str> {
 pub fn runs(db: &Connection) -> Result<Vec<Run>> {
     let columns = run_columns();
     let mut st = db.prepare(&format!(
-        "{LATEST} SELECT s.name, r.group_key, {}
+        "{LATEST} SELECT s.name, r.group_key, r.run_id, {}
          FROM runs r JOIN sweeps s ON s.id = r.sweep_id
          WHERE s.id IN (SELECT id FROM latest)
          ORDER BY s.name, r.run_id",
@@ -97,14 +99,15 @@ pub fn runs(db: &Connection) -> Result<Vec<Run>> {
     ))?;
     let rows = st.query_map([], |r| {
         let at = |name: &str| {
-            2 + columns
+            3 + columns
                 .iter()
                 .position(|c| *c == name)
-                .unwrap_or(usize::MAX - 2)
+                .unwrap_or(usize::MAX - 3)
         };
         Ok(Run {
             sweep: r.get(0)?,
             group_key: r.get(1)?,
+            run_id: r.get(2)?,
             plate_width: r.get(at("plate_width"))?,
             depth_ratio: r.get(at("depth_ratio"))?,
             youngs_modulus: r.get(at("youngs_modulus"))?,
@@ -121,6 +124,19 @@ pub fn runs(db: &Connection) -> Result<Vec<Run>> {
         })
     })?;
     rows.collect::<Result<Vec<_>, _>>().context("reading runs")
+}
+
+/// The stored F(delta_y) series of one run (`results.series`, little-endian f32 triples t,
+/// delta_y, F); empty when the sweep did not require series.
+pub fn series(db: &Connection, run_id: i64) -> Result<dem::uplift::Series> {
+    let bytes: Vec<u8> = db
+        .query_row(
+            "SELECT series FROM results WHERE job_id = ?",
+            [run_id],
+            |r| r.get(0),
+        )
+        .with_context(|| format!("reading the series of run {run_id}"))?;
+    Ok(protocol::series::unpack(&bytes))
 }
 
 /// The cost of the validation sweeps.

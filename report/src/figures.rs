@@ -25,11 +25,13 @@ mod alpha;
 mod collapse;
 mod drag;
 mod post_peak;
+mod traces;
 
 pub use alpha::{alpha_against_restitution, alpha_against_tau};
 pub use collapse::collapse;
 pub use drag::{f0_against_v, n_gamma_against_depth};
 pub use post_peak::f_post;
+pub use traces::drag_traces;
 
 /// A row of the summary table.
 pub struct Row {

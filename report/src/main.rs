@@ -118,6 +118,7 @@ fn run(cli: &Cli) -> Result<()> {
         figures::alpha_against_restitution(&runs, &dir)?,
         figures::collapse(&runs, &dir)?,
         figures::f_post(&runs, &dir)?,
+        figures::drag_traces(&db, &runs, &dir)?,
     ];
     let mut md = String::new();
     let _ = writeln!(

@@ -18,6 +18,7 @@ mod one_alpha;
 mod openapi_fuzz;
 mod precision;
 mod protocol;
+mod report;
 mod report_page;
 mod requires;
 mod slurm;
