@@ -6,13 +6,17 @@ use rusqlite::Connection;
 
 use super::*;
 
-/// One trace per value of `by` (v_inf or tau) among `runs` (one seed, one system): its
-/// (delta_y, F) samples, its peak F0 and the delta_y of the peak.
-fn traces(
-    db: &Connection,
-    runs: &[&Run],
-    by: fn(&Run) -> f64,
-) -> Result<Vec<(f64, Vec<(f64, f64, f64)>, f64, f64)>> {
+/// One run's trace: the value of the varied quantity, the (delta_y [d], F [mg], 0) samples,
+/// the peak F0 [mg] and the delta_y of the peak [d].
+struct Trace {
+    value: f64,
+    points: Vec<(f64, f64, f64)>,
+    f0: f64,
+    at: f64,
+}
+
+/// One trace per value of `by` (v_inf or tau) among `runs` (one seed, one system).
+fn traces(db: &Connection, runs: &[&Run], by: fn(&Run) -> f64) -> Result<Vec<Trace>> {
     let mut out = Vec::new();
     for (k, g) in group(runs, |r| key(by(r))) {
         let Some(r) = g.first() else { continue };
@@ -34,7 +38,12 @@ fn traces(
                     (0, f64::NEG_INFINITY),
                     |a, (i, f)| if f > a.1 { (i, f) } else { a },
                 );
-        out.push((f64::from_bits(k), pts, f0, s.delta_y[i]));
+        out.push(Trace {
+            value: f64::from_bits(k),
+            points: pts,
+            f0,
+            at: s.delta_y[i],
+        });
     }
     Ok(out)
 }
@@ -67,7 +76,7 @@ fn figure(
     file: &str,
     title: String,
     what: &str,
-    tr: &[(f64, Vec<(f64, f64, f64)>, f64, f64)],
+    tr: &[Trace],
 ) -> Result<()> {
     let series: Vec<Series> = tr
         .iter()
@@ -91,9 +100,14 @@ fn figure(
     )?;
     let peaks: Vec<String> = tr
         .iter()
-        .map(|(v, _, f0, d)| format!("{what} = {v}: F0 = {f0:.0} mg at delta_y = {d:.2} d"))
+        .map(|t| {
+            format!(
+                "{what} = {}: F0 = {:.0} mg at delta_y = {:.2} d",
+                t.value, t.f0, t.at
+            )
+        })
         .collect();
-    let rising = tr.windows(2).filter(|w| w[1].2 > w[0].2).count();
+    let rising = tr.windows(2).filter(|w| w[1].f0 > w[0].f0).count();
     let _ = writeln!(
         md,
         "{}. F0 rises from one {what} to the next in {rising} of {} steps.\n",
