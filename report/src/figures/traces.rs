@@ -81,8 +81,13 @@ fn figure(
     let series: Vec<Series> = tr
         .iter()
         .enumerate()
-        .map(|(k, (v, pts, _, _))| {
-            Series::new(format!("{what} = {v}"), Style::Line, k, pts.clone())
+        .map(|(k, t)| {
+            Series::new(
+                format!("{what} = {}", t.value),
+                Style::Line,
+                k,
+                t.points.clone(),
+            )
         })
         .collect();
     svg(
