@@ -16,7 +16,7 @@ use dem::analysis::{fit_beta, model_alpha, n_gamma, FRICTION_ANGLE};
 use crate::budget::verdict_with_budget;
 use crate::data::Run;
 use crate::plot::{Figure, Series, Style};
-use crate::stats::{alpha_est, group_fit, key, Est};
+use crate::stats::{alpha_est, group_fit, key, verdict, Est};
 use crate::verdicts::{
     against, exponent, friction_angle, linearity, t_peak_against_guide, uniform,
 };
@@ -29,7 +29,7 @@ mod traces;
 
 pub use alpha::{alpha_against_restitution, alpha_against_tau};
 pub use collapse::collapse;
-pub use drag::{f0_against_v, n_gamma_against_depth};
+pub use drag::{f0_against_v, fig3_candidates, n_gamma_against_depth};
 pub use post_peak::f_post;
 pub use traces::drag_traces;
 

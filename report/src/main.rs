@@ -113,6 +113,7 @@ fn run(cli: &Cli) -> Result<()> {
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let sections = [
         figures::f0_against_v(&runs, &dir)?,
+        figures::fig3_candidates(&runs),
         figures::n_gamma_against_depth(&runs, &dir)?,
         figures::alpha_against_tau(&runs, &dir)?,
         figures::alpha_against_restitution(&runs, &dir)?,

@@ -68,16 +68,8 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
                 verdict: verdict_with_budget(a, 390.0, 3.0),
             });
         }
-        if h == 2.0 {
-            rows.push(Row {
-                figure: "Fig. 3: alpha, B = 10 d, H/B = 2, tau = 1 (the paper's 330, if this is its system: the nearest of Table 1 by the model)".into(),
-                paper: "330 m sqrt(g/d)".into(),
-                ours: a.pm(0),
-                verdict: verdict_with_budget(a, 330.0, 2.0),
-            });
-        }
     }
-    // Fig. 3's third system: B = 15 d, H/B = 2 (the paper's 540 by the model, 574).
+    // B = 15 d, H/B = 2 on the same figure (one of Fig. 3's candidates).
     let b15 = of(runs, "validation: Fig. 3,");
     if !b15.is_empty() {
         let pts: Vec<(f64, f64, f64)> = group(&b15, |r| key(r.v_inf))
@@ -93,17 +85,11 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
         series.push(Series::new("B = 15 d, H/B = 2", Style::Points, 5, pts));
         let _ = writeln!(
             table,
-            "| 2 (B = 15 d) | {} | {f_s:.0} | {} | {model:.0} | {} | 540 (Fig. 3, if this is its system) |",
+            "| 2 (B = 15 d) | {} | {f_s:.0} | {} | {model:.0} | {} | - |",
             a.n,
             a.pm(0),
             ratio.pm(3)
         );
-        rows.push(Row {
-            figure: "Fig. 3: alpha, B = 15 d, H/B = 2, tau = 1 (the paper's 540, if this is its system: the nearest of Table 1 by the model)".into(),
-            paper: "540 m sqrt(g/d)".into(),
-            ours: a.pm(0),
-            verdict: verdict_with_budget(a, 540.0, 2.0),
-        });
     }
     svg(
         dir,
@@ -122,12 +108,9 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
     md.push_str(
         "\nalpha is fitted per seed over every v_inf (0.1-5) with F_s fixed by N_gamma M_h g (each run's own\n\
          measured M_h), as the paper does; errors are standard errors over seeds, bars the standard\n\
-         deviation (as the paper's). The paper gives 390 for B = 10 d, H/B = 3 (Fig. 2) and 330 and\n\
-         540 for two more systems of Fig. 3 that its text does not identify. By the model (beta = 2,\n\
-         tau = 1) the systems of its Table 1 give 291 (B = 10 d, H/B = 2), 382 (B = 10 d, H/B = 3), 453\n\
-         (B = 10 d, H/B = 4), 574 (B = 15 d, H/B = 2) and about 580 (B = 20 d, H/B = 1): 330 and 540\n\
-         are nearest to B = 10 d, H/B = 2 and B = 15 d, H/B = 2, which the rows above compare with\n\
-         them (the B = 15 d runs omit v_inf = 0.1 and 0.2, which do not move the fit).\n\n",
+         deviation (as the paper's). The paper gives 390 for B = 10 d, H/B = 3 (Fig. 2); its 330 and\n\
+         540 (Fig. 3) are for systems its text does not identify: the next section sets every\n\
+         candidate's reading beside them.\n\n",
     );
     Ok(Section { markdown: md, rows })
 }
@@ -276,4 +259,87 @@ fn offsets_by_depth(xs: &[f64], n_gammas: &[f64]) -> Vec<(f64, f64)> {
         .filter(|e| e.n >= 2)
         .map(|e| (e.mean, e.se))
         .collect()
+}
+
+/// Fig. 3's unidentified systems: every system of the validation sweeps measured at tau = 1
+/// (B, H/B, E, e_r), its alpha beside the paper's 330 and 540, and which readings agree.
+pub fn fig3_candidates(runs: &[Run]) -> Section {
+    let mut md = String::from(
+        "## Fig. 3: which systems are the paper's 330 and 540?\n\n\
+         The paper's Fig. 3 gives alpha = 330 and 540 m sqrt(g/d) (tau = 1) for two systems of its\n\
+         Table 1 that its text does not name. Every system measured at tau = 1 by the validation\n\
+         sweeps, each read against both numbers (the verdict rule of the summary):\n\n\
+         | system | seeds | alpha | against 330 | against 540 |\n|---|---|---|---|---|\n",
+    );
+    let at_tau1: Vec<&Run> = runs
+        .iter()
+        .filter(|r| r.tau == 1.0 && r.sweep.starts_with("validation:"))
+        .collect();
+    let systems = group(&at_tau1, |r| {
+        (
+            key(r.plate_width),
+            key(r.depth_ratio),
+            key(r.youngs_modulus),
+            key(r.restitution),
+        )
+    });
+    let mut matches: [Vec<String>; 2] = [Vec::new(), Vec::new()];
+    let mut read = 0;
+    for ((b, h, e, er), g) in &systems {
+        let velocities = group(g, |r| key(r.v_inf)).len();
+        if velocities < 2 {
+            continue;
+        }
+        read += 1;
+        let a = alpha_est(&group_fit(g, 0.0));
+        let name = format!(
+            "B = {} d, H/B = {}, E = {:.0e}, e_r = {}",
+            f64::from_bits(*b),
+            f64::from_bits(*h),
+            f64::from_bits(*e),
+            f64::from_bits(*er)
+        );
+        let v: Vec<String> = [330.0, 540.0].iter().map(|&p| verdict(a, p)).collect();
+        for (i, text) in v.iter().enumerate() {
+            if text.starts_with("agrees") {
+                matches[i].push(name.clone());
+            }
+        }
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} | {} | {} |",
+            a.n,
+            a.pm(0),
+            v[0],
+            v[1]
+        );
+    }
+    let say = |m: &[String]| {
+        if m.is_empty() {
+            "no measured system".to_string()
+        } else {
+            m.join("; ")
+        }
+    };
+    let _ = writeln!(
+        md,
+        "\n330 agrees with: {}. 540 agrees with: {}.\n",
+        say(&matches[0]),
+        say(&matches[1])
+    );
+    let rows = [330.0, 540.0]
+        .iter()
+        .zip(&matches)
+        .map(|(p, m)| Row {
+            figure: format!("Fig. 3: the system of alpha = {p} (tau = 1)"),
+            paper: format!("{p} m sqrt(g/d), system not named"),
+            ours: format!("{} of {read} measured systems agree", m.len()),
+            verdict: if m.is_empty() {
+                format!("differs: no measured system at tau = 1 reads {p}")
+            } else {
+                format!("agrees: {}", say(m))
+            },
+        })
+        .collect();
+    Section { markdown: md, rows }
 }

@@ -56,6 +56,8 @@ fn the_report_judges_a_small_campaign_and_draws_its_traces() -> Result<()> {
         "exponent of alpha(tau), tau >= 0.1",
         "exponent of alpha(tau) against the model",
         "Fig. 12: t_peak against",
+        "Fig. 3: the system of alpha = 330",
+        "Fig. 3: the system of alpha = 540",
     ] {
         let row = summary
             .iter()
