@@ -47,7 +47,7 @@ pub(super) fn json_less(scene: &Scene, leave_out: &[&str]) -> String {
 }
 
 /// The group of a scene: its canonical JSON less the fields that vary within a fit group
-/// (`v_inf` and `seed`, [`SceneField::fit_group`]) and less `also` (the knob of a
+/// (`v_inf`, `seed` and `stop_after_peak_not_before`, [`SceneField::fit_group`]) and less `also` (the knob of a
 /// convergence study, which varies within its groups too). With `also` None this is the fit
 /// group of `F0 = F_s + alpha v_inf`, stored by the service as `group_key`.
 pub fn group_key(scene: &Scene, also: Option<&str>) -> String {
@@ -66,18 +66,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_fit_group_leaves_out_v_inf_and_seed_only() {
+    fn the_fit_group_leaves_out_v_inf_seed_and_the_guard_only() {
         let a = full_scene();
         let key = group_key(&a, None);
-        // The fit group is serde's text less v_inf and seed.
+        // The fit group is serde's text less v_inf, seed and the early stop's guard (which
+        // the service derives per v_inf).
         let text = serde_json::to_string(&a).unwrap();
+        let guard = a
+            .stop_after_peak_not_before
+            .expect("the full scene sets the guard");
         let expect = text
             .replace(&format!("\"v_inf\":{:?},", a.v_inf), "")
-            .replace(&format!("\"seed\":{},", a.seed), "");
+            .replace(&format!("\"seed\":{},", a.seed), "")
+            .replace(&format!("\"stop_after_peak_not_before\":{guard:?},"), "");
         assert_eq!(key, expect);
         let b = Scene {
             v_inf: 3.0,
             seed: 9,
+            stop_after_peak_not_before: Some(guard + 1.0),
             ..a.clone()
         };
         assert_eq!(group_key(&b, None), key);

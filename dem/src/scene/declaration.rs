@@ -152,8 +152,9 @@ scene_fields! {
         label: "Early stop not before",
         symbol: "t_guard",
         unit: "t_g",
-        doc: "guard of the early stop: stop_after_peak does not fire before this time, so that an early transient maximum is not taken for the peak (the service derives max(2 (t_w + tau), the time to rise 2.5 d)); needs stop_after_peak; unset: no guard",
+        doc: "guard of the early stop: stop_after_peak does not fire before this time, so that an early transient maximum is not taken for the peak (the service derives max(2 (t_w + tau), the time to rise 2.5 d), which depends on v_inf, so the guard varies within a fit group); needs stop_after_peak; unset: no guard",
         range: closed(0.0, 1e6),
+        fit_group: false,
     },
     #[serde(skip_serializing_if = "is_false")]
     scene snapshot_at_peak: flag = false => {

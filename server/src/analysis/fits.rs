@@ -1,4 +1,5 @@
-//! Fits of F0 = F_s + alpha v_inf per group of a sweep (all scene fields but v_inf and seed),
+//! Fits of F0 = F_s + alpha v_inf per group of a sweep (all scene fields but v_inf, seed and
+//! the early stop's guard, `dem::fields::group_key`),
 //! with `dem::analysis`: alpha with F_s fixed at the group's mean measured f_s, the
 //! free-intercept fit, the spread of alpha across realisations (one fixed-intercept fit per
 //! seed, then their standard deviation), the model's alpha from the measured M_h and t_w with
@@ -22,7 +23,7 @@ use crate::store::{now_ms, Db};
 /// One row of `fits`.
 #[derive(Clone, Debug, Serialize, ToSchema)]
 pub struct Fit {
-    /// Canonical JSON of the group's scene, v_inf and seed left out
+    /// Canonical JSON of the group's scene, v_inf, seed and the early stop's guard left out
     /// (`dem::fields::group_key`).
     pub group_key: String,
     /// The group's scene fields: every field of `dem::fields::SCENE_FIELDS` but v_inf and

@@ -134,6 +134,15 @@ fn requires_f0_derives_the_early_stop_and_no_series_and_an_explicit_field_wins()
     }
     let detail = server.get(&format!("/api/sweeps/{}", ids[1]))?.body;
     assert_eq!(detail["requires"], json!(["f0"]));
+    // The derived guard depends on v_inf (the time to rise 2.5 d), yet both velocities fit
+    // one alpha per tau: the guard is a stop setting, not part of the fit group.
+    let fits = server.get(&format!("/api/sweeps/{}/fits", ids[1]))?.body;
+    let fits = fits.as_array().expect("fits");
+    assert_eq!(fits.len(), 2, "one group per tau: {fits:?}");
+    assert!(
+        fits.iter().all(|f| f["velocities"] == 2 && f["runs"] == 4),
+        "{fits:?}"
+    );
     assert_eq!(detail["settings"], est["settings"]);
 
     // The f0 sweep's runs: stopped after the peak, no series, no F_post, and never before
