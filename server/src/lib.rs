@@ -243,6 +243,7 @@ pub async fn start(config: Config) -> Result<Running, StartError> {
     let lease_ms = config.lease.as_millis() as i64;
     let recovered = async {
         jobs::submission::recover(&db).await?;
+        store::group_keys::sync(&db).await?;
         jobs::leases::grant_grace(&db, lease_ms).await
     };
     if let Err(e) = recovered.await {
