@@ -19,8 +19,8 @@
 //! tests finish in.
 //!
 //! The expected number of seeds before anything is run ([`expected_seeds`]) comes from a
-//! relative per-seed standard deviation s (a noise model): n = clamp(ceil((s / t)^2), min,
-//! max).
+//! relative per-seed standard deviation s (a noise model): the fewest n in [min, max] with
+//! s u(n) / sqrt(n) <= t, the seeds at which the policy would call such a unit met.
 
 use serde::{Deserialize, Serialize};
 
@@ -83,13 +83,13 @@ pub fn upper_bound_factor(seeds: u32) -> f64 {
 }
 
 /// Seeds expected for a target `target` given a relative per-seed standard deviation
-/// `relative_sd` [-]: clamp(ceil((s / t)^2), min, max).
+/// `relative_sd` [-]: the fewest n in [min, max] at which the policy would call the unit met
+/// if its scatter came out as the noise model says, s u(n) / sqrt(n) <= t
+/// ([`upper_bound_factor`]); `max` when none is.
 pub fn expected_seeds(relative_sd: f64, target: f64, min: u32, max: u32) -> u32 {
-    let n = (relative_sd / target).powi(2).ceil();
-    if !n.is_finite() {
-        return max;
-    }
-    (n as u32).clamp(min, max)
+    (min..=max)
+        .find(|&n| relative_sd * upper_bound_factor(n) / f64::from(n).sqrt() <= target)
+        .unwrap_or(max)
 }
 
 /// The relative standard error of a mean over per-seed values: s / sqrt(n) / |mean|
@@ -182,8 +182,12 @@ mod tests {
 
     #[test]
     fn expected_seeds_follow_the_noise_model() {
-        // s = 10 %, t = 3 %: (10/3)^2 = 11.1 -> 12.
-        assert_eq!(expected_seeds(0.10, 0.03, 3, 20), 12);
+        // s = 10 %, t = 3 %: (s/t)^2 = 11.1 seeds on the estimate alone; with the bound of the
+        // policy's "met", the fewest n with 0.1 u(n) / sqrt(n) <= 0.03.
+        let n = expected_seeds(0.10, 0.03, 3, 40);
+        let met = |n: u32| 0.10 * upper_bound_factor(n) / f64::from(n).sqrt() <= 0.03;
+        assert!(met(n) && !met(n - 1), "{n}");
+        assert!((12..=20).contains(&n), "{n}");
         assert_eq!(expected_seeds(0.01, 0.03, 3, 20), 3, "min");
         assert_eq!(expected_seeds(0.5, 0.03, 3, 20), 20, "max");
     }

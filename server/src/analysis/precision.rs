@@ -168,7 +168,8 @@ pub struct PrecisionEstimate {
     pub relative_sd: f64,
     pub noise_source: String,
     pub noise_samples: usize,
-    /// Seeds each unit is expected to need, clamp(ceil((s / target)^2), min, max) [-].
+    /// Seeds each unit is expected to need: the fewest n in [min, max] at which the policy
+    /// would call a unit of this noise met (`dem::precision::expected_seeds`) [-].
     pub expected_seeds: u32,
     /// Uplift tests expected and at most [-].
     pub expected_uplift_tests: usize,
