@@ -168,6 +168,11 @@ impl Target {
 }
 
 impl Precision {
+    /// The first target named, with its value (a sweep the checks let through names one).
+    pub fn target(&self) -> Option<(Target, f64)> {
+        self.targets().first().copied()
+    }
+
     /// The targets named, with their values.
     pub fn targets(&self) -> Vec<(Target, f64)> {
         [

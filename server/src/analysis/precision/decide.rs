@@ -119,7 +119,7 @@ pub async fn decide(state: &AppState, sweep_id: &str) -> ApiResult<usize> {
         .await?;
     let def: SweepDefinition = serde_json::from_str(&definition)
         .map_err(|e| ApiError::Internal(format!("sweep {sweep_id}'s definition: {e}")))?;
-    let Some((target, value)) = def.precision.and_then(|p| p.targets().first().copied()) else {
+    let Some((target, value)) = def.precision.and_then(|p| p.target()) else {
         return Ok(0);
     };
     let max = def.realization_max();

@@ -66,7 +66,7 @@ pub async fn state_of(db: &Db, sweep_id: &str) -> ApiResult<Option<PrecisionStat
     };
     let def: SweepDefinition = serde_json::from_str(&definition)
         .map_err(|e| ApiError::Internal(format!("sweep {sweep_id}'s definition: {e}")))?;
-    let Some((target, value)) = def.precision.and_then(|p| p.targets().first().copied()) else {
+    let Some((target, value)) = def.precision.and_then(|p| p.target()) else {
         return Ok(None);
     };
     let rows: Vec<(String, String, i64, i64, String, Option<f64>)> = sqlx::query_as(
