@@ -25,13 +25,13 @@ use std::fmt::Write;
 use dem::{packing, uplift, Control, Scene};
 
 /// A grain is mobilised when it moves up faster than this fraction of the plate [-].
-const FRACTION: f64 = 0.2;
+const FRACTION: f64 = dem::snapshot::MOBILISED_SPEED;
 /// Depths H/B and acceleration times tau [t_g].
 const DEPTHS: [f64; 2] = [1.0, 3.0];
 const TAUS: [f64; 8] = [0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0];
 /// Thresholds of "part" and "all" of the column, and of the model's agreement [-].
-const PART: f64 = 0.5;
-const ALL: f64 = 0.9;
+const PART: f64 = dem::snapshot::PART_OF_COLUMN;
+const ALL: f64 = dem::snapshot::ALL_OF_COLUMN;
 const MODEL_RMS: f64 = 0.2;
 
 /// One test: tau / t_w, the mobilised fraction, and the model's min(1, t_peak / t_w).
@@ -43,43 +43,14 @@ struct Point {
     model: f64,
 }
 
-fn mobilised_fraction(s: &dem::snapshot::Snapshot) -> Option<(f64, f64)> {
-    let g = &s.grains;
-    let plate: Vec<usize> = (0..g.x.len()).filter(|&k| g.kind[k] == 2).collect();
-    if plate.is_empty() {
-        return None;
-    }
-    let x0 = plate
-        .iter()
-        .map(|&k| g.x[k] - g.radius[k])
-        .fold(f64::INFINITY, f64::min);
-    let x1 = plate
-        .iter()
-        .map(|&k| g.x[k] + g.radius[k])
-        .fold(f64::NEG_INFINITY, f64::max);
-    let top = plate
-        .iter()
-        .map(|&k| g.y[k] + g.radius[k])
-        .fold(f64::NEG_INFINITY, f64::max);
-    let v_plate = plate.iter().map(|&k| g.vy[k]).sum::<f64>() / plate.len() as f64;
-    let (mut all, mut moving) = (0.0, 0.0);
-    for k in 0..g.x.len() {
-        if g.kind[k] != 0 || g.x[k] < x0 || g.x[k] > x1 || g.y[k] < top {
-            continue;
-        }
-        let m = (2.0 * g.radius[k]).powi(2);
-        all += m;
-        if g.vy[k] > FRACTION * v_plate {
-            moving += m;
-        }
-    }
-    (all > 0.0).then_some((moving / all, v_plate))
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     if args.iter().any(|a| a == "--help" || a == "-h") {
-        println!("mechanism [--seeds N] [--out FILE]: writes docs/validation/mechanism.md");
+        println!(
+            "mechanism [--seeds N] [--out FILE]: writes docs/validation/mechanism.md, and its\n\
+             points (per depth and tau: tau / t_w, the mobilised fraction's mean and se, the\n\
+             model's fraction) as mechanism-runs.json beside it, which the validation report draws"
+        );
         return Ok(());
     }
     let opt = |name: &str| {
@@ -114,7 +85,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let r = uplift::run(&scene, &p, &Control::none())?;
                 core_s += r.wall_s;
                 let snap = r.snapshot.as_ref().ok_or("no snapshot")?;
-                let (mobilised, _) = mobilised_fraction(snap).ok_or("no column")?;
+                let (mobilised, _) = snap.mobilised_fraction(FRACTION).ok_or("no column")?;
                 points.push(Point {
                     depth,
                     tau,
@@ -158,6 +129,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         (m, sd / (xs.len() as f64).sqrt())
     };
     let mut verdicts = Vec::new();
+    let mut json = Vec::new();
     for &depth in &DEPTHS {
         let rows: Vec<(f64, f64, f64, f64, f64)> = TAUS
             .iter()
@@ -170,6 +142,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             })
             .collect();
         for r in &rows {
+            json.push(serde_json::json!({
+                "depth_ratio": depth, "tau": r.0, "tau_over_t_w": r.1,
+                "mobilised": r.2, "mobilised_se": r.3, "model": r.4, "seeds": seeds,
+            }));
             let _ = writeln!(
                 md,
                 "| {depth} | {} | {:.3} | {:.2} ± {:.2} | {:.2} |",
@@ -205,6 +181,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let _ = writeln!(md, "\n### Verdicts\n\n{}\n", verdicts.join("\n"));
     std::fs::write(&out, md)?;
-    eprintln!("wrote {out}");
+    let runs = std::path::Path::new(&out).with_file_name("mechanism-runs.json");
+    std::fs::write(&runs, serde_json::to_string_pretty(&json)?)?;
+    eprintln!("wrote {out} and {}", runs.display());
     Ok(())
 }

@@ -185,3 +185,19 @@ pub fn cost(db: &Connection) -> Result<Cost> {
     )?;
     Ok(c)
 }
+
+/// The stored snapshot at t_peak of one run (`results.snapshot`, the JSON of
+/// `dem::snapshot::Snapshot`); None when its scene did not set `snapshot_at_peak`.
+pub fn snapshot(db: &Connection, run_id: i64) -> Result<Option<dem::snapshot::Snapshot>> {
+    let text: Option<String> = db
+        .query_row(
+            "SELECT snapshot FROM results WHERE job_id = ?",
+            [run_id],
+            |r| r.get(0),
+        )
+        .with_context(|| format!("reading the snapshot of run {run_id}"))?;
+    text.map(|t| {
+        serde_json::from_str(&t).with_context(|| format!("parsing the snapshot of run {run_id}"))
+    })
+    .transpose()
+}

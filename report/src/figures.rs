@@ -3,7 +3,9 @@
 //! table, (figure, paper, ours ± error, verdict).
 //!
 //! The figures live by subject in `figures/`: `drag` (F0 against v_inf, N_gamma),
-//! `alpha` (against tau and e_r), `collapse`, `post_peak` (F_post); this module holds what
+//! `alpha` (against tau and e_r, and Fig. 4a), `collapse` (Fig. 6a, 6b, 6c), `post_peak`
+//! (F_post), `traces` (F(delta_y)), `snapshots` (Figs. 8 and 11, the mechanism's figure);
+//! this module holds what
 //! they share.
 
 use std::collections::BTreeMap;
@@ -16,7 +18,7 @@ use dem::analysis::{fit_beta, model_alpha, n_gamma, FRICTION_ANGLE};
 use crate::budget::verdict_with_budget;
 use crate::data::Run;
 use crate::plot::{Figure, Series, Style};
-use crate::stats::{alpha_est, group_fit, key, verdict, Est};
+use crate::stats::{alpha_est, group_fit, key, Est};
 use crate::verdicts::{
     against, exponent, friction_angle, linearity, t_peak_against_guide, uniform,
 };
@@ -25,12 +27,14 @@ mod alpha;
 mod collapse;
 mod drag;
 mod post_peak;
+mod snapshots;
 mod traces;
 
 pub use alpha::{alpha_against_restitution, alpha_against_tau};
 pub use collapse::collapse;
 pub use drag::{f0_against_v, fig3_candidates, n_gamma_against_depth};
 pub use post_peak::f_post;
+pub use snapshots::{mechanism, snapshots};
 pub use traces::drag_traces;
 
 /// A row of the summary table.

@@ -120,7 +120,9 @@ fn run(cli: &Cli) -> Result<()> {
         figures::collapse(&runs, &dir)?,
         figures::f_post(&runs, &dir)?,
         figures::drag_traces(&db, &runs, &dir)?,
+        figures::snapshots(&db, &runs, &dir)?,
     ];
+    let mechanism = figures::mechanism(&cli.mechanism.with_file_name("mechanism-runs.json"), &dir)?;
     let mut md = String::new();
     let _ = writeln!(
         md,
@@ -158,7 +160,7 @@ fn run(cli: &Cli) -> Result<()> {
         md,
         "## Summary\n\n| figure | paper | ours ± error | verdict |\n|---|---|---|---|"
     );
-    for s in &sections {
+    for s in sections.iter().chain(std::iter::once(&mechanism)) {
         for r in &s.rows {
             let _ = writeln!(
                 md,
@@ -183,6 +185,7 @@ fn run(cli: &Cli) -> Result<()> {
         "mechanism's",
         &cli.mechanism,
     );
+    md.push_str(&mechanism.markdown);
     // The second opinion: the paired study's own conclusion, quoted as it wrote it.
     let _ = writeln!(md, "## A second opinion: LAMMPS on the same packings\n");
     match std::fs::read_to_string(&cli.lammps_paired) {

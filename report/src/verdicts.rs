@@ -12,9 +12,15 @@
 //! - [`uniform`]: whether values agree with one common value (chi-square), for sentences
 //!   such as "at every depth".
 //!
+//! - [`collapse_test`]: whether several systems' curves fall on one within their errors
+//!   (the paper's Fig. 6a, 6b and 6c), in `verdicts/collapse.rs`.
+//!
 //! Agreement is within 2 standard errors (about 95 %) unless a function says otherwise.
 
 use dem::analysis::{fit_line, student_t_975};
+
+mod collapse;
+pub use collapse::collapse_test;
 
 /// A verdict: whether the measurement agrees with the statement tested, how many
 /// standard errors it lies off (where that applies), and its sentence.

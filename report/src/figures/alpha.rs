@@ -74,6 +74,8 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
         &mut md,
     )?;
     md.push_str(&table);
+    md.push('\n');
+    f0_lines(&by_tau, b, dir, &mut md)?;
     // The paper: alpha ~ 1/tau "for tau >~ 0.1 t_g".
     let tau_min = 0.1;
     let measured: Vec<(f64, f64)> = pts.iter().map(|p| (p.0, p.1)).collect();
@@ -238,38 +240,118 @@ pub fn alpha_against_tau(runs: &[Run], dir: &Path) -> Result<Section> {
     Ok(Section { markdown: md, rows })
 }
 
-/// Fig. 5: alpha against e_r.
+/// Fig. 4a: F0 against v_inf at each tau (mean ± se over seeds) with the group fit's line
+/// F0 = F_s + alpha v_inf (F_s fixed by its formula) through each, the procedure by which
+/// the paper reads alpha off its Fig. 4a.
+fn f0_lines(by_tau: &BTreeMap<u64, Vec<&Run>>, b: f64, dir: &Path, md: &mut String) -> Result<()> {
+    let mut series = Vec::new();
+    for (k, (tk, g)) in by_tau.iter().enumerate() {
+        let tau = f64::from_bits(*tk);
+        let pts: Vec<(f64, f64, f64)> = group(g, |r| key(r.v_inf))
+            .into_iter()
+            .map(|(vk, gv)| {
+                let e = Est::of(gv.iter().map(|r| r.f0));
+                (f64::from_bits(vk), e.mean, e.se)
+            })
+            .collect();
+        let (a, _, _, f_s) = alpha_group(g, 0.0);
+        let v_max = pts.iter().map(|p| p.0).fold(0.0, f64::max);
+        let line = [0.0, v_max]
+            .iter()
+            .map(|&v| (v, f_s + a.mean * v, 0.0))
+            .collect();
+        series.push(Series::new(format!("tau = {tau}"), Style::Points, k, pts));
+        series.push(Series::new(
+            format!("F_s + alpha v_inf, tau = {tau}"),
+            Style::Line,
+            k,
+            line,
+        ));
+    }
+    let _ = writeln!(
+        md,
+        "Fig. 4a, the fits behind this figure: F0 against v_inf at each tau, with the line\n\
+         F0 = F_s + alpha v_inf of the group fit (F_s fixed by its formula).\n"
+    );
+    svg(
+        dir,
+        "fig4a-f0-vinf.svg",
+        &Figure {
+            title: format!("F0 against v_inf at each tau, B = {b} d, H/B = 1 (mean ± se)"),
+            x_label: "v_inf [sqrt(g d)]".into(),
+            y_label: "F0 [mg]".into(),
+            log_x: false,
+            log_y: false,
+            series,
+        },
+        md,
+    )
+}
+
+/// Fig. 5: alpha against tau for each e_r, in each of the paper's two systems (B = 20 d,
+/// H/B = 1 and B = 10 d, H/B = 2), with the paper's 1/tau guide; a row per system and tau
+/// tests that alpha does not depend on e_r.
 pub fn alpha_against_restitution(runs: &[Run], dir: &Path) -> Result<Section> {
     let rs = of(runs, "validation: Fig. 5");
     if rs.is_empty() {
         return missing(dir, "fig5-restitution.svg", "Fig. 5", "validation: Fig. 5");
     }
-    let mut md = String::from("## Fig. 5: alpha against e_r (B = 10 d, H/B = 2)\n\n");
+    let systems = group(&rs, |r| (key(r.plate_width), key(r.depth_ratio)));
+    let names: Vec<String> = systems
+        .keys()
+        .map(|(b, h)| format!("B = {} d, H/B = {}", f64::from_bits(*b), f64::from_bits(*h)))
+        .collect();
+    let mut md = format!(
+        "## Fig. 5: alpha against tau for each e_r ({})\n\n",
+        names.join("; ")
+    );
     let mut series = Vec::new();
     let mut table = String::from(
-        "| tau [t_g] | e_r | seeds | alpha | alpha / model |\n|---|---|---|---|---|\n",
+        "| system | tau [t_g] | e_r | seeds | alpha | alpha / model |\n|---|---|---|---|---|---|\n",
     );
     let mut rows = Vec::new();
-    for (k, (tk, g)) in group(&rs, |r| key(r.tau)).iter().enumerate() {
-        let tau = f64::from_bits(*tk);
-        let mut p = Vec::new();
-        let mut ends = Vec::new();
-        for (ek, ge) in group(g, |r| key(r.restitution)) {
+    let mut guide_anchor = Vec::new();
+    for ((bk, hk), gs) in &systems {
+        let (b, h) = (f64::from_bits(*bk), f64::from_bits(*hk));
+        let name = format!("B = {b} d, H/B = {h}");
+        for (ek, ge) in group(gs, |r| key(r.restitution)) {
             let e = f64::from_bits(ek);
-            let (a, m_h, t_w, _) = alpha_group(&ge, 0.0);
-            let model = model_alpha(m_h, t_w, tau, 2.0);
-            p.push((e, a.mean, a.se));
-            ends.push((e, a));
-            let _ = writeln!(
-                table,
-                "| {tau} | {e} | {} | {} | {:.3} |",
-                a.n,
-                a.pm(0),
-                a.mean / model
-            );
+            let mut p = Vec::new();
+            for (tk, g) in group(&ge, |r| key(r.tau)) {
+                let tau = f64::from_bits(tk);
+                let (a, m_h, t_w, _) = alpha_group(&g, 0.0);
+                let model = model_alpha(m_h, t_w, tau, 2.0);
+                p.push((tau, a.mean, a.se));
+                let _ = writeln!(
+                    table,
+                    "| {name} | {tau} | {e} | {} | {} | {:.3} |",
+                    a.n,
+                    a.pm(0),
+                    a.mean / model
+                );
+            }
+            if let Some(first) = p.first() {
+                guide_anchor.push(*first);
+            }
+            series.push(Series::new(
+                format!("{name}, e_r = {e}"),
+                Style::Points,
+                series.len(),
+                p,
+            ));
         }
-        series.push(Series::new(format!("tau = {tau}"), Style::Points, k, p));
-        if let (Some(lo), Some(hi)) = (ends.first(), ends.last()) {
+        for (tk, g) in group(gs, |r| key(r.tau)) {
+            let tau = f64::from_bits(tk);
+            let ends: Vec<(f64, Est)> = group(&g, |r| key(r.restitution))
+                .into_iter()
+                .map(|(ek, ge)| (f64::from_bits(ek), alpha_group(&ge, 0.0).0))
+                .collect();
+            let (Some(lo), Some(hi)) = (ends.first(), ends.last()) else {
+                continue;
+            };
+            if ends.len() < 2 {
+                continue;
+            }
             let d = hi.1.mean - lo.1.mean;
             let se = (hi.1.se.powi(2) + lo.1.se.powi(2)).sqrt();
             let z = d / se;
@@ -288,7 +370,7 @@ pub fn alpha_against_restitution(runs: &[Run], dir: &Path) -> Result<Section> {
             };
             rows.push(Row {
                 figure: format!(
-                    "Fig. 5: alpha(e_r = {}) - alpha(e_r = {}), tau = {tau}",
+                    "Fig. 5: alpha(e_r = {}) - alpha(e_r = {}), tau = {tau}, {name}",
                     hi.0, lo.0
                 ),
                 paper: "0 (alpha does not depend on e_r)".into(),
@@ -297,14 +379,27 @@ pub fn alpha_against_restitution(runs: &[Run], dir: &Path) -> Result<Section> {
             });
         }
     }
+    // The paper's guide: a power law of exponent -1 through the first system's first point.
+    if let Some(&(t0, a0, _)) = guide_anchor.first() {
+        let guide = [0.05, 2.0].iter().map(|&t| (t, a0 * t0 / t, 0.0)).collect();
+        series.push(Series::new(
+            "1/tau (paper's guide)",
+            Style::Dashed,
+            6,
+            guide,
+        ));
+    }
     svg(
         dir,
         "fig5-restitution.svg",
         &Figure {
-            title: "alpha against e_r, B = 10 d, H/B = 2 (mean ± se)".into(),
-            x_label: "e_r [-]".into(),
+            title: format!(
+                "alpha against tau for each e_r, {} (mean ± se)",
+                names.join("; ")
+            ),
+            x_label: "tau [t_g]".into(),
             y_label: "alpha [m sqrt(g/d)]".into(),
-            log_x: false,
+            log_x: true,
             log_y: true,
             series,
         },

@@ -1,4 +1,7 @@
-//! The collapse of alpha with beta fitted over the groups (the paper's Fig. 7).
+//! The paper's Fig. 6: alpha of every system against tau as it is (6a), normalised by the
+//! quasi-static drag and sqrt(g d) (6b), and by the model's t_w and M_h (6c), with a
+//! collapse test on each ([`crate::verdicts::collapse_test`]: the paper says 6a and 6b do
+//! not collapse and 6c does), and beta of the model fitted over the groups.
 
 use super::*;
 
@@ -7,11 +10,20 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
     if runs.is_empty() {
         return missing(dir, "fig6c-collapse.svg", "Fig. 6c", "validation: Fig. 6c");
     }
+    // Every run once (a run shared by two sweeps counts once), without the sweeps whose
+    // scenes are not the fit's: Fig. 10 (F_post at two taus) and the snapshots (one seed).
+    let mut seen = std::collections::BTreeSet::new();
     let rs: Vec<&Run> = runs
         .iter()
-        .filter(|r| !r.sweep.starts_with("validation: Fig. 10"))
+        .filter(|r| {
+            !r.sweep.starts_with("validation: Fig. 10")
+                && !r.sweep.starts_with("validation: Figs. 8 and 11")
+        })
+        .filter(|r| seen.insert(r.run_id))
         .collect();
-    let mut md = String::from("## Fig. 6c: the collapse alpha t_w / M_h against tau / t_w\n\n");
+    let mut md = String::from(
+        "## Fig. 6: alpha of every system as it is (6a), over F_s (6b), and collapsed by t_w and M_h (6c)\n\n",
+    );
     let groups = group(&rs, |r| {
         (
             key(r.youngs_modulus),
@@ -25,7 +37,8 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
     let mut soft = Vec::new();
     let mut fit = Vec::new();
     let mut logres = Vec::new();
-    for ((ek, ..), g) in &groups {
+    let mut systems: BTreeMap<(u64, u64, u64, u64), Vec<SystemPoint>> = BTreeMap::new();
+    for ((ek, bk, hk, rk, _), g) in &groups {
         // Only the inertial regime (v_inf >= 0.5) and groups with at least two velocities.
         let (a, m_h, t_w, _) = alpha_group(g, 0.5);
         if a.mean.is_nan() || a.mean <= 0.0 || a.n < 2 {
@@ -40,6 +53,16 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
             hard.push(p)
         }
         fit.push((a.mean, m_h, t_w, tau));
+        systems
+            .entry((*ek, *bk, *hk, *rk))
+            .or_default()
+            .push(SystemPoint {
+                tau,
+                alpha: a,
+                f_s: mean(g.iter().filter(|r| r.v_inf >= 0.5).map(|r| r.f_s)),
+                m_h,
+                t_w,
+            });
         logres.push((a.mean / model_alpha(m_h, t_w, tau, 2.0)).ln());
     }
     let beta = fit_beta(&fit).unwrap_or(f64::NAN);
@@ -90,6 +113,7 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
         },
         &mut md,
     )?;
+    let mut rows = normalisations(&systems, dir, &mut md)?;
     let rms = (logres.iter().map(|x| x * x).sum::<f64>() / logres.len().max(1) as f64).sqrt();
     // The model's two parameters apart: 1/alpha = tau / (beta M_h) + f t_w / M_h, least squares
     // on 1/alpha relative to each group's own value (so every group counts alike), jackknife
@@ -159,36 +183,181 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
             format!("differs from 2 by {:+.2} ({:+.1} se)", beta2 - 2.0, (beta2 - 2.0) / beta2_se)
         }
     );
-    Ok(Section {
-        markdown: md,
-        rows: vec![
-            Row {
-                figure: "Fig. 6c: beta of the collapse (t_w = H t_c), all groups, E = 1e3 and 1e4"
-                    .into(),
-                paper: "2".into(),
-                ours: format!("{beta:.2} ± {beta_se:.2}"),
-                verdict: v,
+    rows.extend([
+        Row {
+            figure: "Fig. 6c: beta of the collapse (t_w = H t_c), all groups, E = 1e3 and 1e4"
+                .into(),
+            paper: "2".into(),
+            ours: format!("{beta:.2} ± {beta_se:.2}"),
+            verdict: v,
+        },
+        Row {
+            figure: "Fig. 6c: beta and t_w' / (H t_c) fitted together, all groups".into(),
+            paper: "beta = 2, t_w = H t_c".into(),
+            ours: format!("beta = {beta2:.2} ± {beta2_se:.2}, t_w' = ({f2:.2} ± {f2_se:.2}) H t_c"),
+            verdict: format!(
+                "beta {}; t_w' {}",
+                if ((beta2 - 2.0) / beta2_se).abs() <= 2.0 {
+                    "agrees with 2"
+                } else {
+                    "differs from 2"
+                },
+                if ((f2 - 1.0) / f2_se).abs() <= 2.0 {
+                    "agrees with H t_c".to_string()
+                } else {
+                    format!("is {:.2} H t_c ({:+.1} se)", f2, (f2 - 1.0) / f2_se)
+                }
+            ),
+        },
+    ]);
+    Ok(Section { markdown: md, rows })
+}
+
+/// One group's alpha in a system's curve.
+struct SystemPoint {
+    /// [t_g]
+    tau: f64,
+    /// [m sqrt(g/d)]
+    alpha: Est,
+    /// The formula's quasi-static drag [mg].
+    f_s: f64,
+    /// [m]
+    m_h: f64,
+    /// [t_g]
+    t_w: f64,
+}
+
+/// Figs. 6a and 6b drawn, and the collapse test of 6a, 6b and 6c: a row each, against the
+/// paper's statement (6a and 6b do not collapse, 6c does), and a sentence comparing them.
+fn normalisations(
+    systems: &BTreeMap<(u64, u64, u64, u64), Vec<SystemPoint>>,
+    dir: &Path,
+    md: &mut String,
+) -> Result<Vec<Row>> {
+    let name = |(e, b, h, r): &(u64, u64, u64, u64)| {
+        format!(
+            "E = {:e}, B = {} d, H/B = {}, e_r = {}",
+            f64::from_bits(*e),
+            f64::from_bits(*b),
+            f64::from_bits(*h),
+            f64::from_bits(*r)
+        )
+    };
+    type Norm = fn(&SystemPoint) -> (f64, f64);
+    let views: [(&str, &str, &str, &str, &str, bool, Norm); 3] = [
+        (
+            "6a",
+            "fig6a-alpha-tau.svg",
+            "alpha against tau, every system",
+            "tau [t_g]",
+            "alpha [m sqrt(g/d)]",
+            false,
+            |p| (p.tau, 1.0),
+        ),
+        (
+            "6b",
+            "fig6b-alpha-fs.svg",
+            "alpha sqrt(gd) / F_s against tau, every system",
+            "tau [t_g]",
+            "alpha sqrt(gd) / F_s [-]",
+            false,
+            |p| (p.tau, 1.0 / p.f_s),
+        ),
+        (
+            "6c",
+            "",
+            "alpha t_w / M_h against tau / t_w",
+            "",
+            "",
+            true,
+            |p| (p.tau / p.t_w, p.t_w / p.m_h),
+        ),
+    ];
+    let mut rows = Vec::new();
+    let mut spreads = Vec::new();
+    let _ = writeln!(
+        md,
+        "Figs. 6a and 6b: the same groups as they are and normalised by the quasi-static drag\n\
+         (here the formula's F_s, which alpha is fitted with) and sqrt(g d); the paper shows that\n\
+         only 6c's normalisation collapses the systems.\n"
+    );
+    for (fig, file, title, x_label, y_label, paper_collapses, norm) in views {
+        let curves: Vec<Vec<(f64, f64, f64)>> = systems
+            .values()
+            .map(|pts| {
+                pts.iter()
+                    .map(|p| {
+                        let (x, k) = norm(p);
+                        (x, p.alpha.mean * k, p.alpha.se * k)
+                    })
+                    .collect()
+            })
+            .collect();
+        if !file.is_empty() {
+            let series = systems
+                .keys()
+                .zip(&curves)
+                .enumerate()
+                .map(|(i, (k, c))| Series::new(name(k), Style::Points, i, c.clone()))
+                .collect();
+            svg(
+                dir,
+                file,
+                &Figure {
+                    title: format!("Fig. {fig}: {title} (mean ± se)"),
+                    x_label: x_label.into(),
+                    y_label: y_label.into(),
+                    log_x: true,
+                    log_y: true,
+                    series,
+                },
+                md,
+            )?;
+        }
+        let Some(c) = crate::verdicts::collapse_test(&curves) else {
+            continue;
+        };
+        spreads.push((fig, c.rms_pct));
+        let agrees = c.collapses == paper_collapses;
+        let ours = format!(
+            "{} (chi^2 = {:.0} on {:.0} dof, 95 % point {:.0}; systems {:.0} % apart, rms)",
+            if c.collapses {
+                "collapse"
+            } else {
+                "no collapse"
             },
-            Row {
-                figure: "Fig. 6c: beta and t_w' / (H t_c) fitted together, all groups".into(),
-                paper: "beta = 2, t_w = H t_c".into(),
-                ours: format!(
-                    "beta = {beta2:.2} ± {beta2_se:.2}, t_w' = ({f2:.2} ± {f2_se:.2}) H t_c"
-                ),
-                verdict: format!(
-                    "beta {}; t_w' {}",
-                    if ((beta2 - 2.0) / beta2_se).abs() <= 2.0 {
-                        "agrees with 2"
-                    } else {
-                        "differs from 2"
-                    },
-                    if ((f2 - 1.0) / f2_se).abs() <= 2.0 {
-                        "agrees with H t_c".to_string()
-                    } else {
-                        format!("is {:.2} H t_c ({:+.1} se)", f2, (f2 - 1.0) / f2_se)
-                    }
-                ),
-            },
-        ],
-    })
+            c.chi2,
+            c.dof,
+            c.q95,
+            c.rms_pct
+        );
+        rows.push(Row {
+            figure: format!("Fig. {fig}: {title}, {} systems", curves.len()),
+            paper: if paper_collapses {
+                "collapse"
+            } else {
+                "no collapse"
+            }
+            .into(),
+            ours: ours.clone(),
+            verdict: format!("{}: {ours}", if agrees { "agrees" } else { "differs" }),
+        });
+    }
+    if let Some(&(_, c)) = spreads.iter().find(|s| s.0 == "6c") {
+        let others: Vec<String> = spreads
+            .iter()
+            .filter(|s| s.0 != "6c")
+            .map(|(f, p)| format!("{p:.0} % in {f}"))
+            .collect();
+        let tighter = spreads.iter().filter(|s| s.0 != "6c").all(|s| s.1 > c);
+        let _ =
+            writeln!(
+            md,
+            "Collapse tests (points of each system against the others, interpolated in log-log):\n\
+             the systems lie {c:.0} % apart in 6c against {}; 6c's normalisation {} the others'.\n",
+            others.join(" and "),
+            if tighter { "is tighter than" } else { "is not tighter than all of" }
+        );
+    }
+    Ok(rows)
 }

@@ -14,7 +14,8 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
             "validation: Figs. 2-3",
         );
     }
-    let mut md = String::from("## Figs. 2 and 3: F0 against v_inf (B = 10 d, tau = 1 t_g)\n\n");
+    let b = rs.first().map_or(f64::NAN, |r| r.plate_width);
+    let mut md = format!("## Figs. 2 and 3: F0 against v_inf (B = {b} d, tau = 1 t_g)\n\n");
     let mut series = Vec::new();
     let mut table = String::from(
         "| H/B | seeds | F_s formula [mg] | alpha (F_s fixed, all v_inf) | model (beta = 2) | alpha / model | paper |\n|---|---|---|---|---|---|---|\n",
@@ -62,7 +63,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
                 vec![(0.0, f_s, 0.0), (vmax, f_s + 390.0 * vmax, 0.0)],
             ));
             rows.push(Row {
-                figure: "Fig. 2: alpha, B = 10 d, H/B = 3, tau = 1".into(),
+                figure: format!("Fig. 2: alpha, B = {b} d, H/B = 3, tau = 1"),
                 paper: "390 m sqrt(g/d)".into(),
                 ours: a.pm(0),
                 verdict: verdict_with_budget(a, 390.0, 3.0),
@@ -95,7 +96,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
         dir,
         "fig2-3-f0-vinf.svg",
         &Figure {
-            title: "F0 against v_inf, B = 10 d, tau = 1 (mean ± sd over seeds)".into(),
+            title: format!("F0 against v_inf, B = {b} d, tau = 1 (mean ± sd over seeds)"),
             x_label: "v_inf [sqrt(g d)]".into(),
             y_label: "F0 [mg]".into(),
             log_x: false,
@@ -268,7 +269,8 @@ pub fn fig3_candidates(runs: &[Run]) -> Section {
         "## Fig. 3: which systems are the paper's 330 and 540?\n\n\
          The paper's Fig. 3 gives alpha = 330 and 540 m sqrt(g/d) (tau = 1) for two systems of its\n\
          Table 1 that its text does not name. Every system measured at tau = 1 by the validation\n\
-         sweeps, each read against both numbers (the verdict rule of the summary):\n\n\
+         sweeps, each read against both numbers (the verdict rule of the summary, with the error\n\
+         budget measured at the nearest depth):\n\n\
          | system | seeds | alpha | against 330 | against 540 |\n|---|---|---|---|---|\n",
     );
     let at_tau1: Vec<&Run> = runs
@@ -299,7 +301,10 @@ pub fn fig3_candidates(runs: &[Run]) -> Section {
             f64::from_bits(*e),
             f64::from_bits(*er)
         );
-        let v: Vec<String> = [330.0, 540.0].iter().map(|&p| verdict(a, p)).collect();
+        let v: Vec<String> = [330.0, 540.0]
+            .iter()
+            .map(|&p| verdict_with_budget(a, p, f64::from_bits(*h)))
+            .collect();
         for (i, text) in v.iter().enumerate() {
             if text.starts_with("agrees") {
                 matches[i].push(name.clone());

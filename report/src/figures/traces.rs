@@ -1,6 +1,8 @@
-//! The drag traces F(delta_y), drawn from the stored series (the paper's Figs. 2a and 9):
-//! one seed's tests at each v_inf (Fig. 2a, B = 10 d, tau = 1) and at each tau (Fig. 9,
-//! v_inf = 3). Each figure's sentence says, from the traces, where the peaks lie.
+//! The drag traces F(delta_y), drawn from the stored series (the paper's Figs. 1c, 2a, 2c
+//! and 9): one seed's slowest test beside the formula's F_s (Fig. 1c), its tests at each
+//! v_inf in the quasi-static regime (Fig. 2a, v_inf <= 0.2) and the inertial one (Fig. 2c),
+//! B = 10 d, H/B = 3, tau = 1, and at each tau (Fig. 9, v_inf = 3). Each figure's sentence
+//! says, from the traces, where the peaks lie.
 
 use rusqlite::Connection;
 
@@ -8,8 +10,10 @@ use super::*;
 
 /// One run's trace: the value of the varied quantity, the (delta_y [d], F [mg], 0) samples,
 /// the peak F0 [mg] and the delta_y of the peak [d].
+#[derive(Clone)]
 struct Trace {
     value: f64,
+    f_s: f64,
     points: Vec<(f64, f64, f64)>,
     f0: f64,
     at: f64,
@@ -40,6 +44,7 @@ fn traces(db: &Connection, runs: &[&Run], by: fn(&Run) -> f64) -> Result<Vec<Tra
                 );
         out.push(Trace {
             value: f64::from_bits(k),
+            f_s: r.f_s,
             points: pts,
             f0,
             at: s.delta_y[i],
@@ -77,8 +82,9 @@ fn figure(
     title: String,
     what: &str,
     tr: &[Trace],
+    extra: Vec<Series>,
 ) -> Result<()> {
-    let series: Vec<Series> = tr
+    let mut series: Vec<Series> = tr
         .iter()
         .enumerate()
         .map(|(k, t)| {
@@ -90,6 +96,7 @@ fn figure(
             )
         })
         .collect();
+    series.extend(extra);
     svg(
         dir,
         file,
@@ -122,37 +129,80 @@ fn figure(
     Ok(())
 }
 
-/// Figs. 2a and 9: F(delta_y) of one seed, from the stored series.
+/// Figs. 1c, 2a, 2c and 9: F(delta_y) of one seed, from the stored series.
 pub fn drag_traces(db: &Connection, runs: &[Run], dir: &Path) -> Result<Section> {
-    let mut md = String::from("## Figs. 2a and 9: the drag F(delta_y), from the stored series\n\n");
+    let mut md =
+        String::from("## Figs. 1c, 2a, 2c and 9: the drag F(delta_y), from the stored series\n\n");
     let f2 = of(runs, "validation: Figs. 2-3");
     let depths: Vec<f64> = group(&f2, |r| key(r.depth_ratio))
         .keys()
         .map(|k| f64::from_bits(*k))
         .collect();
-    // The paper's Fig. 2: H/B = 3 (else the deepest there is).
+    // The paper's Figs. 1c and 2: H/B = 3 (else the deepest there is).
     let h = depths
         .iter()
         .copied()
         .find(|&h| h == 3.0)
         .or(depths.last().copied());
     let t2 = traces(db, &one_seed(&f2, h), |r| r.v_inf)?;
-    if t2.is_empty() {
-        let m = missing(dir, "fig2a-traces.svg", "Fig. 2a", "validation: Figs. 2-3")?;
-        md.push_str(&no_series(&m.markdown, !f2.is_empty()));
-    } else {
-        let b = f2.first().map_or(f64::NAN, |r| r.plate_width);
+    let b = f2.first().map_or(f64::NAN, |r| r.plate_width);
+    let h = h.unwrap_or(f64::NAN);
+    // The paper's split: quasi-static v_inf <~ sqrt(gd) / 10 (2a), inertial beyond (2c); our
+    // grid's 0.2 belongs to the first.
+    let (slow, fast): (Vec<Trace>, Vec<Trace>) = t2.iter().cloned().partition(|t| t.value <= 0.2);
+    for (file, fig, regime, tr) in [
+        (
+            "fig2a-traces.svg",
+            "Fig. 2a",
+            "quasi-static, v_inf <= 0.2",
+            &slow,
+        ),
+        (
+            "fig2c-traces.svg",
+            "Fig. 2c",
+            "inertial, v_inf >= 0.5",
+            &fast,
+        ),
+    ] {
+        if tr.is_empty() {
+            let m = missing(dir, file, fig, "validation: Figs. 2-3")?;
+            md.push_str(&no_series(&m.markdown, !f2.is_empty()));
+            continue;
+        }
+        let _ = writeln!(md, "{fig} ({regime}):\n");
         figure(
             dir,
             &mut md,
-            "fig2a-traces.svg",
-            format!(
-                "F(delta_y), B = {b} d, H/B = {}, tau = 1, one seed",
-                h.unwrap_or(f64::NAN)
-            ),
+            file,
+            format!("{fig}: F(delta_y), B = {b} d, H/B = {h}, tau = 1, one seed, {regime}"),
             "v_inf",
-            &t2,
+            tr,
+            Vec::new(),
         )?;
+    }
+    if let Some(t) = slow.first() {
+        // Fig. 1c: the slowest pull, whose peak is the quasi-static capacity, beside the
+        // formula's F_s = N_gamma M_h g.
+        let x_max = t.points.iter().map(|p| p.0).fold(0.0, f64::max);
+        let line = vec![(0.0, t.f_s, 0.0), (x_max, t.f_s, 0.0)];
+        let _ = writeln!(md, "Fig. 1c (the slowest pull beside the formula's F_s):\n");
+        figure(
+            dir,
+            &mut md,
+            "fig1c-trace.svg",
+            format!("Fig. 1c: F(delta_y), B = {b} d, H/B = {h}, tau = 1, one seed"),
+            "v_inf",
+            std::slice::from_ref(t),
+            vec![Series::new("F_s (formula)", Style::Dashed, 6, line)],
+        )?;
+        let last = t.points.last().map_or(f64::NAN, |p| p.1);
+        let _ = writeln!(
+            md,
+            "Its peak is {:.2} of the formula's F_s = {:.0} mg; at the trace's end (delta_y = {x_max:.2} d) the drag is {:.2} of the peak.\n",
+            t.f0 / t.f_s,
+            t.f_s,
+            last / t.f0
+        );
     }
     let f9 = of(runs, "validation: Figs. 4 and 12");
     let vmax = f9.iter().map(|r| r.v_inf).fold(f64::NEG_INFINITY, f64::max);
@@ -175,6 +225,7 @@ pub fn drag_traces(db: &Connection, runs: &[Run], dir: &Path) -> Result<Section>
             format!("F(delta_y), B = {b} d, H/B = 1, v_inf = {vmax}, one seed"),
             "tau",
             &t9,
+            Vec::new(),
         )?;
     }
     Ok(Section {
