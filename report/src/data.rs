@@ -26,6 +26,8 @@ pub struct Run {
     pub f_s: f64,
     pub m_h: f64,
     pub t_w: f64,
+    /// What the test cost: its grain-steps (grains x steps) [-].
+    pub grain_steps: f64,
 }
 
 /// What the campaign cost.
@@ -80,6 +82,7 @@ fn run_columns() -> Vec<&'static str> {
         .iter()
         .map(|f| f.name)
         .chain(dem::fields::RESULT_COLUMNS.iter().map(|c| c.name))
+        .chain(["grain_steps"])
         .collect()
 }
 
@@ -121,6 +124,7 @@ pub fn runs(db: &Connection) -> Result<Vec<Run>> {
             f_s: r.get(at("f_s"))?,
             m_h: r.get(at("m_h"))?,
             t_w: r.get(at("t_w"))?,
+            grain_steps: r.get(at("grain_steps"))?,
         })
     })?;
     rows.collect::<Result<Vec<_>, _>>().context("reading runs")

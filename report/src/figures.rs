@@ -26,6 +26,7 @@ use crate::verdicts::{
 mod alpha;
 mod collapse;
 mod drag;
+mod early_stop;
 mod post_peak;
 mod snapshots;
 mod traces;
@@ -33,6 +34,7 @@ mod traces;
 pub use alpha::{alpha_against_restitution, alpha_against_tau};
 pub use collapse::collapse;
 pub use drag::{f0_against_v, fig3_candidates, n_gamma_against_depth};
+pub use early_stop::early_stop;
 pub use post_peak::f_post;
 pub use snapshots::{mechanism, snapshots};
 pub use traces::drag_traces;
@@ -54,6 +56,25 @@ pub struct Section {
 fn of<'a>(runs: &'a [Run], prefix: &str) -> Vec<&'a Run> {
     runs.iter()
         .filter(|r| r.sweep.starts_with(prefix))
+        .collect()
+}
+
+/// The sweeps whose runs are not pooled with the others' (a figure across systems, Fig. 3's
+/// readings): Fig. 10 (F_post at two taus, no fit of the full grid), the snapshots (one
+/// seed) and the early stop's twin of Fig. 3's E = 1e4 system (the same scenes and seeds
+/// run to 8 d, which would count that system twice).
+const NOT_POOLED: [&str; 3] = [
+    "validation: Fig. 10",
+    "validation: Figs. 8 and 11",
+    "validation: early stop",
+];
+
+/// Every run once (a run shared by two sweeps counts once), without [`NOT_POOLED`].
+fn pooled(runs: &[Run]) -> Vec<&Run> {
+    let mut seen = std::collections::BTreeSet::new();
+    runs.iter()
+        .filter(|r| !NOT_POOLED.iter().any(|p| r.sweep.starts_with(p)))
+        .filter(|r| seen.insert(r.run_id))
         .collect()
 }
 

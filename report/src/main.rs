@@ -114,6 +114,7 @@ fn run(cli: &Cli) -> Result<()> {
     let sections = [
         figures::f0_against_v(&runs, &dir)?,
         figures::fig3_candidates(&runs),
+        figures::early_stop(&runs),
         figures::n_gamma_against_depth(&runs, &dir)?,
         figures::alpha_against_tau(&runs, &dir)?,
         figures::alpha_against_restitution(&runs, &dir)?,

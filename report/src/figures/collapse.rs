@@ -10,17 +10,7 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
     if runs.is_empty() {
         return missing(dir, "fig6c-collapse.svg", "Fig. 6c", "validation: Fig. 6c");
     }
-    // Every run once (a run shared by two sweeps counts once), without the sweeps whose
-    // scenes are not the fit's: Fig. 10 (F_post at two taus) and the snapshots (one seed).
-    let mut seen = std::collections::BTreeSet::new();
-    let rs: Vec<&Run> = runs
-        .iter()
-        .filter(|r| {
-            !r.sweep.starts_with("validation: Fig. 10")
-                && !r.sweep.starts_with("validation: Figs. 8 and 11")
-        })
-        .filter(|r| seen.insert(r.run_id))
-        .collect();
+    let rs = pooled(runs);
     let mut md = String::from(
         "## Fig. 6: alpha of every system as it is (6a), over F_s (6b), and collapsed by t_w and M_h (6c)\n\n",
     );

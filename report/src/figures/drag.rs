@@ -273,10 +273,7 @@ pub fn fig3_candidates(runs: &[Run]) -> Section {
          budget measured at the nearest depth):\n\n\
          | system | seeds | alpha | against 330 | against 540 |\n|---|---|---|---|---|\n",
     );
-    let at_tau1: Vec<&Run> = runs
-        .iter()
-        .filter(|r| r.tau == 1.0 && r.sweep.starts_with("validation:"))
-        .collect();
+    let at_tau1: Vec<&Run> = pooled(runs).into_iter().filter(|r| r.tau == 1.0).collect();
     let systems = group(&at_tau1, |r| {
         (
             key(r.plate_width),
