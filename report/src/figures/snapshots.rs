@@ -183,50 +183,51 @@ pub fn snapshots(db: &Connection, runs: &[Run], dir: &Path) -> Result<Section> {
     );
     md.push_str(&table);
     md.push('\n');
-    // The paper's statements (its Sec. 6 on Fig. 8), tested at the smallest and largest tau.
-    if let (Some(lo), Some(hi)) = (points.first(), points.last()) {
-        let (tau, t_peak, _, m, v) = *lo;
-        let part = m <= PART_OF_COLUMN;
-        let done = t_peak > tau;
-        rows.push(Row {
-            figure: format!("Fig. 8: column mobilised at the peak, tau = {tau}"),
-            paper: format!("most grains not moved (at most {PART_OF_COLUMN})"),
-            ours: format!("{m:.2} (one seed)"),
-            verdict: format!(
-                "{}: {:.0} % of the column moves",
-                if part { "agrees" } else { "differs" },
-                100.0 * m
+    // The paper's statements (its Sec. 6 on Fig. 8), tested at its tau = 1e-3 and 2 t_g
+    // (else at the smallest and largest tau there is).
+    let at = |tau: f64| points.iter().find(|p| p.0 == tau);
+    if let (Some(lo), Some(hi)) = (at(1e-3).or(points.first()), at(2.0).or(points.last())) {
+        let (part, all) = (lo.3 <= PART_OF_COLUMN, hi.3 >= ALL_OF_COLUMN);
+        // Per end: (point, the column's statement, whether it holds, the plate's statement,
+        // the paper's words, whether it holds).
+        let statements = [
+            (
+                lo,
+                format!("most grains not moved (at most {PART_OF_COLUMN})"),
+                part,
+                "the plate has finished accelerating",
+                "t_peak > tau, v_plate / v_inf >= 0.95",
+                lo.1 > lo.0 && lo.4 >= 0.95,
             ),
-        });
-        rows.push(Row {
-            figure: format!("Fig. 8: the plate has finished accelerating, tau = {tau}"),
-            paper: "t_peak > tau, v_plate = v_inf".into(),
-            ours: format!("t_peak = {t_peak:.3}, v_plate / v_inf = {v:.2}"),
-            verdict: if done { "agrees" } else { "differs" }.into(),
-        });
-        let (tau, t_peak, _, m, v) = *hi;
-        let all = m >= ALL_OF_COLUMN;
-        rows.push(Row {
-            figure: format!("Fig. 8: column mobilised at the peak, tau = {tau}"),
-            paper: format!("all the column (at least {ALL_OF_COLUMN})"),
-            ours: format!("{m:.2} (one seed)"),
-            verdict: format!(
-                "{}: {:.0} % of the column moves",
-                if all { "agrees" } else { "differs" },
-                100.0 * m
+            (
+                hi,
+                format!("all the column (at least {ALL_OF_COLUMN})"),
+                all,
+                "the plate still accelerates",
+                "t_peak < tau, v_plate < v_inf",
+                hi.1 < hi.0 && hi.4 < 1.0,
             ),
-        });
-        rows.push(Row {
-            figure: format!("Fig. 8: the plate still accelerates, tau = {tau}"),
-            paper: "t_peak < tau, v_plate < v_inf".into(),
-            ours: format!("t_peak = {t_peak:.3}, v_plate / v_inf = {v:.2}"),
-            verdict: if t_peak < tau && v < 1.0 {
-                "agrees"
-            } else {
-                "differs"
-            }
-            .into(),
-        });
+        ];
+        let word = |ok: bool| if ok { "agrees" } else { "differs" };
+        for (p, column, column_ok, plate, plate_paper, plate_ok) in statements {
+            let &(tau, t_peak, _, m, v) = p;
+            rows.push(Row {
+                figure: format!("Fig. 8: column mobilised at the peak, tau = {tau}"),
+                paper: column,
+                ours: format!("{m:.2} (one seed)"),
+                verdict: format!(
+                    "{}: {:.0} % of the column moves",
+                    word(column_ok),
+                    100.0 * m
+                ),
+            });
+            rows.push(Row {
+                figure: format!("Fig. 8: {plate}, tau = {tau}"),
+                paper: plate_paper.into(),
+                ours: format!("t_peak = {t_peak:.3}, v_plate / v_inf = {v:.2}"),
+                verdict: word(plate_ok).into(),
+            });
+        }
         let _ = writeln!(
             md,
             "At tau = {} the column is {:.0} % mobilised at the peak ({} the paper's \"most of the grains\n\
