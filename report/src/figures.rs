@@ -120,6 +120,20 @@ fn svg(dir: &Path, name: &str, fig: &Figure, md: &mut String) -> Result<()> {
     Ok(())
 }
 
+/// The group fit's second convention as an estimate: alpha with each seed's quasi-static F0
+/// (its runs at v_inf <= `dem::group_fit::QUASI_STATIC_V`) as intercept, ± its jackknife
+/// error, with the per-seed spread as sd [m sqrt(g/d)]; NaN without such runs.
+fn alpha_qs_est(runs: &[&Run]) -> Est {
+    let fit = group_fit(runs, 0.0);
+    Est {
+        mean: fit.alpha_qs.unwrap_or(f64::NAN),
+        // The spread of the per-seed values, as alpha's sd is.
+        sd: Est::of(fit.per_seed.values().filter_map(|s| s.alpha_qs)).sd,
+        se: fit.alpha_qs_error.unwrap_or(f64::NAN),
+        n: fit.realizations,
+    }
+}
+
 /// The group fit's alpha as an estimate, with the group's mean M_h, t_w and F_s.
 fn alpha_group(runs: &[&Run], v_min: f64) -> (Est, f64, f64, f64) {
     let fit = group_fit(runs, v_min);

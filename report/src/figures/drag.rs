@@ -18,7 +18,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
     let mut md = format!("## Figs. 2 and 3: F0 against v_inf (B = {b} d, tau = 1 t_g)\n\n");
     let mut series = Vec::new();
     let mut table = String::from(
-        "| H/B | seeds | F_s formula [mg] | alpha (F_s fixed, all v_inf) | model (beta = 2) | alpha / model | paper |\n|---|---|---|---|---|---|---|\n",
+        "| H/B | seeds | F_s formula [mg] | alpha (F_s fixed, all v_inf) | alpha (each seed's F0 at v_inf <= 0.1 as intercept) | model (beta = 2) | alpha / model | paper |\n|---|---|---|---|---|---|---|---|\n",
     );
     let mut rows = Vec::new();
     let by_depth = group(&rs, |r| key(r.depth_ratio));
@@ -32,6 +32,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
             })
             .collect();
         let (a, m_h, t_w, f_s) = alpha_group(g, 0.0);
+        let qs = alpha_qs_est(g);
         let model = model_alpha(m_h, t_w, 1.0, 2.0);
         series.push(Series::new(
             format!("H/B = {h}"),
@@ -50,9 +51,10 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
         let ratio = a.scaled(1.0 / model);
         let _ = writeln!(
             table,
-            "| {h} | {} | {f_s:.0} | {} | {model:.0} | {} | {paper} |",
+            "| {h} | {} | {f_s:.0} | {} | {} | {model:.0} | {} | {paper} |",
             a.n,
             a.pm(0),
+            qs.pm(0),
             ratio.pm(3)
         );
         if h == 3.0 {
@@ -67,6 +69,14 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
                 paper: "390 m sqrt(g/d)".into(),
                 ours: a.pm(0),
                 verdict: verdict_with_budget(a, 390.0, 3.0),
+            });
+            rows.push(Row {
+                figure: format!(
+                    "Fig. 2: alpha with each seed's measured quasi-static F0 as intercept, B = {b} d, H/B = 3"
+                ),
+                paper: "390 m sqrt(g/d) (fitted with F_s by the formula)".into(),
+                ours: qs.pm(0),
+                verdict: verdict_with_budget(qs, 390.0, 3.0),
             });
         }
     }
@@ -86,9 +96,10 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
         series.push(Series::new("B = 15 d, H/B = 2", Style::Points, 5, pts));
         let _ = writeln!(
             table,
-            "| 2 (B = 15 d) | {} | {f_s:.0} | {} | {model:.0} | {} | - |",
+            "| 2 (B = 15 d) | {} | {f_s:.0} | {} | {} | {model:.0} | {} | - |",
             a.n,
             a.pm(0),
+            alpha_qs_est(&b15).pm(0),
             ratio.pm(3)
         );
     }
@@ -108,7 +119,9 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
     md.push_str(&table);
     md.push_str(
         "\nalpha is fitted per seed over every v_inf (0.1-5) with F_s fixed by N_gamma M_h g (each run's own\n\
-         measured M_h), as the paper does; errors are standard errors over seeds, bars the standard\n\
+         measured M_h), as the paper does; the second convention takes each seed's measured\n\
+         quasi-static F0 (its runs at v_inf <= 0.1) as the intercept instead, over the faster runs\n\
+         (\"-\" where a system has no such run). Errors are standard errors over seeds, bars the standard\n\
          deviation (as the paper's). The paper gives 390 for B = 10 d, H/B = 3 (Fig. 2); its 330 and\n\
          540 (Fig. 3) are for systems its text does not identify: the next section sets every\n\
          candidate's reading beside them.\n\n",
