@@ -45,8 +45,11 @@ impl Est {
             n: self.n,
         }
     }
-    /// "mean ± se" with `k` decimals.
+    /// "mean ± se" with `k` decimals; "-" when there is no mean (no run gives one).
     pub fn pm(&self, k: usize) -> String {
+        if self.mean.is_nan() {
+            return "-".into();
+        }
         format!("{:.*} ± {:.*}", k, self.mean, k, self.se)
     }
 }
