@@ -228,6 +228,21 @@ pub fn snapshots(db: &Connection, runs: &[Run], dir: &Path) -> Result<Section> {
                 verdict: word(plate_ok).into(),
             });
         }
+        // Its central rows, t_c < tau < t_w (tau = 0.01 and 0.1 t_g): "only the first layers
+        // of grains that are the closest to the plate are mobilised": not all of the column.
+        for p in [0.01, 0.1].iter().filter_map(|&t| at(t)) {
+            let &(tau, _, _, m, _) = p;
+            rows.push(Row {
+                figure: format!("Fig. 8: column mobilised at the peak, tau = {tau}"),
+                paper: format!("only the first layers (less than {ALL_OF_COLUMN})"),
+                ours: format!("{m:.2} (one seed)"),
+                verdict: format!(
+                    "{}: {:.0} % of the column moves",
+                    word(m < ALL_OF_COLUMN),
+                    100.0 * m
+                ),
+            });
+        }
         let _ = writeln!(
             md,
             "At tau = {} the column is {:.0} % mobilised at the peak ({} the paper's \"most of the grains\n\

@@ -120,12 +120,15 @@ fn figure(
         })
         .collect();
     let rising = tr.windows(2).filter(|w| w[1].f0 > w[0].f0).count();
-    let _ = writeln!(
-        md,
-        "{}. F0 rises from one {what} to the next in {rising} of {} steps.\n",
-        peaks.join("; "),
-        tr.len().saturating_sub(1)
-    );
+    let trend = if tr.len() > 1 {
+        format!(
+            " F0 rises from one {what} to the next in {rising} of {} steps.",
+            tr.len() - 1
+        )
+    } else {
+        String::new()
+    };
+    let _ = writeln!(md, "{}.{trend}\n", peaks.join("; "));
     Ok(())
 }
 
@@ -218,11 +221,12 @@ pub fn drag_traces(db: &Connection, runs: &[Run], dir: &Path) -> Result<Section>
         md.push_str(&no_series(&m.markdown, !f9.is_empty()));
     } else {
         let b = f9.first().map_or(f64::NAN, |r| r.plate_width);
+        let _ = writeln!(md, "Fig. 9 (v_inf = {vmax}, each tau):\n");
         figure(
             dir,
             &mut md,
             "fig9-traces.svg",
-            format!("F(delta_y), B = {b} d, H/B = 1, v_inf = {vmax}, one seed"),
+            format!("Fig. 9: F(delta_y), B = {b} d, H/B = 1, v_inf = {vmax}, one seed"),
             "tau",
             &t9,
             Vec::new(),
