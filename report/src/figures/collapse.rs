@@ -3,6 +3,8 @@
 //! collapse test on each ([`crate::verdicts::collapse_test`]: the paper says 6a and 6b do
 //! not collapse and 6c does), and beta of the model fitted over the groups.
 
+use dem::group_fit::jackknife_error;
+
 use super::*;
 
 /// Fig. 6c: the collapse alpha t_w / M_h against tau / t_w over every group of every sweep.
@@ -69,9 +71,7 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
             fit_beta(&sub)
         })
         .collect();
-    let jm = Est::of(jack.iter().copied()).mean;
-    let beta_se =
-        ((n as f64 - 1.0) / n as f64 * jack.iter().map(|b| (b - jm).powi(2)).sum::<f64>()).sqrt();
+    let beta_se = jackknife_error(jack.iter().copied()).unwrap_or(f64::NAN);
     let curve = |beta: f64| -> Vec<(f64, f64, f64)> {
         (0..=60)
             .map(|k| {
@@ -137,10 +137,8 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
             two(&sub)
         })
         .collect();
-    let jse = |pick: fn(&(f64, f64)) -> f64| {
-        let m = Est::of(jk.iter().map(pick)).mean;
-        ((n as f64 - 1.0) / n as f64 * jk.iter().map(|x| (pick(x) - m).powi(2)).sum::<f64>()).sqrt()
-    };
+    let jse =
+        |pick: fn(&(f64, f64)) -> f64| jackknife_error(jk.iter().map(pick)).unwrap_or(f64::NAN);
     let (beta2_se, f2_se) = (jse(|x| x.0), jse(|x| x.1));
     let z = (beta - 2.0) / beta_se;
     let v = if z.abs() <= 2.0 {
