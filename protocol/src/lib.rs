@@ -25,11 +25,23 @@ use utoipa::ToSchema;
 
 pub use dem::{PackingParams, Scene, UpliftResult};
 
+pub mod frames;
 mod schema;
 pub mod series;
 pub mod version;
 
 pub use series::{PackedSeries, PackedSeriesError};
+
+/// Most compressed bytes of one run's frames (the `frames` output) [bytes]: the
+/// coordinator's estimate refuses a scene whose frames would pass it, the worker keeps no
+/// frame beyond it, and the coordinator's body limit of `PUT /api/jobs/{id}/frames` is it
+/// plus [`FRAMES_BODY_MARGIN`]. 64 MiB: about 100 frames of a 15,000-grain run (the
+/// largest the page plays at 30 frames a second), and the completion's body limit.
+pub const MAX_RUN_FRAMES_BYTES: usize = 64 << 20;
+
+/// What the upload's framing adds to its frames' bytes at most (magic and a length per
+/// frame, for up to 10,000 frames) [bytes].
+pub const FRAMES_BODY_MARGIN: usize = 64 << 10;
 
 /// An integer field that also takes a number with no fraction (`601.0`): JSON Schema's
 /// `integer` admits those, and the OpenAPI document promises what JSON Schema says.

@@ -39,7 +39,7 @@ pub struct SweepDefinition {
     /// those required. See `dem::precision`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub precision: Option<Precision>,
-    /// The outputs needed (`f0`, `t_peak`, `f_post`, `series`, `snapshot`); the service
+    /// The outputs needed (`f0`, `t_peak`, `f_post`, `series`, `snapshot`, `frames`); the service
     /// derives the cheapest settings that deliver them ([`crate::analysis::requires`]). Default: the
     /// preset's, else `f0`, `t_peak`, `f_post`, `series` (nothing derived).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -215,16 +215,20 @@ pub enum Output {
     Series,
     /// Grains and contact forces at t_peak.
     Snapshot,
+    /// Grains and contact forces every `frame_interval` (derived when not set: the
+    /// expected duration / 100, longer where the run's cap needs it): the run in motion.
+    Frames,
 }
 
 impl Output {
     /// Every output, in order.
-    pub const ALL: [Output; 5] = [
+    pub const ALL: [Output; 6] = [
         Output::F0,
         Output::TPeak,
         Output::FPost,
         Output::Series,
         Output::Snapshot,
+        Output::Frames,
     ];
 
     /// The name on the wire.
@@ -235,6 +239,7 @@ impl Output {
             Output::FPost => "f_post",
             Output::Series => "series",
             Output::Snapshot => "snapshot",
+            Output::Frames => "frames",
         }
     }
 }

@@ -137,6 +137,7 @@ pub fn app(state: AppState) -> Router {
         .merge(api::jobs::router(&state))
         .merge(api::packings::router(&state))
         .merge(api::runs::router())
+        .merge(api::frames::router(&state))
         .merge(api::sql::router(&state))
         .merge(api::meta::router())
         .merge(api::openapi::router())

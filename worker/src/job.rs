@@ -15,6 +15,7 @@ use protocol::{ClaimNext, ClaimedJob, CompleteRequest, FailRequest, Measured, Pa
 use tracing::{info, warn, Instrument};
 
 mod calls;
+mod frames;
 
 pub(crate) use calls::report_unreadable;
 use calls::{heartbeat_loop, packing_for, remember, send_until_answered};
@@ -90,7 +91,8 @@ impl JobWatch {
 /// What a job produced.
 enum Output {
     Packing(Arc<Packing>, Vec<u8>),
-    Uplift(Box<dem::UpliftResult>),
+    /// The result, and its frames when its scene set `frame_interval`.
+    Uplift(Box<dem::UpliftResult>, Option<frames::Recorded>),
 }
 
 /// Runs one job to an acknowledged outcome (or hands it back while draining); with the next
@@ -252,7 +254,11 @@ async fn run_watched(
                 }
             }
         }
-        Output::Uplift(mut result) => {
+        Output::Uplift(mut result, recorded) => {
+            // The frames first, so that a run is never seen done without them.
+            if let Some(rec) = recorded {
+                frames::send(shared, &job, rec).await;
+            }
             // The series packed as the coordinator stores it when it takes it so: a tenth of
             // the bytes, and no decimal floats to format here or to parse there.
             let series_f32 = job.packed_series.then(|| {
@@ -311,7 +317,7 @@ struct Ran {
 fn measured_of(output: &Output, ran: &Ran) -> Measured {
     let (grains, steps) = match output {
         Output::Packing(p, _) => (p.grains.len() as f64, p.stats.settle_steps as f64),
-        Output::Uplift(r) => {
+        Output::Uplift(r, _) => {
             let replay = if r.snapshot.is_some() && r.dt > 0.0 {
                 (r.t_peak / r.dt).round()
             } else {
@@ -361,11 +367,15 @@ async fn compute(
             let packing = packing_for(shared, &job.packing_hash).await?;
             let grains = packing.grains.n_free;
             let (pool, held, _threads) = cores_for(shared, pools, held, grains, watch).await?;
-            let (out, ran) =
-                on_pool(&pool, watch, move |ctl| uplift::run(&scene, &packing, ctl)).await?;
+            let (out, ran) = on_pool(&pool, watch, move |ctl| match scene.frame_interval {
+                Some(dt) => frames::run_recording(&scene, &packing, ctl, dt)
+                    .map(|(result, rec)| (result, Some(rec))),
+                None => uplift::run(&scene, &packing, ctl).map(|result| (result, None)),
+            })
+            .await?;
             drop(held);
-            let result = out.map_err(describe)?;
-            Ok((Output::Uplift(Box::new(result)), ran))
+            let (result, recorded) = out.map_err(describe)?;
+            Ok((Output::Uplift(Box::new(result), recorded), ran))
         }
     }
 }

@@ -163,6 +163,15 @@ scene_fields! {
         unit: "-",
         doc: "record the grains and the contact force network at t_peak (Figs. 8 and 11)",
     },
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scene frame_interval: optional = None => {
+        label: "Frame interval",
+        symbol: "Δt_frame",
+        unit: "t_g",
+        doc: "time between two recorded frames (every grain's position and velocity, the contacts' forces: the service's frames output, played by the page and served as VTK); frame k is at the step of sample k of a series of this sample_interval, plus the last step; unset: no frames (the service derives one when frames is required: the expected duration / 100, longer if the run's frames would pass the cap)",
+        range: positive(1e6),
+        fit_group: false,
+    },
     #[serde(skip_serializing_if = "is_false")]
     scene allow_unsafe: flag = false => {
         label: "Allow an unsafe time step",

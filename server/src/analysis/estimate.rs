@@ -10,6 +10,7 @@ use protocol::JobKind;
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
+use crate::analysis::frames::FramesEstimate;
 use crate::analysis::precision::{self, PrecisionEstimate};
 use crate::analysis::rates::{Rate, RateSource, Rates};
 use crate::analysis::requires::{Delivery, Setting};
@@ -208,6 +209,14 @@ pub struct Estimate {
     /// (the scene as it will run, settings applied).
     #[serde(default)]
     pub delivers: Vec<Delivery>,
+    /// Compressed bytes of the frames the sweep's tests record (the estimate's model,
+    /// `frames`); 0 when none does [bytes].
+    #[serde(default)]
+    pub frames_bytes: f64,
+    /// The frames in detail, with the caps per run and per sweep that the submission checks
+    /// enforce; absent when no test records frames.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frames: Option<FramesEstimate>,
 }
 
 impl Estimate {
@@ -248,6 +257,8 @@ impl Estimate {
             settings: expansion.settings.clone(),
             precision: None,
             delivers: expansion.delivers.clone(),
+            frames_bytes: expansion.frames.bytes,
+            frames: (expansion.frames.runs > 0).then(|| expansion.frames.clone()),
         }
     }
 

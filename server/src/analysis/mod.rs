@@ -7,6 +7,7 @@ pub mod convergence;
 pub mod estimate;
 pub mod feed;
 pub mod fits;
+pub mod frames;
 pub mod precision;
 pub mod rates;
 pub mod requires;

@@ -14,6 +14,9 @@
 //!   same, the saving is 12 bytes a sample of storage and transfer).
 //! - `snapshot` required: `snapshot_at_peak = true` (a replay to the peak); not required: none
 //!   (the default).
+//! - `frames` required: `frame_interval` = the expected duration / 100, longer when the run's
+//!   frames would pass the per-run cap ([`crate::analysis::frames::default_interval`]); not
+//!   required: none. Their size is the estimate's `frames`, capped per run and per sweep.
 //! - A field the user sets explicitly (in `scene` or `grid`) always wins: a stop rule set by
 //!   the user (`stop_displacement`, `stop_time`, `stop_after_peak` or its guard) is kept as it
 //!   is. With a `requires` of the user's, an explicit field that cannot deliver one of its
@@ -36,6 +39,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use utoipa::ToSchema;
 
+use crate::analysis::frames::{self, FramesEstimate};
 use crate::definition::{Output, SweepDefinition, DEFAULT_REQUIRES};
 use crate::error::join;
 use crate::error::ApiError;
@@ -125,6 +129,7 @@ pub struct Plan {
     stop: Stop,
     no_series: bool,
     snapshot: bool,
+    frames: bool,
     /// Settings left to the user or not applied, with why.
     notes: Vec<Setting>,
 }
@@ -144,6 +149,11 @@ pub struct Tally {
     samples_dropped: f64,
     /// Grains of the snapshots added.
     snapshot_grains: f64,
+    /// The frames of the sweep's tests (derived or set by the user) and the range of the
+    /// derived intervals.
+    pub frames: FramesEstimate,
+    frame_interval_min: f64,
+    frame_interval_max: f64,
     guard_min: f64,
     guard_max: f64,
     /// Per output, the tests that do not deliver it and why the first one does not.
@@ -242,7 +252,7 @@ impl Plan {
         if requires.is_empty() {
             return Err(ApiError::invalid(
                 "requires",
-                "name at least one output: f0, t_peak, f_post, series, snapshot",
+                "name at least one output: f0, t_peak, f_post, series, snapshot, frames",
             ));
         }
         requires.sort();
@@ -297,6 +307,7 @@ impl Plan {
         let preset_dt = def.preset.is_some() && !explicit.contains("dt_fraction");
         let no_series = !has(Output::Series) && !explicit.contains("sample_interval");
         let snapshot = has(Output::Snapshot) && !explicit.contains("snapshot_at_peak");
+        let frames = has(Output::Frames) && !explicit.contains("frame_interval");
         if !has(Output::Snapshot) && explicit.contains("snapshot_at_peak") {
             notes.push(setting(
                 "snapshot_at_peak",
@@ -317,6 +328,7 @@ impl Plan {
             stop,
             no_series,
             snapshot,
+            frames,
             notes,
         })
     }
@@ -368,6 +380,15 @@ impl Plan {
             tally.snapshot_grains += scene.estimate().grains as f64;
         }
         tally.after_snapshot += uplift_grain_steps(&scene);
+        if self.frames {
+            let dt = frames::default_interval(&scene);
+            if tally.frames.runs == 0 || dt < tally.frame_interval_min {
+                tally.frame_interval_min = dt;
+            }
+            tally.frame_interval_max = tally.frame_interval_max.max(dt);
+            scene.frame_interval = Some(dt);
+        }
+        tally.frames.add(&scene);
         for output in Output::ALL {
             if let Some(s) = shortfall(&scene, output) {
                 let entry = tally.shortfalls.entry(output).or_insert((0, s));
@@ -377,9 +398,20 @@ impl Plan {
         scene
     }
 
-    /// Checks that an expanded scene delivers every required output; 422 naming the field
-    /// that prevents it.
+    /// The field a frames error names: `scene.frame_interval` (or `grid.`) where the user
+    /// set it, else `requires` (the service derived it from there).
+    pub fn frames_field(&self) -> String {
+        if self.explicit.contains("frame_interval") {
+            join(self.prefix("frame_interval"), "frame_interval")
+        } else {
+            "requires".to_string()
+        }
+    }
+
+    /// Checks that an expanded scene delivers every required output and that its frames fit
+    /// the per-run cap; 422 naming the field that prevents it.
     pub fn check(&self, scene: &Scene) -> Result<(), ApiError> {
+        frames::check_run(scene, &self.frames_field())?;
         // Without a `requires` of the user's, explicit fields simply win (a convergence
         // study of stop_after_peak has no F_post where it stops early, as before).
         if !self.requires_given {
@@ -483,6 +515,25 @@ impl Plan {
                     bytes(tally.snapshot_grains * 200.0)
                 )),
                 Some(c),
+            ));
+        }
+        if self.frames {
+            out.push(setting(
+                "frame_interval",
+                Value::String(format!(
+                    "expected duration / {:.0} per test (longer where the run's cap needs it): {:.4} to {:.4} t_g",
+                    frames::DEFAULT_FRAMES,
+                    tally.frame_interval_min,
+                    tally.frame_interval_max
+                )),
+                Source::Derived,
+                "frames required: grains and contact forces recorded every frame_interval".into(),
+                Some(format!(
+                    "costs about {} of frames (compressed estimate, {:.0} frames)",
+                    bytes(tally.frames.bytes),
+                    tally.frames.frames
+                )),
+                None,
             ));
         }
         if let Some(p) = self.preset {

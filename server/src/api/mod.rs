@@ -3,6 +3,7 @@
 pub mod auth;
 pub mod events;
 pub mod extract;
+pub mod frames;
 pub mod jobs;
 pub mod meta;
 pub mod openapi;

@@ -7,7 +7,7 @@ use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
 use utoipa::openapi::{RefOr, ResponseBuilder};
 use utoipa::{Modify, OpenApi};
 
-use crate::api::{events, jobs, meta, packings, runs, sql, sweep_runs, sweeps};
+use crate::api::{events, frames, jobs, meta, packings, runs, sql, sweep_runs, sweeps};
 
 /// The route of the description.
 pub fn router() -> Router<crate::AppState> {
@@ -21,7 +21,7 @@ pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
 }
 
 /// The whole API. Endpoints that need the bearer token (when the server has one; each says
-/// so with the `bearer` security requirement): every POST/PUT but `/api/sweeps/estimate`
+/// so with the `bearer` security requirement): every POST/PUT/DELETE but `/api/sweeps/estimate`
 /// (which writes nothing), `/api/sql`, and all of `/api/jobs` and `/api/packings`.
 #[derive(OpenApi)]
 #[openapi(
@@ -44,16 +44,21 @@ pub async fn openapi() -> Json<utoipa::openapi::OpenApi> {
         sweep_runs::convergence,
         events::events,
         sweeps::cancel,
+        frames::delete_frames,
         jobs::claim,
         jobs::heartbeat,
         jobs::complete,
         jobs::fail,
+        frames::upload,
         packings::fetch,
         packings::upload,
         runs::result,
         runs::series,
         runs::snapshot,
         runs::snapshot_vtp,
+        frames::frames_json,
+        frames::frames_pvd,
+        frames::frame_vtp,
         sql::query,
         meta::healthz,
         openapi,

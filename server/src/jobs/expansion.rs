@@ -11,6 +11,7 @@ use std::ops::Range;
 use dem::{Limits, PackingParams, Scene};
 use serde_json::Value;
 
+use crate::analysis::frames::{self, FramesEstimate};
 use crate::analysis::precision::{self, PrecisionPlan, Unit};
 use crate::analysis::requires::{self, Delivery, Plan, Setting, Tally};
 use crate::definition::{
@@ -68,6 +69,8 @@ pub struct Expansion {
     pub precision: Option<PrecisionPlan>,
     /// What the tests deliver of each output, required or not ([`Plan::deliveries`]).
     pub delivers: Vec<Delivery>,
+    /// The frames of its tests, sized ([`crate::analysis::frames`]).
+    pub frames: FramesEstimate,
 }
 
 /// Estimated grain-steps of preparing a packing (the engine's empirical settling estimate).
@@ -282,6 +285,7 @@ pub fn expand_seeds(
             });
         }
     }
+    frames::check_sweep(&tally.frames, &plan.frames_field())?;
     let precision = target.map(|(target, value)| PrecisionPlan {
         target,
         value,
@@ -297,6 +301,7 @@ pub fn expand_seeds(
         uplifts,
         settings: plan.settings(&tally),
         delivers: plan.deliveries(&tally),
+        frames: tally.frames.clone(),
         requires: plan.requires,
         precision,
     })

@@ -115,6 +115,13 @@ const TAIL: &[Column] = &[
         "whether GET /api/runs/{run_id}/snapshot has one",
         "r.snapshot IS NOT NULL",
     ),
+    service(
+        "has_frames",
+        ValueType::Bool,
+        false,
+        "whether GET /api/runs/{run_id}/frames has some (the frames themselves stay in run_frames)",
+        "EXISTS (SELECT 1 FROM run_frames f WHERE f.job_id = r.job_id)",
+    ),
 ];
 
 fn scene_column(f: &SceneField) -> Column {

@@ -47,6 +47,7 @@ pub mod columns;
 pub mod console;
 pub mod events;
 pub mod field_columns;
+pub mod frames;
 pub mod group_keys;
 pub mod lock;
 pub mod packings;

@@ -22,7 +22,7 @@ pub struct Shortfall {
 /// Why `scene` does not deliver `output`, or `None` when it does. F0 and t_peak come from
 /// every test; F_post needs the test to reach delta_y = 8 d (an early stop after the peak
 /// may end it before); the series needs a sample interval other than 0; the snapshot needs
-/// `snapshot_at_peak`.
+/// `snapshot_at_peak`; the frames need `frame_interval`.
 pub fn shortfall(scene: &Scene, output: Output) -> Option<Shortfall> {
     let short = |field: &'static str, why: String| Some(Shortfall { field, why });
     match output {
@@ -62,6 +62,10 @@ pub fn shortfall(scene: &Scene, output: Output) -> Option<Shortfall> {
         Output::Snapshot => (!scene.snapshot_at_peak).then(|| Shortfall {
             field: "snapshot_at_peak",
             why: "snapshot_at_peak is false".into(),
+        }),
+        Output::Frames => scene.frame_interval.is_none().then(|| Shortfall {
+            field: "frame_interval",
+            why: "frame_interval is unset: no frames recorded".into(),
         }),
     }
 }
