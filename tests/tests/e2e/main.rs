@@ -10,6 +10,7 @@ mod deadline;
 mod durability;
 mod field_added;
 mod fields;
+mod frames;
 mod group_keys;
 mod health;
 mod k8s;

@@ -15,7 +15,7 @@ use tests::{bin, tiny_scene, Server, TempDir, Worker};
 const VTK_LINE: i64 = 3;
 
 /// What VTK read from each file (`read_vtp.py`'s JSON).
-fn read_with_vtk(files: &[&Path]) -> Result<Vec<Value>> {
+pub(crate) fn read_with_vtk(files: &[&Path]) -> Result<Vec<Value>> {
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/vtk/read_vtp.py");
     let out = Command::new("python3")
         .arg(script)
@@ -34,7 +34,7 @@ fn read_with_vtk(files: &[&Path]) -> Result<Vec<Value>> {
 }
 
 /// The numbers of a JSON array.
-fn numbers(v: &Value) -> Vec<f64> {
+pub(crate) fn numbers(v: &Value) -> Vec<f64> {
     v.as_array()
         .map(|a| a.iter().map(|x| x.as_f64().unwrap_or(f64::NAN)).collect())
         .unwrap_or_default()
@@ -59,7 +59,11 @@ fn same(what: &str, got: &[f64], want: &[f64]) -> Result<()> {
 }
 
 /// A point-data, cell-data or field-data array as VTK read it: its components and values.
-fn vtk_array<'a>(read: &'a Value, group: &str, name: &str) -> Result<(i64, Vec<f64>, &'a str)> {
+pub(crate) fn vtk_array<'a>(
+    read: &'a Value,
+    group: &str,
+    name: &str,
+) -> Result<(i64, Vec<f64>, &'a str)> {
     let a = &read[group][name];
     ensure!(
         a.is_object(),
@@ -277,7 +281,7 @@ fn the_coordinator_serves_a_runs_snapshot_as_vtp_and_404s_without_one() -> Resul
 }
 
 /// The `(timestep, file)` of every `DataSet` of a `.pvd`.
-fn pvd_entries(text: &str) -> Result<Vec<(f64, String)>> {
+pub(crate) fn pvd_entries(text: &str) -> Result<Vec<(f64, String)>> {
     let attr = |line: &str, name: &str| -> Option<String> {
         let start = line.find(&format!("{name}=\""))? + name.len() + 2;
         let end = line[start..].find('"')? + start;
