@@ -1,7 +1,7 @@
 // The sweep page's view of one sweep (#/sweep/ID): what it requires and the settings
 // derived from it, progress, estimate against actual cost, the F0(v_inf) and alpha(tau)
 // plots, the runs table, failed jobs, the convergence panel and, when asked for, a run's
-// grains at its peak (drawn by grains.js). Loaded before app.js, whose
+// grains at its peak (drawn by grains.js) and the run in motion (frames.js). Loaded before app.js, whose
 // helpers, field table and router it uses once the page runs.
 'use strict';
 
@@ -62,12 +62,15 @@ function sweepView(view, id) {
   // whose scene recorded a snapshot).
   const grainsButton = el('button', { class: 'secondary', id: 'show-grains', type: 'button', hidden: true }, 'Show the grains at the peak');
   const grainsBox = el('section', { class: 'card grains', id: 'grains', hidden: true });
-  plots.lastElementChild.append(grainsButton);
+  // Its frames played (frames.js, when the scene recorded some and they are kept).
+  const framesButton = el('button', { class: 'secondary', id: 'play-frames', type: 'button', hidden: true }, 'Play the run');
+  const framesBox = el('section', { class: 'card grains', id: 'frames', hidden: true });
+  plots.lastElementChild.append(grainsButton, ' ', framesButton);
   const tableWrap = el('div', { class: 'table-wrap', id: 'runs-table' });
   const failedBox = el('div', { id: 'failed' });
   const convBox = el('section', { id: 'convergence', hidden: true });
   const precisionBox = el('section', { id: 'precision', hidden: true });
-  view.append(head, precisionBox, plots, grainsBox, convBox,
+  view.append(head, precisionBox, plots, grainsBox, framesBox, convBox,
     el('h2', {}, 'Runs ', el('a', { href: `/api/sweeps/${id}/runs.csv`, download: '', id: 'csv-link', style: 'font-size:.85rem;font-weight:400' }, 'download CSV')),
     tableWrap,
     el('h2', {}, 'Failed jobs'), failedBox);
@@ -143,6 +146,12 @@ function sweepView(view, id) {
     grainsButton.hidden = !picked.has_snapshot;
     grainsButton.textContent = `Show the grains of run ${runId} at the peak`;
     grainsButton.onclick = () => showRunGrains(grainsBox, runId, () => alive);
+    if (framesBox.player) framesBox.player.stop();
+    framesBox.player = null;
+    framesBox.hidden = true;
+    framesButton.hidden = !picked.has_frames;
+    framesButton.textContent = `Play run ${runId}`;
+    framesButton.onclick = () => showRunFrames(framesBox, runId, () => alive && state.picked === runId);
     for (const tr of tableWrap.querySelectorAll('tr[data-run]')) tr.classList.toggle('picked', Number(tr.dataset.run) === runId);
     const r = await api(`/api/runs/${runId}/series`);
     if (!alive || r.status !== 200) return;
@@ -519,18 +528,20 @@ async function showConvergence(box, knobs, alive) {
 // ---------------------------------------------------------------------------------------
 // The grains at the peak (drawn by /static/grains.js, loaded the first time a user asks)
 
-let grainsScript = null;
-function loadGrains() {
-  if (!grainsScript) {
-    grainsScript = new Promise((resolve, reject) => {
-      const s = el('script', { src: '/static/grains.js' });
+const scripts = new Map();
+/** Loads /static/NAME once (the promise of its load, kept). */
+function loadScript(name) {
+  if (!scripts.has(name)) {
+    scripts.set(name, new Promise((resolve, reject) => {
+      const s = el('script', { src: `/static/${name}` });
       s.onload = resolve;
-      s.onerror = () => { grainsScript = null; reject(new Error('grains.js did not load')); };
+      s.onerror = () => { scripts.delete(name); reject(new Error(`${name} did not load`)); };
       document.head.append(s);
-    });
+    }));
   }
-  return grainsScript;
+  return scripts.get(name);
 }
+const loadGrains = () => loadScript('grains.js');
 
 /** Shows the snapshot of run `runId` in `box`: the script and the snapshot are fetched now. */
 async function showRunGrains(box, runId, alive) {
@@ -543,6 +554,25 @@ async function showRunGrains(box, runId, alive) {
     showGrains(box, r.body, runId);
     box.append(el('p', { class: 'muted' }, 'The same snapshot for ParaView or OVITO: ',
       el('a', { href: `/api/runs/${runId}/snapshot.vtp`, id: 'grains-vtp' }, `run-${runId}-peak.vtp`), '.'));
+    box.scrollIntoView({ block: 'nearest' });
+  } catch (e) {
+    box.replaceChildren(el('p', { class: 'estimate error' }, e.message));
+  }
+}
+
+/** Plays the frames of run `runId` in `box`: the scripts and the frames are fetched now. */
+async function showRunFrames(box, runId, alive) {
+  box.hidden = false;
+  box.replaceChildren(el('p', { class: 'muted' }, `Loading the frames of run ${runId}…`));
+  try {
+    await loadGrains();
+    const [, r] = await Promise.all([loadScript('frames.js'), api(`/api/runs/${runId}/frames`)]);
+    if (!alive()) return;
+    if (r.status !== 200) { box.replaceChildren(el('p', { class: 'estimate error' }, (r.body && r.body.error) || `error ${r.status}`)); return; }
+    box.player = showFrames(box, r.body, runId);
+    box.append(el('p', { class: 'muted' }, 'The frames for ParaView: ',
+      el('a', { href: `/api/runs/${runId}/frames.pvd`, id: 'frames-pvd' }, `run-${runId}-frames.pvd`),
+      ' (its files frames/K.vtp beside it).'));
     box.scrollIntoView({ block: 'nearest' });
   } catch (e) {
     box.replaceChildren(el('p', { class: 'estimate error' }, e.message));

@@ -50,6 +50,12 @@ const ASSETS: &[Asset] = &[
         bytes: include_bytes!("../../../web/grains.js"),
     },
     Asset {
+        name: "frames.js",
+        content_type: "text/javascript; charset=utf-8",
+        immutable: false,
+        bytes: include_bytes!("../../../web/frames.js"),
+    },
+    Asset {
         name: "style.css",
         content_type: "text/css; charset=utf-8",
         immutable: false,

@@ -33,3 +33,4 @@ mod validation_cost;
 mod vtk;
 mod web;
 mod web_api;
+mod web_frames;
