@@ -17,3 +17,27 @@ CREATE TABLE run_frames (
     data      BLOB NOT NULL,     -- the frame as one zlib stream (protocol::frames::compress)
     PRIMARY KEY (job_id, k)
 );
+
+-- The scene field that asks for them (dem::fields): a column of results and runs (not of
+-- fits: it is not a fit-group field). NULL: the run recorded no frames.
+ALTER TABLE results ADD COLUMN frame_interval REAL; -- Scene::frame_interval [t_g]
+
+-- The runs view of 0006 with the field and whether the run's frames are kept (the frames
+-- themselves stay in run_frames). The server makes it again at start-up from dem::fields.
+DROP VIEW runs;
+CREATE VIEW runs AS
+SELECT sj.sweep_id, r.job_id AS run_id, sj.point, sj.realization, sj.reused,
+       r.plate_width, r.depth_ratio, r.width_ratio, r.clearance_ratio, r.youngs_modulus,
+       r.restitution, r.friction, r.polydispersity, r.v_inf, r.tau, r.dt_fraction, r.seed,
+       r.stop_displacement,
+       r.f0, r.t_peak, r.delta_y_peak, r.f_post, r.f_s, r.m_h, r.n_gamma, r.t_w, r.rho,
+       r.plate_grains, r.plate_mass, r.f_initial, r.steps, r.dt, r.grains, r.max_overlap,
+       r.wall_s, r.series_len, r.worker, r.finished_ms, r.group_key,
+       r.stop_after_peak, r.stop_reason, r.warnings,
+       r.steps * r.grains AS grain_steps,
+       r.snapshot IS NOT NULL AS has_snapshot,
+       r.stop_time, r.sample_interval, r.snapshot_at_peak, r.allow_unsafe,
+       r.stop_after_peak_not_before,                -- [t_g]; NULL: no guard
+       r.frame_interval,                            -- [t_g]; NULL: no frames
+       EXISTS (SELECT 1 FROM run_frames f WHERE f.job_id = r.job_id) AS has_frames
+FROM results r JOIN sweep_jobs sj ON sj.job_id = r.job_id;
