@@ -320,7 +320,7 @@ function submitView(view) {
   const estimate = el('div', { class: 'card estimate', id: 'estimate' }, 'Fill in the grid to see the estimate.');
   const name = el('input', { id: 'f-name', name: 'name', placeholder: 'e.g. tau scan B=10', maxlength: 200 });
   const realizations = el('input', { id: 'f-realizations', name: 'realizations', type: 'number', min: 1, max: 1000, value: 2 });
-  const OUTPUTS = ['f0', 't_peak', 'f_post', 'series', 'snapshot'];
+  const OUTPUTS = ['f0', 't_peak', 'f_post', 'series', 'snapshot', 'frames'];
   const DEFAULT_OUTPUTS = ['f0', 't_peak', 'f_post', 'series'];
   const outputBoxes = OUTPUTS.map((o) => el('input', { type: 'checkbox', id: `f-requires-${o}`, 'data-output': o, checked: DEFAULT_OUTPUTS.includes(o) }));
   // Each box inside its label, so that the two sit together (and a click on the name ticks it).

@@ -198,8 +198,9 @@ fn every_scene_field_reaches_the_runs_view_api_csv_and_fits() -> Result<()> {
         .collect();
     assert_eq!(
         group.len(),
-        SCENE_FIELDS.len() - 3,
-        "all but v_inf, seed and the early stop's guard (derived per v_inf)"
+        SCENE_FIELDS.len() - 4,
+        "all but v_inf, seed, the early stop's guard (derived per v_inf) and frame_interval \
+         (a recording, which changes no result)"
     );
     let table = server.sql(&format!(
         "SELECT group_key, {} FROM fits WHERE sweep_id = '{id}' ORDER BY clearance_ratio",

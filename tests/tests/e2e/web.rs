@@ -440,7 +440,7 @@ fn page_shows_sweeps_plots_live_progress_and_field_errors() -> Result<()> {
          })",
     )?;
     let boxes = boxes.as_array().context("boxes")?.clone();
-    ensure!(boxes.len() == 5, "five output boxes: {boxes:?}");
+    ensure!(boxes.len() == 6, "six output boxes: {boxes:?}");
     let mut previous_right = f64::NEG_INFINITY;
     let mut previous_mid = f64::NAN;
     for b in &boxes {
