@@ -4,6 +4,7 @@
 //! (`GET /api/runs/{id}/frames.pvd`), and a sweep's frames deleted
 //! (`DELETE /api/sweeps/{id}/frames`).
 
+use axum::extract::rejection::QueryRejection;
 use axum::extract::{DefaultBodyLimit, Path, Query, Request, State};
 use axum::http::header;
 use axum::middleware::from_fn_with_state;
@@ -63,10 +64,12 @@ pub struct UploadQuery {
 pub async fn upload(
     State(state): State<AppState>,
     Path(raw): Path<String>,
-    Query(q): Query<UploadQuery>,
+    query: Result<Query<UploadQuery>, QueryRejection>,
     req: Request,
 ) -> ApiResult<axum::http::StatusCode> {
     let id = super::job_id(&raw)?;
+    // The app's error shape, naming the parameter, rather than axum's plain-text rejection.
+    let Query(q) = query.map_err(|e| ApiError::bad_request("token", e.body_text()))?;
     let body = crate::api::extract::read_body(req, &()).await?;
     let rows = tokio::task::spawn_blocking(move || rows_of(&body))
         .await

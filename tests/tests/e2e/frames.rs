@@ -385,6 +385,13 @@ fn check_bad_requests(server: &Server, run: i64, count: i64) -> Result<()> {
         upload.status,
         upload.body
     );
+    let no_token = server.put_bytes(&format!("/api/jobs/{run}/frames"), b"DEMFRM1\n".to_vec())?;
+    ensure!(
+        no_token.status == 400 && no_token.field() == "token",
+        "an upload without its lease: {} {}",
+        no_token.status,
+        no_token.body
+    );
     let late = server.put_bytes(
         &format!("/api/jobs/{run}/frames?token=1"),
         b"DEMFRM1\n".to_vec(),
