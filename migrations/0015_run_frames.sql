@@ -18,6 +18,14 @@ CREATE TABLE run_frames (
     PRIMARY KEY (job_id, k)
 );
 
+-- The sweeps that asked for their frames to be deleted (DELETE /api/sweeps/{id}/frames).
+-- Jobs are content-addressed and shared between sweeps: a run's frames go once every sweep
+-- that has the run asked, so no sweep deletes frames another still keeps.
+CREATE TABLE sweep_frames_deleted (
+    sweep_id   TEXT PRIMARY KEY,  -- the sweep
+    deleted_ms INTEGER NOT NULL   -- when it first asked [Unix ms]
+);
+
 -- The scene field that asks for them (dem::fields): a column of results and runs (not of
 -- fits: it is not a fit-group field). NULL: the run recorded no frames.
 ALTER TABLE results ADD COLUMN frame_interval REAL; -- Scene::frame_interval [t_g]

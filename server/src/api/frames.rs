@@ -300,7 +300,8 @@ pub async fn frame_vtp(
               (status = 404, body = ErrorBody),
               (status = 507, body = ErrorBody, description = "the database's disk is full; retry once space is freed")))]
 /// Deletes the frames of a sweep's runs, except those of runs that another sweep also has
-/// (jobs are shared by content); the runs and their results stay.
+/// (jobs are shared by content) and has not asked to delete; the runs and their results
+/// stay.
 pub async fn delete_frames(
     State(state): State<AppState>,
     Path(raw): Path<String>,

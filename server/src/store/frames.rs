@@ -132,13 +132,14 @@ pub struct FramesDeleted {
     pub frames: i64,
     /// Compressed bytes deleted [bytes].
     pub bytes: i64,
-    /// Runs of the sweep whose frames were kept because another sweep's run is the same
-    /// test (content-addressed jobs are shared) [-].
+    /// Runs of the sweep whose frames were kept because another sweep, which has not asked
+    /// for its frames to go, has the same test (content-addressed jobs are shared) [-].
     pub kept_runs: i64,
 }
 
-/// Deletes the frames of sweep `id`'s runs that no other sweep has among its jobs; the
-/// runs themselves (results, series, snapshot) stay. 404 naming `id` for no such sweep.
+/// Deletes the frames of sweep `id`'s runs but those another sweep has among its jobs and
+/// keeps (one that has not asked for its frames to go); the runs themselves (results,
+/// series, snapshot) stay. 404 naming `id` for no such sweep.
 pub async fn delete_for_sweep(db: &Db, id: String) -> Result<FramesDeleted, ApiError> {
     db.write_bulk(move |conn| {
         let known: i64 = conn
@@ -147,10 +148,17 @@ pub async fn delete_for_sweep(db: &Db, id: String) -> Result<FramesDeleted, ApiE
         if known == 0 {
             return Ok(Err(ApiError::not_found("id", format!("no sweep {id}"))));
         }
-        // The sweep's runs with frames, and whether another sweep holds the same job.
+        conn.prepare_cached(
+            "INSERT OR IGNORE INTO sweep_frames_deleted (sweep_id, deleted_ms) VALUES (?, ?)",
+        )?
+        .execute(rusqlite::params![&id, crate::store::now_ms()])?;
+        // The sweep's runs with frames, and whether another sweep that has not asked for
+        // its frames to go holds the same job.
         let mine = "SELECT DISTINCT f.job_id,
                            EXISTS (SELECT 1 FROM sweep_jobs o
-                                   WHERE o.job_id = f.job_id AND o.sweep_id != ?1) AS shared
+                                   WHERE o.job_id = f.job_id AND o.sweep_id != ?1
+                                     AND o.sweep_id NOT IN
+                                         (SELECT sweep_id FROM sweep_frames_deleted)) AS shared
                     FROM run_frames f JOIN sweep_jobs sj ON sj.job_id = f.job_id
                     WHERE sj.sweep_id = ?1";
         let runs: Vec<(i64, bool)> = conn

@@ -277,6 +277,29 @@ fn frames_are_estimated_stored_compressed_served_as_vtk_and_deleted_with_their_s
     // Bad requests: 4xx naming the field.
     check_bad_requests(&server, run, count as i64)?;
 
+    // A second sweep of the same test shares the run (jobs are content-addressed): its
+    // delete keeps the frames the first sweep still has, the first's then removes them.
+    let again = server.submit(&def)?;
+    let again_id = again["id"].as_str().context("id")?.to_string();
+    server.wait_sweep(&again_id, Duration::from_secs(60))?;
+    let shared = server.get(&format!("/api/sweeps/{again_id}/runs"))?.body;
+    ensure!(
+        shared[0]["run_id"] == json!(run) && shared[0]["reused"] == json!(true),
+        "the second sweep reuses run {run}: {shared}"
+    );
+    let (status, kept) = delete(&server, &format!("/api/sweeps/{again_id}/frames"))?;
+    ensure!(
+        status == 200 && kept["runs"] == json!(0) && kept["kept_runs"] == json!(1),
+        "{status} {kept}"
+    );
+    let still = server.sql_i64(&format!(
+        "SELECT COUNT(*) FROM run_frames WHERE job_id = {run}"
+    ))?;
+    ensure!(
+        still as f64 == count,
+        "{still} frames kept for the first sweep"
+    );
+
     // Deleted with the sweep's frames, the run's results kept.
     let (status, deleted) = delete(&server, &format!("/api/sweeps/{id}/frames"))?;
     ensure!(status == 200, "{status} {deleted}");
