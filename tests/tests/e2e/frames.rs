@@ -427,3 +427,38 @@ fn check_bad_requests(server: &Server, run: i64, count: i64) -> Result<()> {
     );
     Ok(())
 }
+
+#[test]
+fn requires_frames_alone_derives_an_interval_of_about_a_hundred_frames() -> Result<()> {
+    let dir = TempDir::new("frames-derived");
+    let server = Server::start(&dir, &[])?;
+    let mut scene = tiny_scene();
+    scene["stop_displacement"] = json!(1.0);
+    let def = json!({"name": "derived", "scene": scene, "grid": {"v_inf": [1.0, 2.0]},
+                     "requires": ["f0", "frames"]});
+    let est = server.post("/api/sweeps/estimate", &def)?;
+    ensure!(est.status == 200, "{} {}", est.status, est.body);
+    let est = est.body;
+    let setting = est["settings"]
+        .as_array()
+        .and_then(|s| s.iter().find(|s| s["field"] == "frame_interval"))
+        .context("a derived frame_interval")?;
+    ensure!(setting["source"] == "derived", "{setting}");
+    let fr = &est["frames"];
+    let frames = fr["frames"].as_f64().context("frames")?;
+    // Two tests, each the expected duration / 100: 101 or 102 frames each (t = 0, the
+    // intervals, the last step).
+    ensure!(
+        fr["runs"] == json!(2) && (202.0..=204.0).contains(&frames),
+        "{fr}"
+    );
+    let delivers = est["delivers"]
+        .as_array()
+        .and_then(|d| d.iter().find(|d| d["output"] == "frames"))
+        .context("frames delivered")?;
+    ensure!(
+        delivers["required"] == json!(true) && delivers["tests"] == json!(2),
+        "{delivers}"
+    );
+    Ok(())
+}
