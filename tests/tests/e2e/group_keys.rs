@@ -79,7 +79,9 @@ fn results_keyed_under_an_older_rule_are_keyed_again_and_refitted_at_start_up() 
         server.sql("SELECT value FROM store_meta WHERE key = 'fit_group_rule'")?;
     assert_eq!(
         rule,
-        vec![vec![json!("v_inf,seed,stop_after_peak_not_before")]]
+        vec![vec![json!(
+            "v_inf,seed,stop_after_peak_not_before,frame_interval"
+        )]]
     );
     Ok(())
 }
