@@ -194,6 +194,27 @@ fn page_plays_a_runs_frames_with_a_slider_and_a_marker_on_the_trace_fast() -> Re
     );
     ensure!(fps["grains"] == json!(15_000), "{fps}");
     ensure!(rate >= 30.0, "{rate:.1} frames/s playing 15,000 grains");
+
+    // Once the sweep's frames are deleted, the run offers no Play (its runs row says so).
+    let resp = server
+        .client()
+        .delete(format!("{}/api/sweeps/{id}/frames", server.url))
+        .send()?;
+    ensure!(resp.status() == 200, "delete: {}", resp.status());
+    browser.goto(&format!("{}/#/sweep/{id}", server.url))?;
+    browser.execute("location.reload();", json!([]))?;
+    browser.wait_until(
+        "the run's trace again",
+        &format!(
+            "(d => d && d.dataset.run === '{run}' && d.data && d.data.length === 1)(document.getElementById('plot-trace'))"
+        ),
+        Duration::from_secs(20),
+    )?;
+    let hidden = browser.eval("document.getElementById('play-frames').hidden")?;
+    ensure!(
+        hidden == json!(true),
+        "Play offered for a run without frames"
+    );
     let errors: Vec<Value> = browser
         .console_log()?
         .into_iter()
