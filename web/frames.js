@@ -79,23 +79,7 @@ function showFrames(box, body, runId) {
     legendBox, canvas);
   const player = { k: 0, drawn: 0, timer: null };
   let lastMarker = -Infinity;
-  const size = () => {
-    // As grains.js sizes the peak's canvas: the box's content width, no taller than 80 %
-    // of the window, a new bitmap only when that changed.
-    const style = getComputedStyle(box);
-    const inner = box.clientWidth - parseFloat(style.paddingLeft) - parseFloat(style.paddingRight) - 2;
-    const heightOverWidth = (view.y1 - view.y0) / view.width;
-    const tallest = Math.max(240, 0.8 * window.innerHeight);
-    const cssWidth = Math.max(200, Math.floor(Math.min(inner, tallest / heightOverWidth)));
-    const ratio = window.devicePixelRatio || 1;
-    const w = Math.round(cssWidth * ratio), h = Math.round(cssWidth * heightOverWidth * ratio);
-    if (canvas.width !== w || canvas.height !== h) {
-      canvas.style.width = `${cssWidth}px`;
-      canvas.style.height = `${cssWidth * heightOverWidth}px`;
-      canvas.width = w;
-      canvas.height = h;
-    }
-  };
+  const size = () => fitCanvas(canvas, box, view);
   /** Draws frame `k`; `marker` moves the trace's marker now (else at most every MARKER_EVERY_MS). */
   player.show = (k, marker = true) => {
     const q = Math.min(n - 1, Math.max(0, k | 0));

@@ -49,6 +49,26 @@ function niceCeil(x) {
   return 10 * p;
 }
 
+/** Sizes `canvas` to draw `view` across `box`'s content width (less its padding and the
+ * canvas' border), no taller than 80 % of the window: a narrow domain is drawn narrower,
+ * never stretched. A new bitmap only when the size changed (a resize clears it). Shared by
+ * the peak's view and the frames player (frames.js). */
+function fitCanvas(canvas, box, view) {
+  const style = getComputedStyle(box);
+  const inner = box.clientWidth - parseFloat(style.paddingLeft) - parseFloat(style.paddingRight) - 2;
+  const heightOverWidth = (view.y1 - view.y0) / view.width;
+  const tallest = Math.max(240, 0.8 * window.innerHeight);
+  const cssWidth = Math.max(200, Math.floor(Math.min(inner, tallest / heightOverWidth)));
+  const ratio = window.devicePixelRatio || 1;
+  const w = Math.round(cssWidth * ratio), h = Math.round(cssWidth * heightOverWidth * ratio);
+  if (canvas.width !== w || canvas.height !== h) {
+    canvas.style.width = `${cssWidth}px`;
+    canvas.style.height = `${cssWidth * heightOverWidth}px`;
+    canvas.width = w;
+    canvas.height = h;
+  }
+}
+
 /** The view of a snapshot: its extent in d, [x0, x1] = [0, L] and [y0, y1] from the lowest
  * to the highest grain edge, and the scales of its colours and lines. */
 function grainsView(snap) {
@@ -231,22 +251,7 @@ function showGrains(box, snap, runId) {
   box.replaceChildren(el('h3', {}, 'Grains at the peak'), head,
     el('label', { class: 'check' }, network, ' force network'), legendBox, canvas);
   const redraw = () => {
-    // Across the box's content width (less its padding and the canvas' border), no taller
-    // than 80 % of the window: a narrow domain is drawn narrower, never stretched.
-    const style = getComputedStyle(box);
-    const inner = box.clientWidth - parseFloat(style.paddingLeft) - parseFloat(style.paddingRight) - 2;
-    const heightOverWidth = (view.y1 - view.y0) / view.width;
-    const tallest = Math.max(240, 0.8 * window.innerHeight);
-    const cssWidth = Math.max(200, Math.floor(Math.min(inner, tallest / heightOverWidth)));
-    const ratio = window.devicePixelRatio || 1;
-    const w = Math.round(cssWidth * ratio), h = Math.round(cssWidth * heightOverWidth * ratio);
-    // A new size only when the box changed (a resize clears and reallocates the bitmap).
-    if (canvas.width !== w || canvas.height !== h) {
-      canvas.style.width = `${cssWidth}px`;
-      canvas.style.height = `${cssWidth * heightOverWidth}px`;
-      canvas.width = w;
-      canvas.height = h;
-    }
+    fitCanvas(canvas, box, view);
     const drawn = drawGrains(canvas, snap, view, opts);
     const legendKey = `${opts.network}|${canvas.width}`;
     if (legendBox.dataset.key !== legendKey) {
