@@ -566,10 +566,23 @@ async function showRunFrames(box, runId, alive) {
   box.replaceChildren(el('p', { class: 'muted' }, `Loading the frames of run ${runId}…`));
   try {
     await loadGrains();
-    const [, r] = await Promise.all([loadScript('frames.js'), api(`/api/runs/${runId}/frames`)]);
+    // Pages of FRAMES_PAGE frames (the coordinator also bounds a page's bytes): the first
+    // with the script, the rest from `next` until the last, the count shown as it comes.
+    const FRAMES_PAGE = 16;
+    const [, r] = await Promise.all([loadScript('frames.js'),
+      api(`/api/runs/${runId}/frames?count=${FRAMES_PAGE}`)]);
     if (!alive()) return;
     if (r.status !== 200) { box.replaceChildren(el('p', { class: 'estimate error' }, (r.body && r.body.error) || `error ${r.status}`)); return; }
-    box.player = showFrames(box, r.body, runId);
+    const body = r.body;
+    while (body.next != null) {
+      box.replaceChildren(el('p', { class: 'muted' }, `Loading the frames of run ${runId}: ${body.frames.length} of ${body.total}…`));
+      const more = await api(`/api/runs/${runId}/frames?from=${body.next}&count=${FRAMES_PAGE}`);
+      if (!alive()) return;
+      if (more.status !== 200) { box.replaceChildren(el('p', { class: 'estimate error' }, (more.body && more.body.error) || `error ${more.status}`)); return; }
+      for (const f of more.body.frames) body.frames.push(f);
+      body.next = more.body.next;
+    }
+    box.player = showFrames(box, body, runId);
     box.append(el('p', { class: 'muted' }, 'The frames for ParaView: ',
       el('a', { href: `/api/runs/${runId}/frames.pvd`, id: 'frames-pvd' }, `run-${runId}-frames.pvd`),
       ' (its files frames/K.vtp beside it).'));

@@ -66,24 +66,28 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_fit_group_leaves_out_v_inf_seed_and_the_guard_only() {
+    fn the_fit_group_leaves_out_v_inf_seed_the_guard_and_the_frames_only() {
         let a = full_scene();
         let key = group_key(&a, None);
-        // The fit group is serde's text less v_inf, seed and the early stop's guard (which
-        // the service derives per v_inf).
+        // The fit group is serde's text less v_inf, seed, the early stop's guard (which
+        // the service derives per v_inf) and the frames' interval (a recording changes no
+        // result).
         let text = serde_json::to_string(&a).unwrap();
         let guard = a
             .stop_after_peak_not_before
             .expect("the full scene sets the guard");
+        let frames = a.frame_interval.expect("the full scene records frames");
         let expect = text
             .replace(&format!("\"v_inf\":{:?},", a.v_inf), "")
             .replace(&format!("\"seed\":{},", a.seed), "")
-            .replace(&format!("\"stop_after_peak_not_before\":{guard:?},"), "");
+            .replace(&format!("\"stop_after_peak_not_before\":{guard:?},"), "")
+            .replace(&format!("\"frame_interval\":{frames:?},"), "");
         assert_eq!(key, expect);
         let b = Scene {
             v_inf: 3.0,
             seed: 9,
             stop_after_peak_not_before: Some(guard + 1.0),
+            frame_interval: Some(frames * 2.0),
             ..a.clone()
         };
         assert_eq!(group_key(&b, None), key);

@@ -146,26 +146,68 @@ pub struct FramesBody {
     pub radius: Vec<f32>,
     /// Grain kinds, 0 free, 1 floor, 2 plate (the same in every frame).
     pub kind: Vec<u8>,
-    /// The frames in time order.
+    /// Frames the run recorded [-].
+    pub total: i64,
+    /// The first frame not in this page, to ask for with `?from=`; absent after the last.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next: Option<i64>,
+    /// This page's frames in time order (each with its index `k`).
     pub frames: Vec<FrameBody>,
 }
 
-/// The frames of run `id`, inflated; 404 naming `id` for a run without them.
-async fn load(state: &AppState, id: i64) -> ApiResult<Vec<PackedFrame>> {
-    let streams = frames::streams(&state.db, id).await?;
-    if streams.is_empty() {
+/// Most bytes before compression one `GET /api/runs/{id}/frames` answers with: about 16
+/// frames of 15,000 grains, so that a request holds tens of MB of memory at most whatever
+/// the run recorded (a run's frames can reach 64 MiB compressed, ~90 MB inflated) [bytes].
+pub const FRAMES_PAGE_RAW_BYTES: i64 = 8 << 20;
+
+/// Which frames one request asks for.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct FramesPageQuery {
+    /// The first frame wanted [-]; default 0.
+    #[serde(default)]
+    #[param(minimum = 0, maximum = 10000)]
+    pub from: Option<u32>,
+    /// Most frames wanted [-]; default as many as fit in the page's budget
+    /// ([`FRAMES_PAGE_RAW_BYTES`] before compression, at least one frame).
+    #[serde(default)]
+    #[param(minimum = 1, maximum = 10000)]
+    pub count: Option<u32>,
+}
+
+/// Frames `from..` of run `id` (a page, `crate::store::frames::page`), inflated, with the run's
+/// frame count; 404 naming `id` for a run without frames, `from` past its last.
+async fn load(
+    state: &AppState,
+    id: i64,
+    from: i64,
+    count: i64,
+) -> ApiResult<(Vec<PackedFrame>, i64)> {
+    let (streams, total) = frames::page(&state.db, id, from, count, FRAMES_PAGE_RAW_BYTES).await?;
+    if total == 0 {
         return Err(none_for(state, id).await);
     }
-    tokio::task::spawn_blocking(move || {
+    if streams.is_empty() {
+        return Err(ApiError::not_found(
+            "from",
+            format!(
+                "run {id} has {total} frames (0 to {}); from = {from}",
+                total - 1
+            ),
+        ));
+    }
+    let frames = tokio::task::spawn_blocking(move || {
         streams
             .iter()
             .enumerate()
-            .map(|(k, s)| packed::decompress(s, k, MAX_RAW_FRAME))
+            .map(|(k, s)| packed::decompress(s, from as usize + k, MAX_RAW_FRAME))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| ApiError::Internal(format!("stored frames of run {id}: {e}")))
     })
     .await
-    .map_err(|e| ApiError::Internal(e.to_string()))?
+    .map_err(|e| ApiError::Internal(e.to_string()))??;
+    Ok((frames, total))
 }
 
 /// The 404 of a run without frames: no such run, or a run that recorded none.
@@ -182,21 +224,41 @@ async fn none_for(state: &AppState, id: i64) -> ApiError {
     }
 }
 
-#[utoipa::path(get, path = "/api/runs/{id}/frames", params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "run id (= job id)")),
+#[utoipa::path(get, path = "/api/runs/{id}/frames", params(("id" = i64, Path, minimum = 1, maximum = 9_223_372_036_854_775_807_i64, description = "run id (= job id)"), FramesPageQuery),
     responses((status = 200, body = FramesBody), (status = 400, body = ErrorBody), (status = 404, body = ErrorBody)))]
-/// A run's recorded frames, for the page's animation (404 naming `id` for a run without).
+/// A page of a run's recorded frames, for the page's animation: frames `from` on, as many as
+/// `count` and the page's byte budget allow, with `total` and the `next` frame to ask for
+/// (404 naming `id` for a run without frames, `from` past its last; 400 naming a bad
+/// parameter).
 pub async fn frames_json(
     State(state): State<AppState>,
     Path(raw): Path<String>,
+    query: Result<Query<FramesPageQuery>, QueryRejection>,
 ) -> ApiResult<Json<FramesBody>> {
     let id = super::job_id(&raw)?;
-    let all = load(&state, id).await?;
-    let first = all.first().cloned().unwrap_or_default();
-    let frames = all
+    let Query(q) = query.map_err(|e| {
+        // The field serde names: an unknown one as it was sent, else `count` or `from`.
+        let text = e.body_text();
+        let field = match text.split("unknown field `").nth(1) {
+            Some(rest) => rest.split('`').next().unwrap_or("from").to_string(),
+            None if text.contains("count") => "count".to_string(),
+            None => "from".to_string(),
+        };
+        ApiError::bad_request(field, text)
+    })?;
+    if q.count == Some(0) {
+        return Err(ApiError::bad_request("count", "count must be at least 1"));
+    }
+    let from = i64::from(q.from.unwrap_or(0));
+    let count = q.count.map_or(i64::MAX, i64::from);
+    let (page, total) = load(&state, id, from, count).await?;
+    let first = page.first().cloned().unwrap_or_default();
+    let end = from + page.len() as i64;
+    let frames = page
         .into_iter()
         .enumerate()
         .map(|(k, p)| FrameBody {
-            k,
+            k: from as usize + k,
             t: p.t,
             delta_y: p.delta_y,
             f: p.f,
@@ -214,6 +276,8 @@ pub async fn frames_json(
         width: first.width,
         radius: first.radius,
         kind: first.kind,
+        total,
+        next: (end < total).then_some(end),
         frames,
     }))
 }

@@ -111,14 +111,42 @@ pub async fn stream(db: &Db, id: i64, k: i64) -> Result<Option<Vec<u8>>, sqlx::E
     Ok(row.map(|(d,)| d))
 }
 
-/// The streams of every frame of run `id`, in order.
-pub async fn streams(db: &Db, id: i64) -> Result<Vec<Vec<u8>>, sqlx::Error> {
-    let rows: Vec<(Vec<u8>,)> =
-        sqlx::query_as("SELECT data FROM run_frames WHERE job_id = ? ORDER BY k")
+/// One page of run `id`'s frames: the streams of frames `from`, `from + 1`, ... in order,
+/// as many as `count` (at most) and as fit in `raw_budget` bytes before compression (at
+/// least one), with the run's frame count. Reads only the page's data.
+pub async fn page(
+    db: &Db,
+    id: i64,
+    from: i64,
+    count: i64,
+    raw_budget: i64,
+) -> Result<(Vec<Vec<u8>>, i64), sqlx::Error> {
+    let sizes: Vec<(i64, i64)> =
+        sqlx::query_as("SELECT k, raw_bytes FROM run_frames WHERE job_id = ? ORDER BY k")
             .bind(id)
             .fetch_all(&db.reader)
             .await?;
-    Ok(rows.into_iter().map(|(d,)| d).collect())
+    let total = sizes.len() as i64;
+    let (mut end, mut raw) = (from, 0i64);
+    for &(k, bytes) in sizes.iter().filter(|(k, _)| *k >= from) {
+        if k - from >= count || (k > from && raw + bytes > raw_budget) {
+            break;
+        }
+        raw += bytes;
+        end = k + 1;
+    }
+    if end <= from {
+        return Ok((Vec::new(), total));
+    }
+    let rows: Vec<(Vec<u8>,)> = sqlx::query_as(
+        "SELECT data FROM run_frames WHERE job_id = ? AND k >= ? AND k < ? ORDER BY k",
+    )
+    .bind(id)
+    .bind(from)
+    .bind(end)
+    .fetch_all(&db.reader)
+    .await?;
+    Ok((rows.into_iter().map(|(d,)| d).collect(), total))
 }
 
 /// What `DELETE /api/sweeps/{id}/frames` removed and kept.

@@ -207,6 +207,44 @@ fn frames_are_estimated_stored_compressed_served_as_vtk_and_deleted_with_their_s
         close(frames[0]["f"].as_f64().unwrap_or(0.0), sf[0], 1e-6),
         "frame 0 is the drag at rest"
     );
+    // Paged: one request answers a bounded page; this run's all fit in one, so no `next`.
+    ensure!(
+        body.body["total"].as_f64() == Some(count) && body.body.get("next").is_none(),
+        "one page holds the whole small run: {}",
+        body.body["total"]
+    );
+    let page = server.get(&format!("/api/runs/{run}/frames?from=5&count=3"))?;
+    ensure!(page.status == 200, "{} {}", page.status, page.body);
+    let ks: Vec<i64> = page.body["frames"]
+        .as_array()
+        .context("frames")?
+        .iter()
+        .filter_map(|f| f["k"].as_i64())
+        .collect();
+    ensure!(
+        ks == [5, 6, 7] && page.body["next"] == json!(8),
+        "frames 5..8 and next 8: {ks:?}, next {}",
+        page.body["next"]
+    );
+    ensure!(
+        page.body["frames"][0]["t"] == frames[5]["t"],
+        "the page's first frame is frame 5"
+    );
+    for (query, status, field) in [
+        (format!("from={}", count as i64), 404, "from"),
+        ("count=0".to_string(), 400, "count"),
+        ("from=-1".to_string(), 400, "from"),
+        ("count=x".to_string(), 400, "count"),
+        ("frm=1".to_string(), 400, "frm"),
+    ] {
+        let r = server.get(&format!("/api/runs/{run}/frames?{query}"))?;
+        ensure!(
+            r.status == status && r.body["field"] == json!(field),
+            "?{query}: {} {}",
+            r.status,
+            r.body
+        );
+    }
 
     // VTK: the collection lists every frame at its time, each file parses with its grains.
     let (status, pvd) = get_text(&server, &format!("/api/runs/{run}/frames.pvd"))?;

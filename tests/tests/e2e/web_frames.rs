@@ -91,7 +91,7 @@ fn page_plays_a_runs_frames_with_a_slider_and_a_marker_on_the_trace_fast() -> Re
     // Nothing of the player, nor the frames, is loaded until asked for.
     let loaded = browser.eval(
         "performance.getEntriesByType('resource').filter((e) => e.name.endsWith('/static/frames.js')
-           || e.name.endsWith('/static/grains.js') || /\\/frames$/.test(e.name)).length",
+           || e.name.endsWith('/static/grains.js') || /\\/frames(\\?|$)/.test(e.name)).length",
     )?;
     ensure!(
         loaded == json!(0),
@@ -103,6 +103,15 @@ fn page_plays_a_runs_frames_with_a_slider_and_a_marker_on_the_trace_fast() -> Re
         "(c => c && c.dataset.frame === '0')(document.getElementById('frames-canvas'))",
         Duration::from_secs(20),
     )?;
+    // The frames came a page of 16 at a time (the coordinator bounds a page's bytes too).
+    let pages = browser.eval(
+        "performance.getEntriesByType('resource').filter((e) => /\\/frames\\?/.test(e.name)).length",
+    )?;
+    ensure!(
+        pages.as_u64() == Some(n.div_ceil(16) as u64),
+        "{pages} requests for {n} frames, {} pages of 16 expected",
+        n.div_ceil(16)
+    );
     let drawn = numbers_of(&browser.eval(
         "(c => [Number(c.dataset.grains), Number(c.dataset.lines)])(document.getElementById('frames-canvas'))",
     )?);
