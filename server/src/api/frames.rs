@@ -155,7 +155,7 @@ pub struct FramesBody {
     pub frames: Vec<FrameBody>,
 }
 
-/// Most bytes before compression one `GET /api/runs/{id}/frames` answers with: about 16
+/// Most bytes before compression one `GET /api/runs/{id}/frames` answers with: about 11
 /// frames of 15,000 grains, so that a request holds tens of MB of memory at most whatever
 /// the run recorded (a run's frames can reach 64 MiB compressed, ~90 MB inflated) [bytes].
 pub const FRAMES_PAGE_RAW_BYTES: i64 = 8 << 20;
