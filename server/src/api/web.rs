@@ -88,37 +88,9 @@ pub fn router() -> Router<AppState> {
 /// `validation-report`; see README, "Validation"), embedded at build time.
 const VALIDATION: &str = include_str!("../../../docs/validation.md");
 
-/// The report's figures, under `/validation/`.
-const FIGURES: &[(&str, &[u8])] = &[
-    (
-        "fig2-3-f0-vinf.svg",
-        include_bytes!("../../../docs/validation/fig2-3-f0-vinf.svg"),
-    ),
-    (
-        "n-gamma.svg",
-        include_bytes!("../../../docs/validation/n-gamma.svg"),
-    ),
-    (
-        "fig4-alpha-tau.svg",
-        include_bytes!("../../../docs/validation/fig4-alpha-tau.svg"),
-    ),
-    (
-        "fig12-t-peak.svg",
-        include_bytes!("../../../docs/validation/fig12-t-peak.svg"),
-    ),
-    (
-        "fig5-restitution.svg",
-        include_bytes!("../../../docs/validation/fig5-restitution.svg"),
-    ),
-    (
-        "fig6c-collapse.svg",
-        include_bytes!("../../../docs/validation/fig6c-collapse.svg"),
-    ),
-    (
-        "fig10-f-post.svg",
-        include_bytes!("../../../docs/validation/fig10-f-post.svg"),
-    ),
-];
+/// The report's figures, under `/validation/`: every `docs/validation/*.svg` at build time
+/// (listed by `build.rs`).
+const FIGURES: &[(&str, &[u8])] = include!(concat!(env!("OUT_DIR"), "/validation_figures.rs"));
 
 /// The report as a page: its markdown rendered to HTML (tables included), the figures
 /// relative to `/validation/`.
