@@ -14,6 +14,7 @@ use std::path::Path;
 
 use anyhow::Result;
 use dem::analysis::{fit_beta, model_alpha, n_gamma, FRICTION_ANGLE};
+use dem::group_fit::GroupFit;
 
 use crate::budget::verdict_with_budget;
 use crate::data::Run;
@@ -120,11 +121,10 @@ fn svg(dir: &Path, name: &str, fig: &Figure, md: &mut String) -> Result<()> {
     Ok(())
 }
 
-/// The group fit's second convention as an estimate: alpha with each seed's quasi-static F0
+/// A group fit's second convention as an estimate: alpha with each seed's quasi-static F0
 /// (its runs at v_inf <= `dem::group_fit::QUASI_STATIC_V`) as intercept, ± its jackknife
 /// error, with the per-seed spread as sd [m sqrt(g/d)]; NaN without such runs.
-fn alpha_qs_est(runs: &[&Run]) -> Est {
-    let fit = group_fit(runs, 0.0);
+fn alpha_qs_est(fit: &GroupFit) -> Est {
     Est {
         mean: fit.alpha_qs.unwrap_or(f64::NAN),
         // The spread of the per-seed values, as alpha's sd is.
@@ -136,6 +136,10 @@ fn alpha_qs_est(runs: &[&Run]) -> Est {
 
 /// The group fit's alpha as an estimate, with the group's mean M_h, t_w and F_s.
 fn alpha_group(runs: &[&Run], v_min: f64) -> (Est, f64, f64, f64) {
-    let fit = group_fit(runs, v_min);
-    (alpha_est(&fit), fit.m_h, fit.t_w, fit.f_s)
+    alpha_of(&group_fit(runs, v_min))
+}
+
+/// A group fit's alpha as an estimate, with the group's mean M_h, t_w and F_s.
+fn alpha_of(fit: &GroupFit) -> (Est, f64, f64, f64) {
+    (alpha_est(fit), fit.m_h, fit.t_w, fit.f_s)
 }

@@ -32,7 +32,7 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
     let mut systems: BTreeMap<(u64, u64, u64, u64), Vec<SystemPoint>> = BTreeMap::new();
     for ((ek, bk, hk, rk, _), g) in &groups {
         // Only the inertial regime (v_inf >= 0.5) and groups with at least two velocities.
-        let (a, m_h, t_w, _) = alpha_group(g, 0.5);
+        let (a, m_h, t_w, f_s) = alpha_group(g, 0.5);
         if a.mean.is_nan() || a.mean <= 0.0 || a.n < 2 {
             continue;
         }
@@ -51,7 +51,7 @@ pub fn collapse(runs: &[Run], dir: &Path) -> Result<Section> {
             .push(SystemPoint {
                 tau,
                 alpha: a,
-                f_s: mean(g.iter().filter(|r| r.v_inf >= 0.5).map(|r| r.f_s)),
+                f_s,
                 m_h,
                 t_w,
             });

@@ -31,8 +31,9 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
                 (f64::from_bits(*v), e.mean, e.sd)
             })
             .collect();
-        let (a, m_h, t_w, f_s) = alpha_group(g, 0.0);
-        let qs = alpha_qs_est(g);
+        let fit = group_fit(g, 0.0);
+        let (a, m_h, t_w, f_s) = alpha_of(&fit);
+        let qs = alpha_qs_est(&fit);
         let model = model_alpha(m_h, t_w, 1.0, 2.0);
         series.push(Series::new(
             format!("H/B = {h}"),
@@ -90,7 +91,8 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
                 (f64::from_bits(*v), e.mean, e.sd)
             })
             .collect();
-        let (a, m_h, t_w, f_s) = alpha_group(&b15, 0.0);
+        let fit = group_fit(&b15, 0.0);
+        let (a, m_h, t_w, f_s) = alpha_of(&fit);
         let model = model_alpha(m_h, t_w, 1.0, 2.0);
         let ratio = a.scaled(1.0 / model);
         series.push(Series::new("B = 15 d, H/B = 2", Style::Points, 5, pts));
@@ -99,7 +101,7 @@ pub fn f0_against_v(runs: &[Run], dir: &Path) -> Result<Section> {
             "| 2 (B = 15 d) | {} | {f_s:.0} | {} | {} | {model:.0} | {} | - |",
             a.n,
             a.pm(0),
-            alpha_qs_est(&b15).pm(0),
+            alpha_qs_est(&fit).pm(0),
             ratio.pm(3)
         );
     }

@@ -168,6 +168,27 @@ fn check_against_snapshot(read: &Value, snap: &Value) -> Result<()> {
     Ok(())
 }
 
+/// Runs `dem run SCENE --vtk VTK_DIR EXTRA... --quiet --threads 1 --out RESULT` (RESULT
+/// beside `scene`, named `result`) and returns its result; fails with dem's stderr.
+fn dem_run_vtk(scene: &Path, vtk_dir: &Path, extra: &[&str], result: &str) -> Result<Value> {
+    let out = scene.with_file_name(result);
+    let run = Command::new(bin("dem"))
+        .arg("run")
+        .arg(scene)
+        .arg("--vtk")
+        .arg(vtk_dir)
+        .args(extra)
+        .args(["--quiet", "--threads", "1", "--out"])
+        .arg(&out)
+        .output()?;
+    ensure!(
+        run.status.success(),
+        "dem run --vtk {extra:?}: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    Ok(serde_json::from_slice(&std::fs::read(&out)?)?)
+}
+
 #[test]
 fn dem_run_vtk_writes_the_peak_snapshot_that_vtk_reads_back() -> Result<()> {
     let dir = TempDir::new("vtk-cli");
@@ -176,22 +197,7 @@ fn dem_run_vtk_writes_the_peak_snapshot_that_vtk_reads_back() -> Result<()> {
     s["stop_displacement"] = json!(1.0);
     std::fs::write(&scene, s.to_string())?;
     let out_dir = dir.join("vtk-out");
-    let result = dir.join("result.json");
-    let run = Command::new(bin("dem"))
-        .arg("run")
-        .arg(&scene)
-        .arg("--vtk")
-        .arg(&out_dir)
-        .arg("--out")
-        .arg(&result)
-        .args(["--quiet", "--threads", "1"])
-        .output()?;
-    ensure!(
-        run.status.success(),
-        "dem run --vtk: {}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let result: Value = serde_json::from_slice(&std::fs::read(&result)?)?;
+    let result = dem_run_vtk(&scene, &out_dir, &[], "result.json")?;
     let snap = &result["snapshot"];
     ensure!(snap.is_object(), "--vtk records the snapshot at the peak");
     let t_peak = result["t_peak"].as_f64().context("t_peak")?;
@@ -306,22 +312,12 @@ fn dem_run_frame_interval_writes_a_pvd_series_whose_frames_are_the_series_sample
     s["sample_interval"] = json!(0.1);
     std::fs::write(&scene, s.to_string())?;
     let out_dir = dir.join("vtk-out");
-    let result = dir.join("result.json");
-    let run = Command::new(bin("dem"))
-        .arg("run")
-        .arg(&scene)
-        .arg("--vtk")
-        .arg(&out_dir)
-        .args(["--frame-interval", "0.1", "--quiet", "--threads", "1"])
-        .arg("--out")
-        .arg(&result)
-        .output()?;
-    ensure!(
-        run.status.success(),
-        "dem run --frame-interval: {}",
-        String::from_utf8_lossy(&run.stderr)
-    );
-    let result: Value = serde_json::from_slice(&std::fs::read(&result)?)?;
+    let result = dem_run_vtk(
+        &scene,
+        &out_dir,
+        &["--frame-interval", "0.1"],
+        "result.json",
+    )?;
     let series = &result["series"];
     let (t, dy, f) = (
         numbers(&series["t"]),
@@ -383,22 +379,7 @@ fn dem_run_frame_interval_writes_a_pvd_series_whose_frames_are_the_series_sample
     );
     ensure!(out_dir.join("peak.vtp").exists(), "the peak's file too");
     // Recording frames changes nothing of the run: the same result without them.
-    let plain_result = dir.join("plain.json");
-    let plain = Command::new(bin("dem"))
-        .arg("run")
-        .arg(&scene)
-        .arg("--vtk")
-        .arg(dir.join("plain"))
-        .args(["--quiet", "--threads", "1"])
-        .arg("--out")
-        .arg(&plain_result)
-        .output()?;
-    ensure!(
-        plain.status.success(),
-        "{}",
-        String::from_utf8_lossy(&plain.stderr)
-    );
-    let plain: Value = serde_json::from_slice(&std::fs::read(&plain_result)?)?;
+    let plain = dem_run_vtk(&scene, &dir.join("plain"), &[], "plain.json")?;
     for key in ["f0", "t_peak", "steps", "series", "snapshot"] {
         ensure!(
             plain[key] == result[key],
